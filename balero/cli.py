@@ -1,0 +1,180 @@
+"""The ``balero`` command line (also ``python -m balero``).
+
+Sub-commands:
+    run       the whole study on the shipped demonstrations (or --data): learn, score, execute, report
+    learn     learn a template library from a dataset file
+    execute   execute one template of a library on the simulated arm (optionally in Meshcat / to HTML)
+    show      summarise a saved library
+    demos     generate demonstrations with the simulated presenter (see ``balero demos --help``)
+
+Heavy modules (Drake, the learner) are imported inside the commands, so ``--help`` answers at once.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+
+def _positive_int(text):
+    value = int(text)
+    if value <= 0:
+        raise argparse.ArgumentTypeError(f"must be a positive integer, got {text}")
+    return value
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="balero",
+        description="Motion template libraries from demonstrations (Chiappa, Kober & Peters, NIPS 2008), "
+                    "executed on a simulated 7-DoF arm playing ball-in-a-cup in Drake.",
+    )
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    sub.required = True
+
+    run = sub.add_parser("run", help="the whole study: learn, score, execute, report",
+                         description="Learn the template library from the demonstrations, report how it agrees "
+                                     "with the presenter's styles, execute generated movements of every template "
+                                     "with and without the Jacobian-transpose correction, and write a report.")
+    run.add_argument("--data", help="dataset file (balero.demos format); default: the shipped 124 demonstrations")
+    run.add_argument("--out", default="balero-out", help="output directory (default: %(default)s)")
+    run.add_argument("--quick", action="store_true", help="a first look in a few minutes (one restart, "
+                                                          "fewer iterations and rollouts)")
+    run.add_argument("--jobs", type=_positive_int, default=2, help="worker processes (default: %(default)s)")
+    run.add_argument("--seed", type=int, default=0, help="master seed (default: %(default)s)")
+    run.add_argument("--rollouts", type=_positive_int, help="generated movements per template")
+    run.add_argument("--no-replays", action="store_true", help="skip the Meshcat HTML replays")
+    run.set_defaults(func=_cmd_run)
+
+    learn = sub.add_parser("learn", help="learn a template library from a dataset",
+                           description="Fit the VB Dirichlet mixture of Bayesian LGSSMs to a dataset's sequences "
+                                       "and save the library.")
+    learn.add_argument("data", help="dataset file (balero.demos format), or 'default' for the shipped one")
+    learn.add_argument("--out", required=True, help="library directory to write")
+    learn.add_argument("--hidden-dim", type=_positive_int, default=35, help="H (default: %(default)s)")
+    learn.add_argument("--components", type=_positive_int, nargs="+", default=[20, 30, 40, 50],
+                       help="initial component counts to restart from (default: 20 30 40 50)")
+    learn.add_argument("--n-init", type=_positive_int, default=1, help="restarts per component count")
+    learn.add_argument("--max-iter", type=_positive_int, default=300, help="VB iterations (default: %(default)s)")
+    learn.add_argument("--jobs", type=_positive_int, default=2, help="parallel restarts (default: %(default)s)")
+    learn.add_argument("--seed", type=int, default=0, help="seed (default: %(default)s)")
+    learn.set_defaults(func=_cmd_learn)
+
+    ex = sub.add_parser("execute", help="execute one template on the simulated arm",
+                        description="Sample a movement from a template (or its noise-free mean) and execute it "
+                                    "through template source -> inverse dynamics -> arm in Drake.")
+    ex.add_argument("library", help="library directory (from `balero learn` or `balero run`)")
+    ex.add_argument("--template", type=int, required=True, help="template index")
+    ex.add_argument("--seed", type=int, default=0, help="seed of the sampled movement (default: %(default)s)")
+    ex.add_argument("--mean", action="store_true", help="execute the noise-free mean movement")
+    ex.add_argument("--no-correction", action="store_true", help="switch the Jacobian-transpose correction off")
+    ex.add_argument("--meshcat", action="store_true", help="visualise live in Meshcat (prints the URL)")
+    ex.add_argument("--record", metavar="FILE.html", help="save a standalone Meshcat HTML replay")
+    ex.set_defaults(func=_cmd_execute)
+
+    show = sub.add_parser("show", help="summarise a saved library")
+    show.add_argument("library", help="library directory")
+    show.set_defaults(func=_cmd_show)
+
+    demos = sub.add_parser("demos", help="generate demonstrations with the simulated presenter",
+                           description="The simulated presenter: nine Balero styles performed with human "
+                                       "variability, recorded at 200 Hz like a motion-capture pipeline.")
+    try:
+        from balero.demos import cli as demos_cli
+    except ImportError:  # the presenter is optional for the other commands
+        demos_cli = None
+    if demos_cli is not None:
+        demos_cli.add_arguments(demos)
+        demos.set_defaults(func=demos_cli.run)
+    else:
+        demos.set_defaults(func=lambda args: _fail("the presenter (balero.demos) is not available"))
+    return parser
+
+
+def _fail(message) -> int:
+    print(f"balero: error: {message}", file=sys.stderr)
+    return 2
+
+
+def _cmd_run(args) -> int:
+    from balero.study import StudyConfig, run_study
+
+    overrides = {"data": args.data, "out": args.out, "jobs": args.jobs, "seed": args.seed,
+                 "replays": not args.no_replays}
+    if args.rollouts:
+        overrides["n_rollouts"] = args.rollouts
+    config = StudyConfig.quick(**overrides) if args.quick else StudyConfig(**overrides)
+    if args.data is not None and not Path(args.data).exists():
+        return _fail(f"no dataset at {args.data}")
+    report = run_study(config)
+    print(f"{report['n_templates']} templates, ARI {report['ari']:.3f}, NMI {report['nmi']:.3f}, catch rate "
+          f"{report['catch_rate_with_correction_mean']:.2f} with / {report['catch_rate_without_correction_mean']:.2f}"
+          f" without correction; {Path(args.out) / 'summary.md'}")
+    return 0
+
+
+def _cmd_learn(args) -> int:
+    from balero.study import StudyConfig, learn_library, load_dataset
+
+    data = None if args.data == "default" else args.data
+    if data is not None and not Path(data).exists():
+        return _fail(f"no dataset at {data}")
+    config = StudyConfig(data=data, hidden_dim=args.hidden_dim, n_components=tuple(args.components),
+                         n_init=args.n_init, max_iter=args.max_iter, seed=args.seed, jobs=args.jobs)
+    library = learn_library(load_dataset(data), config)
+    library.save(args.out)
+    print(library.describe())
+    print(f"saved to {args.out}")
+    return 0
+
+
+def _cmd_execute(args) -> int:
+    import numpy as np
+
+    from balero.library import TemplateLibrary
+    from balero.sim import simulate_episode
+
+    library = TemplateLibrary.load(args.library)
+    library.template(args.template)  # validates the index with a clear message
+    x, _ = library.sample(1, component=args.template, random_state=np.random.default_rng(args.seed),
+                          noise=not args.mean)
+    times = np.arange(x.shape[1]) / library.sample_rate
+    meshcat = None
+    if args.meshcat or args.record:
+        from pydrake.geometry import StartMeshcat
+
+        meshcat = StartMeshcat()
+        print(f"Meshcat: {meshcat.web_url()}")
+    result = simulate_episode((times, x[0]), correction=not args.no_correction, meshcat=meshcat,
+                              record=args.record, seed=args.seed)
+    print(f"template {args.template}: {'CAUGHT' if result.caught else 'missed'}"
+          + (f" at {result.catch_time:.2f} s" if result.caught else "")
+          + f"; closest ball-cup distance {100 * result.min_ball_cup_distance:.1f} cm, "
+            f"max tracking error {result.max_tracking_error:.3f} rad, correction active "
+            f"{result.correction_active_time:.2f} s")
+    if args.record:
+        print(f"replay saved to {args.record}")
+    return 0
+
+
+def _cmd_show(args) -> int:
+    from balero.library import TemplateLibrary
+
+    print(TemplateLibrary.load(args.library).describe())
+    return 0
+
+
+def main(argv=None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except (ValueError, FileNotFoundError) as err:
+        return _fail(err)
+    except KeyboardInterrupt:
+        return _fail("interrupted")
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

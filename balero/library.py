@@ -1,0 +1,233 @@
+"""A learned motion-template library on disk: save, load, describe.
+
+A library is a fitted :class:`balero.learn.BayesianLGSSMMixture` plus what a user needs to execute and read
+its templates: the sample rate of the recordings, the names of the observed dimensions and, when the training
+data had them, the indices of the member demonstrations of each template.
+
+On-disk format (``FORMAT_VERSION`` 1) is a directory::
+
+    LIBRARY/
+      library.json   {"format": "balero-library", "version": 1, "sample_rate": 200.0,
+                      "obs_names": [...14 names...], "members": [[int, ...], ...] (one list per template),
+                      "n_templates": int, "created": ISO time, "balero_version": str, "info": {...}}
+      model.npz      the estimator in balero.learn's own versioned format
+
+The directory is written next to its final place and renamed over it, so an interrupted save never leaves a
+half-written library behind, and an existing library is only replaced once the new one is complete.
+
+This module never imports pydrake: a library can be inspected on a machine without Drake.
+"""
+
+from __future__ import annotations
+
+import datetime
+import json
+import os
+import shutil
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from balero.learn import BayesianLGSSMMixture
+
+FORMAT_NAME = "balero-library"
+FORMAT_VERSION = 1
+_META_FILE = "library.json"
+_MODEL_FILE = "model.npz"
+
+JOINT_NAMES = (
+    "shoulder_flexion",
+    "shoulder_abduction",
+    "humeral_rotation",
+    "elbow_flexion",
+    "wrist_pronation",
+    "wrist_flexion",
+    "wrist_deviation",
+)
+"""The 7 joints in SARCOS/human order, as recorded by the presenter."""
+
+OBS_NAMES = tuple(f"q_{j}" for j in JOINT_NAMES) + tuple(f"v_{j}" for j in JOINT_NAMES)
+"""Default names of the 14 observed dimensions: 7 joint angles (rad) then 7 joint velocities (rad/s)."""
+
+
+@dataclass
+class TemplateLibrary:
+    """A fitted template library.
+
+    Attributes:
+        model: the fitted mixture; template ``k`` is its component ``k`` (0..n_templates-1).
+        sample_rate: sample rate of the training recordings and of generated movements (in Hz).
+        obs_names: names of the observed dimensions, length ``obs_dim``.
+        members: per template, indices (into the training sequences) of its member demonstrations
+            (argmax responsibility), or an empty list when unknown.
+        info: free-form JSON-serialisable facts about the fit (data source, restarts, timings, ...).
+    """
+
+    model: BayesianLGSSMMixture
+    sample_rate: float = 200.0
+    obs_names: tuple[str, ...] = OBS_NAMES
+    members: list[list[int]] = field(default_factory=list)
+    info: dict = field(default_factory=dict)
+
+    @property
+    def n_templates(self) -> int:
+        """Number of templates (surviving components of the mixture)."""
+        return int(self.model.n_templates_)
+
+    @property
+    def obs_dim(self) -> int:
+        return len(self.obs_names)
+
+    def sample(self, n_samples=1, component=None, n_timesteps=None, random_state=None, noise=True):
+        """Generate movements from the library; same contract as ``BayesianLGSSMMixture.sample``.
+
+        Returns:
+            (X, y): X of shape (n_samples, n_timesteps, obs_dim) in recorded units (rad, rad/s), y (n_samples,)
+            the template of each movement.
+        """
+        return self.model.sample(
+            n_samples, component=component, n_timesteps=n_timesteps, random_state=random_state, noise=noise
+        )
+
+    def template(self, k: int):
+        """The reference ``(library, k)`` that :func:`balero.sim.simulate_episode` accepts for template ``k``."""
+        self._check_template(k)
+        return (self, int(k))
+
+    def _check_template(self, k) -> None:
+        if not isinstance(k, (int, np.integer)) or not 0 <= int(k) < self.n_templates:
+            raise ValueError(f"template {k!r} does not exist: the library has templates 0..{self.n_templates - 1}")
+
+    @classmethod
+    def from_fit(cls, model, sequences=None, *, sample_rate=200.0, obs_names=OBS_NAMES, info=None):
+        """Wrap a fitted model; members are read off ``model.predict(sequences)`` when sequences are given."""
+        members = []
+        if sequences is not None:
+            labels = model.predict(sequences)
+            members = [np.flatnonzero(labels == k).tolist() for k in range(model.n_templates_)]
+        return cls(model=model, sample_rate=float(sample_rate), obs_names=tuple(obs_names), members=members,
+                   info=dict(info or {}))
+
+    # ------------------------------------------------------------------------------------------------ disk
+    def save(self, path) -> Path:
+        """Write the library directory atomically (see the module docstring). Returns the path."""
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.tmp-", dir=path.parent))
+        try:
+            self.model.save(tmp / _MODEL_FILE)
+            meta = {
+                "format": FORMAT_NAME,
+                "version": FORMAT_VERSION,
+                "sample_rate": self.sample_rate,
+                "obs_names": list(self.obs_names),
+                "n_templates": self.n_templates,
+                "members": [list(map(int, m)) for m in self.members],
+                "created": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+                "balero_version": _balero_version(),
+                "info": _jsonable(self.info),
+            }
+            (tmp / _META_FILE).write_text(json.dumps(meta, indent=2))
+            _replace_dir(tmp, path)
+        except BaseException:
+            shutil.rmtree(tmp, ignore_errors=True)
+            raise
+        return path
+
+    @classmethod
+    def load(cls, path) -> "TemplateLibrary":
+        """Load a library directory written by :meth:`save`.
+
+        Raises:
+            FileNotFoundError: nothing at ``path``.
+            ValueError: the directory is not a balero library, has another format version, or is corrupt.
+        """
+        path = Path(path)
+        if not path.exists():
+            raise FileNotFoundError(f"no template library at {path}")
+        meta_file = path / _META_FILE
+        if not path.is_dir() or not meta_file.is_file():
+            raise ValueError(f"{path} is not a balero template library (expected a directory with {_META_FILE})")
+        try:
+            meta = json.loads(meta_file.read_text())
+        except (json.JSONDecodeError, UnicodeDecodeError) as err:
+            raise ValueError(f"{meta_file} is corrupt: {err}") from None
+        if not isinstance(meta, dict) or meta.get("format") != FORMAT_NAME:
+            raise ValueError(f"{meta_file} is not a balero library description (format={meta.get('format')!r})"
+                             if isinstance(meta, dict) else f"{meta_file} is corrupt: not a JSON object")
+        if meta.get("version") != FORMAT_VERSION:
+            raise ValueError(f"{path} has library format version {meta.get('version')!r}; this balero reads "
+                             f"version {FORMAT_VERSION}")
+        for key in ("sample_rate", "obs_names", "members", "n_templates"):
+            if key not in meta:
+                raise ValueError(f"{meta_file} is corrupt: missing {key!r}")
+        model = BayesianLGSSMMixture.load(path / _MODEL_FILE)
+        if int(model.n_templates_) != int(meta["n_templates"]):
+            raise ValueError(f"{path} is inconsistent: library.json says {meta['n_templates']} templates, the "
+                             f"model has {model.n_templates_}")
+        return cls(model=model, sample_rate=float(meta["sample_rate"]), obs_names=tuple(meta["obs_names"]),
+                   members=[list(m) for m in meta["members"]], info=meta.get("info", {}))
+
+    # ------------------------------------------------------------------------------------------- describe
+    def describe(self) -> str:
+        """A human-readable summary of the templates (what ``balero show`` prints)."""
+        m = self.model
+        lines = [f"balero template library: {self.n_templates} templates, obs_dim {self.obs_dim}, "
+                 f"sample rate {self.sample_rate:g} Hz"]
+        lb = getattr(m, "lower_bound_", None)
+        if lb is not None:
+            lines.append(f"lower bound {lb:.6g} after {getattr(m, 'n_iter_', '?')} iterations "
+                         f"(converged: {getattr(m, 'converged_', '?')})")
+        weights = np.asarray(m.weights_)
+        n_steps = np.broadcast_to(np.asarray(getattr(m, "n_timesteps_", 0)), (self.n_templates,))
+        radius = _spectral_radii(m)
+        lines.append("")
+        lines.append(f"{'template':>8} {'weight':>7} {'members':>7} {'T':>5} {'duration s':>10} {'rho(A)':>7}")
+        for k in range(self.n_templates):
+            n_members = len(self.members[k]) if k < len(self.members) else 0
+            lines.append(f"{k:>8d} {weights[k]:>7.3f} {n_members:>7d} {int(n_steps[k]):>5d} "
+                         f"{n_steps[k] / self.sample_rate:>10.2f} {radius[k]:>7.3f}")
+        for key in ("data", "ari", "nmi"):
+            if key in self.info:
+                lines.append(f"{key}: {self.info[key]}")
+        return "\n".join(lines)
+
+
+def _spectral_radii(model) -> np.ndarray:
+    A = getattr(model, "A_", None)
+    if A is None:
+        return np.full(int(model.n_templates_), np.nan)
+    return np.array([np.max(np.abs(np.linalg.eigvals(a))) for a in np.asarray(A)])
+
+
+def _replace_dir(src: Path, dst: Path) -> None:
+    """Move the complete directory ``src`` to ``dst``, replacing an existing ``dst`` only at the very end."""
+    if dst.exists():
+        old = Path(tempfile.mkdtemp(prefix=f".{dst.name}.old-", dir=dst.parent))
+        os.rmdir(old)
+        os.replace(dst, old)
+        os.replace(src, dst)
+        shutil.rmtree(old, ignore_errors=True)
+    else:
+        os.replace(src, dst)
+
+
+def _jsonable(obj):
+    """Convert numpy scalars/arrays inside ``obj`` to plain JSON types."""
+    if isinstance(obj, dict):
+        return {str(k): _jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_jsonable(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    if isinstance(obj, np.generic):
+        return obj.item()
+    return obj
+
+
+def _balero_version() -> str:
+    from balero import __version__
+
+    return __version__

@@ -1,0 +1,456 @@
+"""The whole study of the paper, end to end: demonstrations -> template library -> execution on the arm.
+
+``run_study(StudyConfig(...))`` is what ``balero run`` calls. Stages (each timed in the report):
+
+1. **load** the demonstrations (the shipped default dataset unless told otherwise);
+2. **learn** the library: restarts over seeds and initial component counts (the paper's 20..50), H = 35,
+   in parallel over restarts, keeping the best lower bound; the learner never sees the style labels;
+3. **agreement** of the library's partition with the presenter's style labels (ARI, NMI, confusion table);
+4. **generation**: per template, sampled movements; recognition by the library, DTW resemblance to members;
+5. **execution**: each generated movement through template source -> inverse dynamics -> arm in Drake, with
+   and without the Jacobian-transpose correction (same movement both ways), plus the template's noise-free
+   mean movement and a few member recordings replayed, to tell *why* a template falls short;
+6. **report**: ``report.json``, ``summary.md``, figures and one Meshcat HTML replay per template in ``out``.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+import time
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import asdict, dataclass, field, replace
+from multiprocessing import get_context
+from pathlib import Path
+
+import numpy as np
+from tqdm.auto import tqdm
+
+REPORT_FORMAT = "balero-report"
+REPORT_VERSION = 1
+
+
+@dataclass
+class StudyConfig:
+    """Settings of one study run; the defaults reproduce the paper's set-up.
+
+    Attributes:
+        data: dataset file (balero.demos format); None uses the shipped default dataset.
+        out: output directory (library, report, figures, replays).
+        hidden_dim: hidden dimension H of every LGSSM (the paper: 35).
+        n_components: initial component counts to restart from (the paper: 20..50).
+        n_init: restarts (seeds) per initial component count.
+        max_iter: VB iterations per restart.
+        tol: relative convergence tolerance on the lower bound.
+        n_rollouts: generated movements per template, each executed with and without correction.
+        n_member_replays: member recordings per template replayed on the arm (diagnosis).
+        seed: master seed; every random choice of the study derives from it.
+        jobs: worker processes for restarts and rollouts.
+        replays: write one Meshcat HTML replay per template.
+        learner_options: extra keyword arguments for BayesianLGSSMMixture.
+        progress: show progress bars.
+    """
+
+    data: str | None = None
+    out: str = "balero-out"
+    hidden_dim: int = 35
+    n_components: tuple[int, ...] = (20, 30, 40, 50)
+    n_init: int = 1
+    max_iter: int = 300
+    tol: float = 1e-6
+    n_rollouts: int = 10
+    n_member_replays: int = 2
+    seed: int = 0
+    jobs: int = 2
+    replays: bool = True
+    learner_options: dict = field(default_factory=dict)
+    progress: bool = True
+
+    @classmethod
+    def quick(cls, **overrides) -> "StudyConfig":
+        """A first look in a few minutes: one restart, fewer iterations, fewer rollouts."""
+        base = cls(hidden_dim=35, n_components=(20,), n_init=1, max_iter=60, tol=1e-5, n_rollouts=3,
+                   n_member_replays=1, replays=True)
+        return replace(base, **overrides)
+
+
+# ------------------------------------------------------------------------------------------------ stages
+def load_dataset(path=None):
+    """The demonstrations: ``balero.demos.load(path)``, or the shipped default when ``path`` is None."""
+    from balero import demos
+
+    return demos.load_default() if path is None else demos.load(path)
+
+
+def learn_library(dataset, config: StudyConfig, *, verbose=1):
+    """Fit the mixture on the dataset's sequences (never its labels) and wrap it as a TemplateLibrary."""
+    from balero.learn import BayesianLGSSMMixture
+    from balero.library import TemplateLibrary
+
+    model = BayesianLGSSMMixture(
+        n_components=tuple(config.n_components) if len(config.n_components) > 1 else config.n_components[0],
+        hidden_dim=config.hidden_dim,
+        n_init=config.n_init,
+        max_iter=config.max_iter,
+        tol=config.tol,
+        random_state=config.seed,
+        n_jobs=config.jobs,
+        verbose=verbose,
+        **config.learner_options,
+    )
+    model.fit(dataset.sequences)
+    info = {
+        "data": str(config.data or "shipped default"),
+        "n_sequences": len(dataset.sequences),
+        "hidden_dim": config.hidden_dim,
+        "n_components": list(config.n_components),
+        "restarts": _restarts(model),
+    }
+    return TemplateLibrary.from_fit(model, dataset.sequences, sample_rate=dataset.sample_rate, info=info)
+
+
+def _restarts(model):
+    return [{k: _plain(v) for k, v in r.items()} for r in getattr(model, "restarts_", [])]
+
+
+def _plain(v):
+    if isinstance(v, np.generic):
+        return v.item()
+    if isinstance(v, np.ndarray):
+        return v.tolist()
+    return v
+
+
+def generate_movements(library, template, n, seed):
+    """``n`` movements sampled from ``template`` and its noise-free mean, each (T, obs_dim)."""
+    X, _ = library.sample(n, component=template, random_state=np.random.default_rng(seed), noise=True)
+    mean, _ = library.sample(1, component=template, random_state=np.random.default_rng(seed), noise=False)
+    return list(X), mean[0]
+
+
+# --------------------------------------------------------------------------------------------- execution
+_RESULT_FIELDS = ("duration", "caught", "catch_time", "min_ball_cup_distance", "max_tracking_error", "max_torque",
+                  "correction_active_time", "correction_peak_torque", "realtime_factor")
+
+
+def _rollout(task):
+    """Worker: one episode of a 14-dim joint trajectory. Returns the result fields as plain values."""
+    from balero.sim import simulate_episode
+
+    times, x, correction, seed, record = task
+    result = simulate_episode((times, x), correction=correction, seed=seed, record=record,
+                              meshcat=_worker_meshcat() if record else None)
+    out = {}
+    for name in _RESULT_FIELDS:
+        value = getattr(result, name, None)
+        out[name] = _plain(np.asarray(value)) if isinstance(value, (np.ndarray, list, tuple)) else _plain(value)
+    return out
+
+
+_MESHCAT = None
+
+
+def _worker_meshcat():
+    global _MESHCAT  # one Meshcat server per worker process, reused for every replay it records
+    if _MESHCAT is None:
+        from pydrake.geometry import Meshcat
+
+        _MESHCAT = Meshcat()
+    _MESHCAT.Delete()
+    return _MESHCAT
+
+
+def execute(tasks, jobs, *, progress=True, desc="executing"):
+    """Run rollout tasks ``(times, x, correction, seed, record)`` in ``jobs`` processes; results in order."""
+    tasks = list(tasks)
+    bar = tqdm(total=len(tasks), desc=desc, disable=not progress, unit="episode")
+    results = [None] * len(tasks)
+    try:
+        if jobs <= 1:
+            for i, t in enumerate(tasks):
+                results[i] = _rollout(t)
+                bar.update()
+        else:
+            # spawn: a fresh interpreter per worker; forking a process that already holds Drake/BLAS threads is
+            # not safe.
+            with ProcessPoolExecutor(max_workers=jobs, mp_context=get_context("spawn")) as pool:
+                futures = {pool.submit(_rollout, t): i for i, t in enumerate(tasks)}
+                from concurrent.futures import as_completed
+
+                for f in as_completed(futures):
+                    results[futures[f]] = f.result()
+                    bar.update()
+    finally:
+        bar.close()
+    return results
+
+
+def diagnose(rollouts_with, mean_with, member_replays, catch_rate_with, *, bar=0.8):
+    """One sentence on why a template falls short of ``bar`` (or that it does not)."""
+    if catch_rate_with >= bar:
+        return "meets the bar"
+    track = np.array([r["max_tracking_error"] for r in rollouts_with], float)
+    caught = np.array([bool(r["caught"]) for r in rollouts_with])
+    reasons = []
+    if member_replays and not all(r["caught"] for r in member_replays):
+        reasons.append(f"{sum(not r['caught'] for r in member_replays)}/{len(member_replays)} replayed member "
+                       "recordings miss too, so the recorded joint angles themselves are not precise enough "
+                       "to catch open loop")
+    if track.size and np.nanmedian(track[~caught]) > max(0.05, 2 * np.nanmedian(track[caught])
+                                                          if caught.any() else 0.05):
+        reasons.append(f"tracking: failed rollouts track worse (median max error "
+                       f"{np.nanmedian(track[~caught]):.3f} rad)")
+    if mean_with is not None and mean_with["caught"]:
+        reasons.append("sampling noise: the noise-free mean movement catches, sampled ones scatter too much")
+    elif mean_with is not None:
+        reasons.append(f"the template itself: even its noise-free mean movement misses (closest ball-cup "
+                       f"distance {100 * mean_with['min_ball_cup_distance']:.1f} cm)")
+    return "; ".join(reasons) or "no single cause found"
+
+
+# ------------------------------------------------------------------------------------------------- study
+def run_study(config: StudyConfig) -> dict:
+    """Run the whole study; writes everything under ``config.out`` and returns the report dict."""
+    from balero import plots
+    from balero.evaluation import clustering_agreement, recognition_rate, resemblance
+
+    out = Path(config.out)
+    out.mkdir(parents=True, exist_ok=True)
+    timings = {}
+    t_start = t0 = time.perf_counter()
+    log = _Log(config.progress)
+
+    dataset = load_dataset(config.data)
+    timings["load"] = time.perf_counter() - t0
+    log(f"loaded {len(dataset.sequences)} demonstrations ({len(dataset.style_names)} presenter styles, "
+        f"{dataset.sample_rate:g} Hz)")
+
+    t0 = time.perf_counter()
+    library = learn_library(dataset, config, verbose=1 if config.progress else 0)
+    library.save(out / "library")
+    timings["learn"] = time.perf_counter() - t0
+    n_templates = library.n_templates
+    log(f"learned {n_templates} templates in {timings['learn']:.0f} s")
+
+    labels = np.asarray(dataset.labels)
+    demo_templates = library.model.predict(dataset.sequences)
+    agreement = clustering_agreement(labels, demo_templates)
+    log(f"agreement with the presenter's styles: ARI {agreement.ari:.3f}, NMI {agreement.nmi:.3f}")
+
+    t0 = time.perf_counter()
+    rng_seeds = np.random.SeedSequence(config.seed).spawn(n_templates)
+    generated, means = [], []
+    for k in range(n_templates):
+        g, m = generate_movements(library, k, config.n_rollouts, int(rng_seeds[k].generate_state(1)[0]))
+        generated.append(g)
+        means.append(m)
+    scale = np.std(np.concatenate(dataset.sequences), axis=0)
+    recognition, resemblances = [], []
+    for k in range(n_templates):
+        recognition.append(recognition_rate(library.model, np.stack(generated[k]), k))
+        resemblances.append(resemblance(generated[k], dataset.sequences, demo_templates, k, scale=scale))
+    timings["generate"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    dt = 1.0 / library.sample_rate
+    tasks, index = [], []
+    for k in range(n_templates):
+        for i, x in enumerate(generated[k]):
+            for corr in (True, False):
+                tasks.append((np.arange(len(x)) * dt, x, corr, i, None))
+                index.append((k, "sample", corr))
+        for corr in (True, False):
+            tasks.append((np.arange(len(means[k])) * dt, means[k], corr, 0, None))
+            index.append((k, "mean", corr))
+        for n in library.members[k][: config.n_member_replays]:
+            x = dataset.sequences[n]
+            tasks.append((np.arange(len(x)) * dt, x, False, 0, None))
+            index.append((k, "member", False))
+    results = execute(tasks, config.jobs, progress=config.progress)
+    timings["execute"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    replay_files = []
+    if config.replays:
+        replay_tasks = [(np.arange(len(means[k])) * dt, means[k], True, 0, str(out / "replays" / f"template_{k}.html"))
+                        for k in range(n_templates)]
+        (out / "replays").mkdir(exist_ok=True)
+        execute(replay_tasks, config.jobs, progress=config.progress, desc="meshcat replays")
+        replay_files = [t[4] for t in replay_tasks]
+    timings["replays"] = time.perf_counter() - t0
+
+    templates = []
+    for k in range(n_templates):
+        def pick(kind, corr=None):
+            return [r for (kk, kd, c), r in zip(index, results) if kk == k and kd == kind and (corr is None or c == corr)]
+
+        with_c, without_c = pick("sample", True), pick("sample", False)
+        mean_with, mean_without = pick("mean", True)[0], pick("mean", False)[0]
+        members = pick("member")
+        rate_with = float(np.mean([r["caught"] for r in with_c])) if with_c else float("nan")
+        rate_without = float(np.mean([r["caught"] for r in without_c])) if without_c else float("nan")
+        style = int(agreement.style_of_template[k]) if k < agreement.style_of_template.size else -1
+        templates.append({
+            "template": k,
+            "members": len(library.members[k]),
+            "member_indices": library.members[k],
+            "weight": float(library.model.weights_[k]),
+            "majority_style": dataset.style_names[style] if style >= 0 else None,
+            "recognition_rate": recognition[k],
+            "dtw_to_own_members_mean": float(np.mean(resemblances[k].to_own)),
+            "dtw_to_other_templates_mean": float(np.mean(resemblances[k].to_other)),
+            "dtw_nearest_is_own": resemblances[k].nearest_is_own,
+            "n_rollouts": len(with_c),
+            "catch_rate_with_correction": rate_with,
+            "catch_rate_without_correction": rate_without,
+            "correction_active_time_mean": float(np.mean([r["correction_active_time"] for r in with_c])),
+            "correction_peak_torque_max": float(np.max([np.max(r["correction_peak_torque"]) for r in with_c])),
+            "max_tracking_error_median": float(np.median([r["max_tracking_error"] for r in with_c])),
+            "mean_movement_caught_with_correction": bool(mean_with["caught"]),
+            "mean_movement_caught_without_correction": bool(mean_without["caught"]),
+            "member_replays_caught": [bool(r["caught"]) for r in members],
+            "diagnosis": diagnose(with_c, mean_with, members, rate_with),
+            "replay": os.path.relpath(replay_files[k], out) if replay_files else None,
+        })
+
+    figures = _figures(out, dataset, library, demo_templates, generated, templates, agreement, plots)
+    timings["report"] = time.perf_counter() - t0
+    timings["total"] = time.perf_counter() - t_start
+
+    rates_with = [t["catch_rate_with_correction"] for t in templates]
+    rates_without = [t["catch_rate_without_correction"] for t in templates]
+    report = {
+        "format": REPORT_FORMAT,
+        "version": REPORT_VERSION,
+        "config": _plain_config(config),
+        "data": {"source": str(config.data or "shipped default"), "n_sequences": len(dataset.sequences),
+                 "style_names": list(dataset.style_names), "sample_rate": float(dataset.sample_rate)},
+        "n_templates": n_templates,
+        "n_styles": agreement.n_styles,
+        "ari": agreement.ari,
+        "nmi": agreement.nmi,
+        "purity": agreement.purity,
+        "confusion": agreement.confusion.tolist(),
+        "lower_bound": float(library.model.lower_bound_),
+        "restarts": library.info.get("restarts", []),
+        "templates": templates,
+        "catch_rate_with_correction_mean": float(np.mean(rates_with)),
+        "catch_rate_without_correction_mean": float(np.mean(rates_without)),
+        "recognition_rate_mean": float(np.mean(recognition)),
+        "figures": {k: os.path.relpath(v, out) for k, v in figures.items()},
+        "timings": timings,
+    }
+    report["bars"] = _bars(report)
+    _write_text(out / "report.json", json.dumps(report, indent=2))
+    _write_text(out / "summary.md", summary_markdown(report, agreement.table(dataset.style_names)))
+    log(f"catch rate with correction {report['catch_rate_with_correction_mean']:.2f}, without "
+        f"{report['catch_rate_without_correction_mean']:.2f}; report in {out}")
+    return report
+
+
+def _bars(report):
+    """The issue's pass bars, evaluated on this run."""
+    n_styles = report["n_styles"]
+    return {
+        "templates_equal_styles": report["n_templates"] == n_styles,
+        "ari_at_least_0.9": report["ari"] >= 0.9,
+        "recognition_at_least_0.9_each": all(t["recognition_rate"] >= 0.9 for t in report["templates"]),
+        "catch_rate_with_correction_at_least_0.8": report["catch_rate_with_correction_mean"] >= 0.8,
+        "total_time_at_most_30_min": report["timings"]["total"] <= 1800,
+    }
+
+
+def _figures(out, dataset, library, demo_templates, generated, templates, agreement, plots):
+    fig_dir = out / "figures"
+    files = {}
+    titles = [f"T{t['template']}: {t['members']} demos, mostly {t['majority_style']}" for t in templates]
+    files["cup_paths"] = plots.plot_template_cup_paths(dataset.cup_paths, demo_templates,
+                                                       fig_dir / "template_cup_paths.png", titles=titles)
+    for t in templates:
+        k = t["template"]
+        members = [dataset.sequences[n] for n in library.members[k][:12]]
+        files[f"recorded_vs_generated_{k}"] = plots.plot_recorded_vs_generated(
+            members, generated[k][:3], library.sample_rate, fig_dir / f"recorded_vs_generated_T{k}.png",
+            dim_names=library.obs_names, title=f"template {k}: member demonstrations (grey) vs generated (colour)")
+    files["catch_rates"] = plots.plot_catch_rates([t["catch_rate_with_correction"] for t in templates],
+                                                  [t["catch_rate_without_correction"] for t in templates],
+                                                  fig_dir / "catch_rates.png")
+    files["lower_bound"] = plots.plot_lower_bound(library.model.lower_bounds_, fig_dir / "lower_bound.png",
+                                                  restarts=library.info.get("restarts") or None)
+    files["confusion"] = plots.plot_confusion(agreement.confusion, fig_dir / "confusion.png",
+                                              style_names=list(dataset.style_names))
+    return files
+
+
+def summary_markdown(report, confusion_table) -> str:
+    """The human-readable summary (``summary.md``)."""
+    lines = [
+        "# balero study",
+        "",
+        f"Data: {report['data']['source']}, {report['data']['n_sequences']} demonstrations, "
+        f"{report['n_styles']} presenter styles (labels used only for scoring).",
+        "",
+        f"**{report['n_templates']} templates** found (best lower bound {report['lower_bound']:.1f}); "
+        f"agreement with the styles: ARI **{report['ari']:.3f}**, NMI **{report['nmi']:.3f}**, "
+        f"purity {report['purity']:.3f}.",
+        "",
+        "![cup paths](figures/template_cup_paths.png)",
+        "",
+        "## Styles (rows) vs templates (columns)",
+        "",
+        confusion_table,
+        "",
+        "## Templates",
+        "",
+        "| template | members | mostly | recognised | DTW own / other | catch w/ corr. | catch w/o | "
+        "corr. active s | mean mvt catches | diagnosis |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for t in report["templates"]:
+        lines.append(
+            f"| T{t['template']} | {t['members']} | {t['majority_style']} | {t['recognition_rate']:.2f} | "
+            f"{t['dtw_to_own_members_mean']:.1f} / {t['dtw_to_other_templates_mean']:.1f} | "
+            f"{t['catch_rate_with_correction']:.2f} | {t['catch_rate_without_correction']:.2f} | "
+            f"{t['correction_active_time_mean']:.2f} | {'yes' if t['mean_movement_caught_with_correction'] else 'no'}"
+            f" | {t['diagnosis']} |")
+    lines += [
+        "",
+        f"Mean catch rate over templates: **{report['catch_rate_with_correction_mean']:.2f}** with the "
+        f"Jacobian-transpose correction, **{report['catch_rate_without_correction_mean']:.2f}** without.",
+        "",
+        "![catch rates](figures/catch_rates.png) ![lower bound](figures/lower_bound.png)",
+        "",
+        "## Bars",
+        "",
+        *[f"- {name}: {'PASS' if ok else 'FAIL'}" for name, ok in report["bars"].items()],
+        "",
+        "## Where the time went",
+        "",
+        *[f"- {stage}: {seconds:.1f} s" for stage, seconds in report["timings"].items()],
+        "",
+    ]
+    return "\n".join(lines)
+
+
+def _plain_config(config):
+    d = asdict(config)
+    d["n_components"] = list(d["n_components"])
+    return d
+
+
+def _write_text(path, text):
+    path = Path(path)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+    with os.fdopen(fd, "w") as f:
+        f.write(text)
+    os.replace(tmp, path)
+
+
+class _Log:
+    def __init__(self, enabled):
+        self.enabled = enabled
+
+    def __call__(self, msg):
+        if self.enabled:
+            tqdm.write(f"[balero] {msg}")
