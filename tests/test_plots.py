@@ -1,0 +1,30 @@
+"""Each figure function writes a real PNG with the content it was given."""
+
+import numpy as np
+import matplotlib.image as mpimg
+
+from balero import plots
+
+
+def _is_png_with_ink(path):
+    img = mpimg.imread(path)
+    return img.ndim == 3 and img.shape[0] > 100 and img.shape[1] > 100 and img[..., :3].std() > 0.01
+
+
+def test_all_figures_render(tmp_path):
+    rng = np.random.default_rng(0)
+    paths = [np.cumsum(rng.normal(scale=0.01, size=(50, 3)), axis=0) for _ in range(6)]
+    templates = np.array([0, 0, 1, 1, 2, 2])
+    files = [
+        plots.plot_template_cup_paths(paths, templates, tmp_path / "cup.png"),
+        plots.plot_recorded_vs_generated([rng.normal(size=(40, 4))] * 2, [rng.normal(size=(40, 4))], 200.0,
+                                         tmp_path / "rvg.png", dim_names=["a", "b", "c", "d"]),
+        plots.plot_catch_rates([0.9, 0.5], [0.6, 0.1], tmp_path / "catch.png"),
+        plots.plot_lower_bound(np.cumsum(rng.random(30)), tmp_path / "lb.png",
+                               restarts=[{"n_components": 20, "lower_bound": 1.0, "n_templates": 3},
+                                         {"n_components": 30, "lower_bound": 2.0, "n_templates": 4}]),
+        plots.plot_confusion(np.array([[3, 0], [1, 4]]), tmp_path / "conf.png", style_names=["s0", "s1"]),
+    ]
+    for f in files:
+        assert f.exists() and _is_png_with_ink(f), f
+    assert not list(tmp_path.glob(".*"))  # no temp files left behind
