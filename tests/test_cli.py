@@ -1,0 +1,56 @@
+"""The command line: every sub-command has --help; bad arguments and files fail with a clear, short error."""
+
+import subprocess
+import sys
+
+import pytest
+
+from balero.cli import main
+
+SUBCOMMANDS = ["run", "learn", "execute", "show", "demos"]
+
+
+@pytest.mark.parametrize("command", SUBCOMMANDS)
+def test_every_subcommand_has_help(command, capsys):
+    with pytest.raises(SystemExit) as exit_info:
+        main([command, "--help"])
+    assert exit_info.value.code == 0
+    assert f"usage: balero {command}" in capsys.readouterr().out
+
+
+def test_python_dash_m_balero_runs_the_same_cli():
+    proc = subprocess.run([sys.executable, "-m", "balero", "--help"], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0
+    assert all(c in proc.stdout for c in SUBCOMMANDS)
+
+
+def test_missing_library_is_a_one_line_error(tmp_path, capsys):
+    assert main(["show", str(tmp_path / "nope")]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("balero: error: no template library at") and err.count("\n") == 1
+
+
+def test_a_file_that_is_not_a_library_is_refused(tmp_path, capsys):
+    (tmp_path / "lib").mkdir()
+    (tmp_path / "lib" / "library.json").write_text("{not json")
+    assert main(["show", str(tmp_path / "lib")]) == 2
+    assert "corrupt" in capsys.readouterr().err
+
+
+def test_missing_dataset_is_refused_before_any_work(tmp_path, capsys):
+    assert main(["learn", str(tmp_path / "missing.npz"), "--out", str(tmp_path / "lib")]) == 2
+    assert "no dataset at" in capsys.readouterr().err
+    assert not (tmp_path / "lib").exists()
+
+
+def test_non_positive_sizes_are_argument_errors(capsys):
+    with pytest.raises(SystemExit) as exit_info:
+        main(["learn", "default", "--out", "x", "--hidden-dim", "0"])
+    assert exit_info.value.code == 2
+    assert "must be a positive integer" in capsys.readouterr().err
+
+
+def test_no_command_is_an_argument_error():
+    with pytest.raises(SystemExit) as exit_info:
+        main([])
+    assert exit_info.value.code == 2
