@@ -1,0 +1,506 @@
+"""Kalman filter and RTS smoother for the augmented LGSSM of the VB learner (MATH.md §4, §9).
+
+Notation (MATH.md): ``K`` components in a batch, ``N`` sequences, ``T`` time steps (sequences are padded to the
+longest), ``H`` hidden dimensions, ``V`` observed dimensions. Time is 0-based in code: a sequence of length ``L``
+occupies indices ``0..L-1``.
+
+For one component the density whose normaliser and posterior these kernels compute is (MATH.md §4)::
+
+    p~(v, h) = N(h_0; m1, diag(P1)^-1)  prod_{t>=1} N(h_t; A h_{t-1} + mu_t, diag(Q)^-1)
+               prod_t N(v_t; B h_t, diag(R)^-1)
+               exp(-1/2 sum_{t<L-1} h_t' S_A h_t - 1/2 sum_{t<=L-1} h_t' S_B h_t)
+
+The two mean-field corrections are *unnormalised* (no 2*pi terms), so ``log Z = log int p~(v, h) dh`` is the
+information-form filter's log-likelihood and the VB bound ``L_nk`` is ``log Z`` plus the scalar deltas of §4.
+
+Design (MATH.md §9): every covariance (``P_{t|t-1}``, ``F_t``, ``J_t``, smoothed ``Sigma_t``, cross-covariances,
+log-determinants, entropies) is independent of the data, so :func:`shared_covariances` computes it once per
+component; :func:`smoothed_means` then runs the linear mean recursions for all sequences of all components of a
+batch as ``(K, N, H) @ (K, H, H)`` products. Sequences of different lengths share the forward pass; each distinct
+length needs its own backward covariance pass, and these are run together as "branches" that are merged with the
+longest one as soon as they agree to ``merge_tol`` (the backward recursion contracts, so they agree after a few
+tens of steps); before merging every branch is exact.
+
+:func:`kalman_smoother_reference` is the straightforward per-sequence implementation (covariance form, Joseph
+update, the augmented observation written literally, MATH.md §4 variant (a)); the tests and the benchmark compare
+the batched kernels against it.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+
+LOG_2PI = float(np.log(2.0 * np.pi))
+
+
+class AugmentedLGSSM(NamedTuple):
+    """The augmented LGSSM of MATH.md §4 for a batch of ``K`` components (see the module docstring).
+
+    Attributes:
+        A: (K, H, H) transition matrices (posterior means of A).
+        B: (K, V, H) emission matrices (posterior means of B).
+        Q: (K, H) hidden-noise precisions (diagonal of <Sigma_H^-1>).
+        R: (K, V) observation-noise precisions (diagonal of <Sigma_V^-1>).
+        P1: (K, H) initial-state precisions (diagonal of <Sigma^-1>).
+        m1: (K, H) initial-state means.
+        mu: (K, T, H) hidden-noise means; ``mu[:, 0]`` is unused.
+        S_A: (K, H, H) PSD correction on h_0..h_{L-2} (sum_i G_i^-1).
+        S_B: (K, H, H) PSD correction on h_0..h_{L-1} (V G_B^-1).
+    """
+
+    A: np.ndarray
+    B: np.ndarray
+    Q: np.ndarray
+    R: np.ndarray
+    P1: np.ndarray
+    m1: np.ndarray
+    mu: np.ndarray
+    S_A: np.ndarray
+    S_B: np.ndarray
+
+
+class SharedCovariances(NamedTuple):
+    """Data-independent results of the filter and smoother, per component and per distinct length.
+
+    Attributes:
+        lengths: (G,) distinct sequence lengths, ascending.
+        P_inv: (T, K, H, H) predictive precisions P_{t|t-1}^-1.
+        F: (T, K, H, H) filtered covariances of a sequence that continues after t (with S_A).
+        F_end: (G, K, H, H) filtered covariance at the last step of a length-``lengths[g]`` sequence (no S_A);
+            it is also the smoothed covariance there.
+        J: (T-1, K, H, H) RTS gains J_t = F_t A' P_{t+1|t}^-1.
+        loglik_const: (G, K) data-independent part of log Z for each length.
+        entropy: (G, K) entropy of q(h) for each length.
+        sum_cov: (G, K, H, H) sum over t of the smoothed covariances Sigma_t.
+        sum_cross: (G, K, H, H) sum over t>=1 of Cov(h_t, h_{t-1}).
+        cov_first: (G, K, H, H) smoothed covariance of h_0.
+        cov: (G, T, K, H, H) smoothed covariances per t (zero past the length), or None unless requested.
+        cross: (G, T, K, H, H) Cov(h_t, h_{t-1}) per t (``cross[:, 0] = 0``), or None unless requested.
+    """
+
+    lengths: np.ndarray
+    P_inv: np.ndarray
+    F: np.ndarray
+    F_end: np.ndarray
+    J: np.ndarray
+    loglik_const: np.ndarray
+    entropy: np.ndarray
+    sum_cov: np.ndarray
+    sum_cross: np.ndarray
+    cov_first: np.ndarray
+    cov: np.ndarray | None
+    cross: np.ndarray | None
+
+
+class SmoothedMeans(NamedTuple):
+    """Data-dependent results of the smoother.
+
+    Attributes:
+        m: (K, T, N, H) smoothed means <h_t>, time-major per component, exactly zero past each sequence's end.
+        loglik: (K, N) log Z of each sequence under each component (includes ``loglik_const``).
+    """
+
+    m: np.ndarray
+    loglik: np.ndarray
+
+
+class ReferencePosterior(NamedTuple):
+    """Per-sequence smoother output of :func:`kalman_smoother_reference`.
+
+    Attributes:
+        m: (L, H) smoothed means.
+        cov: (L, H, H) smoothed covariances.
+        cross: (L, H, H) Cov(h_t, h_{t-1}); ``cross[0] = 0``.
+        log_z: log Z (scalar).
+        entropy: entropy of q(h) (scalar).
+    """
+
+    m: np.ndarray
+    cov: np.ndarray
+    cross: np.ndarray
+    log_z: float
+    entropy: float
+
+
+def _T(X: np.ndarray) -> np.ndarray:
+    return np.swapaxes(X, -1, -2)
+
+
+def _spd_inverse_logdet(X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Inverse and log-determinant of a stack of SPD matrices through their Cholesky factors.
+
+    Args:
+        X: (..., H, H) symmetric positive definite.
+
+    Returns:
+        (X^-1 (..., H, H), log|X| (...,)).
+
+    Raises:
+        np.linalg.LinAlgError: if some matrix is not positive definite.
+    """
+    L = np.linalg.cholesky(X)
+    L_inv = np.linalg.inv(L)  # triangular; inverting the factor keeps X^-1 = L^-T L^-1 exactly symmetric
+    logdet = 2.0 * np.sum(np.log(np.diagonal(L, axis1=-2, axis2=-1)), axis=-1)
+    return _T(L_inv) @ L_inv, logdet
+
+
+def check_model(model: AugmentedLGSSM) -> tuple[int, int, int, int]:
+    """Validate the shapes of a model batch.
+
+    Returns:
+        (K, T, H, V).
+
+    Raises:
+        ValueError: naming the inconsistent field.
+    """
+    K, H = np.shape(model.m1)
+    V = np.shape(model.B)[1]
+    expected = {
+        "A": (K, H, H), "B": (K, V, H), "Q": (K, H), "R": (K, V), "P1": (K, H), "m1": (K, H),
+        "S_A": (K, H, H), "S_B": (K, H, H),
+    }
+    for name, shape in expected.items():
+        if np.shape(getattr(model, name)) != shape:
+            raise ValueError(f"model.{name} has shape {np.shape(getattr(model, name))}, expected {shape}")
+    mu_shape = np.shape(model.mu)
+    if len(mu_shape) != 3 or mu_shape[0] != K or mu_shape[2] != H:
+        raise ValueError(f"model.mu has shape {mu_shape}, expected ({K}, T, {H})")
+    return K, mu_shape[1], H, V
+
+
+def shared_covariances(
+    model: AugmentedLGSSM,
+    lengths: np.ndarray,
+    *,
+    merge_tol: float = 1e-13,
+    return_marginals: bool = False,
+) -> SharedCovariances:
+    """Forward (information form) and backward (RTS) covariance recursions, once per component.
+
+    MATH.md §4 (c): Lambda_t = P_{t|t-1}^-1 + B'RB + S_B + [t < L-1] S_A, F_t = Lambda_t^-1,
+    P_{t+1|t} = A F_t A' + Q^-1. Backward: Sigma_t = F_t - J_t A F_t + J_t Sigma_{t+1} J_t',
+    Cov(h_{t+1}, h_t) = Sigma_{t+1} J_t'. Entropy via log|F_t^-1 + A'QA| = log|P_{t+1|t}| + sum log Q + log|Lambda_t|
+    (matrix determinant lemma), which avoids forming F_t - J_t P J_t'.
+
+    Args:
+        model: the component batch (the length of ``model.mu`` must cover ``max(lengths)``).
+        lengths: (N,) or (G,) sequence lengths (>= 1); duplicates are allowed.
+        merge_tol: relative max-abs difference under which a shorter length's backward branch is merged with the
+            longest one (0 disables merging; every branch is then run to t = 0).
+        return_marginals: also return the per-t smoothed covariances (memory G*T*K*H*H; for tests).
+
+    Returns:
+        :class:`SharedCovariances`.
+
+    Raises:
+        ValueError: on inconsistent shapes or lengths.
+    """
+    K, T_mu, H, V = check_model(model)
+    ulen = np.unique(np.asarray(lengths, dtype=np.int64))
+    if ulen.size == 0 or ulen[0] < 1:
+        raise ValueError("lengths must be a non-empty array of positive integers")
+    T = int(ulen[-1])
+    if T_mu < T:
+        raise ValueError(f"model.mu covers {T_mu} time steps, but the longest sequence has {T}")
+    G = ulen.size
+    end_group = {int(L) - 1: g for g, L in enumerate(ulen)}  # end index -> group
+
+    A, B, Q, R, P1 = (np.asarray(x, dtype=float) for x in (model.A, model.B, model.Q, model.R, model.P1))
+    At = _T(A)
+    BRB = _T(B) @ (R[:, :, None] * B)
+    M_end = BRB + model.S_B  # (K, H, H) information gain at a sequence's last step
+    M_mid = M_end + model.S_A
+    Q_inv = np.zeros((K, H, H))
+    Q_inv[:, np.arange(H), np.arange(H)] = 1.0 / Q
+    sum_log_Q = np.sum(np.log(Q), axis=1)
+    obs_const = -0.5 * V * LOG_2PI + 0.5 * np.sum(np.log(R), axis=1)  # (K,)
+
+    P_inv = np.empty((T, K, H, H))
+    F = np.empty((T, K, H, H))
+    F_end = np.empty((G, K, H, H))
+    J = np.empty((max(T - 1, 0), K, H, H))
+    loglik_const = np.empty((G, K))
+    entropy = np.empty((G, K))
+    cum_loglik = np.zeros(K)  # sum_{s<t} of the log Z terms of continuing steps
+    cum_ent = np.zeros(K)  # sum_{s<t} log|F_s^-1 + A'QA|
+    logdet_lam_prev = None
+
+    for t in range(T):
+        if t == 0:
+            Pi = np.zeros((K, H, H))
+            Pi[:, np.arange(H), np.arange(H)] = P1
+            logdet_P = -np.sum(np.log(P1), axis=1)
+        else:
+            P_pred = A @ F[t - 1] @ At + Q_inv
+            P_pred = 0.5 * (P_pred + _T(P_pred))
+            Pi, logdet_P = _spd_inverse_logdet(P_pred)
+            J[t - 1] = F[t - 1] @ At @ Pi
+            cum_ent += logdet_P + sum_log_Q + logdet_lam_prev
+        P_inv[t] = Pi
+        if t in end_group:
+            g = end_group[t]
+            F_end[g], logdet_lam_end = _spd_inverse_logdet(Pi + M_end)
+            loglik_const[g] = cum_loglik + obs_const - 0.5 * (logdet_P + logdet_lam_end)
+            # MATH.md §4: H[q(h)] = L H/2 (1 + log 2pi) + 1/2 log|Sigma_{L-1}| - 1/2 sum_{t<L-1} log|F_t^-1 + A'QA|
+            entropy[g] = 0.5 * (t + 1) * H * (1.0 + LOG_2PI) - 0.5 * logdet_lam_end - 0.5 * cum_ent
+        if t < T - 1:
+            F[t], logdet_lam = _spd_inverse_logdet(Pi + M_mid)
+            cum_loglik += obs_const - 0.5 * (logdet_P + logdet_lam)
+            logdet_lam_prev = logdet_lam
+        else:
+            F[t] = F_end[G - 1]
+
+    sum_cov, sum_cross, cov_first, cov, cross = _backward_covariances(
+        A, F, F_end, J, ulen, merge_tol, return_marginals
+    )
+    return SharedCovariances(
+        lengths=ulen, P_inv=P_inv, F=F, F_end=F_end, J=J, loglik_const=loglik_const, entropy=entropy,
+        sum_cov=sum_cov, sum_cross=sum_cross, cov_first=cov_first, cov=cov, cross=cross,
+    )
+
+
+def _backward_covariances(A, F, F_end, J, ulen, merge_tol, return_marginals):
+    """Backward covariance passes for every distinct length, run together and merged when they agree."""
+    T, K, H, _ = F.shape
+    G = ulen.size
+    sum_cov = np.zeros((G, K, H, H))
+    sum_cross = np.zeros((G, K, H, H))
+    cov_first = np.zeros((G, K, H, H))
+    cov = np.zeros((G, T, K, H, H)) if return_marginals else None
+    cross = np.zeros((G, T, K, H, H)) if return_marginals else None
+    ref = G - 1  # the longest length: every other branch merges into it
+    active: list[int] = []
+    sig: dict[int, np.ndarray] = {}
+    # merged[g] = (t0, ref sums accumulated over t >= t0 at merge time): Sigma^g_s = Sigma^ref_s for s < t0 + 1
+    merged: dict[int, tuple[int, np.ndarray, np.ndarray]] = {}
+    for t in range(T - 1, -1, -1):
+        if active:
+            Jt = J[t]
+            C = F[t] - Jt @ A @ F[t]  # shared part F_t - J_t P_{t+1|t} J_t'
+            stack = np.stack([sig[g] for g in active])  # (n_active, K, H, H)
+            xc = stack @ _T(Jt)  # Cov(h_{t+1}, h_t)
+            new = C + Jt @ stack @ _T(Jt)
+            new = 0.5 * (new + _T(new))
+            for i, g in enumerate(active):
+                sig[g] = new[i]
+                sum_cov[g] += new[i]
+                sum_cross[g] += xc[i]
+                if return_marginals:
+                    cov[g, t] = new[i]
+                    cross[g, t + 1] = xc[i]
+        for g in np.nonzero(ulen - 1 == t)[0]:
+            g = int(g)
+            sig[g] = F_end[g].copy()
+            sum_cov[g] += F_end[g]
+            active.append(g)
+            if return_marginals:
+                cov[g, t] = F_end[g]
+        if t == 0:
+            for g in active:
+                cov_first[g] = sig[g]
+            break
+        if merge_tol > 0 and len(active) > 1:
+            scale = np.max(np.abs(sig[ref]))
+            keep = []
+            for g in active:
+                if g != ref and np.max(np.abs(sig[g] - sig[ref])) <= merge_tol * scale:
+                    merged[g] = (t, sum_cov[ref].copy(), sum_cross[ref].copy())
+                    del sig[g]
+                else:
+                    keep.append(g)
+            active = keep
+    for g, (t0, ref_cov_at, ref_cross_at) in merged.items():
+        # Sigma^g_s == Sigma^ref_s for s <= t0, so the sums over s < t0 are the reference's.
+        sum_cov[g] += sum_cov[ref] - ref_cov_at
+        sum_cross[g] += sum_cross[ref] - ref_cross_at
+        cov_first[g] = cov_first[ref]
+        if return_marginals:
+            cov[g, :t0] = cov[ref, :t0]
+            cross[g, 1 : t0 + 1] = cross[ref, 1 : t0 + 1]
+    return sum_cov, sum_cross, cov_first, cov, cross
+
+
+def smoothed_means(
+    model: AugmentedLGSSM,
+    shared: SharedCovariances,
+    v: np.ndarray,
+    lengths: np.ndarray,
+    *,
+    time_major: bool = False,
+    out: np.ndarray | None = None,
+) -> SmoothedMeans:
+    """Filtered and smoothed means and log Z for all sequences of all components in a batch.
+
+    Sequences are processed sorted by length, longest first, so the sequences still running at step t are a
+    prefix and every step is one ``(K, n_t, H) @ (K, H, H)`` product. Pass sequences already sorted that way (as
+    the estimator does) to avoid copies.
+
+    Args:
+        model: the component batch.
+        shared: :func:`shared_covariances` of ``model`` for these lengths.
+        v: (N, T, V) observations (or (T, N, V) with ``time_major=True``), padded past each length (values there
+            are ignored).
+        lengths: (N,) sequence lengths.
+        time_major: whether ``v`` is (T, N, V).
+        out: optional (K, T, N, H) buffer for the smoothed means.
+
+    Returns:
+        :class:`SmoothedMeans`, with sequences in the order given.
+
+    Raises:
+        ValueError: on inconsistent shapes.
+    """
+    K, T_mu, H, V = check_model(model)
+    lengths = np.asarray(lengths, dtype=np.int64)
+    vt = v if time_major else np.swapaxes(v, 0, 1)
+    T, N, V_data = vt.shape
+    if V_data != V or lengths.shape != (N,) or lengths.max() > T or lengths.min() < 1:
+        raise ValueError(f"v has shape {v.shape} and lengths {lengths.shape}, inconsistent with obs_dim={V}")
+    order = np.argsort(-lengths, kind="stable")
+    permuted = not np.array_equal(order, np.arange(N))
+    if permuted:
+        vt = vt[:, order]
+        lengths = lengths[order]
+    T = int(lengths[0])
+    group = np.searchsorted(shared.lengths, lengths)
+    if not np.array_equal(shared.lengths[np.minimum(group, shared.lengths.size - 1)], lengths):
+        raise ValueError("shared covariances were computed for other lengths")
+    n_alive = np.sum(lengths[None, :] > np.arange(T)[:, None], axis=1)  # (T,) sequences with index t
+
+    if out is None or permuted:
+        m = np.zeros((K, vt.shape[0], N, H))
+    else:
+        m = out
+        if m.shape != (K, vt.shape[0], N, H):
+            raise ValueError(f"out has shape {m.shape}, expected {(K, vt.shape[0], N, H)}")
+    p_store = np.empty((K, T, N, H))
+    BR = np.swapaxes(model.B * model.R[:, :, None], 1, 2)  # (K, H, V): B'R
+    At = _T(model.A)
+    quad = np.zeros((K, N))
+    p = np.broadcast_to(model.m1[:, None, :], (K, N, H))
+    for t in range(T):
+        na = n_alive[t]
+        ne = n_alive[t + 1] if t + 1 < T else 0  # sequences continuing after t: [0, ne)
+        pt = p[:, :na]
+        p_store[:, t, :na] = pt
+        # MATH.md §4 (c): eta_t = P^-1 p_t + B'R v_t, f_t = F_t eta_t (row-vector form)
+        p_pinv = pt @ shared.P_inv[t]
+        eta = p_pinv + (vt[t, :na] @ _T(BR))
+        f = eta @ shared.F[t]
+        quad[:, :na] += 0.5 * (np.einsum("knh,knh->kn", eta, f) - np.einsum("knh,knh->kn", pt, p_pinv))
+        m[:, t, :na] = f
+        if ne < na:  # sequences ending at t use the filtered covariance without S_A
+            g = group[ne]
+            f_end = eta[:, ne:na] @ shared.F_end[g]
+            quad[:, ne:na] += 0.5 * np.einsum("knh,knh->kn", eta[:, ne:na], f_end - f[:, ne:na])
+            m[:, t, ne:na] = f_end
+        if ne > 0:
+            p = f[:, :ne] @ At + model.mu[:, t + 1][:, None, :]
+        m[:, t, na:] = 0.0
+    for t in range(T - 2, -1, -1):
+        ne = n_alive[t + 1]
+        if ne:
+            m[:, t, :ne] += (m[:, t + 1, :ne] - p_store[:, t + 1, :ne]) @ _T(shared.J[t])
+    # -1/2 sum_t v_t' R v_t (padding excluded)
+    alive = (np.arange(vt.shape[0])[:, None] < lengths[None, :])[:, :, None]
+    v2 = np.sum(np.where(alive, vt, 0.0) ** 2, axis=0)  # (N, V)
+    loglik = quad - 0.5 * (model.R @ v2.T) + shared.loglik_const[group].T
+    if permuted:
+        inv = np.empty(N, dtype=np.int64)
+        inv[order] = np.arange(N)
+        m = m[:, :, inv]
+        loglik = loglik[:, inv]
+        if out is not None:
+            out[...] = m
+            m = out
+    return SmoothedMeans(m=m, loglik=loglik)
+
+
+def kalman_smoother_reference(model: AugmentedLGSSM, v: np.ndarray, k: int = 0) -> ReferencePosterior:
+    """Straightforward per-sequence smoother for one component (MATH.md §4 variant (a)).
+
+    Covariance-form Kalman filter on the literally augmented observation [v_t; 0_H; 0_H] with emission
+    [B; U_A; U_B] (U'U = S, Cholesky) and noise blkdiag(R^-1, I, I), Joseph update, then a standard RTS smoother.
+    The fictitious observations' normalisers (H/2 log 2pi each) are added back so that ``log_z`` follows this
+    module's convention.
+
+    Args:
+        model: a component batch; component ``k`` is used.
+        v: (L, V) one sequence.
+        k: component index.
+
+    Returns:
+        :class:`ReferencePosterior`.
+    """
+    A, B, Q, R, P1, m1 = (np.asarray(x[k], dtype=float) for x in model[:6])
+    mu, S_A, S_B = model.mu[k], model.S_A[k], model.S_B[k]
+    L_len, V = v.shape
+    H = A.shape[0]
+    U_A = np.linalg.cholesky(S_A).T
+    U_B = np.linalg.cholesky(S_B).T
+    f = np.zeros((L_len, H))
+    Fc = np.zeros((L_len, H, H))
+    preds = np.zeros((L_len, H))
+    Ppreds = np.zeros((L_len, H, H))
+    log_z = 0.0
+    for t in range(L_len):
+        if t == 0:
+            p, P = m1.copy(), np.diag(1.0 / P1)
+        else:
+            p = A @ f[t - 1] + mu[t]
+            P = A @ Fc[t - 1] @ A.T + np.diag(1.0 / Q)
+        preds[t], Ppreds[t] = p, P
+        if t < L_len - 1:
+            Bt = np.vstack([B, U_A, U_B])
+            vt = np.concatenate([v[t], np.zeros(2 * H)])
+            noise = np.diag(np.concatenate([1.0 / R, np.ones(2 * H)]))
+            n_fict = 2
+        else:
+            Bt = np.vstack([B, U_B])
+            vt = np.concatenate([v[t], np.zeros(H)])
+            noise = np.diag(np.concatenate([1.0 / R, np.ones(H)]))
+            n_fict = 1
+        S = Bt @ P @ Bt.T + noise
+        resid = vt - Bt @ p
+        sign, logdet = np.linalg.slogdet(S)
+        log_z += -0.5 * (len(vt) * LOG_2PI + logdet + resid @ np.linalg.solve(S, resid))
+        log_z += n_fict * 0.5 * H * LOG_2PI
+        Kg = P @ Bt.T @ np.linalg.inv(S)
+        f[t] = p + Kg @ resid
+        IK = np.eye(H) - Kg @ Bt
+        Fc[t] = IK @ P @ IK.T + Kg @ noise @ Kg.T
+    m = f.copy()
+    cov = Fc.copy()
+    cross = np.zeros((L_len, H, H))
+    for t in range(L_len - 2, -1, -1):
+        Jt = Fc[t] @ A.T @ np.linalg.inv(Ppreds[t + 1])
+        m[t] = f[t] + Jt @ (m[t + 1] - preds[t + 1])
+        cov[t] = Fc[t] + Jt @ (cov[t + 1] - Ppreds[t + 1]) @ Jt.T
+        cross[t + 1] = cov[t + 1] @ Jt.T
+    # entropy of the joint Gaussian q(h): chain rule, H[h_{L-1}] + sum_t H[h_t | h_{t+1}]
+    ent = 0.5 * np.linalg.slogdet(2 * np.pi * np.e * cov[-1])[1]
+    for t in range(L_len - 1):
+        Jt = Fc[t] @ A.T @ np.linalg.inv(Ppreds[t + 1])
+        cond = Fc[t] - Jt @ Ppreds[t + 1] @ Jt.T
+        ent += 0.5 * np.linalg.slogdet(2 * np.pi * np.e * cond)[1]
+    return ReferencePosterior(m=m, cov=cov, cross=cross, log_z=float(log_z), entropy=float(ent))
+
+
+def smooth(
+    model: AugmentedLGSSM, v: np.ndarray, lengths: np.ndarray, *, merge_tol: float = 1e-13
+) -> tuple[SharedCovariances, SmoothedMeans]:
+    """Convenience wrapper: :func:`shared_covariances` then :func:`smoothed_means`.
+
+    Args:
+        model: the component batch.
+        v: (N, T, V) padded observations.
+        lengths: (N,) lengths.
+        merge_tol: see :func:`shared_covariances`.
+
+    Returns:
+        (shared covariances, smoothed means).
+    """
+    shared = shared_covariances(model, lengths, merge_tol=merge_tol)
+    return shared, smoothed_means(model, shared, v, lengths)

@@ -1,0 +1,109 @@
+"""The augmented Kalman filter / RTS smoother against the dense joint Gaussian and the per-sequence reference."""
+
+import numpy as np
+import pytest
+
+from balero.learn.smoother import (
+    kalman_smoother_reference,
+    shared_covariances,
+    smoothed_means,
+)
+
+from learn_helpers import dense_joint, random_model
+
+
+def _blocks(cov, H, t, s):
+    return cov[t * H : (t + 1) * H, s * H : (s + 1) * H]
+
+
+@pytest.mark.parametrize("merge_tol", [0.0, 1e-13])
+def test_batched_smoother_matches_dense_joint_gaussian(rng, merge_tol):
+    K, H, V = 2, 3, 4
+    lengths = np.array([5, 3, 5, 1, 4])
+    T = lengths.max()
+    model = random_model(rng, K, T, H, V)
+    v = rng.normal(size=(lengths.size, T, V))
+    shared = shared_covariances(model, lengths, merge_tol=merge_tol, return_marginals=True)
+    means = smoothed_means(model, shared, v, lengths)
+    ent = shared.entropy
+    for k in range(K):
+        for n, L in enumerate(lengths):
+            mean, cov, log_z = dense_joint(model, v[n, :L], k)
+            g = int(np.searchsorted(shared.lengths, L))
+            np.testing.assert_allclose(means.m[k, :L, n], mean, rtol=1e-10, atol=1e-12)
+            assert np.all(means.m[k, L:, n] == 0.0)
+            np.testing.assert_allclose(means.loglik[k, n], log_z, rtol=1e-11, atol=1e-10)
+            dense_ent = 0.5 * np.linalg.slogdet(2 * np.pi * np.e * cov)[1]
+            np.testing.assert_allclose(ent[g, k], dense_ent, rtol=1e-11, atol=1e-10)
+            for t in range(L):
+                np.testing.assert_allclose(shared.cov[g, t, k], _blocks(cov, H, t, t), atol=1e-12)
+                if t:
+                    np.testing.assert_allclose(shared.cross[g, t, k], _blocks(cov, H, t, t - 1), atol=1e-12)
+            np.testing.assert_allclose(
+                shared.sum_cov[g, k], sum(_blocks(cov, H, t, t) for t in range(L)), atol=1e-11
+            )
+            np.testing.assert_allclose(
+                shared.sum_cross[g, k], sum((_blocks(cov, H, t, t - 1) for t in range(1, L)), np.zeros((H, H))),
+                atol=1e-11,
+            )
+            np.testing.assert_allclose(shared.cov_first[g, k], _blocks(cov, H, 0, 0), atol=1e-12)
+
+
+def test_reference_smoother_matches_dense_joint_gaussian(rng):
+    H, V, L = 3, 2, 6
+    model = random_model(rng, 1, L, H, V)
+    v = rng.normal(size=(L, V))
+    ref = kalman_smoother_reference(model, v)
+    mean, cov, log_z = dense_joint(model, v, 0)
+    np.testing.assert_allclose(ref.m, mean, rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(ref.log_z, log_z, rtol=1e-11)
+    np.testing.assert_allclose(ref.entropy, 0.5 * np.linalg.slogdet(2 * np.pi * np.e * cov)[1], rtol=1e-11)
+    for t in range(L):
+        np.testing.assert_allclose(ref.cov[t], _blocks(cov, H, t, t), atol=1e-12)
+        if t:
+            np.testing.assert_allclose(ref.cross[t], _blocks(cov, H, t, t - 1), atol=1e-12)
+
+
+def test_shared_covariance_batching_equals_per_sequence_mixed_lengths(rng):
+    """Long mixed-length sequences: branches merge, and everything still equals the per-sequence smoother."""
+    K, H, V = 3, 4, 3
+    lengths = np.array([60, 17, 60, 45, 2, 33, 59])
+    T = lengths.max()
+    model = random_model(rng, K, T, H, V)
+    v = rng.normal(size=(lengths.size, T, V))
+    shared = shared_covariances(model, lengths, merge_tol=1e-13, return_marginals=True)
+    means = smoothed_means(model, shared, v, lengths)
+    exact = shared_covariances(model, lengths, merge_tol=0.0)
+    np.testing.assert_allclose(shared.sum_cov, exact.sum_cov, rtol=1e-11, atol=1e-12)
+    np.testing.assert_allclose(shared.sum_cross, exact.sum_cross, rtol=1e-11, atol=1e-12)
+    np.testing.assert_allclose(shared.cov_first, exact.cov_first, rtol=1e-11, atol=1e-12)
+    for k in range(K):
+        for n, L in enumerate(lengths):
+            ref = kalman_smoother_reference(model, v[n, :L], k)
+            g = int(np.searchsorted(shared.lengths, L))
+            np.testing.assert_allclose(means.m[k, :L, n], ref.m, rtol=1e-9, atol=1e-10)
+            np.testing.assert_allclose(means.loglik[k, n], ref.log_z, rtol=1e-11)
+            np.testing.assert_allclose(shared.entropy[g, k], ref.entropy, rtol=1e-11)
+            np.testing.assert_allclose(shared.cov[g, :L, k], ref.cov, rtol=1e-9, atol=1e-11)
+            np.testing.assert_allclose(shared.cross[g, 1:L, k], ref.cross[1:], rtol=1e-9, atol=1e-11)
+
+
+def test_sequence_order_does_not_matter(rng):
+    K, H, V = 2, 3, 2
+    lengths = np.array([4, 9, 9, 6])
+    model = random_model(rng, K, 9, H, V)
+    v = rng.normal(size=(4, 9, V))
+    shared = shared_covariances(model, lengths)
+    a = smoothed_means(model, shared, v, lengths)
+    perm = np.array([2, 0, 3, 1])
+    b = smoothed_means(model, shared, v[perm], lengths[perm])
+    np.testing.assert_allclose(b.m, a.m[:, :, perm], rtol=1e-13, atol=1e-14)
+    np.testing.assert_allclose(b.loglik, a.loglik[:, perm], rtol=1e-13)
+
+
+def test_inconsistent_inputs_are_refused(rng):
+    model = random_model(rng, 1, 5, 3, 2)
+    with pytest.raises(ValueError, match="mu covers 5"):
+        shared_covariances(model, np.array([6]))
+    with pytest.raises(ValueError, match="model.B"):
+        shared_covariances(model._replace(B=np.zeros((1, 2, 4))), np.array([5]))
