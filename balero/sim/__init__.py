@@ -1,0 +1,72 @@
+"""balero.sim: the Drake Balero world (arm, cup, string, ball), its controller, and episodes.
+
+Public names
+    Configuration and facts (``balero.sim.config``)
+        ``BaleroConfig``            frozen dataclass: time step, contact, string, gains, correction, catch, settle.
+        ``JOINT_NAMES``             ("sfe", "saa", "hr", "eb", "wr", "wfe", "waa"): shoulder flexion-extension,
+                                    shoulder abduction-adduction, humeral rotation, elbow flexion, wrist
+                                    pronation-supination, wrist flexion-extension, wrist radial-ulnar deviation.
+        ``POSITION_LOWER_LIMITS``, ``POSITION_UPPER_LIMITS``  joint limits (rad), shape (7,).
+        ``VELOCITY_LIMITS``         joint speed limits (rad/s), (7,): [12, 12, 15, 18, 20, 20, 20]; for planners.
+        ``TORQUE_LIMITS``           joint torque limits (N m), (7,): [90, 70, 40, 70, 15, 12, 10]; saturated.
+        ``SHOULDER_POSITION``       shoulder joint centre in the world (m): (0, 0, 1.40).
+        ``DEFAULT_Q0``              default posture (rad): cup upright at SHOULDER_POSITION + (0.35, 0.12, -0.30).
+        ``CUP_FRAME_NAME`` = "cup"  cup frame: origin at the inner bottom centre, +z along the cup axis out of the
+                                    opening. Also "hand" and "string_anchor" (outer bottom centre, 1 cm below).
+        ``CUP_INNER_RADIUS`` 0.04 m, ``CUP_INNER_DEPTH`` 0.075 m, ``BALL_RADIUS`` 0.02 m, ``BALL_MASS`` 0.023 kg.
+    Scene (``balero.sim.scene``)
+        ``AddBaleroScene(builder, config) -> BaleroScene``   the only place the simulated plant is built.
+        ``MakeControlPlant(config) -> MultibodyPlant``       finalized arm + cup plant (7 q, 7 v), continuous; for
+                                                             InverseKinematics and the controller.
+        ``SetBaleroInitialState(scene, plant_context, q, v=None)``  arm at q, ball hanging still on a taut string.
+    Systems
+        ``TemplateSource``                  desired_state (14), desired_acceleration (7) from a template/trajectory.
+        ``smooth_joint_trajectory(times, X)``  the smoothing spline the source uses on (T, 7) or (T, 14) samples.
+        ``JacobianTransposeCorrection``     plant_state, ball_position -> generalized_force (7, N m).
+        ``CatchDetector``                   plant_state, ball_position -> caught, catch_time.
+        ``StringVisualizer``                draws the string in Meshcat.
+    Diagram and episodes
+        ``MakeBaleroDiagram(config, template, *, correction, meshcat, seed) -> BaleroDiagram``
+        ``simulate_episode(reference, *, config, correction, meshcat, record, seed) -> EpisodeResult``
+        ``scripted_catch() -> (times, q)``  a joint trajectory that catches (what the tests use).
+        ``write_html(meshcat, path)``       standalone HTML replay of a Meshcat recording.
+
+Frames: world x forward, y lateral (away from the body), z up. Every arm link hangs along -z at q = 0. Positive
+angles: SFE flexion, SAA abduction, HR external rotation, EB flexion, WR supination, WFE flexion, WAA ulnar
+deviation.
+"""
+
+from balero.sim.config import (
+    ANCHOR_FRAME_NAME,
+    BALL_MASS,
+    BALL_RADIUS,
+    CUP_FRAME_NAME,
+    CUP_INNER_DEPTH,
+    CUP_INNER_RADIUS,
+    CUP_OFFSET_FROM_SHOULDER,
+    DEFAULT_Q0,
+    HAND_FRAME_NAME,
+    JOINT_NAMES,
+    POSITION_LOWER_LIMITS,
+    POSITION_UPPER_LIMITS,
+    SHOULDER_POSITION,
+    TORQUE_LIMITS,
+    VELOCITY_LIMITS,
+    BaleroConfig,
+)
+from balero.sim.scene import AddBaleroScene, BaleroScene, MakeControlPlant, SetBaleroInitialState
+from balero.sim.template_source import TemplateSource, smooth_joint_trajectory
+from balero.sim.correction import JacobianTransposeCorrection
+from balero.sim.catch_detector import CatchDetector
+from balero.sim.meshcat_tools import StringVisualizer, write_html
+from balero.sim.diagram import BaleroDiagram, MakeBaleroDiagram
+from balero.sim.scripted import scripted_catch
+
+__all__ = [
+    "ANCHOR_FRAME_NAME", "BALL_MASS", "BALL_RADIUS", "CUP_FRAME_NAME", "CUP_INNER_DEPTH", "CUP_INNER_RADIUS",
+    "CUP_OFFSET_FROM_SHOULDER", "DEFAULT_Q0", "HAND_FRAME_NAME", "JOINT_NAMES", "POSITION_LOWER_LIMITS",
+    "POSITION_UPPER_LIMITS", "SHOULDER_POSITION", "TORQUE_LIMITS", "VELOCITY_LIMITS", "BaleroConfig",
+    "AddBaleroScene", "BaleroScene", "MakeControlPlant", "SetBaleroInitialState", "TemplateSource",
+    "smooth_joint_trajectory", "JacobianTransposeCorrection", "CatchDetector", "StringVisualizer", "write_html",
+    "BaleroDiagram", "MakeBaleroDiagram", "scripted_catch",
+]

@@ -1,0 +1,181 @@
+"""MakeBaleroDiagram: the whole Balero world, wired and named, ready to simulate."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from pydrake.geometry import Meshcat, MeshcatVisualizer, MeshcatVisualizerParams
+from pydrake.multibody.plant import MultibodyPlant
+from pydrake.systems.analysis import ApplySimulatorConfig, Simulator, SimulatorConfig
+from pydrake.systems.controllers import InverseDynamicsController
+from pydrake.systems.framework import Diagram, DiagramBuilder
+from pydrake.systems.primitives import Adder, MatrixGain, Saturation, VectorLogSink
+from pydrake.trajectories import PiecewisePolynomial
+
+from balero.sim.catch_detector import CatchDetector
+from balero.sim.config import TORQUE_LIMITS, BaleroConfig
+from balero.sim.correction import JacobianTransposeCorrection
+from balero.sim.meshcat_tools import StringVisualizer
+from balero.sim.scene import AddBaleroScene, BaleroScene, MakeControlPlant
+from balero.sim.template_source import TemplateSource
+
+LOGGED_SIGNALS = ("desired_state", "arm_state", "ball_position", "commanded_torque", "correction_torque")
+"""Signals logged every step (VectorLogSink, C++): what ``simulate_episode``'s metrics are computed from."""
+
+
+@dataclass
+class BaleroDiagram:
+    """A built Balero diagram and handles to its parts.
+
+    Attributes:
+        diagram: the Diagram; subsystems named "plant", "scene_graph", "template_source", "controller",
+            "correction" (if any), "torque_adder" (if correction), "torque_saturation" (if saturating),
+            "ball_position", "catch_detector", "log_<signal>" for each of ``LOGGED_SIGNALS``, and "meshcat_visualizer"
+            / "string_visualizer" with a Meshcat.
+        scene: the scene's handles (plant, model instances, string joints).
+        control_plant: the controller's arm + cup plant.
+        source: the template source.
+        controller: Drake's InverseDynamicsController.
+        correction: the Jacobian-transpose correction, or None.
+        detector: the catch detector.
+        loggers: ``{signal: VectorLogSink}`` for ``LOGGED_SIGNALS``.
+        visualizer: the MeshcatVisualizer, or None.
+        meshcat: the Meshcat, or None.
+    """
+
+    diagram: Diagram
+    scene: BaleroScene
+    control_plant: MultibodyPlant
+    source: TemplateSource
+    controller: InverseDynamicsController
+    correction: JacobianTransposeCorrection | None
+    detector: CatchDetector
+    loggers: dict = field(default_factory=dict)
+    visualizer: MeshcatVisualizer | None = None
+    meshcat: Meshcat | None = None
+
+    @property
+    def config(self) -> BaleroConfig:
+        return self.scene.config
+
+    def CreateSimulator(self) -> Simulator:
+        """A Simulator set up for this diagram: the controller's (constant, ki = 0) integral state is advanced by
+        explicit Euler at the plant step, instead of an error-controlled integrator that would cut the steps."""
+        simulator = Simulator(self.diagram)
+        ApplySimulatorConfig(SimulatorConfig(integration_scheme="explicit_euler",
+                                             max_step_size=self.config.time_step, use_error_control=False,
+                                             target_realtime_rate=0.0, publish_every_time_step=False),
+                             simulator)
+        return simulator
+
+
+def _as_source(template, config: BaleroConfig, seed) -> TemplateSource:
+    if isinstance(template, TemplateSource):
+        return template
+    if isinstance(template, PiecewisePolynomial):
+        return TemplateSource(template)
+    if isinstance(template, tuple) and len(template) == 2 and hasattr(template[0], "sample"):
+        return TemplateSource(template=template, random_state=seed)
+    if isinstance(template, tuple) and len(template) == 2:
+        return TemplateSource(samples=template)
+    raise ValueError("template must be a TemplateSource, a PiecewisePolynomial of 7 angles, (times, q) with q of "
+                     "shape (T, 7) or (T, 14), or a learned (model, component) pair")
+
+
+def MakeBaleroDiagram(config: BaleroConfig | None = None, template=None, *, correction: bool = True,
+                      meshcat: Meshcat | None = None, seed=0) -> BaleroDiagram:
+    """Builds the Balero diagram: scene, template source, inverse dynamics, correction, saturation, detector.
+
+    ::
+
+        template_source --desired_state/acceleration--> controller --+--> torque_adder --> torque_saturation --> plant
+        plant --arm state--> controller, correction, catch_detector            ^
+        plant --string state--> ball_position --> correction ------------------+
+                                              \\--> catch_detector
+
+    Args:
+        config: the configuration; default ``BaleroConfig()``.
+        template: the reference: a TemplateSource, a PiecewisePolynomial of 7 angles (rad), ``(times, q)`` with q
+            of shape (T, 7) or (T, 14), or a learned ``(model, component)`` pair. Default ``scripted_catch()``.
+        correction: include the Jacobian-transpose correction. Default True.
+        meshcat: draw live in this Meshcat (and allow recording). Default None (no visualisation).
+        seed: seeds a learned template's sample. Default 0.
+
+    Returns:
+        The built diagram and handles.
+    """
+    config = config or BaleroConfig()
+    if template is None:
+        from balero.sim.scripted import scripted_catch
+
+        template = scripted_catch()
+    source = _as_source(template, config, seed)
+    builder = DiagramBuilder()
+    scene = AddBaleroScene(builder, config)
+    plant = scene.plant
+    control_plant = MakeControlPlant(config)
+
+    builder.AddSystem(source)
+    controller = builder.AddNamedSystem("controller", InverseDynamicsController(
+        control_plant, kp=np.asarray(config.kp), ki=np.zeros(7), kd=np.asarray(config.kd),
+        has_reference_acceleration=True))
+    arm_state = plant.get_state_output_port(scene.arm)
+    builder.Connect(arm_state, controller.get_input_port_estimated_state())
+    builder.Connect(source.get_desired_state_output_port(), controller.get_input_port_desired_state())
+    builder.Connect(source.get_desired_acceleration_output_port(),
+                    controller.get_input_port_desired_acceleration())
+
+    string_state = plant.get_state_output_port(scene.string)
+    selector = np.zeros((3, string_state.size()))
+    selector[np.arange(3), scene.ball_position_indices] = 1.0
+    ball_position = builder.AddNamedSystem("ball_position", MatrixGain(selector))
+    builder.Connect(string_state, ball_position.get_input_port())
+
+    torque = controller.get_output_port_control()
+    corrector = None
+    if correction:
+        corrector = builder.AddNamedSystem("correction", JacobianTransposeCorrection(
+            control_plant, config.correction_gain, config.correction_radius, config.correction_target))
+        builder.Connect(arm_state, corrector.get_plant_state_input_port())
+        builder.Connect(ball_position.get_output_port(), corrector.get_ball_position_input_port())
+        adder = builder.AddNamedSystem("torque_adder", Adder(2, 7))
+        builder.Connect(torque, adder.get_input_port(0))
+        builder.Connect(corrector.get_generalized_force_output_port(), adder.get_input_port(1))
+        torque = adder.get_output_port()
+    commanded = torque
+    if config.saturate_torque:
+        saturation = builder.AddNamedSystem("torque_saturation", Saturation(-TORQUE_LIMITS, TORQUE_LIMITS))
+        builder.Connect(torque, saturation.get_input_port())
+        torque = saturation.get_output_port()
+    builder.Connect(torque, plant.get_actuation_input_port(scene.arm))
+
+    detector = builder.AddNamedSystem("catch_detector", CatchDetector(
+        control_plant, config.catch_hold_time, config.catch_check_period))
+    builder.Connect(arm_state, detector.get_plant_state_input_port())
+    builder.Connect(ball_position.get_output_port(), detector.get_ball_position_input_port())
+
+    signals = {"desired_state": source.get_desired_state_output_port(), "arm_state": arm_state,
+               "ball_position": ball_position.get_output_port(), "commanded_torque": commanded}
+    if corrector is not None:
+        signals["correction_torque"] = corrector.get_generalized_force_output_port()
+    loggers = {}
+    for name, port in signals.items():
+        logger = builder.AddNamedSystem(f"log_{name}", VectorLogSink(port.size(), config.time_step))
+        builder.Connect(port, logger.get_input_port())
+        loggers[name] = logger
+
+    visualizer = None
+    if meshcat is not None:
+        visualizer = MeshcatVisualizer.AddToBuilder(builder, scene.scene_graph, meshcat,
+                                                    MeshcatVisualizerParams(prefix="balero/scene"))
+        visualizer.set_name("meshcat_visualizer")
+        strings = builder.AddNamedSystem("string_visualizer", StringVisualizer(meshcat, control_plant))
+        builder.Connect(arm_state, strings.get_input_port(0))
+        builder.Connect(ball_position.get_output_port(), strings.get_input_port(1))
+
+    diagram = builder.Build()
+    diagram.set_name("balero")
+    return BaleroDiagram(diagram=diagram, scene=scene, control_plant=control_plant, source=source,
+                         controller=controller, correction=corrector, detector=detector, loggers=loggers,
+                         visualizer=visualizer, meshcat=meshcat)
