@@ -28,6 +28,7 @@ Public names
     Diagram and episodes
         ``MakeBaleroDiagram(config, template, *, correction, meshcat, seed) -> BaleroDiagram``
         ``simulate_episode(reference, *, config, correction, meshcat, record, seed) -> EpisodeResult``
+                                            (``EpisodeRunner`` is the cached, re-usable diagram behind it).
         ``scripted_catch() -> (times, q)``  a joint trajectory that catches (what the tests use).
         ``write_html(meshcat, path)``       standalone HTML replay of a Meshcat recording.
 
@@ -61,6 +62,7 @@ from balero.sim.catch_detector import CatchDetector
 from balero.sim.meshcat_tools import StringVisualizer, write_html
 from balero.sim.diagram import BaleroDiagram, MakeBaleroDiagram
 from balero.sim.scripted import scripted_catch
+from balero.sim.episode import EpisodeResult, EpisodeRunner, EpisodeTrajectories, simulate_episode
 
 __all__ = [
     "ANCHOR_FRAME_NAME", "BALL_MASS", "BALL_RADIUS", "CUP_FRAME_NAME", "CUP_INNER_DEPTH", "CUP_INNER_RADIUS",
@@ -68,5 +70,6 @@ __all__ = [
     "POSITION_UPPER_LIMITS", "SHOULDER_POSITION", "TORQUE_LIMITS", "VELOCITY_LIMITS", "BaleroConfig",
     "AddBaleroScene", "BaleroScene", "MakeControlPlant", "SetBaleroInitialState", "TemplateSource",
     "smooth_joint_trajectory", "JacobianTransposeCorrection", "CatchDetector", "StringVisualizer", "write_html",
-    "BaleroDiagram", "MakeBaleroDiagram", "scripted_catch",
+    "BaleroDiagram", "MakeBaleroDiagram", "scripted_catch", "EpisodeResult", "EpisodeRunner",
+    "EpisodeTrajectories", "simulate_episode",
 ]
