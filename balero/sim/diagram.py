@@ -38,8 +38,8 @@ class BaleroDiagram:
         source: the template source.
         controller: Drake's InverseDynamicsController.
         correction: the Jacobian-transpose correction, or None.
-        detector: the catch detector.
-        loggers: ``{signal: VectorLogSink}`` for ``LOGGED_SIGNALS``.
+        detector: the catch detector, or None.
+        loggers: ``{signal: VectorLogSink}`` for ``LOGGED_SIGNALS`` (empty without logging).
         visualizer: the MeshcatVisualizer, or None.
         meshcat: the Meshcat, or None.
     """
@@ -50,7 +50,7 @@ class BaleroDiagram:
     source: TemplateSource
     controller: InverseDynamicsController
     correction: JacobianTransposeCorrection | None
-    detector: CatchDetector
+    detector: CatchDetector | None
     loggers: dict = field(default_factory=dict)
     visualizer: MeshcatVisualizer | None = None
     meshcat: Meshcat | None = None
@@ -84,7 +84,8 @@ def _as_source(template, config: BaleroConfig, seed) -> TemplateSource:
 
 
 def MakeBaleroDiagram(config: BaleroConfig | None = None, template=None, *, correction: bool = True,
-                      meshcat: Meshcat | None = None, seed=0) -> BaleroDiagram:
+                      meshcat: Meshcat | None = None, seed=0, log: bool = True,
+                      catch_detector: bool = True) -> BaleroDiagram:
     """Builds the Balero diagram: scene, template source, inverse dynamics, correction, saturation, detector.
 
     ::
@@ -101,6 +102,8 @@ def MakeBaleroDiagram(config: BaleroConfig | None = None, template=None, *, corr
         correction: include the Jacobian-transpose correction. Default True.
         meshcat: draw live in this Meshcat (and allow recording). Default None (no visualisation).
         seed: seeds a learned template's sample. Default 0.
+        log: log ``LOGGED_SIGNALS`` every step (C++ VectorLogSinks; ``simulate_episode`` needs them). Default True.
+        catch_detector: include the catch detector. Default True (``simulate_episode`` needs it).
 
     Returns:
         The built diagram and handles.
@@ -150,17 +153,19 @@ def MakeBaleroDiagram(config: BaleroConfig | None = None, template=None, *, corr
         torque = saturation.get_output_port()
     builder.Connect(torque, plant.get_actuation_input_port(scene.arm))
 
-    detector = builder.AddNamedSystem("catch_detector", CatchDetector(
-        control_plant, config.catch_hold_time, config.catch_check_period))
-    builder.Connect(arm_state, detector.get_plant_state_input_port())
-    builder.Connect(ball_position.get_output_port(), detector.get_ball_position_input_port())
+    detector = None
+    if catch_detector:
+        detector = builder.AddNamedSystem("catch_detector", CatchDetector(
+            control_plant, config.catch_hold_time, config.catch_check_period))
+        builder.Connect(arm_state, detector.get_plant_state_input_port())
+        builder.Connect(ball_position.get_output_port(), detector.get_ball_position_input_port())
 
     signals = {"desired_state": source.get_desired_state_output_port(), "arm_state": arm_state,
                "ball_position": ball_position.get_output_port(), "commanded_torque": commanded}
     if corrector is not None:
         signals["correction_torque"] = corrector.get_generalized_force_output_port()
     loggers = {}
-    for name, port in signals.items():
+    for name, port in (signals if log else {}).items():
         logger = builder.AddNamedSystem(f"log_{name}", VectorLogSink(port.size(), config.time_step))
         builder.Connect(port, logger.get_input_port())
         loggers[name] = logger

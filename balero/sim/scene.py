@@ -156,7 +156,7 @@ def string_direction_angles(d_A: np.ndarray) -> tuple[float, float]:
 
 
 def SetBaleroInitialState(scene: BaleroScene, plant_context: Context, q_arm, v_arm=None,
-                          string_length: float | None = None) -> None:
+                          ball_position_in_cup=None) -> None:
     """Puts the arm at ``q_arm`` (at rest unless ``v_arm``) with the ball hanging straight down on a taut string.
 
     Args:
@@ -164,18 +164,31 @@ def SetBaleroInitialState(scene: BaleroScene, plant_context: Context, q_arm, v_a
         plant_context: the plant's context (``plant.GetMyMutableContextFromRoot(root_context)``).
         q_arm: arm joint angles (rad), shape (7,).
         v_arm: arm joint velocities (rad/s), shape (7,); default zeros. The ball starts with the bead's velocity.
-        string_length: anchor-to-ball distance (m); default the configured (taut) length.
+        ball_position_in_cup: put the ball centre here instead, in the cup frame (m), shape (3,); it must be
+            within the string length of the anchor. Default None (hanging straight down, string taut).
+
+    Raises:
+        ValueError: on wrong shapes or a ball position out of the string's reach.
     """
     plant = scene.plant
     q_arm = np.asarray(q_arm, dtype=float)
     v_arm = np.zeros(7) if v_arm is None else np.asarray(v_arm, dtype=float)
     if q_arm.shape != (7,) or v_arm.shape != (7,):
         raise ValueError(f"q_arm and v_arm must have shape (7,), got {q_arm.shape} and {v_arm.shape}")
-    length = scene.config.string_length if string_length is None else float(string_length)
     plant.SetPositions(plant_context, scene.arm, q_arm)
     plant.SetVelocities(plant_context, scene.arm, v_arm)
     X_WA = plant.GetFrameByName(ANCHOR_FRAME_NAME).CalcPoseInWorld(plant_context)
-    a0, a1 = string_direction_angles(X_WA.rotation().inverse() @ np.array([0.0, 0.0, -1.0]))
+    if ball_position_in_cup is None:
+        length = scene.config.string_length
+        d_A = X_WA.rotation().inverse() @ np.array([0.0, 0.0, -1.0])
+    else:
+        p_AB = _anchor_pose().inverse() @ np.asarray(ball_position_in_cup, dtype=float).reshape(3)
+        length = float(np.linalg.norm(p_AB))
+        if not 0.0 < length <= scene.config.string_length:
+            raise ValueError(f"ball_position_in_cup is {length:.3f} m from the anchor; the string reaches "
+                             f"{scene.config.string_length} m")
+        d_A = p_AB / length
+    a0, a1 = string_direction_angles(d_A)
     scene.string_direction_joint.set_angles(plant_context, [a0, a1])
     scene.string_direction_joint.set_angular_rates(plant_context, [0.0, 0.0])
     scene.string_length_joint.set_translation(plant_context, length)

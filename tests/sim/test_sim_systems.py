@@ -1,0 +1,241 @@
+"""The LeafSystems and the template source, dut style: fixed named inputs, evaluated named outputs."""
+
+import numpy as np
+import pytest
+from pydrake.systems.analysis import Simulator
+
+from balero.sim import (
+    CUP_FRAME_NAME,
+    DEFAULT_Q0,
+    CatchDetector,
+    JacobianTransposeCorrection,
+    MakeControlPlant,
+    TemplateSource,
+    smooth_joint_trajectory,
+)
+from balero.sim.catch_detector import ball_inside_cup
+
+RATE = 200.0
+
+
+def smooth_motion(t):
+    """A smooth joint motion around DEFAULT_Q0 and its exact velocity: (T, 7) each."""
+    w = 2 * np.pi * np.array([0.5, 0.7, 0.9, 1.1, 1.3, 1.5, 1.7])
+    a = np.array([0.3, 0.2, 0.2, 0.4, 0.3, 0.2, 0.1])
+    return DEFAULT_Q0 + a * np.sin(np.outer(t, w)), a * w * np.cos(np.outer(t, w))
+
+
+class StandInTemplateModel:
+    """Stand-in for a balero.learn model: ``sample`` returns (X, y), X of shape (n, T, 14), noisy like a template."""
+
+    def __init__(self, n_timesteps=300):
+        self.n_timesteps = n_timesteps
+        self.calls = 0
+
+    def sample(self, n_samples, component=0, n_timesteps=None, random_state=None, noise=True):
+        assert isinstance(random_state, np.random.Generator)
+        self.calls += 1
+        T = n_timesteps or self.n_timesteps
+        t = np.arange(T) / RATE
+        X = np.empty((n_samples, T, 14))
+        for n in range(n_samples):
+            phase = random_state.uniform(0, 2 * np.pi)
+            q, v = smooth_motion(t + phase + component)
+            X[n] = np.hstack([q, v])
+            if noise:
+                X[n, :, :7] += random_state.normal(0, 0.005, (T, 7))
+                X[n, :, 7:] += random_state.normal(0, 0.05, (T, 7))
+        return X, np.full(n_samples, component)
+
+
+def eval_source(source, t):
+    context = source.CreateDefaultContext()
+    context.SetTime(t)
+    state = source.GetOutputPort("desired_state").Eval(context)
+    return state[:7], state[7:], source.GetOutputPort("desired_acceleration").Eval(context)
+
+
+def test_template_source_ports():
+    t = np.arange(100) / RATE
+    source = TemplateSource(samples=(t, smooth_motion(t)[0]))
+    assert source.num_input_ports() == 0
+    assert source.GetOutputPort("desired_state").size() == 14
+    assert source.GetOutputPort("desired_acceleration").size() == 7
+
+
+@pytest.mark.parametrize("columns", [7, 14])
+def test_template_source_velocity_and_acceleration_are_derivatives(columns):
+    t = np.arange(300) / RATE
+    q, v = smooth_motion(t)
+    source = TemplateSource(samples=(t, np.hstack([q, v])[:, :columns]))
+    h = 1e-5
+    for time in (0.1, 0.53, 1.2):
+        q_m, v_m, _ = eval_source(source, time - h)
+        q_p, v_p, _ = eval_source(source, time + h)
+        _, v_0, a_0 = eval_source(source, time)
+        np.testing.assert_allclose((q_p - q_m) / (2 * h), v_0, atol=1e-6)
+        np.testing.assert_allclose((v_p - v_m) / (2 * h), a_0, atol=1e-4 * max(1.0, np.abs(a_0).max()))
+
+
+def test_template_source_holds_the_final_posture():
+    t = np.arange(100) / RATE
+    source = TemplateSource(samples=(t, smooth_motion(t)[0]))
+    q_end, _, _ = eval_source(source, source.end_time)
+    q, v, a = eval_source(source, source.end_time + 0.7)
+    np.testing.assert_array_equal(q, q_end)
+    np.testing.assert_array_equal(v, np.zeros(7))
+    np.testing.assert_array_equal(a, np.zeros(7))
+
+
+def test_smoothing_removes_sensor_noise_and_fuses_velocities():
+    rng = np.random.default_rng(0)
+    t = np.arange(400) / RATE
+    q, v = smooth_motion(t)
+    noisy_q = q + rng.normal(0, 0.005, q.shape)
+    noisy_v = v + rng.normal(0, 0.05, v.shape)
+    inner = (t > 0.1) & (t < t[-1] - 0.1)
+    rms = {}
+    for X in (noisy_q, np.hstack([noisy_q, noisy_v])):
+        fit = smooth_joint_trajectory(t, X)
+        q_fit = np.stack([fit.value(s).ravel() for s in t[inner]])
+        v_fit = np.stack([fit.derivative(1).value(s).ravel() for s in t[inner]])
+        rms[X.shape[1]] = (np.sqrt(np.mean((q_fit - q[inner]) ** 2)), np.sqrt(np.mean((v_fit - v[inner]) ** 2)))
+    # Angles only: better than the raw 5 mrad samples, and a velocity (never measured) within 0.25 rad/s.
+    assert rms[7][0] < 0.0025 and rms[7][1] < 0.25
+    # Fusing the 0.05 rad/s velocity estimates: the velocity error drops below theirs, the angle error too.
+    assert rms[14][0] < 0.6 * rms[7][0] and rms[14][1] < 0.05
+
+
+def test_template_source_draws_one_seeded_sample_at_construction():
+    model = StandInTemplateModel()
+    a = TemplateSource(template=(model, 2), random_state=3)
+    assert model.calls == 1
+    for time in np.linspace(0, 2, 20):
+        eval_source(a, time)
+    assert model.calls == 1  # calcs draw nothing
+    b = TemplateSource(template=(model, 2), random_state=3)
+    c = TemplateSource(template=(model, 2), random_state=4)
+    np.testing.assert_array_equal(eval_source(a, 0.8)[0], eval_source(b, 0.8)[0])
+    assert not np.allclose(eval_source(a, 0.8)[0], eval_source(c, 0.8)[0])
+    assert a.samples[1].shape == (300, 14)
+
+
+def test_template_source_rejects_bad_input():
+    t = np.arange(50) / RATE
+    with pytest.raises(ValueError, match=r"\(T, 7\) or \(T, 14\)"):
+        TemplateSource(samples=(t, np.zeros((50, 12))))
+    with pytest.raises(ValueError, match="50 entries"):
+        TemplateSource(samples=(t, np.zeros((40, 7))))
+    with pytest.raises(ValueError, match="increasing"):
+        TemplateSource(samples=(t[::-1], np.zeros((50, 7))))
+    with pytest.raises(ValueError, match="exactly one"):
+        TemplateSource()
+    with pytest.raises(ValueError, match="sample"):
+        TemplateSource(template=(object(), 0))
+
+
+@pytest.fixture(scope="module")
+def control_plant():
+    return MakeControlPlant()
+
+
+def correction_output(dut, q, p_ball):
+    context = dut.CreateDefaultContext()
+    dut.GetInputPort("plant_state").FixValue(context, np.concatenate([q, np.zeros(7)]))
+    dut.GetInputPort("ball_position").FixValue(context, p_ball)
+    return dut.GetOutputPort("generalized_force").Eval(context)
+
+
+def test_correction_ports(control_plant):
+    dut = JacobianTransposeCorrection(control_plant)
+    assert dut.GetInputPort("plant_state").size() == 14
+    assert dut.GetInputPort("ball_position").size() == 3
+    assert dut.GetOutputPort("generalized_force").size() == 7
+
+
+def test_correction_is_exactly_zero_beyond_the_radius(control_plant):
+    dut = JacobianTransposeCorrection(control_plant, gain=100.0, radius=0.03)
+    q = np.array(DEFAULT_Q0)
+    p_T = dut.target_position(q)
+    direction = np.array([0.3, -0.5, 0.8]) / np.linalg.norm([0.3, -0.5, 0.8])
+    for distance in (0.0301, 0.05, 0.4):
+        np.testing.assert_array_equal(correction_output(dut, q, p_T + distance * direction), np.zeros(7))
+    assert np.abs(correction_output(dut, q, p_T + 0.0299 * direction)).max() > 0.01
+
+
+def test_correction_jacobian_matches_finite_differences_and_virtual_work(control_plant):
+    gain = 80.0
+    dut = JacobianTransposeCorrection(control_plant, gain=gain, radius=0.03)
+    rng = np.random.default_rng(1)
+    q = np.array(DEFAULT_Q0) + rng.normal(0, 0.1, 7)
+    p_T = dut.target_position(q)
+    error = np.array([0.01, -0.015, 0.012])
+    tau = correction_output(dut, q, p_T + error)
+    h = 1e-6
+    J_fd = np.stack([(dut.target_position(q + h * e) - dut.target_position(q - h * e)) / (2 * h)
+                     for e in np.eye(7)], axis=1)  # (3, 7)
+    np.testing.assert_allclose(tau, J_fd.T @ (gain * error), rtol=1e-6, atol=1e-9)
+    # Virtual work: tau . dq equals the work of the spring force on the target point's displacement.
+    for _ in range(5):
+        dq = rng.normal(0, 1e-6, 7)
+        work = gain * error @ (dut.target_position(q + dq) - dut.target_position(q))
+        assert tau @ dq == pytest.approx(work, rel=1e-4)
+
+
+def test_correction_rejects_bad_parameters(control_plant):
+    with pytest.raises(ValueError, match="gain"):
+        JacobianTransposeCorrection(control_plant, gain=-1.0)
+    with pytest.raises(ValueError, match="radius"):
+        JacobianTransposeCorrection(control_plant, radius=0.0)
+
+
+def test_ball_inside_cup_geometry():
+    assert ball_inside_cup(np.array([0.0, 0.0, 0.02]))
+    assert ball_inside_cup(np.array([0.039, 0.0, 0.07]))
+    assert not ball_inside_cup(np.array([0.041, 0.0, 0.02]))  # outside the wall
+    assert not ball_inside_cup(np.array([0.0, 0.0, 0.08]))  # above the rim
+    assert not ball_inside_cup(np.array([0.0, 0.0, -0.01]))  # below the bottom
+
+
+def cup_point(control_plant, q, p_C):
+    context = control_plant.CreateDefaultContext()
+    control_plant.SetPositions(context, q)
+    return control_plant.GetFrameByName(CUP_FRAME_NAME).CalcPoseInWorld(context) @ np.asarray(p_C, dtype=float)
+
+
+def test_catch_detector_ports_and_latching(control_plant):
+    dut = CatchDetector(control_plant, hold_time=0.3, period=0.01)
+    assert dut.GetInputPort("plant_state").size() == 14 and dut.GetInputPort("ball_position").size() == 3
+    q = np.array(DEFAULT_Q0)
+    simulator = Simulator(dut)
+    context = simulator.get_mutable_context()
+    dut.GetInputPort("plant_state").FixValue(context, np.concatenate([q, np.zeros(7)]))
+    ball = dut.GetInputPort("ball_position")
+    inside, outside = cup_point(control_plant, q, [0, 0, 0.02]), cup_point(control_plant, q, [0, 0, 0.12])
+    # Inside for 0.2 s only (a ball flying through): no catch.
+    ball.FixValue(context, inside)
+    simulator.AdvanceTo(0.2)
+    ball.FixValue(context, outside)
+    simulator.AdvanceTo(0.5)
+    assert dut.GetOutputPort("caught").Eval(context)[0] == 0.0
+    assert np.isnan(dut.GetOutputPort("catch_time").Eval(context)[0])
+    # Back inside from the check at t = 0.5 (events at an AdvanceTo boundary run at the start of the next
+    # advance, so they see the new input): caught 0.3 s later, at 0.8, and latched when the ball leaves.
+    ball.FixValue(context, inside)
+    simulator.AdvanceTo(1.0)
+    assert dut.GetOutputPort("caught").Eval(context)[0] == 1.0
+    assert dut.GetOutputPort("catch_time").Eval(context)[0] == pytest.approx(0.80, abs=1e-9)
+    ball.FixValue(context, outside)
+    simulator.AdvanceTo(1.5)
+    assert dut.caught(context) and dut.catch_time(context) == pytest.approx(0.80, abs=1e-9)
+
+
+def test_catch_detector_ignores_a_ball_on_the_rim(control_plant):
+    dut = CatchDetector(control_plant)
+    q = np.array(DEFAULT_Q0)
+    simulator = Simulator(dut)
+    context = simulator.get_mutable_context()
+    dut.GetInputPort("plant_state").FixValue(context, np.concatenate([q, np.zeros(7)]))
+    dut.GetInputPort("ball_position").FixValue(context, cup_point(control_plant, q, [0.045, 0, 0.095]))
+    simulator.AdvanceTo(1.0)
+    assert not dut.caught(context)
