@@ -37,16 +37,10 @@ FORMAT_VERSION = 1
 _META_FILE = "library.json"
 _MODEL_FILE = "model.npz"
 
-JOINT_NAMES = (
-    "shoulder_flexion",
-    "shoulder_abduction",
-    "humeral_rotation",
-    "elbow_flexion",
-    "wrist_pronation",
-    "wrist_flexion",
-    "wrist_deviation",
-)
-"""The 7 joints in SARCOS/human order, as recorded by the presenter."""
+JOINT_NAMES = ("sfe", "saa", "hr", "eb", "wr", "wfe", "waa")
+"""The 7 joints in SARCOS/human (SL) order, as balero.sim names them: shoulder flexion-extension, shoulder
+abduction-adduction, humeral rotation, elbow flexion, wrist pronation-supination, wrist flexion-extension, wrist
+radial-ulnar deviation. (Repeated here so that a library can be read without importing Drake.)"""
 
 OBS_NAMES = tuple(f"q_{j}" for j in JOINT_NAMES) + tuple(f"v_{j}" for j in JOINT_NAMES)
 """Default names of the 14 observed dimensions: 7 joint angles (rad) then 7 joint velocities (rad/s)."""
@@ -196,10 +190,10 @@ class TemplateLibrary:
 
 
 def _spectral_radii(model) -> np.ndarray:
-    A = getattr(model, "A_", None)
-    if A is None:
+    radius = getattr(model, "spectral_radius_", None)
+    if radius is None:
         return np.full(int(model.n_templates_), np.nan)
-    return np.array([np.max(np.abs(np.linalg.eigvals(a))) for a in np.asarray(A)])
+    return np.asarray(radius, float)
 
 
 def _replace_dir(src: Path, dst: Path) -> None:
