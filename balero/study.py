@@ -210,8 +210,14 @@ def diagnose(rollouts_with, mean_with, member_replays, catch_rate_with, *, bar=0
 
 
 # ------------------------------------------------------------------------------------------------- study
-def run_study(config: StudyConfig) -> dict:
-    """Run the whole study; writes everything under ``config.out`` and returns the report dict."""
+def run_study(config: StudyConfig, dataset=None) -> dict:
+    """Run the whole study; writes everything under ``config.out`` and returns the report dict.
+
+    Args:
+        config: the settings.
+        dataset: the demonstrations, any object with ``sequences``, ``labels``, ``style_names``, ``sample_rate``
+            and ``cup_paths`` (as ``balero.demos.load`` returns); default: loaded from ``config.data``.
+    """
     from balero import plots
     from balero.evaluation import clustering_agreement, recognition_rate, resemblance
 
@@ -221,7 +227,8 @@ def run_study(config: StudyConfig) -> dict:
     t_start = t0 = time.perf_counter()
     log = _Log(config.progress)
 
-    dataset = load_dataset(config.data)
+    if dataset is None:
+        dataset = load_dataset(config.data)
     timings["load"] = time.perf_counter() - t0
     log(f"loaded {len(dataset.sequences)} demonstrations ({len(dataset.style_names)} presenter styles, "
         f"{dataset.sample_rate:g} Hz)")

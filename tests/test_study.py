@@ -1,0 +1,100 @@
+"""The study end to end on a tiny dataset: learn, score, execute in Drake, report; plus its diagnosis rule."""
+
+import json
+from dataclasses import dataclass
+
+import numpy as np
+import pytest
+
+from balero.study import StudyConfig, diagnose, run_study
+
+
+@dataclass
+class TinyDataset:
+    sequences: list
+    labels: np.ndarray
+    style_names: list
+    sample_rate: float
+    cup_paths: list
+
+
+def _tiny_dataset():
+    """Two 'styles': scripted catches with varied launch speed, and a slow sway of the held posture."""
+    from balero.sim import scripted_catch
+
+    rng = np.random.default_rng(0)
+    sequences, labels = [], []
+    for speed, back in [(3.5, 0.64), (3.6, 0.66), (3.7, 0.68), (3.6, 0.65)]:
+        t, q = scripted_catch(launch_speed=speed, return_time=back)
+        sequences.append(np.hstack([q, np.gradient(q, t, axis=0)]))
+        labels.append(0)
+    t = np.arange(len(sequences[0])) / 200.0
+    for _ in range(4):
+        q = q[:1] + 0.05 * np.sin(2 * np.pi * rng.uniform(0.4, 0.6) * t)[:, None] * rng.normal(size=7)
+        sequences.append(np.hstack([q, np.gradient(q, t, axis=0)]))
+        labels.append(1)
+    cup_paths = [np.cumsum(0.001 * rng.normal(size=(len(s), 3)), axis=0) for s in sequences]
+    return TinyDataset(sequences, np.array(labels), ["catch", "sway"], 200.0, cup_paths)
+
+
+@pytest.fixture(scope="module")
+def tiny_report(tmp_path_factory):
+    out = tmp_path_factory.mktemp("study")
+    config = StudyConfig(out=str(out), hidden_dim=4, n_components=(3, 4), max_iter=15, n_rollouts=2,
+                         n_member_replays=1, jobs=2, replays=True, progress=False)
+    return run_study(config, dataset=_tiny_dataset()), out
+
+
+def test_report_has_every_promised_field(tiny_report):
+    report, out = tiny_report
+    on_disk = json.loads((out / "report.json").read_text())
+    assert on_disk == json.loads(json.dumps(report))
+    for key in ("n_templates", "ari", "nmi", "templates", "timings", "catch_rate_with_correction_mean",
+                "catch_rate_without_correction_mean", "bars", "restarts"):
+        assert key in report
+    assert len(report["restarts"]) == 2 and {r["n_components"] for r in report["restarts"]} == {3, 4}
+    assert len(report["templates"]) == report["n_templates"] >= 1
+    assert sum(t["members"] for t in report["templates"]) == 8
+    for t in report["templates"]:
+        assert t["n_rollouts"] == 2
+        for key in ("recognition_rate", "catch_rate_with_correction", "catch_rate_without_correction"):
+            assert 0.0 <= t[key] <= 1.0
+        assert t["diagnosis"]
+    assert {"load", "learn", "generate", "execute", "report", "total"} <= set(report["timings"])
+
+
+def test_outputs_are_written(tiny_report):
+    report, out = tiny_report
+    assert (out / "library" / "library.json").exists()
+    summary = (out / "summary.md").read_text()
+    assert summary.count("\n| T") == report["n_templates"]
+    for rel in report["figures"].values():
+        assert (out / rel).stat().st_size > 5_000
+    for t in report["templates"]:
+        replay = out / t["replay"]
+        assert replay.stat().st_size > 100_000 and "animation" in replay.read_text().lower()
+
+
+def test_a_saved_library_reproduces_the_study_labels(tiny_report):
+    from balero.library import TemplateLibrary
+
+    report, out = tiny_report
+    library = TemplateLibrary.load(out / "library")
+    labels = library.model.predict(_tiny_dataset().sequences)
+    for t in report["templates"]:
+        assert sorted(np.flatnonzero(labels == t["template"]).tolist()) == t["member_indices"]
+
+
+def _rollout(caught, error=0.01, distance=0.01):
+    return {"caught": caught, "max_tracking_error": error, "min_ball_cup_distance": distance}
+
+
+def test_diagnosis_names_the_cause():
+    good = [_rollout(True)] * 9 + [_rollout(False)]
+    assert diagnose(good, _rollout(True), [], 0.9) == "meets the bar"
+    noisy = [_rollout(True)] * 3 + [_rollout(False)] * 7
+    assert "sampling noise" in diagnose(noisy, _rollout(True), [_rollout(True)], 0.3)
+    assert "the template itself" in diagnose(noisy, _rollout(False, distance=0.07), [_rollout(True)], 0.3)
+    shaky = [_rollout(True, 0.01)] * 3 + [_rollout(False, 0.2)] * 7
+    assert "tracking" in diagnose(shaky, _rollout(False), [], 0.3)
+    assert "replayed member" in diagnose(noisy, _rollout(False), [_rollout(False)], 0.3)
