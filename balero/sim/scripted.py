@@ -101,7 +101,7 @@ def _scripted_catch_cached(launch_speed, return_time, dodge, sample_rate, durati
     return times, q
 
 
-def scripted_catch(*, launch_speed: float = 3.6, return_time: float = 0.66, dodge: float = 0.10,
+def scripted_catch(*, launch_speed: float = 3.8, return_time: float = 0.70, dodge: float = 0.10,
                    sample_rate: float = 200.0, duration: float = 1.2) -> tuple[np.ndarray, np.ndarray]:
     """A joint trajectory that catches the ball in the default world (the one the tests use).
 
@@ -110,8 +110,8 @@ def scripted_catch(*, launch_speed: float = 3.6, return_time: float = 0.66, dodg
     ``DEFAULT_Q0``.
 
     Args:
-        launch_speed: peak upward cup speed (m/s). Default 3.6.
-        return_time: when the cup starts back under the ball (s). Default 0.66.
+        launch_speed: peak upward cup speed (m/s). Default 3.8.
+        return_time: when the cup starts back under the ball (s). Default 0.70.
         dodge: forward side-step (m). Default 0.10.
         sample_rate: samples per second (Hz). Default 200.
         duration: trajectory length (s). Default 1.2.

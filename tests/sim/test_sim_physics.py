@@ -8,6 +8,9 @@ from balero.sim import (
     CUP_INNER_DEPTH,
     CUP_INNER_RADIUS,
     DEFAULT_Q0,
+    POSITION_LOWER_LIMITS,
+    POSITION_UPPER_LIMITS,
+    VELOCITY_LIMITS,
     BaleroConfig,
     MakeBaleroDiagram,
     SetBaleroInitialState,
@@ -95,6 +98,10 @@ def test_scripted_motion_catches(catch_episode):
     after = traj.times > catch_episode.catch_time - 0.3
     assert np.all(np.hypot(p_C[after, 0], p_C[after, 1]) < CUP_INNER_RADIUS)
     assert np.all((p_C[after, 2] > 0) & (p_C[after, 2] < CUP_INNER_DEPTH))
+    # A motion a human arm can make: within the joint, speed and torque limits.
+    assert np.all(traj.q >= POSITION_LOWER_LIMITS) and np.all(traj.q <= POSITION_UPPER_LIMITS)
+    assert np.all(np.abs(traj.v) < VELOCITY_LIMITS)
+    assert not catch_episode.torque_saturated.any()
 
 
 def test_scripted_motion_catches_without_correction():

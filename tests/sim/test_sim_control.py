@@ -1,0 +1,107 @@
+"""The controller: tracking, torque saturation, the diagram's wiring, and the episode record."""
+
+import numpy as np
+import pytest
+from pydrake.trajectories import PiecewisePolynomial
+
+from balero.sim import (
+    DEFAULT_Q0,
+    TORQUE_LIMITS,
+    BaleroConfig,
+    MakeBaleroDiagram,
+    SetBaleroInitialState,
+    TemplateSource,
+    scripted_catch,
+    simulate_episode,
+)
+
+
+def minimum_jerk_move(delta, duration, rate=200.0, rest=0.2):
+    """From DEFAULT_Q0 to DEFAULT_Q0 + delta (rad) in ``duration`` s after ``rest`` s: (times, q (T, 7))."""
+    t = np.arange(0.0, rest + duration + rest, 1.0 / rate)
+    s = np.clip((t - rest) / duration, 0.0, 1.0)
+    return t, np.asarray(DEFAULT_Q0) + np.outer(s ** 3 * (10 - 15 * s + 6 * s * s), delta)
+
+
+def test_tracking_error_on_a_smooth_reference_stays_small():
+    delta = np.array([0.4, 0.3, -0.3, 0.4, 0.5, -0.3, 0.2])
+    result = simulate_episode(minimum_jerk_move(delta, 1.0), duration=1.6)
+    assert result.max_tracking_error < 0.01  # rad; the ball's unmodelled swing is the main disturbance
+    assert result.tracking_error.shape == (7,)
+    assert not result.torque_saturated.any()
+
+
+def test_torque_is_saturated_at_the_limits_and_reported():
+    # A 1.2 rad shoulder and elbow step in 60 ms asks for far more than a human shoulder can give.
+    times, q = minimum_jerk_move(np.array([1.2, 0, 0, 1.0, 0, 0, 0]), 0.06, rest=0.05)
+    parts = MakeBaleroDiagram(BaleroConfig(), TemplateSource(PiecewisePolynomial.FirstOrderHold(times, q.T)),
+                              correction=False)
+    simulator = parts.CreateSimulator()
+    context = simulator.get_mutable_context()
+    plant = parts.scene.plant
+    plant_context = plant.GetMyMutableContextFromRoot(context)
+    SetBaleroInitialState(parts.scene, plant_context, DEFAULT_Q0)
+    simulator.Initialize()
+    saturation = parts.diagram.GetSubsystemByName("torque_saturation")
+    exceeded = False
+    for t in np.arange(0.05, 0.2, 0.005):
+        simulator.AdvanceTo(t)
+        commanded = parts.controller.get_output_port_control().Eval(parts.controller.GetMyContextFromRoot(context))
+        applied = saturation.get_output_port().Eval(saturation.GetMyContextFromRoot(context))
+        np.testing.assert_allclose(applied, np.clip(commanded, -TORQUE_LIMITS, TORQUE_LIMITS))
+        exceeded |= bool(np.any(np.abs(commanded) > TORQUE_LIMITS))
+    assert exceeded
+    result = simulate_episode((times, q), correction=False, duration=0.3)
+    assert result.torque_saturated[0] and result.max_torque[0] > TORQUE_LIMITS[0]
+    assert result.saturation_time[0] > 0.0
+
+
+def test_diagram_names_its_subsystems():
+    parts = MakeBaleroDiagram()
+    names = {system.get_name() for system in parts.diagram.GetSystems()}
+    expected = {"plant", "scene_graph", "template_source", "controller", "correction", "torque_adder",
+                "torque_saturation", "ball_position", "catch_detector", "log_arm_state", "log_ball_position"}
+    assert expected <= names
+
+
+def test_episode_record_is_complete_and_consistent():
+    result = simulate_episode(scripted_catch(), record=True)
+    traj = result.trajectories
+    n = len(traj.times)
+    assert traj.q.shape == traj.v.shape == traj.q_desired.shape == (n, 7)
+    assert traj.p_cup.shape == traj.p_ball.shape == (n, 3) and traj.R_cup.shape == (n, 3, 3)
+    assert traj.times[-1] == pytest.approx(result.duration)
+    assert result.max_tracking_error == pytest.approx(np.abs(traj.q_desired - traj.q).max())
+    np.testing.assert_allclose(result.max_torque, np.abs(traj.commanded_torque).max(axis=0))
+    assert result.correction_active_time > 0.0 and result.correction_peak_torque > 0.0
+    # The correction is small: a few N m at most (a "minor correction").
+    assert result.correction_peak_torque < 5.0
+    assert result.realtime_factor > 0 and result.cpu_time > 0
+
+
+def test_early_stops_do_not_change_the_outcome():
+    config = BaleroConfig()
+    for reference in (scripted_catch(), scripted_catch(dodge=0.0), scripted_catch(return_time=0.58)):
+        quick = simulate_episode(reference, config=config)
+        full = simulate_episode(reference, config=config.replace(stop_after_catch=None),
+                                duration=reference[0][-1] + config.settle_time)
+        assert quick.caught == full.caught
+        if quick.caught:
+            assert quick.catch_time == full.catch_time
+    assert simulate_episode(scripted_catch(dodge=0.0)).stop_reason == "ball_below"
+
+
+def test_same_reference_same_result():
+    a = simulate_episode(scripted_catch())
+    b = simulate_episode(scripted_catch())
+    assert a.catch_time == b.catch_time and a.min_ball_cup_distance == b.min_ball_cup_distance
+
+
+def test_simulate_episode_accepts_angles_and_velocities_and_rejects_bad_references():
+    times, q = scripted_catch()
+    v = np.gradient(q, times, axis=0)
+    assert simulate_episode((times, np.hstack([q, v]))).caught
+    with pytest.raises(ValueError, match=r"\(T, 7\) or \(T, 14\)"):
+        simulate_episode((times, q[:, :5]))
+    with pytest.raises(ValueError, match="reference must be"):
+        simulate_episode("catch")
