@@ -8,9 +8,10 @@ Early termination (never changes ``caught`` or ``catch_time``; ``stop_reason`` s
     * "caught": ``config.stop_after_catch`` seconds after a catch is declared (the catch is latched, so nothing
       later can undo it). Metrics then cover the simulated part only.
     * "ball_below": after the reference has ended (plus 0.1 s), with the arm nearly still (every joint slower than
-      0.5 rad/s) and no catch so far, the ball's mechanical energy cannot lift its centre to within 5 cm of the
-      string anchor (z + |v|^2 / 2g < z_anchor - 0.05 m). The cup's inside lies above the anchor and the string
-      only takes energy out, so the ball can no longer enter the cup: the result cannot become a catch.
+      0.5 rad/s) and no catch so far, the ball's mechanical energy cannot lift its centre to within
+      ``STOP_MARGIN`` (2 cm) of the lowest point of the cup's inside (z + |v|^2 / 2g < z_inside_min - 0.02 m,
+      for the cup's current pose, tilted or not). A held cup gives the ball no energy (the string only takes
+      energy out), so the ball can no longer enter the cup: the result cannot become a catch.
     * "end": the reference's end plus ``config.settle_time``.
     The rules are checked every ``check_interval`` (default 0.05 s) of simulated time.
 """
@@ -24,7 +25,14 @@ import numpy as np
 from pydrake.geometry import Meshcat
 from pydrake.trajectories import PiecewisePolynomial
 
-from balero.sim.config import ANCHOR_FRAME_NAME, CUP_FRAME_NAME, TORQUE_LIMITS, BaleroConfig
+from balero.sim.config import (
+    ANCHOR_FRAME_NAME,
+    CUP_FRAME_NAME,
+    CUP_INNER_DEPTH,
+    CUP_INNER_RADIUS,
+    TORQUE_LIMITS,
+    BaleroConfig,
+)
 from balero.sim.diagram import BaleroDiagram, MakeBaleroDiagram
 from balero.sim.meshcat_tools import write_html
 from balero.sim.scene import SetBaleroInitialState
@@ -32,6 +40,8 @@ from balero.sim.template_source import TemplateSource, sample_template, smooth_j
 
 GRAVITY = 9.81
 """Gravity (m/s^2), for the energy bound of the "ball_below" stop."""
+STOP_MARGIN = 0.02
+"""Margin (m) of the "ball_below" stop below the lowest point of the cup's inside."""
 
 
 @dataclass(frozen=True)
@@ -196,8 +206,14 @@ class EpisodeRunner:
             return False
         p_WB = plant.EvalBodyPoseInWorld(pc, self._ball).translation()
         v_WB = plant.EvalBodySpatialVelocityInWorld(pc, self._ball).translational()
-        z_anchor = self._anchor.CalcPoseInWorld(pc).translation()[2]
-        return p_WB[2] + (v_WB @ v_WB) / (2.0 * GRAVITY) < z_anchor - 0.05
+        return p_WB[2] + (v_WB @ v_WB) / (2.0 * GRAVITY) < self._lowest_cup_inside() - STOP_MARGIN
+
+    def _lowest_cup_inside(self) -> float:
+        """Height (m) of the lowest point of the cup's inside (the cylinder the catch detector tests)."""
+        X_WC = self.parts.scene.plant.GetFrameByName(CUP_FRAME_NAME).CalcPoseInWorld(self._plant_context)
+        axis_z = X_WC.rotation().matrix()[2]  # world-z components of the cup's x, y, z axes
+        return float(X_WC.translation()[2] + min(0.0, CUP_INNER_DEPTH * axis_z[2])
+                     - CUP_INNER_RADIUS * np.hypot(axis_z[0], axis_z[1]))
 
     def _summarise(self, t_end, t_ref_end, stop_reason, cpu_time, wall_time, keep, html_path) -> EpisodeResult:
         parts, context, dt = self.parts, self._context, self.config.time_step

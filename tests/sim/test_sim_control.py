@@ -105,3 +105,20 @@ def test_simulate_episode_accepts_angles_and_velocities_and_rejects_bad_referenc
         simulate_episode((times, q[:, :5]))
     with pytest.raises(ValueError, match="reference must be"):
         simulate_episode("catch")
+
+
+def test_lowest_point_of_the_cup_inside_matches_brute_force():
+    from balero.sim import CUP_INNER_DEPTH, CUP_INNER_RADIUS, EpisodeRunner
+
+    runner = EpisodeRunner(BaleroConfig())
+    plant, context = runner.parts.scene.plant, runner._plant_context
+    rng = np.random.default_rng(2)
+    phi = np.linspace(0, 2 * np.pi, 2000)
+    rim = np.stack([CUP_INNER_RADIUS * np.cos(phi), CUP_INNER_RADIUS * np.sin(phi), np.zeros_like(phi)], axis=1)
+    for _ in range(5):
+        q = np.asarray(DEFAULT_Q0) + rng.normal(0, 1.0, 7)  # includes tilted and upside-down cups
+        plant.SetPositions(context, runner.parts.scene.arm, q)
+        X_WC = plant.GetFrameByName("cup").CalcPoseInWorld(context)
+        points = np.vstack([rim, rim + [0, 0, CUP_INNER_DEPTH]])  # the lowest point is on a boundary circle
+        brute = min((X_WC @ p)[2] for p in points)
+        assert runner._lowest_cup_inside() == pytest.approx(brute, abs=1e-5)
