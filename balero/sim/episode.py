@@ -156,7 +156,7 @@ class EpisodeRunner:
         self._anchor = self.parts.scene.plant.GetFrameByName(ANCHOR_FRAME_NAME)
 
     def run(self, reference, *, seed=0, record=None, check_interval: float = 0.05,
-            duration: float | None = None) -> EpisodeResult:
+            duration: float | None = None, realtime_rate: float = 0.0) -> EpisodeResult:
         """Runs one episode; see ``simulate_episode`` for the arguments."""
         trajectory = _reference_trajectory(reference, seed)
         parts, config = self.parts, self.config
@@ -175,6 +175,7 @@ class EpisodeRunner:
         visualizer = parts.visualizer
         if visualizer is not None and record is not None and record is not False:
             visualizer.StartRecording()
+        self.simulator.set_target_realtime_rate(realtime_rate)
         wall0, cpu0 = time.perf_counter(), time.process_time()
         self.simulator.Initialize()
         stop_reason = "end"
@@ -218,12 +219,14 @@ class EpisodeRunner:
     def _summarise(self, t_end, t_ref_end, stop_reason, cpu_time, wall_time, keep, html_path) -> EpisodeResult:
         parts, context, dt = self.parts, self._context, self.config.time_step
         logs = {name: logger.FindLog(context) for name, logger in parts.loggers.items()}
-        times = logs["arm_state"].sample_times()
-        x = logs["arm_state"].data().T          # (N, 14)
-        x_d = logs["desired_state"].data().T    # (N, 14)
-        p_ball = logs["ball_position"].data().T  # (N, 3)
-        tau = logs["commanded_torque"].data().T  # (N, 7)
-        tau_c = (logs["correction_torque"].data().T if "correction_torque" in logs else np.zeros_like(tau))
+        # Copies: the logs' storage is re-used by the next episode on this cached diagram.
+        times = np.array(logs["arm_state"].sample_times())
+        x = np.array(logs["arm_state"].data().T)          # (N, 14)
+        x_d = np.array(logs["desired_state"].data().T)    # (N, 14)
+        p_ball = np.array(logs["ball_position"].data().T)  # (N, 3)
+        tau = np.array(logs["commanded_torque"].data().T)  # (N, 7)
+        tau_c = (np.array(logs["correction_torque"].data().T) if "correction_torque" in logs
+                 else np.zeros_like(tau))
         plant, kin = parts.control_plant, self._kin_context
         cup = plant.GetFrameByName(CUP_FRAME_NAME)
         target = np.asarray(self.config.correction_target)
@@ -270,7 +273,7 @@ def _cached_runner(config: BaleroConfig, correction: bool) -> EpisodeRunner:
 
 def simulate_episode(reference, *, config: BaleroConfig | None = None, correction: bool = True,
                      meshcat: Meshcat | None = None, record=None, seed=0,
-                     duration: float | None = None) -> EpisodeResult:
+                     duration: float | None = None, realtime_rate: float | None = None) -> EpisodeResult:
     """Runs one Balero episode: the arm tracks ``reference`` from rest, with the ball hanging still below the cup.
 
     Args:
@@ -287,6 +290,8 @@ def simulate_episode(reference, *, config: BaleroConfig | None = None, correctio
         seed: seeds a learned template's sample. Default 0.
         duration: simulate exactly this long (s), disabling the "ball_below" stop; default the reference's end
             plus ``config.settle_time``.
+        realtime_rate: pace the simulation at this multiple of real time (1.0 to watch live); default 1.0 with a
+            Meshcat and no recording, else 0 (as fast as possible).
 
     Returns:
         The EpisodeResult.
@@ -298,7 +303,10 @@ def simulate_episode(reference, *, config: BaleroConfig | None = None, correctio
     wants_html = record is not None and not isinstance(record, bool)
     if wants_html and meshcat is None:
         meshcat = Meshcat()
+    if realtime_rate is None:
+        realtime_rate = 1.0 if meshcat is not None and (record is None or record is False) else 0.0
     if meshcat is not None:
         return EpisodeRunner(config, correction, meshcat).run(reference, seed=seed, record=record,
-                                                              duration=duration)
-    return _cached_runner(config, correction).run(reference, seed=seed, record=record, duration=duration)
+                                                              duration=duration, realtime_rate=realtime_rate)
+    return _cached_runner(config, correction).run(reference, seed=seed, record=record, duration=duration,
+                                                  realtime_rate=realtime_rate)

@@ -4,6 +4,8 @@ import numpy as np
 import pytest
 from pydrake.trajectories import PiecewisePolynomial
 
+from sim_helpers import StandInTemplateModel
+
 from balero.sim import (
     DEFAULT_Q0,
     TORQUE_LIMITS,
@@ -122,3 +124,20 @@ def test_lowest_point_of_the_cup_inside_matches_brute_force():
         points = np.vstack([rim, rim + [0, 0, CUP_INNER_DEPTH]])  # the lowest point is on a boundary circle
         brute = min((X_WC @ p)[2] for p in points)
         assert runner._lowest_cup_inside() == pytest.approx(brute, abs=1e-5)
+
+
+def test_records_of_earlier_episodes_survive_later_ones():
+    first = simulate_episode(scripted_catch(), record=True)
+    kept = first.trajectories.p_ball.copy()
+    simulate_episode(scripted_catch(dodge=0.0), record=True)
+    np.testing.assert_array_equal(first.trajectories.p_ball, kept)
+
+
+def test_a_learned_template_reference_is_sampled_with_the_seed():
+    model = StandInTemplateModel(n_timesteps=200)
+    a = simulate_episode((model, 1), seed=5, record=True, duration=1.0)
+    b = simulate_episode((model, 1), seed=5, record=True, duration=1.0)
+    c = simulate_episode((model, 1), seed=6, record=True, duration=1.0)
+    np.testing.assert_array_equal(a.trajectories.q_desired, b.trajectories.q_desired)
+    assert not np.allclose(a.trajectories.q_desired, c.trajectories.q_desired)
+    assert a.max_tracking_error < 0.05
