@@ -1,0 +1,93 @@
+"""Input validation, per-dimension standardisation and padding of variable-length sequences."""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+
+from balero.learn.statistics import SequenceData, make_sequence_data
+
+
+class Standardisation(NamedTuple):
+    """Per-dimension affine map: standardised = (v - mean) / scale.
+
+    Attributes:
+        mean: (V,) mean over all time steps of all sequences.
+        scale: (V,) standard deviation; 1 for a constant (zero-variance) dimension, so it maps to 0, not NaN.
+    """
+
+    mean: np.ndarray
+    scale: np.ndarray
+
+
+def validate_sequences(sequences, obs_dim: int | None = None, min_length: int = 2) -> list[np.ndarray]:
+    """Check and convert training or test sequences.
+
+    Args:
+        sequences: a list of (n_timesteps_i, obs_dim) arrays, or one (n_sequences, n_timesteps, obs_dim) array.
+        obs_dim: the expected number of columns (None: taken from the first sequence).
+        min_length: the minimum number of time steps.
+
+    Returns:
+        A list of float64 (n_timesteps_i, obs_dim) arrays.
+
+    Raises:
+        ValueError: naming the offending sequence and the problem.
+    """
+    if isinstance(sequences, np.ndarray):
+        if sequences.ndim != 3:
+            raise ValueError(
+                "sequences must be a list of (n_timesteps, obs_dim) arrays or a (n_sequences, n_timesteps, obs_dim) "
+                f"array; got a {sequences.ndim}-D array of shape {sequences.shape}"
+            )
+        sequences = list(sequences)
+    elif isinstance(sequences, (str, bytes)) or not hasattr(sequences, "__len__"):
+        raise ValueError(f"sequences must be a list of (n_timesteps, obs_dim) arrays, got {type(sequences).__name__}")
+    if len(sequences) == 0:
+        raise ValueError("sequences is empty: expected at least one (n_timesteps, obs_dim) array")
+    out = []
+    for i, seq in enumerate(sequences):
+        try:
+            arr = np.asarray(seq, dtype=float)
+        except (TypeError, ValueError) as err:
+            raise ValueError(f"sequence {i} cannot be converted to a float array: {err}") from None
+        if arr.ndim != 2:
+            raise ValueError(f"sequence {i} has {arr.ndim} dimension(s) (shape {arr.shape}), expected (n_timesteps, obs_dim)")
+        if obs_dim is None:
+            obs_dim = arr.shape[1]
+            if obs_dim < 1:
+                raise ValueError(f"sequence {i} has 0 columns, expected at least 1")
+        if arr.shape[1] != obs_dim:
+            raise ValueError(f"sequence {i} has {arr.shape[1]} columns, expected {obs_dim}")
+        if arr.shape[0] < min_length:
+            raise ValueError(f"sequence {i} has {arr.shape[0]} time step(s), expected at least {min_length}")
+        if not np.all(np.isfinite(arr)):
+            bad = np.argwhere(~np.isfinite(arr))[0]
+            raise ValueError(f"sequence {i} contains NaN or inf (first at time step {bad[0]}, column {bad[1]})")
+        out.append(arr)
+    return out
+
+
+def fit_standardisation(sequences: list[np.ndarray]) -> Standardisation:
+    """Per-dimension mean and standard deviation over all time steps of all sequences."""
+    stacked = np.concatenate(sequences, axis=0)
+    mean = stacked.mean(axis=0)
+    scale = stacked.std(axis=0)
+    scale = np.where(scale > 1e-12 * max(1.0, float(np.max(np.abs(mean)))), scale, 1.0)
+    return Standardisation(mean=mean, scale=scale)
+
+
+def pack_sequences(sequences: list[np.ndarray], standardisation: Standardisation) -> tuple[SequenceData, np.ndarray]:
+    """Standardise, sort by length (longest first), pad with zeros and go time-major.
+
+    Returns:
+        (data, order): ``data`` holds sequence ``order[j]`` of the input at position j.
+    """
+    lengths = np.array([len(s) for s in sequences], dtype=np.int64)
+    order = np.argsort(-lengths, kind="stable")
+    T, N, V = int(lengths.max()), len(sequences), sequences[0].shape[1]
+    v = np.zeros((T, N, V))
+    for j, i in enumerate(order):
+        v[: lengths[i], j] = (sequences[i] - standardisation.mean) / standardisation.scale
+    return make_sequence_data(v, lengths[order]), order

@@ -1,0 +1,130 @@
+"""Initial hidden moments and responsibilities of a restart (MATH.md §9, Initialisation [choice])."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from balero.learn.statistics import CovarianceSums, SequenceData
+
+INITIAL_HIDDEN_VARIANCE = 0.01  # MATH.md §9: Sigma_t = 0.01 I, Cov(h_t, h_{t-1}) = 0
+
+
+def delay_embedding_moments(data: SequenceData, hidden_dim: int) -> tuple[np.ndarray, CovarianceSums]:
+    """Hidden pseudo-means from whitened PCA of delay embeddings [v_t; ...; v_{t-L+1}], L = ceil(H/V) + 1.
+
+    Before the start of a sequence the embedding repeats v_1.
+
+    Args:
+        data: the training data.
+        hidden_dim: H.
+
+    Returns:
+        (m (T, N, H) zero past each length, covariance sums for one component, broadcastable over K).
+    """
+    T, N, V = data.v.shape
+    H = hidden_dim
+    lags = int(np.ceil(H / V)) + 1
+    idx = np.maximum(np.arange(T)[:, None] - np.arange(lags)[None, :], 0)  # (T, lags)
+    emb = data.v[idx]  # (T, lags, N, V)
+    emb = np.transpose(emb, (0, 2, 1, 3)).reshape(T, N, lags * V)
+    rows = emb[data.alive]
+    mean = rows.mean(axis=0)
+    cov = np.cov(rows - mean, rowvar=False).reshape(lags * V, lags * V)
+    evals, evecs = np.linalg.eigh(cov)
+    top = np.argsort(evals)[::-1][:H]
+    scale = np.sqrt(np.maximum(evals[top], 1e-6 * max(float(evals.max()), 1e-12)))
+    m = ((emb - mean) @ evecs[:, top]) / scale
+    m[~data.alive] = 0.0
+    G = data.unique_lengths.size
+    eye = INITIAL_HIDDEN_VARIANCE * np.eye(H)
+    sums = CovarianceSums(
+        sum_cov=data.unique_lengths[:, None, None, None] * eye[None, None],
+        sum_cross=np.zeros((G, 1, H, H)),
+        cov_first=np.broadcast_to(eye, (G, 1, H, H)).copy(),
+        cov_last=np.broadcast_to(eye, (G, 1, H, H)).copy(),
+    )
+    return m, sums
+
+
+def sequence_features(data: SequenceData, n_points: int = 32) -> np.ndarray:
+    """Per-sequence features for k-means: the time-resampled trajectory and the lag-0/lag-1 covariances.
+
+    Each of the three blocks is scaled to unit mean variance, so that both the shape of a movement (what
+    distinguishes Balero styles) and its dynamics (what distinguishes LGSSMs) count.
+
+    Returns:
+        (N, n_points*V + 2*V*V) features.
+    """
+    T, N, V = data.v.shape
+    blocks = [[], [], []]
+    grid = np.linspace(0.0, 1.0, n_points)
+    for n in range(N):
+        L = data.lengths[n]
+        x = data.v[:L, n]
+        tt = np.linspace(0.0, 1.0, L)
+        blocks[0].append(np.concatenate([np.interp(grid, tt, x[:, j]) for j in range(V)]))
+        xc = x - x.mean(axis=0)
+        blocks[1].append((xc.T @ xc / L).ravel())
+        blocks[2].append((xc[1:].T @ xc[:-1] / (L - 1)).ravel())
+    feats = []
+    for b in blocks:
+        b = np.asarray(b)
+        b = b - b.mean(axis=0)
+        s = np.sqrt(np.mean(np.var(b, axis=0)))
+        feats.append(b / s if s > 0 else b)
+    return np.hstack(feats)
+
+
+def kmeans_labels(X: np.ndarray, n_clusters: int, rng: np.random.Generator, n_iter: int = 25) -> np.ndarray:
+    """k-means++ seeding followed by Lloyd iterations.
+
+    Args:
+        X: (N, D) features.
+        n_clusters: K <= N.
+        rng: random generator.
+        n_iter: Lloyd iterations.
+
+    Returns:
+        (N,) labels in 0..K-1.
+    """
+    N = X.shape[0]
+    centres = [X[rng.integers(N)]]
+    d2 = np.sum((X - centres[0]) ** 2, axis=1)
+    for _ in range(1, n_clusters):
+        total = d2.sum()
+        i = rng.choice(N, p=d2 / total) if total > 0 else rng.integers(N)
+        centres.append(X[i])
+        d2 = np.minimum(d2, np.sum((X - X[i]) ** 2, axis=1))
+    C = np.array(centres)
+    labels = np.zeros(N, dtype=np.int64)
+    for _ in range(n_iter):
+        dist = np.sum((X[:, None, :] - C[None]) ** 2, axis=2)
+        labels = np.argmin(dist, axis=1)
+        for k in range(n_clusters):
+            if np.any(labels == k):
+                C[k] = X[labels == k].mean(axis=0)
+    return labels
+
+
+def initial_responsibilities(
+    data: SequenceData, n_components: int, method: str, rng: np.random.Generator
+) -> np.ndarray:
+    """Initial q(z).
+
+    Args:
+        data: the training data.
+        n_components: K.
+        method: ``"kmeans"`` (k-means++ on :func:`sequence_features`, softened to 0.9 one-hot + 0.1/K) or
+            ``"random"`` (a Dirichlet(1) draw per sequence).
+        rng: random generator.
+
+    Returns:
+        (N, K) responsibilities.
+    """
+    N = data.lengths.size
+    if method == "random":
+        return rng.dirichlet(np.ones(n_components), size=N)
+    labels = kmeans_labels(sequence_features(data), n_components, rng)
+    r = np.full((N, n_components), 0.1 / n_components)
+    r[np.arange(N), labels] += 0.9
+    return r

@@ -1,0 +1,747 @@
+"""The estimator: a variational-Bayes Dirichlet mixture of Bayesian LGSSMs ([CKP08] §2, MATH.md).
+
+Notation: N sequences, K components (K0 at the start of a restart), T the longest length, H hidden, V observed;
+``r`` (N, K) is q(z^n = k); ``L`` (N, K) the per-sequence, per-component bounds L_nk.
+"""
+
+from __future__ import annotations
+
+import logging
+import numbers
+import os
+import warnings
+from concurrent.futures import ProcessPoolExecutor
+from multiprocessing import get_context
+
+import numpy as np
+from scipy.special import entr, logsumexp
+
+from balero.learn import assignments, parameters
+from balero.learn.data import Standardisation, fit_standardisation, pack_sequences, validate_sequences
+from balero.learn.initialization import delay_embedding_moments, initial_responsibilities
+from balero.learn.parameters import Hyperparameters, ParameterPosterior, Priors
+from balero.learn.smoother import shared_covariances, smoothed_means
+from balero.learn.statistics import CovarianceSums, SequenceData, make_sequence_data, sufficient_statistics
+
+logger = logging.getLogger(__name__)
+
+DEAD_COMPONENT_MASS = 1e-6  # MATH.md §8: drop k when sum_n r_nk < this
+MONOTONE_RTOL = 1e-9  # MATH.md §7: rounding allowance when checking that F does not decrease
+
+
+class ConvergenceWarning(UserWarning):
+    """A restart stopped at ``max_iter`` before the relative bound change fell below ``tol``."""
+
+
+def _as_int(name, value, minimum):
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < minimum:
+        raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}")
+    return int(value)
+
+
+def _as_float(name, value, minimum, strict=True):
+    try:
+        x = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be a number, got {value!r}") from None
+    if not np.isfinite(x) or (x <= minimum if strict else x < minimum):
+        raise ValueError(f"{name} must be a finite number {'>' if strict else '>='} {minimum}, got {value!r}")
+    return x
+
+
+def _settings(est) -> dict:
+    """Validated, picklable settings of one fit (shared by every restart)."""
+    if est.init_params not in ("kmeans", "random"):
+        raise ValueError(f"init_params must be 'kmeans' or 'random', got {est.init_params!r}")
+    if est.assignment_update not in ("exact", "second_order"):
+        raise ValueError(f"assignment_update must be 'exact' or 'second_order', got {est.assignment_update!r}")
+    if est.mu_mode not in ("free", "bayes", "zero"):
+        raise ValueError(f"mu_mode must be 'free', 'bayes' or 'zero', got {est.mu_mode!r}")
+    pairs = {}
+    for name in ("hidden_noise_prior", "obs_noise_prior", "initial_noise_prior"):
+        val = getattr(est, name)
+        if np.shape(val) != (2,):
+            raise ValueError(f"{name} must be a (shape, rate) pair, got {val!r}")
+        pairs[name] = tuple(_as_float(f"{name}[{i}]", x, 0.0) for i, x in enumerate(val))
+    return dict(
+        hidden_dim=_as_int("hidden_dim", est.hidden_dim, 1),
+        max_iter=_as_int("max_iter", est.max_iter, 1),
+        tol=_as_float("tol", est.tol, 0.0, strict=False),
+        init_params=est.init_params,
+        assignment_update=est.assignment_update,
+        priors=Priors(
+            a_H=pairs["hidden_noise_prior"][0], b_H=pairs["hidden_noise_prior"][1],
+            a_V=pairs["obs_noise_prior"][0], b_V=pairs["obs_noise_prior"][1],
+            a_1=pairs["initial_noise_prior"][0], b_1=pairs["initial_noise_prior"][1],
+            mu_mode=est.mu_mode, learn_mu_precision=bool(est.learn_mu_precision),
+        ),
+        mu_precision=_as_float("mu_precision", est.mu_precision, 0.0),
+        initial_mean_precision=_as_float("initial_mean_precision", est.initial_mean_precision, 0.0),
+        learn_initial_mean_precision=bool(est.learn_initial_mean_precision),
+        concentration=_as_float("concentration", est.concentration, 0.0),
+        learn_concentration=bool(est.learn_concentration),
+        learn_ard=bool(est.learn_ard),
+        component_batch_size=_as_int("component_batch_size", est.component_batch_size, 1),
+        merge_tol=_as_float("merge_tol", est.merge_tol, 0.0, strict=False),
+    )
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# One restart: pure functions of (data, settings, rng), so that restarts can run in worker processes.
+
+
+def _e_step(data: SequenceData, post, hyper, batch_size, merge_tol, m_out=None, keep_covariances=True):
+    """q(h | z = k) for all components (MATH.md §4, §9), batched over components and sequences.
+
+    Returns:
+        (L (N, K), CovarianceSums or None).
+    """
+    K = post.m1.shape[0]
+    N = data.lengths.size
+    G, H = data.unique_lengths.size, post.m1.shape[1]
+    L = np.empty((N, K))
+    sums = (
+        CovarianceSums(*(np.empty((G, K, H, H)) for _ in range(4))) if keep_covariances else None
+    )
+    d1, dA, dB = parameters.bound_offsets(post)
+    mu_term = parameters.mu_variance_offsets(post, hyper)  # (K, T): q(mu) variance term of L_nk
+    for kb in range(0, K, batch_size):
+        sl = slice(kb, min(K, kb + batch_size))
+        model = parameters.expected_model(parameters.take(post, sl), parameters.take(hyper, sl))
+        shared = shared_covariances(model, data.unique_lengths, merge_tol=merge_tol)
+        out = None if m_out is None else m_out[sl]
+        means = smoothed_means(model, shared, data.v, data.lengths, time_major=True, out=out)
+        n = data.lengths[:, None]
+        L[:, sl] = means.loglik.T + d1[sl] + (n - 1) * dA[sl] + n * dB[sl] + mu_term[sl][:, data.lengths - 1].T
+        if keep_covariances:
+            sums.sum_cov[:, sl] = shared.sum_cov
+            sums.sum_cross[:, sl] = shared.sum_cross
+            sums.cov_first[:, sl] = shared.cov_first
+            sums.cov_last[:, sl] = shared.F_end
+    return L, sums
+
+
+def _bound(L, r, post, hyper, gamma, K0, priors) -> float:
+    """F of MATH.md §7 with q(h) optimal (L from the filter form)."""
+    kl = parameters.kl_parameters(post, hyper, priors)
+    return float(
+        np.sum(r * L) + assignments.expected_log_dirichlet(r, gamma, K0) + np.sum(entr(r)) - np.sum(kl)
+    )
+
+
+def _initial_state(data: SequenceData, settings: dict, K: int, rng: np.random.Generator) -> dict:
+    H = settings["hidden_dim"]
+    T = data.v.shape[0]
+    r = initial_responsibilities(data, K, settings["init_params"], rng)
+    m0, sums0 = delay_embedding_moments(data, H)
+    sums0 = CovarianceSums(*(np.broadcast_to(x, (x.shape[0], K, H, H)) for x in sums0))
+    hyper = parameters.initial_hyperparameters(K, T, H, settings["priors"], settings["mu_precision"])
+    hyper = hyper._replace(omega=np.full(K, settings["initial_mean_precision"]))
+    stats = sufficient_statistics(r, m0, data, sums0, m_shared=True)
+    post = parameters.update_parameters(stats, hyper, settings["priors"])
+    return dict(r=r, post=post, hyper=hyper, gamma=settings["concentration"], K0=K, components=np.arange(K))
+
+
+def _run(data: SequenceData, settings: dict, state: dict, max_iter: int, progress=None) -> dict:
+    """VB iterations from ``state`` (MATH.md §2 outer iteration); returns the final state and its history."""
+    priors = settings["priors"]
+    r, post, hyper, gamma, K0 = state["r"], state["post"], state["hyper"], state["gamma"], state["K0"]
+    components = state["components"]
+    T, N, _ = data.v.shape
+    H = post.m1.shape[1]
+    m_all = np.empty((r.shape[1], T, N, H))
+    bounds, decreases, prune_iters = [], [], []
+    converged = False
+    n_iter = 0
+    after_z = None
+    for it in range(max_iter + 1):
+        K = r.shape[1]
+        L, sums = _e_step(data, post, hyper, settings["component_batch_size"], settings["merge_tol"], m_all[:K])
+        F = _bound(L, r, post, hyper, gamma, K0, priors)
+        if bounds and F < bounds[-1] - MONOTONE_RTOL * abs(F) and (it - 1) not in prune_iters:
+            step = "q(z) sweep" if after_z is not None and after_z < bounds[-1] - MONOTONE_RTOL * abs(F) else (
+                "q(Theta)/hyperparameter updates"
+            )
+            decreases.append(dict(iteration=it, decrease=bounds[-1] - F, step=step))
+            logger.info("bound decreased by %.3g at iteration %d (%s)", bounds[-1] - F, it, step)
+        bounds.append(F)
+        if progress is not None:
+            progress.update(1)
+            progress.set_postfix(bound=f"{F:.6g}", templates=K)
+        if it > 0 and abs(F - bounds[-2]) <= settings["tol"] * abs(F):
+            converged = True
+            break
+        if it == max_iter:
+            break
+        n_iter += 1
+        # MATH.md §5: sequential q(z) sweep
+        r = assignments.update_responsibilities(L, r, gamma, K0, settings["assignment_update"]).r
+        after_z = _bound(L, r, post, hyper, gamma, K0, priors)
+        # MATH.md §8: prune dead components
+        keep = np.nonzero(r.sum(axis=0) >= DEAD_COMPONENT_MASS)[0]
+        if keep.size < K:
+            prune_iters.append(it)
+            r = r[:, keep] / r[:, keep].sum(axis=1, keepdims=True)
+            for new, old in enumerate(keep):
+                if new != old:
+                    m_all[new] = m_all[old]
+            sums = CovarianceSums(*(x[:, keep] for x in sums))
+            post, hyper = parameters.take(post, keep), parameters.take(hyper, keep)
+            components = components[keep]
+        # MATH.md §3 then §6: q(Theta), ARD, omega, mu, gamma
+        stats = sufficient_statistics(r, m_all, data, sums)
+        post = parameters.update_parameters(stats, hyper, priors)
+        if settings["learn_ard"]:
+            hyper = parameters.update_ard(post, hyper)
+        if settings["learn_initial_mean_precision"]:
+            hyper = parameters.update_omega(post, hyper)
+        hyper = parameters.update_mu(stats, post, hyper, priors)
+        if settings["learn_concentration"]:
+            gamma = assignments.update_concentration(r, gamma, K0)
+    return dict(
+        r=r, post=post, hyper=hyper, gamma=gamma, K0=K0, components=components, L=L, lower_bound=bounds[-1],
+        lower_bounds=bounds, n_iter=n_iter, converged=converged, decreases=decreases, prune_iterations=prune_iters,
+    )
+
+
+def _restart(args) -> dict:
+    """One restart: initialise from ``seed`` and iterate (module-level so that worker processes can run it)."""
+    data_arrays, settings, K, seed, show = args
+    data = make_sequence_data(*data_arrays)
+    rng = np.random.default_rng(seed)
+    state = _initial_state(data, settings, K, rng)
+    progress = None
+    if show:
+        from tqdm.auto import tqdm
+
+        progress = tqdm(total=settings["max_iter"] + 1, desc=f"K0={K} seed={seed % 10**6}", leave=False)
+    try:
+        out = _run(data, settings, state, settings["max_iter"], progress)
+    finally:
+        if progress is not None:
+            progress.close()
+    out["seed"] = seed
+    return out
+
+
+def _n_components_list(value) -> list[int]:
+    if isinstance(value, numbers.Integral) and not isinstance(value, bool):
+        values = [value]
+    else:
+        try:
+            values = list(value)
+        except TypeError:
+            raise ValueError(f"n_components must be an int or a sequence of ints, got {value!r}") from None
+        if not values:
+            raise ValueError("n_components is an empty sequence")
+    return [_as_int("n_components", v, 1) for v in values]
+
+
+def _seed_sequence(random_state) -> np.random.SeedSequence:
+    if random_state is None:
+        return np.random.SeedSequence()
+    if isinstance(random_state, np.random.Generator):
+        return np.random.SeedSequence(int(random_state.integers(2**63)))
+    if isinstance(random_state, numbers.Integral) and not isinstance(random_state, bool) and random_state >= 0:
+        return np.random.SeedSequence(int(random_state))
+    raise ValueError(f"random_state must be None, a non-negative int or a numpy Generator, got {random_state!r}")
+
+
+# ---------------------------------------------------------------------------------------------------------------
+
+
+class BayesianLGSSMMixture:
+    """Variational-Bayes Dirichlet mixture of Bayesian linear Gaussian state-space models.
+
+    Each component (a motion template) is the LGSSM h_1 ~ N(mu_1, Sigma), h_t = A h_{t-1} + N(mu_t, Sigma_H),
+    v_t = B h_t + N(0, Sigma_V) with ARD priors on A and B; components are mixed under a collapsed symmetric
+    Dirichlet and surplus ones die during fitting ([CKP08] §2; MATH.md). Observations are standardised per
+    dimension; everything returned (``sample``) is in the original units.
+
+    Args:
+        n_components: initial number of components K0, or a sequence of values each restarted ``n_init`` times
+            ([CKP08] used 20 to 50). Default 20.
+        hidden_dim: H, the hidden dimension. Default 35.
+        max_iter: maximum VB iterations per restart. Default 300.
+        tol: stop when |Delta F| <= tol |F|. Default 1e-6.
+        n_init: restarts per value of ``n_components``; the restart with the highest final bound is kept.
+        init_params: ``"kmeans"`` (k-means++ on trajectory and lag-covariance features) or ``"random"``
+            (Dirichlet(1) responsibilities). Default ``"kmeans"``.
+        assignment_update: ``"exact"`` (Poisson-binomial expectation: an exact coordinate ascent, the bound never
+            decreases) or ``"second_order"`` (the paper's expansion). Default ``"exact"``.
+        mu_mode: treatment of the hidden-noise means mu_{2:T} (MATH.md §12 risk): ``"free"`` (the paper's
+            unpenalised type-II ML point estimates), ``"bayes"`` (Gaussian prior N(0, I/lambda) and a Gaussian
+            q(mu), so that each mu_t pays its Occam factor) or ``"zero"``. Default ``"bayes"``; see
+            :mod:`balero.learn.parameters`.
+        mu_precision: starting lambda of ``mu_mode="bayes"`` (standardised hidden units). Default 1.0.
+        learn_mu_precision: type-II ML for lambda. Default True.
+        hidden_noise_prior: (shape, rate) of the Gamma prior on each hidden-noise precision. Default (1e-3, 1e-3).
+        obs_noise_prior: (shape, rate) for the observation-noise precisions. Default (1e-3, 1e-3).
+        initial_noise_prior: (shape, rate) for the initial-state precisions. Default (1.0, 1.0).
+        initial_mean_precision: omega, the prior precision scale of mu_1. Default 1.0.
+        learn_initial_mean_precision: type-II ML for omega. Default False.
+        concentration: starting Dirichlet concentration gamma. Default 1.0.
+        learn_concentration: type-II ML for gamma (Minka's fixed point). Default True.
+        learn_ard: type-II ML for the ARD precisions alpha, beta. Default True.
+        component_batch_size: components smoothed together (memory ~ batch * T * N * H * 8 bytes a buffer).
+            Default 8.
+        merge_tol: relative tolerance for merging the backward covariance passes of different lengths (0: never
+            merge, fully exact). Default 1e-13.
+        random_state: None, an int or a ``np.random.Generator``; every restart's seed is spawned from it with
+            ``np.random.SeedSequence``, so results do not depend on ``n_jobs``.
+        warm_start: continue from the fitted state (same sequences) instead of restarting.
+        verbose: 0 silent; 1 progress bars (bound and number of live templates).
+        n_jobs: worker processes for the restarts (-1: all cores). Default 1.
+
+    Attributes (after ``fit``; components are relabelled 0..n_templates_-1 by decreasing weight):
+        n_templates_: number of surviving components.
+        weights_: (n_templates_,) predictive mixture weights (R_k + g) / sum_j (R_j + g).
+        lower_bound_, lower_bounds_, n_iter_, converged_: the kept restart's final bound, its bound after every
+            E-step, its number of update rounds and whether it met ``tol``.
+        active_components_: (n_templates_,) indices, among the kept restart's K0 initial components, of the
+            survivors.
+        restarts_: list of dicts (n_components, seed, lower_bound, n_templates, n_iter, converged), one per restart.
+        responsibilities_: (N, n_templates_) q(z) of the training sequences.
+        A_, B_: (n_templates_, H, H), (n_templates_, V, H) posterior means of A and B (standardised units).
+        mu_: (n_templates_, T, H) hidden-noise means (``mu_[:, 0]`` unused); initial_mean_: (n_templates_, H).
+        hidden_noise_precision_, obs_noise_precision_, initial_precision_: posterior means of the precisions.
+        alpha_, beta_: ARD precisions; pruned_hidden_dims_: list of arrays of pruned hidden dimensions.
+        spectral_radius_: (n_templates_,) spectral radius of each A_.
+        gamma_: learned concentration; n_timesteps_: (n_templates_,) training length of each component (longest
+            sequence assigned to it).
+        mean_, scale_: (V,) the per-dimension standardisation.
+        bound_decreases_: list of dicts (iteration, decrease, step) for any decrease of the bound.
+    """
+
+    _FORMAT_VERSION = 1
+
+    def __init__(
+        self,
+        n_components=20,
+        hidden_dim=35,
+        *,
+        max_iter=300,
+        tol=1e-6,
+        n_init=1,
+        init_params="kmeans",
+        assignment_update="exact",
+        mu_mode="bayes",
+        mu_precision=1.0,
+        learn_mu_precision=True,
+        hidden_noise_prior=(1e-3, 1e-3),
+        obs_noise_prior=(1e-3, 1e-3),
+        initial_noise_prior=(1.0, 1.0),
+        initial_mean_precision=1.0,
+        learn_initial_mean_precision=False,
+        concentration=1.0,
+        learn_concentration=True,
+        learn_ard=True,
+        component_batch_size=8,
+        merge_tol=1e-13,
+        random_state=None,
+        warm_start=False,
+        verbose=0,
+        n_jobs=1,
+    ):
+        self.n_components = n_components
+        self.hidden_dim = hidden_dim
+        self.max_iter = max_iter
+        self.tol = tol
+        self.n_init = n_init
+        self.init_params = init_params
+        self.assignment_update = assignment_update
+        self.mu_mode = mu_mode
+        self.mu_precision = mu_precision
+        self.learn_mu_precision = learn_mu_precision
+        self.hidden_noise_prior = hidden_noise_prior
+        self.obs_noise_prior = obs_noise_prior
+        self.initial_noise_prior = initial_noise_prior
+        self.initial_mean_precision = initial_mean_precision
+        self.learn_initial_mean_precision = learn_initial_mean_precision
+        self.concentration = concentration
+        self.learn_concentration = learn_concentration
+        self.learn_ard = learn_ard
+        self.component_batch_size = component_batch_size
+        self.merge_tol = merge_tol
+        self.random_state = random_state
+        self.warm_start = warm_start
+        self.verbose = verbose
+        self.n_jobs = n_jobs
+
+    # -- sklearn plumbing ---------------------------------------------------------------------------------------
+
+    def get_params(self, deep=True) -> dict:
+        """The constructor arguments, as sklearn's ``get_params``."""
+        import inspect
+
+        names = [p for p in inspect.signature(type(self).__init__).parameters if p != "self"]
+        return {name: getattr(self, name) for name in names}
+
+    def set_params(self, **params):
+        """Set constructor arguments; returns self."""
+        valid = self.get_params()
+        for key, value in params.items():
+            if key not in valid:
+                raise ValueError(f"invalid parameter {key!r} for BayesianLGSSMMixture")
+            setattr(self, key, value)
+        return self
+
+    def __repr__(self):
+        return f"BayesianLGSSMMixture(n_components={self.n_components!r}, hidden_dim={self.hidden_dim!r})"
+
+    def _check_fitted(self):
+        if not hasattr(self, "post_"):
+            raise ValueError("this BayesianLGSSMMixture is not fitted yet: call fit first")
+
+    # -- fitting -------------------------------------------------------------------------------------------------
+
+    def fit(self, sequences):
+        """Fit the mixture (all restarts) and keep the restart with the highest final bound.
+
+        Args:
+            sequences: a list of (n_timesteps_i, obs_dim) arrays (n_timesteps_i >= 2) or an
+                (n_sequences, n_timesteps, obs_dim) array.
+
+        Returns:
+            self.
+
+        Raises:
+            ValueError: on bad input or parameters (the message names the problem).
+        """
+        seqs = validate_sequences(sequences)
+        settings = _settings(self)
+        n_init = _as_int("n_init", self.n_init, 1)
+        n_jobs = -1 if self.n_jobs == -1 else _as_int("n_jobs", self.n_jobs, 1)
+        Ks = _n_components_list(self.n_components)
+        N = len(seqs)
+        if self.warm_start and hasattr(self, "post_"):
+            return self._fit_warm(seqs, settings)
+        if max(Ks) > N:
+            warnings.warn(
+                f"n_components={max(Ks)} exceeds the number of sequences ({N}); using at most {N} components",
+                UserWarning,
+                stacklevel=2,
+            )
+            Ks = [min(K, N) for K in Ks]
+        standardisation = fit_standardisation(seqs)
+        data, order = pack_sequences(seqs, standardisation)
+        jobs = [K for K in Ks for _ in range(n_init)]
+        children = _seed_sequence(self.random_state).spawn(len(jobs))
+        seeds = [int(c.generate_state(1, np.uint64)[0]) for c in children]
+        data_arrays = (data.v, data.lengths)
+        workers = min((os.cpu_count() or 1) if n_jobs == -1 else n_jobs, len(jobs))
+        if workers <= 1:
+            show = self.verbose > 0
+            results = [_restart((data_arrays, settings, K, seed, show)) for K, seed in zip(jobs, seeds)]
+        else:
+            results = self._parallel(data_arrays, settings, jobs, seeds, workers)
+        self.restarts_ = [
+            dict(
+                n_components=K, seed=res["seed"], lower_bound=res["lower_bound"], n_templates=int(res["r"].shape[1]),
+                n_iter=res["n_iter"], converged=res["converged"],
+            )
+            for K, res in zip(jobs, results)
+        ]
+        best = int(np.argmax([res["lower_bound"] for res in results]))
+        for res in results:
+            if not res["converged"]:
+                warnings.warn(
+                    f"a restart (n_components={res['K0']}) did not converge in max_iter={settings['max_iter']} "
+                    "iterations; increase max_iter or tol",
+                    ConvergenceWarning,
+                    stacklevel=2,
+                )
+                break
+        self._store(results[best], data, order, standardisation)
+        return self
+
+    def _parallel(self, data_arrays, settings, jobs, seeds, workers):
+        # One BLAS thread per worker when there are as many workers as cores; set before the workers start.
+        threads = str(max(1, (os.cpu_count() or 1) // workers))
+        saved = {k: os.environ.get(k) for k in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")}
+        os.environ.update({k: threads for k in saved})
+        try:
+            with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn")) as pool:
+                futures = [
+                    pool.submit(_restart, (data_arrays, settings, K, seed, False)) for K, seed in zip(jobs, seeds)
+                ]
+                results = []
+                bar = None
+                if self.verbose > 0:
+                    from tqdm.auto import tqdm
+
+                    bar = tqdm(total=len(futures), desc="restarts")
+                for fut in futures:
+                    res = fut.result()
+                    results.append(res)
+                    if bar is not None:
+                        bar.update(1)
+                        bar.set_postfix(bound=f"{res['lower_bound']:.6g}", templates=res["r"].shape[1])
+                if bar is not None:
+                    bar.close()
+        finally:
+            for k, v in saved.items():
+                if v is None:
+                    os.environ.pop(k, None)
+                else:
+                    os.environ[k] = v
+        return results
+
+    def _fit_warm(self, seqs, settings):
+        if len(seqs) != self.responsibilities_.shape[0] or seqs[0].shape[1] != self.mean_.size:
+            raise ValueError(
+                f"warm_start needs the same sequences as the previous fit ({self.responsibilities_.shape[0]} "
+                f"sequences of {self.mean_.size} columns), got {len(seqs)} of {seqs[0].shape[1]}"
+            )
+        standardisation = Standardisation(self.mean_, self.scale_)
+        data, order = pack_sequences(seqs, standardisation)
+        if data.v.shape[0] != self.mu_.shape[1]:
+            raise ValueError("warm_start needs sequences of the same lengths as the previous fit")
+        state = dict(
+            r=self.responsibilities_[order], post=self.post_, hyper=self.hyper_, gamma=self.gamma_, K0=self.K0_,
+            components=self.active_components_,
+        )
+        progress = None
+        if self.verbose > 0:
+            from tqdm.auto import tqdm
+
+            progress = tqdm(total=settings["max_iter"] + 1, desc="warm start", leave=False)
+        res = _run(data, settings, state, settings["max_iter"], progress)
+        if progress is not None:
+            progress.close()
+        res["seed"] = None
+        prev = list(getattr(self, "lower_bounds_", []))
+        self._store(res, data, order, standardisation)
+        self.lower_bounds_ = prev + self.lower_bounds_
+        return self
+
+    def _store(self, res, data, order, standardisation):
+        """Relabel the survivors by decreasing weight and set the fitted attributes."""
+        r = res["r"]
+        g = res["gamma"] / res["K0"]
+        mass = r.sum(axis=0) + g
+        relabel = np.argsort(-mass, kind="stable")
+        inv = np.empty_like(order)
+        inv[order] = np.arange(order.size)
+        self.post_ = parameters.take(res["post"], relabel)
+        self.hyper_ = parameters.take(res["hyper"], relabel)
+        self.gamma_ = float(res["gamma"])
+        self.K0_ = int(res["K0"])
+        self.weights_ = mass[relabel] / mass.sum()
+        self.responsibilities_ = r[:, relabel][inv]
+        self.active_components_ = np.asarray(res["components"])[relabel]
+        self.n_templates_ = int(r.shape[1])
+        self.lower_bound_ = float(res["lower_bound"])
+        self.lower_bounds_ = [float(x) for x in res["lower_bounds"]]
+        self.n_iter_ = int(res["n_iter"])
+        self.converged_ = bool(res["converged"])
+        self.bound_decreases_ = list(res["decreases"])
+        self.mean_, self.scale_ = standardisation.mean, standardisation.scale
+        labels = np.argmax(self.responsibilities_, axis=1)
+        lengths = data.lengths[inv]
+        self.n_timesteps_ = np.array(
+            [int(lengths[labels == k].max()) if np.any(labels == k) else int(lengths.max()) for k in range(self.n_templates_)]
+        )
+
+    # -- fitted summaries ----------------------------------------------------------------------------------------
+
+    @property
+    def A_(self):
+        self._check_fitted()
+        return self.post_.A
+
+    @property
+    def B_(self):
+        self._check_fitted()
+        return self.post_.B
+
+    @property
+    def mu_(self):
+        self._check_fitted()
+        return self.hyper_.mu
+
+    @property
+    def initial_mean_(self):
+        self._check_fitted()
+        return self.post_.m1
+
+    @property
+    def hidden_noise_precision_(self):
+        self._check_fitted()
+        return self.post_.a_H / self.post_.b_H
+
+    @property
+    def obs_noise_precision_(self):
+        self._check_fitted()
+        return self.post_.a_V / self.post_.b_V
+
+    @property
+    def initial_precision_(self):
+        self._check_fitted()
+        return self.post_.a_1 / self.post_.b_1
+
+    @property
+    def alpha_(self):
+        self._check_fitted()
+        return self.hyper_.alpha
+
+    @property
+    def beta_(self):
+        self._check_fitted()
+        return self.hyper_.beta
+
+    @property
+    def pruned_hidden_dims_(self):
+        self._check_fitted()
+        return parameters.pruned_hidden_dimensions(self.hyper_)
+
+    @property
+    def spectral_radius_(self):
+        self._check_fitted()
+        return np.max(np.abs(np.linalg.eigvals(self.post_.A)), axis=1)
+
+    @property
+    def obs_dim_(self):
+        self._check_fitted()
+        return self.mean_.size
+
+    # -- inference on (new) sequences ---------------------------------------------------------------------------
+
+    def _loglik(self, sequences):
+        """L_nk (N, n_templates_) of sequences under the fitted q(Theta)."""
+        self._check_fitted()
+        seqs = validate_sequences(sequences, obs_dim=self.mean_.size, min_length=1)
+        data, order = pack_sequences(seqs, Standardisation(self.mean_, self.scale_))
+        hyper = self.hyper_
+        T_new, T_mu = data.v.shape[0], hyper.mu.shape[1]
+        if T_new > T_mu:
+            warnings.warn(
+                f"sequences longer than the training length ({T_new} > {T_mu} steps): mu_t = 0 beyond it",
+                UserWarning,
+                stacklevel=3,
+            )
+            mu = np.zeros((hyper.mu.shape[0], T_new, hyper.mu.shape[2]))
+            mu_var = np.zeros_like(mu)
+            mu[:, :T_mu] = hyper.mu
+            mu_var[:, :T_mu] = hyper.mu_var
+            hyper = hyper._replace(mu=mu, mu_var=mu_var)
+        L, _ = _e_step(data, self.post_, hyper, self.component_batch_size, self.merge_tol, keep_covariances=False)
+        inv = np.empty_like(order)
+        inv[order] = np.arange(order.size)
+        return L[inv]
+
+    def _log_weighted(self, sequences):
+        return self._loglik(sequences) + np.log(self.weights_)
+
+    def score_samples(self, sequences) -> np.ndarray:
+        """Per-sequence lower bound on log p(v^n) (standardised units): logsumexp_k (L_nk + log weights_k).
+
+        Args:
+            sequences: list of (n_timesteps_i, obs_dim) arrays or an (n_sequences, n_timesteps, obs_dim) array.
+
+        Returns:
+            (n_sequences,) bounds in nats.
+        """
+        return logsumexp(self._log_weighted(sequences), axis=1)
+
+    def score(self, sequences) -> float:
+        """Mean of :meth:`score_samples`."""
+        return float(np.mean(self.score_samples(sequences)))
+
+    def predict_proba(self, sequences) -> np.ndarray:
+        """Posterior template probabilities, (n_sequences, n_templates_)."""
+        lw = self._log_weighted(sequences)
+        return np.exp(lw - logsumexp(lw, axis=1, keepdims=True))
+
+    def predict(self, sequences) -> np.ndarray:
+        """Most probable template of each sequence, (n_sequences,) ints in 0..n_templates_-1."""
+        return np.argmax(self._log_weighted(sequences), axis=1)
+
+    def fit_predict(self, sequences) -> np.ndarray:
+        """Fit, then :meth:`predict` the same sequences (equal to ``fit(X).predict(X)`` by construction)."""
+        return self.fit(sequences).predict(sequences)
+
+    # -- generation ----------------------------------------------------------------------------------------------
+
+    def _noise_covariances(self, k):
+        """Diagonal noise variances from the modes of the Gamma posteriors (MATH.md §10), mean if shape <= 1."""
+
+        def var(a, b):
+            return np.where(a > 1.0, b / np.maximum(a - 1.0, 1e-300), b / a)
+
+        p = self.post_
+        return var(p.a_H[k], p.b_H[k]), var(p.a_V[k], p.b_V[k]), var(p.a_1[k], p.b_1[k])
+
+    def sample(self, n_samples=1, component=None, n_timesteps=None, random_state=None, noise=True):
+        """Generate trajectories from the templates (MATH.md §10), in the original units.
+
+        Args:
+            n_samples: number of trajectories.
+            component: template index in 0..n_templates_-1, or None to draw templates by ``weights_``.
+            n_timesteps: length; None uses each template's ``n_timesteps_``. Beyond the training length mu_t = 0
+                (with a warning).
+            random_state: None, int or Generator for the draws.
+            noise: False gives the noise-free mean trajectory (h_1 = mean, no hidden nor observation noise).
+
+        Returns:
+            (X (n_samples, n_timesteps, obs_dim), y (n_samples,) template indices).
+
+        Raises:
+            ValueError: on a bad component, size or length (or lengths that differ between drawn templates when
+                ``n_timesteps`` is None).
+        """
+        self._check_fitted()
+        n_samples = _as_int("n_samples", n_samples, 1)
+        rng = np.random.default_rng(random_state)
+        if component is None:
+            y = rng.choice(self.n_templates_, size=n_samples, p=self.weights_)
+        else:
+            if isinstance(component, bool) or not isinstance(component, numbers.Integral) or not (
+                0 <= component < self.n_templates_
+            ):
+                raise ValueError(f"component must be an int in [0, {self.n_templates_ - 1}], got {component!r}")
+            y = np.full(n_samples, int(component))
+        if n_timesteps is None:
+            lengths = self.n_timesteps_[y]
+            if np.any(lengths != lengths[0]):
+                raise ValueError("the drawn templates have different training lengths: pass n_timesteps")
+            T = int(lengths[0])
+        else:
+            T = _as_int("n_timesteps", n_timesteps, 1)
+        T_mu = self.hyper_.mu.shape[1]
+        if T > T_mu:
+            warnings.warn(f"n_timesteps={T} exceeds the training length {T_mu}: mu_t = 0 beyond it", UserWarning, stacklevel=2)
+        H = self.post_.m1.shape[1]
+        V = self.mean_.size
+        X = np.empty((n_samples, T, V))
+        for i, k in enumerate(y):
+            var_H, var_V, var_1 = self._noise_covariances(k)
+            A, B, mu = self.post_.A[k], self.post_.B[k], self.hyper_.mu[k]
+            h = self.post_.m1[k].copy()
+            if noise:
+                h = h + np.sqrt(var_1) * rng.standard_normal(H)
+            for t in range(T):
+                if t > 0:
+                    h = A @ h + (mu[t] if t < T_mu else 0.0)
+                    if noise:
+                        h = h + np.sqrt(var_H) * rng.standard_normal(H)
+                v = B @ h
+                if noise:
+                    v = v + np.sqrt(var_V) * rng.standard_normal(V)
+                X[i, t] = v
+        return X * self.scale_ + self.mean_, y
+
+    # -- persistence ---------------------------------------------------------------------------------------------
+
+    def save(self, path):
+        """Write the fitted model to ``path`` (npz + JSON metadata; see :mod:`balero.learn.persistence`)."""
+        from balero.learn.persistence import save_mixture
+
+        save_mixture(self, path)
+
+    @classmethod
+    def load(cls, path) -> "BayesianLGSSMMixture":
+        """Read a model written by :meth:`save`; refuses corrupt, truncated or wrong-version files."""
+        from balero.learn.persistence import load_mixture
+
+        return load_mixture(cls, path)

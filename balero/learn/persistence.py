@@ -1,0 +1,143 @@
+"""On-disk format of a fitted :class:`~balero.learn.BayesianLGSSMMixture` (version 1).
+
+One ``.npz`` (zip) file, written atomically (temporary file in the same folder, fsync, ``os.replace``):
+
+- ``__metadata__``: uint8 bytes of a UTF-8 JSON object with ``format`` (``"balero.learn.BayesianLGSSMMixture"``),
+  ``version`` (1), ``params`` (the constructor arguments; a Generator ``random_state`` is stored as null),
+  ``fitted`` (scalars and lists: ``gamma_``, ``K0_``, ``lower_bound_``, ``lower_bounds_``, ``n_iter_``,
+  ``converged_``, ``n_templates_``, ``restarts_``, ``bound_decreases_``) and ``arrays`` (for every array: shape,
+  dtype and SHA-256 of its bytes).
+- ``post.<field>`` for every field of :class:`~balero.learn.parameters.ParameterPosterior`, ``hyper.<field>`` for
+  :class:`~balero.learn.parameters.Hyperparameters`, and ``mean_``, ``scale_``, ``weights_``,
+  ``responsibilities_``, ``n_timesteps_``, ``active_components_``. Arrays are in standardised units, components
+  in the fitted (weight-sorted) order.
+
+``load`` refuses, with a ``ValueError`` naming the problem, a file that is not a zip, is truncated, fails a zip CRC
+or a SHA-256 check, lacks a field, or has another format or version.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import tempfile
+import zipfile
+
+import numpy as np
+
+from balero.learn.parameters import Hyperparameters, ParameterPosterior
+
+FORMAT_NAME = "balero.learn.BayesianLGSSMMixture"
+FORMAT_VERSION = 1
+_TOP_ARRAYS = ("mean_", "scale_", "weights_", "responsibilities_", "n_timesteps_", "active_components_")
+_FITTED_SCALARS = ("gamma_", "K0_", "lower_bound_", "lower_bounds_", "n_iter_", "converged_", "n_templates_")
+
+
+def _jsonable(value):
+    if isinstance(value, np.random.Generator):
+        return None
+    if isinstance(value, (tuple, list)):
+        return [_jsonable(v) for v in value]
+    if isinstance(value, dict):
+        return {k: _jsonable(v) for k, v in value.items()}
+    if isinstance(value, np.generic):
+        return value.item()
+    return value
+
+
+def _sha256(arr: np.ndarray) -> str:
+    return hashlib.sha256(np.ascontiguousarray(arr).tobytes()).hexdigest()
+
+
+def save_mixture(model, path) -> None:
+    """Write ``model`` to ``path`` atomically (module docstring).
+
+    Args:
+        model: a fitted BayesianLGSSMMixture.
+        path: destination file (conventionally ``*.npz``).
+
+    Raises:
+        ValueError: if the model is not fitted.
+    """
+    model._check_fitted()
+    arrays = {f"post.{k}": np.asarray(v) for k, v in model.post_._asdict().items()}
+    arrays.update({f"hyper.{k}": np.asarray(v) for k, v in model.hyper_._asdict().items()})
+    arrays.update({k: np.asarray(getattr(model, k)) for k in _TOP_ARRAYS})
+    meta = dict(
+        format=FORMAT_NAME,
+        version=FORMAT_VERSION,
+        params=_jsonable(model.get_params()),
+        fitted={k: _jsonable(getattr(model, k)) for k in _FITTED_SCALARS}
+        | dict(restarts_=_jsonable(getattr(model, "restarts_", [])), bound_decreases_=_jsonable(model.bound_decreases_)),
+        arrays={k: dict(shape=list(v.shape), dtype=str(v.dtype), sha256=_sha256(v)) for k, v in arrays.items()},
+    )
+    arrays["__metadata__"] = np.frombuffer(json.dumps(meta).encode("utf-8"), dtype=np.uint8)
+    path = os.fspath(path)
+    folder = os.path.dirname(os.path.abspath(path))
+    fd, tmp = tempfile.mkstemp(prefix=".tmp-", suffix=".npz", dir=folder)
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            np.savez(fh, **arrays)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def load_mixture(cls, path):
+    """Read a model written by :func:`save_mixture`.
+
+    Args:
+        cls: the estimator class.
+        path: the file.
+
+    Returns:
+        The fitted estimator.
+
+    Raises:
+        FileNotFoundError: if ``path`` does not exist.
+        ValueError: if the file is corrupt, truncated, of another format or of another version.
+    """
+    path = os.fspath(path)
+    if not os.path.exists(path):
+        raise FileNotFoundError(f"no model file at {path}")
+    try:
+        with np.load(path, allow_pickle=False) as npz:
+            if "__metadata__" not in npz.files:
+                raise ValueError(f"{path} is not a balero model file (no __metadata__ entry)")
+            meta = json.loads(npz["__metadata__"].tobytes().decode("utf-8"))
+            if not isinstance(meta, dict) or meta.get("format") != FORMAT_NAME:
+                raise ValueError(f"{path} is not a {FORMAT_NAME} file (format {meta.get('format')!r})")
+            if meta.get("version") != FORMAT_VERSION:
+                raise ValueError(
+                    f"{path} has format version {meta.get('version')!r}; this balero reads version {FORMAT_VERSION}"
+                )
+            arrays = {}
+            for name, info in meta["arrays"].items():
+                if name not in npz.files:
+                    raise ValueError(f"{path} is missing the array {name!r}")
+                arr = npz[name]
+                if list(arr.shape) != info["shape"] or _sha256(arr) != info["sha256"]:
+                    raise ValueError(f"{path}: array {name!r} does not match its checksum (corrupt file)")
+                arrays[name] = arr
+    except (zipfile.BadZipFile, EOFError, OSError, KeyError, UnicodeDecodeError, json.JSONDecodeError) as err:
+        raise ValueError(f"{path} is not a readable balero model file (corrupt or truncated): {err}") from None
+    except ValueError as err:
+        if str(err).startswith(path):
+            raise
+        raise ValueError(f"{path} is not a readable balero model file (corrupt or truncated): {err}") from None
+    try:
+        model = cls(**meta["params"])
+        model.post_ = ParameterPosterior(**{f: arrays[f"post.{f}"] for f in ParameterPosterior._fields})
+        model.hyper_ = Hyperparameters(**{f: arrays[f"hyper.{f}"] for f in Hyperparameters._fields})
+        for name in _TOP_ARRAYS:
+            setattr(model, name, arrays[name])
+        for name, value in meta["fitted"].items():
+            setattr(model, name, value)
+    except (KeyError, TypeError) as err:
+        raise ValueError(f"{path} lacks a field of format version {FORMAT_VERSION}: {err}") from None
+    return model
