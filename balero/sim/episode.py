@@ -26,7 +26,6 @@ from pydrake.geometry import Meshcat
 from pydrake.trajectories import PiecewisePolynomial
 
 from balero.sim.config import (
-    ANCHOR_FRAME_NAME,
     CUP_FRAME_NAME,
     CUP_INNER_DEPTH,
     CUP_INNER_RADIUS,
@@ -153,7 +152,6 @@ class EpisodeRunner:
         self._detector_context = self.parts.detector.GetMyContextFromRoot(self._context)
         self._kin_context = self.parts.control_plant.CreateDefaultContext()
         self._ball = self.parts.scene.plant.GetBodyByName("ball")
-        self._anchor = self.parts.scene.plant.GetFrameByName(ANCHOR_FRAME_NAME)
 
     def run(self, reference, *, seed=0, record=None, check_interval: float = 0.05,
             duration: float | None = None, realtime_rate: float = 0.0) -> EpisodeResult:

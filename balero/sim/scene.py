@@ -21,14 +21,12 @@ from pydrake.systems.framework import Context, DiagramBuilder
 from balero.models import MODELS_DIR
 from balero.sim.config import (
     ANCHOR_FRAME_NAME,
-    ARM_INSTANCE_NAME,
     ARM_MODEL_URL,
     BALL_BODY_NAME,
     BALL_MASS,
     BALL_MODEL_URL,
     CUP_FRAME_NAME,
     CUP_WALL,
-    STRING_INSTANCE_NAME,
     BaleroConfig,
 )
 
@@ -79,6 +77,10 @@ def AddBaleroScene(builder: DiagramBuilder, config: BaleroConfig | None = None) 
     is inextensible when taut, slack otherwise, and never pushes), a light bead rides on it, and the free ball is
     pinned to the bead with a ball constraint so it can spin and roll. See ``shared/notes/drake_world_probe.md`` §1
     for why chains of links are worse (they act as a rod in compression).
+
+    Contact is point contact between the ball and the cup only (a bottom cylinder plus 16 wall boxes, 1 cm thick,
+    mu 0.6/0.5). The arm, torso and string have no collision geometry, so the ball passes through the arm, as in
+    the probe; a researcher adding arm collision should decide on ball-hand filtering.
 
     Args:
         builder: the diagram builder to add to.
