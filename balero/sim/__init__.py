@@ -31,6 +31,7 @@ Public names
                                             (``EpisodeRunner`` is the cached, re-usable diagram behind it).
         ``scripted_catch() -> (times, q)``  a joint trajectory that catches (what the tests use).
         ``write_html(meshcat, path)``       standalone HTML replay of a Meshcat recording.
+        ``balero.sim.plots.plot_episode(result)``  heights, string length, tracking error, torque use over time.
 
 Time step: 1 ms by default (``BaleroConfig.time_step``), deliberately. Demonstrations (balero.demos) and learned
 templates must meet the same world, so one default serves both, and at 1 ms it is the more faithful one: in a

@@ -141,3 +141,16 @@ def test_a_learned_template_reference_is_sampled_with_the_seed():
     np.testing.assert_array_equal(a.trajectories.q_desired, b.trajectories.q_desired)
     assert not np.allclose(a.trajectories.q_desired, c.trajectories.q_desired)
     assert a.max_tracking_error < 0.05
+
+
+def test_plot_episode_draws_four_panels_and_refuses_unrecorded_episodes():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from balero.sim.plots import plot_episode
+
+    result = simulate_episode(scripted_catch(), record=True)
+    fig = plot_episode(result)
+    assert len(fig.axes) == 4 and "caught" in fig._suptitle.get_text()
+    with pytest.raises(ValueError, match="record=True"):
+        plot_episode(simulate_episode(scripted_catch()))
