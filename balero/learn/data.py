@@ -79,13 +79,16 @@ def fit_standardisation(sequences: list[np.ndarray]) -> Standardisation:
 
 
 def pack_sequences(sequences: list[np.ndarray], standardisation: Standardisation) -> tuple[SequenceData, np.ndarray]:
-    """Standardise, sort by length (longest first), pad with zeros and go time-major.
+    """Standardise, sort canonically (longest first, ties by content), pad with zeros and go time-major.
+
+    The canonical order makes a fit independent of the order in which the sequences are given.
 
     Returns:
         (data, order): ``data`` holds sequence ``order[j]`` of the input at position j.
     """
     lengths = np.array([len(s) for s in sequences], dtype=np.int64)
-    order = np.argsort(-lengths, kind="stable")
+    ties = np.array([np.concatenate([s.mean(axis=0), s[0]]) for s in sequences])  # (N, 2V) tie-breakers
+    order = np.lexsort(tuple(ties.T[::-1]) + (-lengths,))
     T, N, V = int(lengths.max()), len(sequences), sequences[0].shape[1]
     v = np.zeros((T, N, V))
     for j, i in enumerate(order):

@@ -310,7 +310,10 @@ class BayesianLGSSMMixture:
         gamma_: learned concentration; n_timesteps_: (n_templates_,) training length of each component (longest
             sequence assigned to it).
         mean_, scale_: (V,) the per-dimension standardisation.
-        bound_decreases_: list of dicts (iteration, decrease, step) for any decrease of the bound.
+        bound_decreases_: list of dicts (iteration, decrease, step) for any decrease of the bound (pruning
+            steps excepted).
+        prune_iterations_: iterations whose update round dropped dead components (the bound may move by their
+            residual mass there, MATH.md §8).
     """
 
     _FORMAT_VERSION = 1
@@ -536,6 +539,7 @@ class BayesianLGSSMMixture:
         self.n_iter_ = int(res["n_iter"])
         self.converged_ = bool(res["converged"])
         self.bound_decreases_ = list(res["decreases"])
+        self.prune_iterations_ = list(res["prune_iterations"])
         self.mean_, self.scale_ = standardisation.mean, standardisation.scale
         labels = np.argmax(self.responsibilities_, axis=1)
         lengths = data.lengths[inv]

@@ -31,7 +31,9 @@ from balero.learn.parameters import Hyperparameters, ParameterPosterior
 FORMAT_NAME = "balero.learn.BayesianLGSSMMixture"
 FORMAT_VERSION = 1
 _TOP_ARRAYS = ("mean_", "scale_", "weights_", "responsibilities_", "n_timesteps_", "active_components_")
-_FITTED_SCALARS = ("gamma_", "K0_", "lower_bound_", "lower_bounds_", "n_iter_", "converged_", "n_templates_")
+_FITTED_SCALARS = (
+    "gamma_", "K0_", "lower_bound_", "lower_bounds_", "n_iter_", "converged_", "n_templates_", "prune_iterations_",
+)
 
 
 def _jsonable(value):

@@ -62,3 +62,30 @@ def dense_joint(model: AugmentedLGSSM, v: np.ndarray, k: int):
     mean = cov @ eta
     log_z = c + 0.5 * eta @ mean + 0.5 * L * H * LOG_2PI - 0.5 * np.linalg.slogdet(Lam)[1]
     return mean.reshape(L, H), cov, log_z
+
+
+def lgssm_clusters(rng: np.random.Generator, n_clusters=3, n_per=10, T=60, H=3, V=4, lengths=None):
+    """Sequences from ``n_clusters`` random stable LGSSMs with distinct dynamics (rotation speeds, decay, B).
+
+    Returns:
+        (list of (T_i, V) arrays, (N,) true labels).
+    """
+    seqs, labels = [], []
+    speeds = rng.permutation(np.linspace(0.15, 0.7, n_clusters))
+    for c in range(n_clusters):
+        Qm, _ = np.linalg.qr(rng.normal(size=(H, H)))
+        A = Qm @ np.diag(rng.uniform(0.6, 0.95, H)) @ Qm.T
+        th = speeds[c]
+        A[:2, :2] = 0.95 * np.array([[np.cos(th), -np.sin(th)], [np.sin(th), np.cos(th)]])
+        B = rng.normal(size=(V, H))
+        for i in range(n_per):
+            L = T if lengths is None else int(lengths[(c * n_per + i) % len(lengths)])
+            h = 2.0 * rng.normal(size=H)
+            X = np.empty((L, V))
+            for t in range(L):
+                if t:
+                    h = A @ h + 0.3 * rng.normal(size=H)
+                X[t] = B @ h + 0.1 * rng.normal(size=V)
+            seqs.append(X)
+            labels.append(c)
+    return seqs, np.array(labels)

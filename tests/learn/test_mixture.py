@@ -1,0 +1,282 @@
+"""The estimator: monotone bound, hyperparameter stationarity, explicit L_nk, sklearn contract, generation."""
+
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from learn_helpers import lgssm_clusters
+
+from balero.learn import BayesianLGSSMMixture
+from balero.learn import mixture as mx
+from balero.learn import parameters as par
+from balero.learn.data import fit_standardisation, pack_sequences
+from balero.learn.smoother import LOG_2PI, shared_covariances
+from scipy.special import digamma
+
+
+@pytest.fixture(scope="module")
+def small_data():
+    rng = np.random.default_rng(7)
+    return lgssm_clusters(rng, n_clusters=2, n_per=5, T=25, H=2, V=3, lengths=[25, 18, 25, 21, 12])
+
+
+@pytest.fixture(scope="module")
+def fitted(small_data):
+    seqs, _ = small_data
+    return BayesianLGSSMMixture(n_components=3, hidden_dim=3, max_iter=40, random_state=0).fit(seqs)
+
+
+def _monotone(bounds, prunes):
+    b = np.asarray(bounds)
+    bad = [
+        (i + 1, b[i] - b[i + 1]) for i in range(len(b) - 1)
+        if b[i + 1] < b[i] - 1e-9 * abs(b[i + 1]) and i not in prunes
+    ]
+    return bad
+
+
+@pytest.mark.parametrize("mu_mode", ["bayes", "free"])
+def test_bound_never_decreases_in_exact_mode(small_data, mu_mode):
+    seqs, _ = small_data
+    model = BayesianLGSSMMixture(
+        n_components=4, hidden_dim=3, max_iter=120, tol=0.0, mu_mode=mu_mode, learn_initial_mean_precision=True,
+        random_state=1,
+    )
+    with pytest.warns(mx.ConvergenceWarning):
+        model.fit(seqs)
+    assert len(model.lower_bounds_) == 121
+    assert _monotone(model.lower_bounds_, model.prune_iterations_) == []
+    assert model.bound_decreases_ == []
+    assert np.all(np.isfinite(model.lower_bounds_))
+
+
+def test_warm_start_steps_never_decrease_the_bound(small_data):
+    seqs, _ = small_data
+    model = BayesianLGSSMMixture(n_components=3, hidden_dim=3, max_iter=1, warm_start=True, tol=0.0, random_state=2)
+    import warnings
+
+    bounds = []
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", mx.ConvergenceWarning)
+        for _ in range(15):
+            model.fit(seqs)
+            bounds.append(model.lower_bound_)
+    assert np.all(np.diff(bounds) >= -1e-9 * np.abs(bounds[1:]))
+    assert len(model.lower_bounds_) >= 15
+
+
+def test_second_order_mode_records_every_decrease(small_data):
+    seqs, _ = small_data
+    model = BayesianLGSSMMixture(
+        n_components=4, hidden_dim=3, max_iter=60, tol=0.0, assignment_update="second_order", random_state=3
+    )
+    with pytest.warns(mx.ConvergenceWarning):
+        model.fit(seqs)
+    recorded = {d["iteration"] for d in model.bound_decreases_}
+    assert {i for i, _ in _monotone(model.lower_bounds_, model.prune_iterations_)} == recorded
+    assert all(d["step"] in ("q(z) sweep", "q(Theta)/hyperparameter updates") for d in model.bound_decreases_)
+
+
+def _state(seqs, K=3, H=3, mu_mode="bayes", n_iter=6, seed=0):
+    est = BayesianLGSSMMixture(n_components=K, hidden_dim=H, mu_mode=mu_mode)
+    settings = mx._settings(est)
+    data, _ = pack_sequences(seqs, fit_standardisation(seqs))
+    state = mx._initial_state(data, settings, K, np.random.default_rng(seed))
+    res = mx._run(data, settings, state, n_iter)
+    return data, settings, res
+
+
+def test_explicit_bound_matches_filter_form(small_data):
+    """L_nk from the filter + deltas equals MATH.md §7's explicit expectation computed from dense moments."""
+    seqs, _ = small_data
+    data, settings, res = _state(seqs)
+    post, hyper = res["post"], res["hyper"]
+    K, H = post.m1.shape
+    T, N, V = data.v.shape
+    m_all = np.empty((K, T, N, H))
+    L, _ = mx._e_step(data, post, hyper, 2, 0.0, m_all)
+    model = par.expected_model(post, hyper)
+    shared = shared_covariances(model, data.unique_lengths, merge_tol=0.0, return_marginals=True)
+    eL = lambda a, b: digamma(a) - np.log(b)  # noqa: E731  <log rho>
+    for k in range(K):
+        Q, R, P1 = model.Q[k], model.R[k], model.P1[k]
+        A, B, m1bar, mu, s = post.A[k], post.B[k], post.m1[k], hyper.mu[k], hyper.mu_var[k]
+        for n in range(N):
+            Ln, g = data.lengths[n], data.group[n]
+            m = m_all[k, :Ln, n]
+            P = shared.cov[g, :Ln, k] + m[:, :, None] * m[:, None, :]
+            Pc = shared.cross[g, :Ln, k] + m[:, :, None] * np.vstack([np.zeros((1, H)), m[:-1]])[:, None, :]
+            v = data.v[:Ln, n]
+            total = 0.0
+            for t in range(Ln):
+                total += 0.5 * np.sum(eL(post.a_V[k], post.b_V[k])) - 0.5 * V * LOG_2PI
+                total -= 0.5 * np.trace(np.diag(R) @ (np.outer(v[t], v[t]) - 2 * B @ np.outer(m[t], v[t]) + B @ P[t] @ B.T))
+                total -= 0.5 * np.trace(model.S_B[k] @ P[t])
+            for t in range(1, Ln):
+                d = m[t] - A @ m[t - 1]
+                E = P[t] - A @ Pc[t].T - Pc[t] @ A.T + A @ P[t - 1] @ A.T - np.outer(mu[t], d) - np.outer(d, mu[t]) + np.outer(mu[t], mu[t])
+                total += 0.5 * np.sum(eL(post.a_H[k], post.b_H[k])) - 0.5 * H * LOG_2PI
+                total -= 0.5 * np.trace(np.diag(Q) @ E) + 0.5 * np.trace(model.S_A[k] @ P[t - 1]) + 0.5 * Q @ s[t]
+            total += 0.5 * np.sum(eL(post.a_1[k], post.b_1[k])) - 0.5 * H * LOG_2PI - 0.5 * H / post.kappa[k]
+            total -= 0.5 * np.trace(np.diag(P1) @ (P[0] - np.outer(m1bar, m[0]) - np.outer(m[0], m1bar) + np.outer(m1bar, m1bar)))
+            total += shared.entropy[g, k]
+            np.testing.assert_allclose(L[n, k], total, rtol=1e-10)
+
+
+def _kl_total(post, hyper, priors):
+    return np.sum(par.kl_parameters(post, hyper, priors))
+
+
+@pytest.mark.parametrize("name", ["alpha", "beta", "omega", "mu_precision"])
+def test_hyperparameter_updates_are_stationary_points(small_data, name):
+    """With q fixed, F depends on alpha, beta, omega, lambda only through -KL: d(-KL)/d(log x) = 0 after the update."""
+    seqs, _ = small_data
+    data, settings, res = _state(seqs)
+    post, hyper, priors = res["post"], res["hyper"], settings["priors"]
+    hyper = par.update_ard(post, hyper)
+    hyper = par.update_omega(post, hyper)
+    # lambda: refresh q(mu) and lambda with the statistics of the final responsibilities
+    m_all = np.empty((post.m1.shape[0],) + data.v.shape[:2] + (post.m1.shape[1],))
+    _, sums = mx._e_step(data, post, hyper, 4, 0.0, m_all)
+    from balero.learn.statistics import sufficient_statistics
+
+    stats = sufficient_statistics(res["r"], m_all, data, sums)
+    hyper = par.update_mu(stats, post, hyper, priors)
+    x = getattr(hyper, name)
+    capped = x >= par.ARD_CAP * (1 - 1e-12)
+    rng = np.random.default_rng(0)
+    for _ in range(5):
+        idx = tuple(rng.integers(s) for s in x.shape)
+        if capped[idx]:
+            continue
+        eps = 1e-5
+        vals = []
+        for sgn in (+1, -1):
+            y = x.copy()
+            y[idx] *= np.exp(sgn * eps)
+            vals.append(-_kl_total(post, hyper._replace(**{name: y}), priors))
+        grad = (vals[0] - vals[1]) / (2 * eps)
+        assert abs(grad) < 1e-5, (name, idx, grad)
+
+
+@pytest.mark.parametrize("mu_mode", ["free", "bayes"])
+def test_mu_update_is_a_stationary_point(small_data, mu_mode):
+    """The mu-dependent part of F, computed from the raw smoothed means, has zero gradient after update_mu."""
+    seqs, _ = small_data
+    data, settings, res = _state(seqs, mu_mode=mu_mode)
+    post, hyper, priors, r = res["post"], res["hyper"], settings["priors"], res["r"]
+    K, H = post.m1.shape
+    T, N, _ = data.v.shape
+    m_all = np.empty((K, T, N, H))
+    _, sums = mx._e_step(data, post, hyper, 4, 0.0, m_all)
+    from balero.learn.statistics import sufficient_statistics
+
+    stats = sufficient_statistics(r, m_all, data, sums)
+    # q(mu) is the maximiser for the lambda it was computed with (lambda's own step is tested above)
+    hyper = par.update_mu(stats, post, hyper, priors._replace(learn_mu_precision=False))
+    rho = post.a_H / post.b_H
+
+    def f_mu(mu, var, k):
+        # sum_n r sum_{t<T_n} -1/2 <rho_i> ((m_t - A m_{t-1} - mu_t)^2 + var), minus KL(q(mu) || p(mu)) if bayes
+        tot = 0.0
+        for n in range(N):
+            Ln = data.lengths[n]
+            d = m_all[k, 1:Ln, n] - m_all[k, : Ln - 1, n] @ post.A[k].T
+            tot += r[n, k] * np.sum(-0.5 * rho[k] * ((d - mu[1:Ln]) ** 2 + var[1:Ln]))
+        if mu_mode == "bayes":
+            tot -= par.kl_mu(hyper._replace(mu=mu[None], mu_var=var[None], mu_precision=hyper.mu_precision[k : k + 1]))[0]
+        return tot
+
+    rng = np.random.default_rng(1)
+    for k in range(K):
+        if r[:, k].sum() < 1e-3:
+            continue
+        for _ in range(3):
+            t, i = rng.integers(1, data.lengths.max()), rng.integers(H)
+            eps = 1e-5
+            for field in ("mu",) + (("mu_var",) if mu_mode == "bayes" else ()):
+                base = getattr(hyper, field)[k].copy()
+                vals = []
+                for sgn in (+1, -1):
+                    y = base.copy()
+                    y[t, i] += sgn * eps * (1 if field == "mu" else base[t, i])
+                    args = (y, hyper.mu_var[k]) if field == "mu" else (hyper.mu[k], y)
+                    vals.append(f_mu(*args, k))
+                scale = max(1.0, abs(vals[0]))
+                assert abs(vals[0] - vals[1]) / (2 * eps) < 1e-6 * scale, (field, k, t, i)
+
+
+def test_fit_predict_equals_fit_then_predict_and_seed_reproduces(small_data):
+    seqs, _ = small_data
+    kw = dict(n_components=3, hidden_dim=3, max_iter=30, random_state=11)
+    a = BayesianLGSSMMixture(**kw)
+    labels = a.fit_predict(seqs)
+    b = BayesianLGSSMMixture(**kw).fit(seqs)
+    np.testing.assert_array_equal(labels, b.predict(seqs))
+    assert a.lower_bound_ == b.lower_bound_
+    np.testing.assert_array_equal(a.lower_bounds_, b.lower_bounds_)
+
+
+def test_permuting_sequences_leaves_the_fit_unchanged(small_data):
+    seqs, _ = small_data
+    kw = dict(n_components=3, hidden_dim=3, max_iter=20, random_state=5)
+    a = BayesianLGSSMMixture(**kw).fit(seqs)
+    perm = np.random.default_rng(0).permutation(len(seqs))
+    b = BayesianLGSSMMixture(**kw).fit([seqs[i] for i in perm])
+    np.testing.assert_allclose(b.lower_bound_, a.lower_bound_, rtol=1e-12)
+    np.testing.assert_allclose(b.predict_proba(seqs), a.predict_proba(seqs), atol=1e-10)
+
+
+def test_probabilities_scores_and_relabelling(fitted, small_data):
+    seqs, _ = small_data
+    p = fitted.predict_proba(seqs)
+    assert p.shape == (len(seqs), fitted.n_templates_)
+    np.testing.assert_allclose(p.sum(axis=1), 1.0)
+    assert np.all(np.diff(fitted.weights_) <= 0)
+    np.testing.assert_allclose(fitted.weights_.sum(), 1.0)
+    s = fitted.score_samples(seqs)
+    assert s.shape == (len(seqs),) and np.all(np.isfinite(s))
+    assert fitted.score(seqs) == pytest.approx(s.mean())
+    assert fitted.A_.shape == (fitted.n_templates_, 3, 3) and fitted.B_.shape == (fitted.n_templates_, 3, 3)
+    assert fitted.n_timesteps_.shape == (fitted.n_templates_,)
+    assert len(fitted.pruned_hidden_dims_) == fitted.n_templates_
+    assert fitted.spectral_radius_.shape == (fitted.n_templates_,)
+    # a single test sequence, shorter than the training ones, is fine
+    assert fitted.predict([seqs[0][:5]]).shape == (1,)
+
+
+def test_sample_shapes_units_and_noise_free_mean(fitted, small_data):
+    seqs, _ = small_data
+    X, y = fitted.sample(4, component=0, random_state=0)
+    assert X.shape == (4, fitted.n_timesteps_[0], 3) and np.all(y == 0)
+    M1, _ = fitted.sample(2, component=0, noise=False)
+    M2, _ = fitted.sample(1, component=0, noise=False, random_state=9)
+    np.testing.assert_array_equal(M1[0], M1[1])
+    np.testing.assert_array_equal(M1[0], M2[0])
+    # the noise-free mean, rebuilt by hand in standardised units and de-standardised
+    h = fitted.initial_mean_[0].copy()
+    manual = []
+    for t in range(fitted.n_timesteps_[0]):
+        if t:
+            h = fitted.A_[0] @ h + fitted.mu_[0, t]
+        manual.append(fitted.B_[0] @ h * fitted.scale_ + fitted.mean_)
+    np.testing.assert_allclose(M1[0], np.array(manual), rtol=1e-12, atol=1e-12)
+    X, y = fitted.sample(6, n_timesteps=7, random_state=1)
+    assert X.shape == (6, 7, 3) and set(y) <= set(range(fitted.n_templates_))
+    with pytest.raises(ValueError, match="component"):
+        fitted.sample(1, component=fitted.n_templates_)
+    with pytest.warns(UserWarning, match="training length"):
+        fitted.sample(1, component=0, n_timesteps=40)
+
+
+def test_verbose_shows_a_progress_bar(small_data, capsys):
+    seqs, _ = small_data
+    BayesianLGSSMMixture(n_components=2, hidden_dim=2, max_iter=5, verbose=1, random_state=0).fit(seqs)
+    err = capsys.readouterr().err
+    assert "bound" in err and "templates" in err
+
+
+def test_import_leaves_pydrake_out():
+    code = "import sys, balero.learn; assert 'pydrake' not in sys.modules, 'pydrake imported'"
+    subprocess.run([sys.executable, "-c", code], check=True)
