@@ -37,13 +37,14 @@ Time step: 1 ms by default (``BaleroConfig.time_step``), deliberately. Demonstra
 templates must meet the same world, so one default serves both, and at 1 ms it is the more faithful one: in a
 violent shake the taut string stretched 1.2 mm at 1 ms against 5.4 mm at 2 ms (SAP's joint limit is stiff, not
 rigid), and over 40 random variants of the scripted catch the two steps disagreed on the outcome in 3 (7.5 %;
-20 catches at 1 ms, 17 at 2 ms). 2 ms costs only about 0.6x the CPU per episode (fixed per-episode work remains),
-so the saving does not pay for a different world. Pass ``BaleroConfig(time_step=2e-3)`` for quick exploration.
+20 catches at 1 ms, 17 at 2 ms). 2 ms costs about 0.55x the CPU per episode (fixed per-episode work remains),
+a saving that does not pay for a different world. Pass ``BaleroConfig(time_step=2e-3)`` for quick exploration.
 
-Cost (this 2-core VM, CPU time, ``benchmarks/bench_sim.py``): the whole diagram runs about 5.8x faster than real
-time at 1 ms (11x at 2 ms); ``simulate_episode`` on its cached diagram costs about 0.27 s CPU for the 1.5 s
-scripted catch, 0.23 s for an early-stopped miss, and about 0.17 s per simulated second at most; the first call
-in a process adds about 0.1 s to build the diagram.
+Cost (this 2-core VM, CPU time, ``python benchmarks/bench_sim.py``): the whole diagram runs about 6x faster than
+real time at 1 ms (11x at 2 ms); half of it is the plant, and each Python LeafSystem costs about 12 us per step
+just by being in the diagram (pybind overhead), plus its calcs. ``simulate_episode`` on its cached diagram costs
+about 0.28 s CPU for the 1.56 s scripted catch, 0.23 s for an early-stopped miss, and at most about 0.17 s per
+simulated second; the first call in a process adds about 0.1 s to build the diagram.
 
 Frames: world x forward, y lateral (away from the body), z up. Every arm link hangs along -z at q = 0. Positive
 angles: SFE flexion, SAA abduction, HR external rotation, EB flexion, WR supination, WFE flexion, WAA ulnar
