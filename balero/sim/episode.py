@@ -276,8 +276,9 @@ def simulate_episode(reference, *, config: BaleroConfig | None = None, correctio
 
     Args:
         reference: the joint reference: ``(times, q)`` with times (s) of shape (T,) and q of shape (T, 7) angles
-            (rad) or (T, 14) angles then velocities (rad/s), smoothed by ``smooth_joint_trajectory``; or a
-            PiecewisePolynomial of the 7 angles; or a TemplateSource; or a learned template ``(model, component)``
+            (rad) or (T, 14) angles then velocities (rad/s), smoothed by ``smooth_joint_trajectory`` (on the
+            noise-free scripted catch the fit stays within 3 mrad of the samples); or a PiecewisePolynomial of the
+            7 angles, used exactly as given; or a TemplateSource; or a learned template ``(model, component)``
             (one sample drawn with ``seed``). The episode starts at time 0 at the reference's posture there.
         config: the world; default ``BaleroConfig()``.
         correction: include the Jacobian-transpose correction. Default True.
