@@ -18,7 +18,8 @@ Public names
         ``AddBaleroScene(builder, config) -> BaleroScene``   the only place the simulated plant is built.
         ``MakeControlPlant(config) -> MultibodyPlant``       finalized arm + cup plant (7 q, 7 v), continuous; for
                                                              InverseKinematics and the controller.
-        ``SetBaleroInitialState(scene, plant_context, q, v=None)``  arm at q, ball hanging still on a taut string.
+        ``SetBaleroInitialState(scene, plant_context, q, v=None, ball_position_in_cup=None)``  arm at q, ball
+                                                             hanging still on a taut string (or placed in the cup).
     Systems
         ``TemplateSource``                  desired_state (14), desired_acceleration (7) from a template/trajectory.
         ``smooth_joint_trajectory(times, X)``  the smoothing spline the source uses on (T, 7) or (T, 14) samples.
@@ -26,8 +27,9 @@ Public names
         ``CatchDetector``                   plant_state, ball_position -> caught, catch_time.
         ``StringVisualizer``                draws the string in Meshcat.
     Diagram and episodes
-        ``MakeBaleroDiagram(config, template, *, correction, meshcat, seed) -> BaleroDiagram``
-        ``simulate_episode(reference, *, config, correction, meshcat, record, seed) -> EpisodeResult``
+        ``MakeBaleroDiagram(config, template, *, correction, meshcat, seed, log, catch_detector) -> BaleroDiagram``
+        ``simulate_episode(reference, *, config, correction, meshcat, record, seed, duration, realtime_rate)``
+                                            ``-> EpisodeResult``
                                             (``EpisodeRunner`` is the cached, re-usable diagram behind it).
         ``scripted_catch() -> (times, q)``  a joint trajectory that catches (what the tests use).
         ``write_html(meshcat, path)``       standalone HTML replay of a Meshcat recording.
