@@ -1,0 +1,101 @@
+"""save / load: exact round trip, atomic write, refusal of corrupt, truncated and wrong-version files."""
+
+import json
+import os
+import zipfile
+
+import numpy as np
+import pytest
+from learn_helpers import lgssm_clusters
+
+from balero.learn import BayesianLGSSMMixture
+from balero.learn import persistence
+
+
+@pytest.fixture(scope="module")
+def model_and_data():
+    seqs, _ = lgssm_clusters(np.random.default_rng(3), n_clusters=2, n_per=4, T=20, H=2, V=3)
+    model = BayesianLGSSMMixture(n_components=3, hidden_dim=2, max_iter=15, random_state=4).fit(seqs)
+    return model, seqs
+
+
+def test_round_trip_reproduces_predictions_and_samples(tmp_path, model_and_data):
+    model, seqs = model_and_data
+    path = tmp_path / "model.npz"
+    model.save(path)
+    assert sorted(os.listdir(tmp_path)) == ["model.npz"]  # no temporary file left behind
+    loaded = BayesianLGSSMMixture.load(path)
+    np.testing.assert_array_equal(loaded.predict_proba(seqs), model.predict_proba(seqs))
+    np.testing.assert_array_equal(loaded.score_samples(seqs), model.score_samples(seqs))
+    for kw in (dict(component=0), dict(component=None, n_timesteps=9), dict(component=0, noise=False)):
+        a = model.sample(3, random_state=5, **kw)
+        b = loaded.sample(3, random_state=5, **kw)
+        np.testing.assert_array_equal(a[0], b[0])
+        np.testing.assert_array_equal(a[1], b[1])
+    assert loaded.n_templates_ == model.n_templates_
+    assert loaded.lower_bounds_ == model.lower_bounds_
+    assert loaded.restarts_ == model.restarts_
+    assert loaded.get_params()["hidden_dim"] == 2
+
+
+def test_unfitted_model_cannot_be_saved(tmp_path):
+    with pytest.raises(ValueError, match="not fitted"):
+        BayesianLGSSMMixture().save(tmp_path / "x.npz")
+
+
+def test_truncated_file_is_refused(tmp_path, model_and_data):
+    model, _ = model_and_data
+    path = tmp_path / "m.npz"
+    model.save(path)
+    data = path.read_bytes()
+    path.write_bytes(data[: len(data) // 2])
+    with pytest.raises(ValueError, match="corrupt or truncated"):
+        BayesianLGSSMMixture.load(path)
+
+
+def test_corrupted_array_is_refused(tmp_path, model_and_data):
+    model, _ = model_and_data
+    path = tmp_path / "m.npz"
+    model.save(path)
+    # rewrite one array with different values but keep the metadata: the checksum catches it
+    with np.load(path) as npz:
+        arrays = {k: npz[k] for k in npz.files}
+    arrays["post.A"] = arrays["post.A"] + 1.0
+    with open(path, "wb") as fh:
+        np.savez(fh, **arrays)
+    with pytest.raises(ValueError, match="checksum"):
+        BayesianLGSSMMixture.load(path)
+    # flip bytes in the middle of the zip: the zip CRC or the checksum catches it
+    model.save(path)
+    raw = bytearray(path.read_bytes())
+    mid = len(raw) // 2
+    raw[mid : mid + 8] = bytes(255 - b for b in raw[mid : mid + 8])
+    path.write_bytes(bytes(raw))
+    with pytest.raises(ValueError):
+        BayesianLGSSMMixture.load(path)
+
+
+def test_wrong_version_and_foreign_files_are_refused(tmp_path, model_and_data):
+    model, _ = model_and_data
+    path = tmp_path / "m.npz"
+    model.save(path)
+    with np.load(path) as npz:
+        arrays = {k: npz[k] for k in npz.files}
+    meta = json.loads(arrays["__metadata__"].tobytes())
+    meta["version"] = persistence.FORMAT_VERSION + 1
+    arrays["__metadata__"] = np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8)
+    with open(path, "wb") as fh:
+        np.savez(fh, **arrays)
+    with pytest.raises(ValueError, match="format version"):
+        BayesianLGSSMMixture.load(path)
+    other = tmp_path / "other.npz"
+    np.savez(other, x=np.zeros(3))
+    with pytest.raises(ValueError, match="not a balero model file"):
+        BayesianLGSSMMixture.load(other)
+    text = tmp_path / "text.npz"
+    text.write_text("hello")
+    with pytest.raises(ValueError, match="corrupt or truncated"):
+        BayesianLGSSMMixture.load(text)
+    with pytest.raises(FileNotFoundError):
+        BayesianLGSSMMixture.load(tmp_path / "missing.npz")
+    assert zipfile.is_zipfile(path)

@@ -1,0 +1,28 @@
+"""Recovery: the number of templates and the labels of data drawn from a few distinct random stable LGSSMs."""
+
+import warnings
+
+import numpy as np
+import pytest
+from learn_helpers import lgssm_clusters
+from sklearn.metrics import adjusted_rand_score
+
+from balero.learn import BayesianLGSSMMixture
+
+
+@pytest.mark.parametrize(
+    "n_clusters, seed, lengths",
+    [(3, 0, None), (3, 1, [60, 45, 52, 38]), (4, 2, None), (4, 3, [60, 45, 52, 38])],
+)
+def test_true_number_of_templates_and_labels_are_recovered(n_clusters, seed, lengths):
+    rng = np.random.default_rng(100 + seed)
+    seqs, labels = lgssm_clusters(rng, n_clusters=n_clusters, n_per=10, T=60, H=3, V=4, lengths=lengths)
+    model = BayesianLGSSMMixture(n_components=10, hidden_dim=4, n_init=3, max_iter=100, random_state=seed)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        model.fit(seqs)
+    assert model.n_templates_ == n_clusters
+    assert adjusted_rand_score(labels, model.predict(seqs)) >= 0.95
+    # the recovered templates generate data on the scale of the training data
+    X, _ = model.sample(2, component=0, random_state=seed)
+    assert np.all(np.isfinite(X)) and X.std() < 10 * np.concatenate(seqs).std()
