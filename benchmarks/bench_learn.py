@@ -1,0 +1,174 @@
+"""Speed and memory of the VB learner at the paper's scale (prints figures; not a test).
+
+Sizes (issue 2): N=124 sequences, T=500 steps, V=14, H=35, K=50 components. Prints, measured in the same run:
+
+- the machine's large-DGEMM rate (numpy ``@`` on 3000 x 3000, best of 3);
+- one VB E-step and one full VB iteration with all K components alive, split into its parts, with the
+  achieved GFLOP/s from an operation count of the kernels;
+- one component's batched smoothing of all N sequences against the straightforward per-sequence reference
+  smoother (``kalman_smoother_reference``), and their ratio;
+- peak traced memory (tracemalloc) of one iteration and the process's peak RSS.
+
+Usage: ``python benchmarks/bench_learn.py [--T 500] [--K 50] [--reference-sequences 124]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import resource
+import time
+import tracemalloc
+
+import numpy as np
+
+from balero.learn import BayesianLGSSMMixture, assignments, parameters
+from balero.learn import mixture as mx
+from balero.learn.data import fit_standardisation, pack_sequences
+from balero.learn.smoother import kalman_smoother_reference, shared_covariances, smoothed_means
+from balero.learn.statistics import sufficient_statistics
+
+
+def dgemm_rate(n=3000, repeats=3) -> float:
+    rng = np.random.default_rng(0)
+    a, b = rng.normal(size=(n, n)), rng.normal(size=(n, n))
+    best = np.inf
+    for _ in range(repeats):
+        t = time.perf_counter()
+        a @ b
+        best = min(best, time.perf_counter() - t)
+    return 2 * n**3 / best / 1e9
+
+
+def make_data(rng, N, T, V, n_styles=9, H_true=6):
+    """N sequences from ``n_styles`` random stable LGSSMs, vectorised over the sequences of a style."""
+    seqs = []
+    for s in range(n_styles):
+        n = N // n_styles + (s < N % n_styles)
+        Qm, _ = np.linalg.qr(rng.normal(size=(H_true, H_true)))
+        A = Qm @ np.diag(rng.uniform(0.9, 0.99, H_true)) @ Qm.T
+        B = rng.normal(size=(V, H_true))
+        h = rng.normal(size=(n, H_true))
+        X = np.empty((n, T, V))
+        for t in range(T):
+            if t:
+                h = h @ A.T + 0.1 * rng.normal(size=h.shape)
+            X[:, t] = h @ B.T + 0.05 * rng.normal(size=(n, V))
+        seqs.extend(X)
+    return seqs
+
+
+def flop_count(N, T, V, H, K, n_weighted):
+    """Operation count (multiply-add = 2) of one iteration's dominant kernels.
+
+    Covariance pass per (t, k): forward A F A' (4H^3), two SPD inverses via Cholesky + triangular inverse +
+    product (2 x 3.3H^3), J_t (4H^3); backward J A F (4H^3), J Sigma J' (4H^3), cross (2H^3): ~25H^3.
+    Means per (t, n, k): four H x H products and B'R v (8H^2 + 2VH). Statistics per (t, n) with r_nk > 0:
+    Gram (H^2), cross (2H^2), C_B (2VH).
+    """
+    cov = 25 * H**3 * T * K
+    means = (8 * H**2 + 2 * V * H) * N * T * K
+    stats = (3 * H**2 + 2 * V * H) * T * n_weighted
+    return cov, means, stats
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--N", type=int, default=124)
+    ap.add_argument("--T", type=int, default=500)
+    ap.add_argument("--V", type=int, default=14)
+    ap.add_argument("--H", type=int, default=35)
+    ap.add_argument("--K", type=int, default=50)
+    ap.add_argument("--batch", type=int, default=8, help="component_batch_size")
+    ap.add_argument("--reference-sequences", type=int, default=124)
+    args = ap.parse_args()
+    N, T, V, H, K = args.N, args.T, args.V, args.H, args.K
+    print(f"sizes: N={N} T={T} V={V} H={H} K={K} component_batch_size={args.batch}")
+    peak_gemm = dgemm_rate()
+    print(f"machine large-DGEMM rate (3000^2, numpy @): {peak_gemm:.1f} GFLOP/s")
+
+    rng = np.random.default_rng(0)
+    seqs = make_data(rng, N, T, V)
+    est = BayesianLGSSMMixture(n_components=K, hidden_dim=H, component_batch_size=args.batch)
+    settings = mx._settings(est)
+    data, _ = pack_sequences(seqs, fit_standardisation(seqs))
+    t0 = time.perf_counter()
+    state = mx._initial_state(data, settings, K, np.random.default_rng(1))
+    print(f"initialisation (delay-embedding PCA, k-means++, first q(Theta)): {time.perf_counter() - t0:.2f} s")
+    post, hyper, r = state["post"], state["hyper"], state["r"]
+
+    # --- one E-step, split into the covariance and the mean passes
+    t_cov = t_mean = 0.0
+    m_all = np.empty((K, T, N, H))
+    for kb in range(0, K, args.batch):
+        sl = slice(kb, min(K, kb + args.batch))
+        model = parameters.expected_model(parameters.take(post, sl), parameters.take(hyper, sl))
+        t = time.perf_counter()
+        shared = shared_covariances(model, data.unique_lengths)
+        t_cov += time.perf_counter() - t
+        t = time.perf_counter()
+        smoothed_means(model, shared, data.v, data.lengths, time_major=True, out=m_all[sl])
+        t_mean += time.perf_counter() - t
+    del m_all
+
+    # --- one full VB iteration with all K alive (E-step, bound, q(z), statistics, q(Theta), hyperparameters)
+    tracemalloc.start()
+    timings = {}
+    t = time.perf_counter()
+    m_all = np.empty((K, T, N, H))
+    L, sums = mx._e_step(data, post, hyper, args.batch, settings["merge_tol"], m_all)
+    timings["E-step (smoother, all components)"] = time.perf_counter() - t
+    t = time.perf_counter()
+    F = mx._bound(L, r, post, hyper, state["gamma"], K, settings["priors"])
+    timings["bound"] = time.perf_counter() - t
+    t = time.perf_counter()
+    r_new = assignments.update_responsibilities(L, r, state["gamma"], K, "exact").r
+    timings["q(z) exact sweep"] = time.perf_counter() - t
+    t = time.perf_counter()
+    stats = sufficient_statistics(r, m_all, data, sums)  # the initial (soft) r: every r_nk > 0, worst case
+    timings["statistics (all r_nk > 0)"] = time.perf_counter() - t
+    t = time.perf_counter()
+    post2 = parameters.update_parameters(stats, hyper, settings["priors"])
+    hyper2 = parameters.update_ard(post2, hyper)
+    hyper2 = parameters.update_mu(stats, post2, hyper2, settings["priors"])
+    assignments.update_concentration(r_new, state["gamma"], K)
+    timings["q(Theta) + hyperparameters"] = time.perf_counter() - t
+    _, peak = tracemalloc.get_traced_memory()
+    tracemalloc.stop()
+    total = sum(timings.values())
+    print(f"bound after one E-step: {F:.6g}")
+    print(f"E-step covariance pass (all {K} components): {t_cov:.2f} s; mean pass: {t_mean:.2f} s")
+    for name, val in timings.items():
+        print(f"  {name:40s} {val:7.2f} s")
+    print(f"one VB iteration (all {K} components alive): {total:.2f} s   [target <= 2 s]")
+    c_cov, c_mean, c_stats = flop_count(N, T, V, H, K, n_weighted=N * K)
+    achieved = (c_cov + c_mean + c_stats) / total / 1e9
+    print(
+        f"operation count: covariances {c_cov / 1e9:.1f} + means {c_mean / 1e9:.1f} + statistics "
+        f"{c_stats / 1e9:.1f} GFLOP; achieved {achieved:.1f} GFLOP/s = {100 * achieved / peak_gemm:.0f}% of DGEMM "
+        f"(covariance pass {c_cov / t_cov / 1e9:.1f}, mean pass {c_mean / t_mean / 1e9:.1f} GFLOP/s)"
+    )
+    print(f"peak traced memory during the iteration: {peak / 2**30:.2f} GiB")
+
+    # --- batched vs per-sequence smoothing of one component
+    model1 = parameters.expected_model(parameters.take(post, slice(0, 1)), parameters.take(hyper, slice(0, 1)))
+    t = time.perf_counter()
+    shared1 = shared_covariances(model1, data.unique_lengths)
+    batched = smoothed_means(model1, shared1, data.v, data.lengths, time_major=True)
+    t_batched = time.perf_counter() - t
+    n_ref = min(args.reference_sequences, N)
+    t = time.perf_counter()
+    for n in range(n_ref):
+        ref = kalman_smoother_reference(model1, data.v[: data.lengths[n], n])
+    t_ref = (time.perf_counter() - t) * N / n_ref
+    err = np.max(np.abs(ref.m - batched.m[0, : data.lengths[n_ref - 1], n_ref - 1]))
+    print(
+        f"one component, {N} sequences: batched {t_batched:.3f} s, per-sequence reference {t_ref:.2f} s"
+        f"{'' if n_ref == N else f' (extrapolated from {n_ref})'}; ratio {t_ref / t_batched:.0f}x "
+        f"(max |mean difference| {err:.1e})"
+    )
+    rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20
+    print(f"process peak RSS: {rss:.2f} GiB")
+
+
+if __name__ == "__main__":
+    main()
