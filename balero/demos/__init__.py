@@ -1,0 +1,44 @@
+"""balero.demos: the simulated presenter and its dataset of Balero demonstrations.
+
+The paper learns from 124 human Balero trials recorded with VICON at 200 Hz (7 joint angles + 7 estimated
+velocities). balero's presenter re-creates such data in the Drake world of :mod:`balero.sim`:
+
+* nine **styles** (:mod:`balero.demos.styles`), after the paper's Fig. 2 clusters, each a few cup via-points
+  with clamped-cubic (C2) timing; nominals found by CMA-ES (:mod:`balero.demos.search`) and shipped in
+  ``data/nominals.json``;
+* **human variability** (:mod:`balero.demos.variability`): tempo, per-axis amplitude, via-point scatter,
+  posture, signal-dependent motor noise, and a visual correction of the catch;
+* **inverse kinematics** with a natural posture on balero.sim's control plant (:mod:`balero.demos.ik`);
+* every kept trial **caught in the Drake world** by ``balero.sim.simulate_episode(..., correction=False)``
+  (:mod:`balero.demos.generate`);
+* a motion-capture style **recording** (:mod:`balero.demos.recording`): 200 Hz, 0.3-0.5 degree angle noise,
+  Savitzky-Golay velocity estimates, and this **cut rule**: movement onset (detected in the recording: first
+  frame where a smoothed joint speed exceeds 0.3 rad/s) minus a random pre-roll of 0.10-0.30 s, then a fixed
+  3.0 s window (600 frames) for every trial. Equal lengths and a jittered start keep length and alignment
+  from giving the style away; the window always holds the whole movement, the catch, and a quiet hold with
+  the ball in the cup;
+* the **dataset** container and file format (:mod:`balero.demos.dataset`), figures
+  (:mod:`balero.demos.figures`) and the ``balero demos`` command (:mod:`balero.demos.cli`).
+
+Quick use::
+
+    import balero.demos
+    data = balero.demos.load_default()      # 124 trials, seconds
+    data.sequences[0].shape                 # (600, 14)
+    data.style_names[data.labels[0]]
+    balero.sim.simulate_episode(data.commanded[0], correction=False).caught   # True
+"""
+
+from balero.demos.dataset import (
+    FORMAT_VERSION,
+    Demonstrations,
+    default_path,
+    load,
+    load_default,
+    save,
+    validate,
+)
+from balero.demos.styles import N_STYLES, STYLE_NAMES, StyleParams, load_nominals
+
+__all__ = ["Demonstrations", "FORMAT_VERSION", "N_STYLES", "STYLE_NAMES", "StyleParams", "default_path", "load",
+           "load_default", "load_nominals", "save", "validate"]

@@ -1,0 +1,358 @@
+"""The simulated presenter: varied, successful demonstrations, each executed in the Drake world.
+
+One trial of style k (:func:`perform_trial`):
+
+1. draw the intent around the style's nominal (:func:`balero.demos.variability.sample_intent`);
+2. re-plan the catch under the trial's own motor noise until the presenter's forward model predicts a catch
+   (:func:`balero.demos.variability.replan_catch`);
+3. map the cup path to the 7 joints (:class:`balero.demos.ik.CupIK`: Drake InverseKinematics for the start
+   posture, differential IK with a posture term for the movement), rejecting plans outside the joint-speed
+   limits, off the path, or with a tilted cup at the catch;
+4. execute the commanded joint trajectory with ``balero.sim.simulate_episode(..., correction=False)``, the
+   same controller the templates use; keep the trial only if the ball is caught;
+5. record it (:func:`balero.demos.recording.record`).
+
+A trial that fails at any step is discarded and a new intent drawn (up to ``max_attempts``); every attempt is
+counted, so the acceptance rate per style is honest. Trials are independent and seeded from
+``numpy.random.SeedSequence(seed).spawn(n)``, so the dataset does not depend on ``jobs`` or scheduling.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures
+import dataclasses
+import os
+import time
+
+import numpy as np
+
+from balero import sim
+from balero.demos import forward_model, recording, search, styles, variability
+from balero.demos.dataset import Demonstrations
+
+DEFAULT_COUNTS = (16, 18, 12, 14, 12, 14, 12, 14, 12)
+"""Trials per style in the default 124-trial dataset (uneven, as real data would be; notes §3)."""
+
+HOLD_BEFORE = 0.5
+"""Quiet hold at the start of every commanded trajectory, before the style's own rest (s)."""
+EPISODE_LENGTH = 4.2
+"""Length of every commanded trajectory (s): the longest window start (0.5 + 0.5 s) plus the 3 s window, plus
+margin for the velocity filter; the arm holds its final posture after the movement."""
+COMMAND_PERIOD = 0.01
+"""Sampling of the commanded joint trajectory (s); balero.sim smooths it with 25 ms knots."""
+MAX_CATCH_TILT = 0.10
+"""Largest cup tilt (rad) allowed around the catch."""
+
+
+@dataclasses.dataclass(frozen=True)
+class GeneratorConfig:
+    """How the presenter works.
+
+    Attributes:
+        variability: the human variability sizes.
+        workspace: the arm's cup workspace for re-planning.
+        geometry: forward-model sizes (from balero.sim's models).
+        max_attempts: intents tried per trial before the slot is given up, default 40.
+        replan_generations: CMA-ES generations of the catch re-planning, default 15.
+        replan_popsize: its population, default 8.
+        sim_config: the Drake world; default ``balero.sim.BaleroConfig()``.
+    """
+
+    variability: variability.VariabilityModel = variability.VariabilityModel()
+    workspace: search.Workspace = search.Workspace()
+    geometry: forward_model.CupBallGeometry = forward_model.CupBallGeometry()
+    max_attempts: int = 40
+    replan_generations: int = 15
+    replan_popsize: int = 8
+    sim_config: sim.BaleroConfig | None = None
+
+
+def sim_geometry() -> forward_model.CupBallGeometry:
+    """The forward model's sizes taken from balero.sim's models."""
+    cfg = sim.BaleroConfig()
+    return forward_model.CupBallGeometry(string_length=cfg.string_length, ball_radius=sim.BALL_RADIUS,
+                                         inner_radius=sim.CUP_INNER_RADIUS, depth=sim.CUP_INNER_DEPTH,
+                                         outer_radius=sim.CUP_INNER_RADIUS + sim.config.CUP_WALL,
+                                         anchor_below_bottom=sim.config.CUP_WALL)
+
+
+def replanned_count(label: int) -> int:
+    """Via-points re-planned at the catch: the pumping swings (C2, C9) also re-plan their last swing."""
+    return 2 if label in (1, 8) else 1
+
+
+@dataclasses.dataclass
+class Trial:
+    """One accepted trial: its recording, command and what it took."""
+
+    label: int
+    recording: recording.Recording
+    commanded: tuple
+    catch_time: float
+    seed: int
+    attempts: int
+    stats: dict
+    meta: dict
+
+
+@dataclasses.dataclass
+class Attempts:
+    """Counts of one trial slot's attempts, by the step that ended them."""
+
+    intents: int = 0
+    replan_failed: int = 0
+    ik_failed: int = 0
+    sim_missed: int = 0
+    record_failed: int = 0
+    accepted: int = 0
+    forward_rollouts: int = 0
+    drake_episodes: int = 0
+    seconds: float = 0.0
+
+
+_WORKER: dict = {}
+
+
+def _ik() -> "ik_module.CupIK":  # noqa: F821
+    from balero.demos import ik as ik_module
+
+    solver = _WORKER.get("ik")
+    if solver is None:
+        solver = _WORKER["ik"] = ik_module.CupIK()
+    return solver
+
+
+def plan_commanded(params: styles.StyleParams, intent: variability.Intent, model: variability.VariabilityModel):
+    """The joint trajectory of a planned trial.
+
+    Returns:
+        (JointTrajectory at ``COMMAND_PERIOD``, episode times (S,) of the 1 kHz cup path, world cup path (S, 3)).
+    """
+    solver = _ik()
+    times = np.arange(0.0, EPISODE_LENGTH + 1e-9, sim.BaleroConfig().time_step)
+    offsets = variability.noisy_path(params, times - HOLD_BEFORE, intent.noise_seed, model)
+    path = solver.default_cup_position + intent.start_offset + offsets
+    posture = np.clip(solver.q_default + intent.posture_offset, solver.lower, solver.upper)
+    q_start = solver.solve_start(path[0], posture)
+    return solver.follow(times, path, q_start, posture, output_period=COMMAND_PERIOD), times, path
+
+
+def perform_trial(label: int, nominal: styles.StyleParams, seed_seq: np.random.SeedSequence,
+                  config: GeneratorConfig = GeneratorConfig()) -> tuple[Trial | None, Attempts]:
+    """Performs one trial slot: attempts until a trial is caught in the Drake world or the budget runs out.
+
+    Args:
+        label: style 0..8.
+        nominal: the style's nominal via-points.
+        seed_seq: the slot's seed (all its randomness flows from it).
+        config: generator settings.
+
+    Returns:
+        (the accepted Trial or None, the attempt counts).
+    """
+    t0 = time.perf_counter()
+    rng = np.random.default_rng(seed_seq)
+    counts = Attempts()
+    sim_config = config.sim_config or sim.BaleroConfig()
+    record_config = sim_config.replace(stop_after_catch=None)
+    for attempt in range(config.max_attempts):
+        counts.intents += 1
+        intent = variability.sample_intent(nominal, rng, config.variability)
+        params, rinfo = variability.replan_catch(
+            intent, geometry=config.geometry, workspace=config.workspace, model=config.variability,
+            n_replanned=replanned_count(label), popsize=config.replan_popsize,
+            generations=config.replan_generations, rng=rng)
+        counts.forward_rollouts += rinfo["rollouts"]
+        if not rinfo["predicted_catch"]:
+            counts.replan_failed += 1
+            continue
+        try:
+            plan, _, _ = plan_commanded(params, intent, config.variability)
+        except RuntimeError:
+            counts.ik_failed += 1
+            continue
+        catch_at = HOLD_BEFORE + params.rest + params.durations.sum()
+        near_catch = np.abs(plan.times - catch_at) < 0.3
+        if not plan.feasible() or plan.tilt[near_catch].max() > MAX_CATCH_TILT:
+            counts.ik_failed += 1
+            continue
+        commanded = (plan.times, plan.q)
+        counts.drake_episodes += 1
+        quick = sim.simulate_episode(commanded, config=sim_config, correction=False)
+        if not quick.caught:
+            counts.sim_missed += 1
+            continue
+        counts.drake_episodes += 1
+        full = sim.simulate_episode(commanded, config=record_config, correction=False, record=True,
+                                    duration=EPISODE_LENGTH)
+        tr = full.trajectories
+        try:
+            if not full.caught:
+                raise ValueError("the recording run did not catch")
+            rec = recording.record(tr.times, tr.q, tr.p_cup, tr.p_ball, rng)
+            if not rec.window_start < full.catch_time < rec.window_start + recording.WINDOW - 0.3:
+                raise ValueError("catch outside the recording window")
+        except ValueError as err:
+            if os.environ.get("BALERO_DEMOS_DEBUG"):
+                print(f"record failed: {err}")
+            counts.record_failed += 1
+            continue
+        counts.accepted += 1
+        counts.seconds = time.perf_counter() - t0
+        vel = np.gradient(tr.p_cup, tr.times, axis=0)
+        acc = np.gradient(vel, tr.times, axis=0)
+        meta = {
+            "seed": int(seed_seq.generate_state(1)[0]), "window_start": rec.window_start,
+            "onset_time": rec.onset_time, "preroll": rec.preroll, "catch_time": full.catch_time,
+            "noise_deg": rec.noise_deg, "tempo": intent.tempo, "amplitude_gain": intent.gains,
+            "start_offset": intent.start_offset, "posture_offset": intent.posture_offset,
+            "movement_duration": params.duration, "attempts": attempt + 1,
+            "replan_rollouts": rinfo["rollouts"], "min_ball_cup_distance": full.min_ball_cup_distance,
+            "max_tracking_error": full.max_tracking_error, "max_torque": full.max_torque,
+            "torque_saturated": bool(full.torque_saturated.any()), "peak_cup_speed": float(
+                np.linalg.norm(vel, axis=1).max()), "peak_cup_acceleration": float(np.linalg.norm(acc, axis=1).max()),
+            "via_points": np.concatenate([[params.rest], params.to_vector()]),
+        }
+        return Trial(label=label, recording=rec, commanded=commanded, catch_time=full.catch_time,
+                     seed=meta["seed"], attempts=attempt + 1, stats=dataclasses.asdict(counts), meta=meta), counts
+    counts.seconds = time.perf_counter() - t0
+    return None, counts
+
+
+def _slot(args):
+    index, label, nominal_json, seed_seq, config = args
+    nominal = styles.StyleParams.from_json(nominal_json)
+    trial, counts = perform_trial(label, nominal, seed_seq, config)
+    return index, label, trial, counts
+
+
+def generate(n: int = 124, *, seed: int = 0, counts: tuple[int, ...] | None = None,
+             nominals: dict[int, styles.StyleParams] | None = None, jobs: int = 1,
+             config: GeneratorConfig | None = None, progress: bool = True,
+             labels: list[int] | None = None) -> tuple[Demonstrations, dict]:
+    """Generates a demonstrations dataset.
+
+    Args:
+        n: number of trial slots, default 124.
+        seed: master seed; the same seed gives the same dataset whatever ``jobs`` is.
+        counts: trials per style (9 ints summing to n); default ``DEFAULT_COUNTS`` scaled to n.
+        nominals: label -> nominal; default the shipped ``nominals.json``.
+        jobs: worker processes, default 1.
+        config: generator settings; default ``GeneratorConfig`` with balero.sim's cup geometry.
+        progress: show a tqdm progress bar.
+        labels: generate only these styles (the others get 0 trials).
+
+    Returns:
+        (dataset, report) where the report holds per-style attempt counts, acceptance rates and timings.
+
+    Raises:
+        ValueError: on inconsistent counts, or if no trial was accepted.
+    """
+    config = config or GeneratorConfig(geometry=sim_geometry())
+    nominals = nominals or styles.load_nominals()[0]
+    counts = _resolve_counts(n, counts, labels)
+    slot_labels = np.repeat(np.arange(styles.N_STYLES), counts)
+    seeds = np.random.SeedSequence(seed).spawn(len(slot_labels))
+    tasks = [(i, int(k), nominals[int(k)].to_json(), seeds[i], config) for i, k in enumerate(slot_labels)]
+    results = {}
+    t0 = time.perf_counter()
+    bar = None
+    if progress:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=len(tasks), desc="demonstrations", unit="trial")
+    try:
+        if jobs <= 1:
+            for task in tasks:
+                index, label, trial, c = _slot(task)
+                results[index] = (label, trial, c)
+                _tick(bar, results)
+        else:
+            with concurrent.futures.ProcessPoolExecutor(max_workers=jobs) as pool:
+                for fut in concurrent.futures.as_completed([pool.submit(_slot, t) for t in tasks]):
+                    index, label, trial, c = fut.result()
+                    results[index] = (label, trial, c)
+                    _tick(bar, results)
+    finally:
+        if bar is not None:
+            bar.close()
+    wall = time.perf_counter() - t0
+    report = _report(results, wall, jobs)
+    trials = [results[i][1] for i in sorted(results) if results[i][1] is not None]
+    if not trials:
+        raise ValueError("no trial was accepted")
+    return _assemble(trials, seed, config, report), report
+
+
+def _tick(bar, results):
+    if bar is None:
+        return
+    accepted = sum(r[1] is not None for r in results.values())
+    attempts = sum(r[2].intents for r in results.values())
+    bar.set_postfix(accepted=accepted, attempts=attempts)
+    bar.update(1)
+
+
+def _resolve_counts(n, counts, labels) -> np.ndarray:
+    if counts is None:
+        base = np.asarray(DEFAULT_COUNTS, float)
+        if labels is not None:
+            base = np.where(np.isin(np.arange(styles.N_STYLES), labels), base, 0.0)
+        raw = base / base.sum() * n
+        counts = np.floor(raw).astype(int)
+        counts[np.argsort(raw - counts)[::-1][: n - counts.sum()]] += 1
+    counts = np.asarray(counts, dtype=int)
+    if counts.shape != (styles.N_STYLES,) or counts.min() < 0 or counts.sum() != n:
+        raise ValueError(f"counts must be {styles.N_STYLES} non-negative ints summing to n={n}, got {counts}")
+    return counts
+
+
+def _report(results: dict, wall: float, jobs: int) -> dict:
+    per_style = {}
+    for k in range(styles.N_STYLES):
+        rows = [r for r in results.values() if r[0] == k]
+        if not rows:
+            continue
+        c = [r[2] for r in rows]
+        tot = {f.name: sum(getattr(x, f.name) for x in c) for f in dataclasses.fields(Attempts)}
+        tot["slots"] = len(rows)
+        tot["acceptance_rate"] = tot["accepted"] / max(tot["intents"], 1)
+        tot["drake_acceptance_rate"] = tot["accepted"] / max(tot["sim_missed"] + tot["accepted"], 1)
+        tot["seconds_per_accepted"] = tot["seconds"] / max(tot["accepted"], 1)
+        per_style[styles.STYLE_NAMES[k]] = tot
+    accepted = sum(v["accepted"] for v in per_style.values())
+    cpu = sum(v["seconds"] for v in per_style.values())
+    return {"per_style": per_style, "accepted": accepted, "slots": len(results), "wall_seconds": wall,
+            "jobs": jobs, "worker_seconds": cpu, "wall_seconds_per_accepted": wall / max(accepted, 1),
+            "worker_seconds_per_accepted": cpu / max(accepted, 1)}
+
+
+def _assemble(trials: list[Trial], seed: int, config: GeneratorConfig, report: dict) -> Demonstrations:
+    meta_keys = trials[0].meta.keys()
+    metadata = {}
+    for key in meta_keys:
+        values = [t.meta[key] for t in trials]
+        if key == "via_points":
+            width = max(len(v) for v in values)
+            values = [np.pad(np.asarray(v, float), (0, width - len(v)), constant_values=np.nan) for v in values]
+        metadata[key] = np.asarray(values)
+    info = {"generator": "balero.demos.generate", "seed": seed, "report": report,
+            "config": {"variability": dataclasses.asdict(config.variability),
+                       "workspace": dataclasses.asdict(config.workspace),
+                       "geometry": dataclasses.asdict(config.geometry), "max_attempts": config.max_attempts,
+                       "replan_generations": config.replan_generations,
+                       "replan_popsize": config.replan_popsize},
+            "cut_rule": (f"onset (first frame with an estimated joint speed > {recording.ONSET_SPEED} rad/s) minus "
+                         f"a pre-roll ~ U{recording.PREROLL_RANGE} s, then {recording.WINDOW} s "
+                         f"({recording.N_FRAMES} frames)"),
+            "sensor": {"noise_deg_range": recording.NOISE_DEG_RANGE, "savgol_window": recording.SAVGOL_WINDOW,
+                       "savgol_order": recording.SAVGOL_ORDER}}
+    return Demonstrations(
+        sequences=[t.recording.sequence for t in trials], labels=[t.label for t in trials],
+        style_names=list(styles.STYLE_NAMES), sample_rate=recording.SAMPLE_RATE,
+        cup_paths=[t.recording.cup_path for t in trials], ball_paths=[t.recording.ball_path for t in trials],
+        commanded=[t.commanded for t in trials], metadata=metadata, info=info)
+
+
+def cpu_count() -> int:
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)

@@ -1,0 +1,199 @@
+"""The human side of a demonstration: how one performance of a style differs from its nominal.
+
+Following ``shared/notes/balero_task.md`` §4.2, a trial's *intent* is drawn around the style's nominal:
+
+* tempo: a global time scale ~ N(1, ``tempo_cv``^2) times a log-normal per-segment jitter (σ ``segment_jitter``);
+  the rest before the movement varies by ``rest_cv``;
+* amplitude: a per-axis gain ~ N(1, ``amplitude_cv``^2) on every via-point offset;
+* via-point scatter: N(0, ``scatter``^2) per coordinate (m);
+* posture: the start position of the cup (N(0, ``start_scatter``^2) per axis, m) and the relaxed posture that
+  the inverse kinematics is pulled to (elbow swivel via humeral rotation and abduction, and the wrist,
+  N(0, ``posture_sd``^2) rad);
+* signal-dependent motor noise (Harris & Wolpert 1998): cup velocity noise with SD ``motor_noise`` times the
+  planned speed, low-pass filtered at ``motor_noise_cutoff`` Hz and integrated. (Velocity-level rather than the
+  notes' acceleration-level noise: integrated twice, acceleration noise leaves a velocity drift after the
+  movement; velocity noise leaves only a small final offset, like a person's.)
+
+The *catch* is then re-planned (:func:`replan_catch`): seeing the ball, the presenter moves the catching
+via-point (and its timing) so that the forward model predicts a catch, with a warm-started CMA-ES.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import cma
+import numpy as np
+from scipy.signal import butter, sosfiltfilt
+
+from balero.demos import forward_model, search, styles
+
+
+@dataclasses.dataclass(frozen=True)
+class VariabilityModel:
+    """Sizes of the human variability (defaults from the notes' §4.2)."""
+
+    tempo_cv: float = 0.05
+    segment_jitter: float = 0.04
+    rest_cv: float = 0.2
+    amplitude_cv: float = 0.10
+    scatter: float = 0.015
+    start_scatter: float = 0.015
+    posture_sd: float = 0.10
+    motor_noise: float = 0.05
+    motor_noise_cutoff: float = 6.0
+
+
+@dataclasses.dataclass
+class Intent:
+    """One trial's plan before the catch is re-planned.
+
+    Attributes:
+        params: the varied via-points.
+        start_offset: (3,) cup start position relative to the default start (m).
+        posture_offset: (7,) offset of the relaxed posture for the inverse kinematics (rad).
+        noise_seed: seed of the motor-noise realisation.
+        tempo: the global time scale drawn.
+        gains: (3,) the per-axis amplitude gains drawn.
+    """
+
+    params: styles.StyleParams
+    start_offset: np.ndarray
+    posture_offset: np.ndarray
+    noise_seed: int
+    tempo: float
+    gains: np.ndarray
+
+
+def sample_intent(nominal: styles.StyleParams, rng: np.random.Generator,
+                  model: VariabilityModel = VariabilityModel()) -> Intent:
+    """Draws one performance's intent around `nominal`.
+
+    Args:
+        nominal: the style's nominal via-points.
+        rng: the random generator (the only source of randomness).
+        model: variability sizes.
+
+    Returns:
+        The intent.
+    """
+    tempo = float(np.clip(1.0 + model.tempo_cv * rng.standard_normal(), 0.85, 1.15))
+    jitter = np.exp(model.segment_jitter * rng.standard_normal(nominal.n_via))
+    durations = nominal.durations * tempo * jitter
+    rest = float(np.clip(nominal.rest * (1.0 + model.rest_cv * rng.standard_normal()), 0.12, 0.5))
+    gains = np.clip(1.0 + model.amplitude_cv * rng.standard_normal(3), 0.75, 1.25)
+    offsets = nominal.offsets * gains + model.scatter * rng.standard_normal(nominal.offsets.shape)
+    start = model.start_scatter * rng.standard_normal(3)
+    posture = np.zeros(7)
+    # Elbow swivel (humeral rotation with a little abduction) and the wrist: the task-irrelevant directions.
+    posture[[1, 2, 4, 5, 6]] = model.posture_sd * rng.standard_normal(5) * np.array([0.5, 1.0, 1.0, 0.7, 0.5])
+    return Intent(params=styles.StyleParams(durations=durations, offsets=offsets, rest=rest),
+                  start_offset=start, posture_offset=posture, noise_seed=int(rng.integers(2**31 - 1)),
+                  tempo=tempo, gains=gains)
+
+
+def motor_noise(path: np.ndarray, dt: float, seed: int, model: VariabilityModel = VariabilityModel()) -> np.ndarray:
+    """Signal-dependent displacement noise for a planned cup path.
+
+    Args:
+        path: (S, 3) planned cup offsets (m) sampled every `dt` s.
+        dt: sample period (s).
+        seed: seed of the noise realisation (the same seed gives the same noise on a re-planned path).
+        model: variability sizes.
+
+    Returns:
+        (S, 3) displacement noise (m) to add to the path; zero before the movement starts.
+    """
+    rng = np.random.default_rng(seed)
+    speed = np.linalg.norm(np.gradient(path, dt, axis=0), axis=1)
+    white = rng.standard_normal(path.shape)
+    sos = butter(2, model.motor_noise_cutoff, fs=1.0 / dt, output="sos")
+    # Unit-variance low-passed noise, scaled by the planned speed: SD of the velocity error = k |v|.
+    smooth = sosfiltfilt(sos, white, axis=0)
+    smooth /= max(smooth.std(), 1e-12)
+    velocity_noise = model.motor_noise * speed[:, None] * smooth
+    return np.cumsum(velocity_noise, axis=0) * dt
+
+
+def noisy_path(params: styles.StyleParams, times: np.ndarray, noise_seed: int,
+               model: VariabilityModel = VariabilityModel()) -> np.ndarray:
+    """The cup offsets (S, 3) in m that the presenter executes: the planned path plus motor noise."""
+    dt = float(times[1] - times[0])
+    path = styles.sample_path(params, times)
+    return path + motor_noise(path, dt, noise_seed, model)
+
+
+def replan_catch(intent: Intent, *, geometry: forward_model.CupBallGeometry = forward_model.CupBallGeometry(),
+                 workspace: search.Workspace = search.Workspace(), model: VariabilityModel = VariabilityModel(),
+                 n_replanned: int = 1, sigma: float = 0.05, popsize: int = 8, generations: int = 15,
+                 rng: np.random.Generator | None = None, horizon: float = 0.8) -> tuple[styles.StyleParams, dict]:
+    """Re-plans the last via-point(s) of a trial so the forward model predicts a catch.
+
+    The presenter keeps the first part of the movement and moves the catch (its position and when it is
+    reached) with a warm-started CMA-ES, under the trial's own motor-noise realisation. If the intent already
+    catches with margin, it is returned unchanged.
+
+    Args:
+        intent: the trial's intent.
+        geometry: cup, string and ball sizes for the forward model.
+        workspace: reach shell and acceleration cap.
+        model: variability sizes (for the motor noise).
+        n_replanned: how many via-points from the end are re-planned (1: the catch; 2: also the last swing).
+        sigma: CMA-ES step size for positions (m); durations move by ``sigma`` s * 2.
+        popsize: CMA-ES population, default 8.
+        generations: at most this many generations, default 15.
+        rng: generator for CMA-ES's seed.
+        horizon: time followed after the settle knot (s).
+
+    Returns:
+        (params, info) where info has ``predicted_catch`` (bool), ``rollouts`` (forward-model evaluations) and
+        ``generations``.
+    """
+    rng = rng if rng is not None else np.random.default_rng(0)
+    base = intent.params.to_vector().reshape(-1, 4)
+    n_via = base.shape[0]
+    k = min(n_replanned, n_via)
+    free = base[n_via - k:].copy()
+
+    def evaluate(free_vectors: np.ndarray) -> tuple[np.ndarray, forward_model.Prediction]:
+        cands = np.repeat(base[None], len(free_vectors), axis=0)
+        cands[:, n_via - k:] = free_vectors.reshape(-1, k, 4)
+        cands[:, :, 0] = np.maximum(cands[:, :, 0], 0.06)
+        t_end = intent.params.rest + cands[:, :, 0].sum(1).max() + styles.SETTLE_TIME + horizon
+        times = np.arange(0.0, t_end, search.DT)
+        paths = np.stack([noisy_path(styles.StyleParams.from_vector(c, intent.params.rest), times,
+                                     intent.noise_seed, model) for c in cands])
+        pred = forward_model.predict(paths, search.DT, geometry)
+        accel = np.abs(np.diff(paths, 2, axis=1) / search.DT**2).max(axis=(1, 2))
+        penalty = 0.001 * np.maximum(accel - workspace.max_acceleration, 0) + 2.0 * workspace.violation(paths)
+        return pred.cost() + penalty, pred
+
+    def finish(free_vector, rollouts, gens, caught):
+        v = base.copy()
+        v[n_via - k:] = free_vector.reshape(k, 4)
+        v[:, 0] = np.maximum(v[:, 0], 0.06)
+        return styles.StyleParams.from_vector(v.reshape(-1), intent.params.rest), {
+            "predicted_catch": bool(caught), "rollouts": rollouts, "generations": gens}
+
+    cost0, pred0 = evaluate(free.reshape(1, -1))
+    margin = pred0.caught[0] and cost0[0] < -0.004
+    if margin:
+        return finish(free.reshape(-1), 1, 0, True)
+    scale = np.tile([2.0 * sigma, sigma, sigma, sigma], k)
+    es = cma.CMAEvolutionStrategy(np.zeros(4 * k), 1.0, {
+        "popsize": popsize, "seed": int(rng.integers(1, 2**31 - 1)), "verbose": -9,
+        "CMA_stds": scale, "maxiter": generations})
+    best_cost, best_x, rollouts = cost0[0], free.reshape(-1), 1
+    for gen in range(generations):
+        steps = np.array(es.ask())
+        xs = free.reshape(-1) + steps
+        cost, _ = evaluate(xs)
+        rollouts += len(xs)
+        es.tell(list(steps), list(cost))
+        i = int(np.argmin(cost))
+        if cost[i] < best_cost:
+            best_cost, best_x = cost[i], xs[i]
+        # Stop once the predicted catch has a few millimetres of margin: a person stops correcting then.
+        if best_cost < -0.004:
+            break
+    return finish(best_x, rollouts, gen + 1, best_cost < 0)
