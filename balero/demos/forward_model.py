@@ -63,6 +63,7 @@ class Prediction:
         crossing_offset: (P,) m, smallest radial offset of the ball centre at a downward crossing of the rim
             plane before any hit (inf if none); a catch is a crossing inside the clearance.
         clearance: (m) radial offset allowed at entry.
+        ball_path: (P, S, 3) ball centre (m) with ``trace=True``, else None.
     """
 
     caught: np.ndarray
@@ -73,6 +74,7 @@ class Prediction:
     release_time: np.ndarray
     crossing_offset: np.ndarray
     clearance: float
+    ball_path: np.ndarray | None = None
 
     def cost(self) -> np.ndarray:
         """A search objective (P,) in m, lower is better, nearly continuous across the catch boundary.
@@ -86,7 +88,7 @@ class Prediction:
 
 
 def predict(cup_positions: np.ndarray, dt: float, geometry: CupBallGeometry = CupBallGeometry(),
-            start_time: float = 0.0) -> Prediction:
+            start_time: float = 0.0, trace: bool = False) -> Prediction:
     """Simulates the ball for a batch of cup paths.
 
     Args:
@@ -95,6 +97,8 @@ def predict(cup_positions: np.ndarray, dt: float, geometry: CupBallGeometry = Cu
         dt: sample period and integration step (s); 1e-3 or smaller for accuracy.
         geometry: sizes.
         start_time: time of sample 0 (s), only shifts the reported times.
+        trace: also return the ball's path in ``Prediction.ball_path`` (P, S, 3), m; a caught ball is frozen
+            at its entry point.
 
     Returns:
         The :class:`Prediction` for each path.
@@ -129,6 +133,10 @@ def predict(cup_positions: np.ndarray, dt: float, geometry: CupBallGeometry = Cu
     gvec = np.array([0.0, 0.0, -GRAVITY * dt])
     prev_rel = ball - cup[:, 0]
     crossing_offset = np.full(n_paths, np.inf)
+    ball_path = None
+    if trace:
+        ball_path = np.empty((n_paths, n_steps, 3))
+        ball_path[:, 0] = ball
 
     for s in range(1, n_steps):
         vel[alive] += gvec
@@ -170,7 +178,9 @@ def predict(cup_positions: np.ndarray, dt: float, geometry: CupBallGeometry = Cu
         hit |= overlap
         alive &= ~enter
         prev_rel = rel
-        if not alive.any():
+        if trace:
+            ball_path[:, s] = ball
+        elif not alive.any():
             break
     min_dist[caught] = 0.0
     # A ball that never comes down above the cup bottom: its closest approach at any time, plus a step.
@@ -179,4 +189,4 @@ def predict(cup_positions: np.ndarray, dt: float, geometry: CupBallGeometry = Cu
         min_dist[never] = 0.2 + np.linalg.norm(ball[never] - cup[never, -1] - target_offset, axis=1)
     return Prediction(caught=caught, entry_time=entry_time, entry_offset=entry_offset,
                       min_distance=min_dist, hit_outside=hit, release_time=release_time,
-                      crossing_offset=crossing_offset, clearance=clearance)
+                      crossing_offset=crossing_offset, clearance=clearance, ball_path=ball_path)

@@ -5,7 +5,7 @@ From the simulated arm's true joint angles (balero.sim's per-step records at 1 k
 1. **Sampling**: every 5th step, i.e. 200 Hz (``SAMPLE_RATE``).
 2. **Sensor noise**: white noise on every angle, with a per-trial SD drawn uniformly in
    [``NOISE_DEG_RANGE``] = [0.3, 0.5] degrees (marker jitter through the kinematic fit).
-3. **Velocities are estimated**, never copied: a Savitzky-Golay derivative (cubic, 11 samples = 55 ms window,
+3. **Velocities are estimated**, never copied: a Savitzky-Golay derivative (quadratic, 11 samples = 55 ms window,
    ``scipy.signal.savgol_filter``) of the noisy angles, as a lab would do.
 4. **Cut rule** (documented in ``balero/demos/__init__.py``): movement onset is detected in the recording
    itself, as the first frame where any joint speed, estimated with a longer Savitzky-Golay window
@@ -30,7 +30,8 @@ NOISE_DEG_RANGE = (0.3, 0.5)
 """Range of the per-trial angle-noise SD (degrees)."""
 SAVGOL_WINDOW = 11
 """Savitzky-Golay window (samples at 200 Hz: 55 ms)."""
-SAVGOL_ORDER = 3
+SAVGOL_ORDER = 2
+"""Quadratic: for the first derivative it equals the local linear fit, with 2.6x less noise gain than cubic."""
 ONSET_SPEED = 0.3
 """Movement onset: first frame where a joint speed (smoothed over ``ONSET_WINDOW``) exceeds this (rad/s)."""
 ONSET_WINDOW = 41

@@ -1,0 +1,90 @@
+"""The dataset container and file format: round trip, validation, refusal of damaged files."""
+
+import numpy as np
+import pytest
+
+from balero.demos import dataset, styles
+
+
+def _tiny(n=5, T=40, seed=0):
+    rng = np.random.default_rng(seed)
+    seqs = [rng.standard_normal((T + i, 14)) for i in range(n)]
+    return dataset.Demonstrations(
+        sequences=seqs, labels=np.arange(n) % 9, style_names=styles.STYLE_NAMES, sample_rate=200.0,
+        cup_paths=[rng.standard_normal((len(s), 3)) for s in seqs],
+        ball_paths=[rng.standard_normal((len(s), 3)) for s in seqs],
+        commanded=[(np.linspace(0, 1, 11), rng.standard_normal((11, 7))) for _ in seqs],
+        metadata={"window_start": rng.uniform(size=n), "catch_time": rng.uniform(size=n),
+                  "onset_time": rng.uniform(size=n), "seed": np.arange(n), "gains": rng.uniform(size=(n, 3))},
+        info={"seed": 3})
+
+
+def test_round_trip(tmp_path):
+    data = _tiny()
+    path = tmp_path / "d.npz"
+    dataset.save(data, path)
+    back = dataset.load(path)
+    assert len(back) == len(data) and back.style_names == list(styles.STYLE_NAMES)
+    np.testing.assert_array_equal(back.labels, data.labels)
+    for a, b in zip(back.sequences, data.sequences):
+        np.testing.assert_allclose(a, b, rtol=1e-6, atol=1e-6)  # float32 storage
+    for (ta, qa), (tb, qb) in zip(back.commanded, data.commanded):
+        np.testing.assert_array_equal(ta, tb)
+        np.testing.assert_array_equal(qa, qb)  # float64: a replay is exact
+    np.testing.assert_array_equal(back.metadata["gains"], data.metadata["gains"])
+    assert back.info == {"seed": 3}
+    assert not list(tmp_path.glob("*.tmp"))  # atomic write left nothing behind
+
+
+def test_damaged_files_are_refused(tmp_path):
+    path = tmp_path / "d.npz"
+    dataset.save(_tiny(), path)
+    raw = path.read_bytes()
+    (tmp_path / "trunc.npz").write_bytes(raw[: len(raw) // 2])
+    with pytest.raises(ValueError, match="truncated or damaged"):
+        dataset.load(tmp_path / "trunc.npz")
+    (tmp_path / "junk.npz").write_bytes(b"not a zip at all")
+    with pytest.raises(ValueError, match="not a readable"):
+        dataset.load(tmp_path / "junk.npz")
+    with pytest.raises(FileNotFoundError):
+        dataset.load(tmp_path / "missing.npz")
+
+
+def test_tampered_contents_and_versions_are_refused(tmp_path):
+    path = tmp_path / "d.npz"
+    dataset.save(_tiny(), path)
+    with np.load(path) as f:
+        arrays = {k: f[k] for k in f.files}
+    bad = dict(arrays, labels=arrays["labels"][::-1].copy())
+    np.savez_compressed(tmp_path / "tampered.npz", **bad)
+    with pytest.raises(ValueError, match="checksum"):
+        dataset.load(tmp_path / "tampered.npz")
+    np.savez_compressed(tmp_path / "v2.npz", **dict(arrays, version=np.array(2)))
+    with pytest.raises(ValueError, match="version 2"):
+        dataset.load(tmp_path / "v2.npz")
+    np.savez_compressed(tmp_path / "other.npz", **dict(arrays, format=np.array("something.else")))
+    with pytest.raises(ValueError, match="not a balero demonstrations dataset"):
+        dataset.load(tmp_path / "other.npz")
+
+
+def test_validation_names_the_problem():
+    data = _tiny()
+    with pytest.raises(ValueError, match="sequence 2 has shape .*expected \\(T, 14\\)"):
+        dataset.Demonstrations(**{**vars(data), "sequences": [s if i != 2 else s[:, :12]
+                                                              for i, s in enumerate(data.sequences)]})
+    with pytest.raises(ValueError, match="labels must be in 0..8"):
+        dataset.Demonstrations(**{**vars(data), "labels": np.full(5, 9)})
+    with pytest.raises(ValueError, match="metadata lacks 'catch_time'"):
+        meta = dict(data.metadata)
+        del meta["catch_time"]
+        dataset.Demonstrations(**{**vars(data), "metadata": meta})
+    with pytest.raises(ValueError, match="commanded trajectory 0"):
+        dataset.Demonstrations(**{**vars(data), "commanded": [(np.zeros(3), np.zeros((3, 7)))] * 5})
+
+
+def test_subset_keeps_everything_aligned():
+    data = _tiny()
+    sub = data.subset([3, 1])
+    np.testing.assert_array_equal(sub.labels, data.labels[[3, 1]])
+    np.testing.assert_array_equal(sub.sequences[0], data.sequences[3])
+    np.testing.assert_array_equal(sub.metadata["seed"], [3, 1])
