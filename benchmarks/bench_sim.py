@@ -5,6 +5,10 @@ Run: ``python benchmarks/bench_sim.py [--repeats 3]``. Prints, for each time ste
 piece at a time, side by side, so the ratios show where the time goes; then the cost per ``simulate_episode``
 call (cached diagram), as a CMA-ES search would see it. Target (issue 3): the whole diagram >= 3x faster than
 real time in CPU time at 1 ms.
+
+The template source is a Python LeafSystem (``TemplateSource``, the reference in a context parameter); to show its
+cost, the table also runs the same diagrams with Drake's C++ ``TrajectorySource`` on the same trajectory in its
+place (``CppTrajectorySource`` below, the source's earlier implementation).
 """
 
 from __future__ import annotations
@@ -13,7 +17,8 @@ import argparse
 import time
 
 import numpy as np
-from pydrake.systems.primitives import ConstantVectorSource
+from pydrake.systems.framework import Diagram, DiagramBuilder
+from pydrake.systems.primitives import ConstantVectorSource, Demultiplexer, TrajectorySource
 
 from balero.sim import BaleroConfig, MakeBaleroDiagram, SetBaleroInitialState, scripted_catch, simulate_episode
 from balero.sim.template_source import TemplateSource, smooth_joint_trajectory
@@ -21,14 +26,37 @@ from balero.sim.template_source import TemplateSource, smooth_joint_trajectory
 EPISODE = 3.0
 
 
-def _time_diagram(config, *, log=False, detector=False, correction=False, repeats=3) -> float:
+class CppTrajectorySource(Diagram):
+    """The C++ comparison: Drake's TrajectorySource (value and two derivatives, zero beyond the limits) split into
+    the same ``desired_state`` (14) and ``desired_acceleration`` (7) ports as ``TemplateSource``."""
+
+    def __init__(self, trajectory):
+        super().__init__()
+        builder = DiagramBuilder()
+        source = builder.AddNamedSystem("trajectory", TrajectorySource(
+            trajectory, output_derivative_order=2, zero_derivatives_beyond_limits=True))
+        split = builder.AddNamedSystem("split", Demultiplexer([14, 7]))
+        builder.Connect(source.get_output_port(), split.get_input_port())
+        self._state = builder.ExportOutput(split.get_output_port(0), "desired_state")
+        self._acceleration = builder.ExportOutput(split.get_output_port(1), "desired_acceleration")
+        builder.BuildInto(self)
+        self.set_name("template_source")
+
+    def get_desired_state_output_port(self):
+        return self.get_output_port(self._state)
+
+    def get_desired_acceleration_output_port(self):
+        return self.get_output_port(self._acceleration)
+
+
+def _time_diagram(config, *, cpp_source=False, log=False, detector=False, correction=False, repeats=3) -> float:
     """Best CPU seconds to simulate EPISODE s of the scripted catch in a diagram with the given parts."""
     times, q = scripted_catch()
     trajectory = smooth_joint_trajectory(times, q)
     best = np.inf
     for _ in range(repeats):
-        parts = MakeBaleroDiagram(config, TemplateSource(trajectory), correction=correction, log=log,
-                                  catch_detector=detector)
+        source = CppTrajectorySource(trajectory) if cpp_source else TemplateSource(trajectory)
+        parts = MakeBaleroDiagram(config, source, correction=correction, log=log, catch_detector=detector)
         simulator = parts.CreateSimulator()
         context = simulator.get_mutable_context()
         SetBaleroInitialState(parts.scene, parts.scene.plant.GetMyMutableContextFromRoot(context), q[0])
@@ -42,7 +70,6 @@ def _time_diagram(config, *, log=False, detector=False, correction=False, repeat
 def _time_plant_only(config, repeats=3) -> float:
     """Best CPU seconds for EPISODE s of the plant alone (gravity compensation torque held constant)."""
     from pydrake.systems.analysis import Simulator
-    from pydrake.systems.framework import DiagramBuilder
 
     from balero.sim import AddBaleroScene, MakeControlPlant
 
@@ -70,16 +97,20 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=3)
     args = parser.parse_args()
     steps = (1e-3, 2e-3)
+    whole = dict(log=True, detector=True, correction=True, repeats=args.repeats)
     rows = [
         ("plant only (string, ball, contact; constant torque)", lambda c: _time_plant_only(c, args.repeats)),
-        ("+ C++ template source + InverseDynamicsController",
+        ("+ C++ TrajectorySource + InverseDynamicsController",
+         lambda c: _time_diagram(c, cpp_source=True, repeats=args.repeats)),
+        ("  the same with TemplateSource (Python LeafSystem) instead",
          lambda c: _time_diagram(c, repeats=args.repeats)),
         ("+ metric loggers (5 VectorLogSinks, every step)",
          lambda c: _time_diagram(c, log=True, repeats=args.repeats)),
         ("+ CatchDetector (Python, 100 Hz)",
          lambda c: _time_diagram(c, log=True, detector=True, repeats=args.repeats)),
-        ("+ JacobianTransposeCorrection (Python, every step) = whole diagram",
-         lambda c: _time_diagram(c, log=True, detector=True, correction=True, repeats=args.repeats)),
+        ("+ JacobianTransposeCorrection (Python, every step) = whole diagram", lambda c: _time_diagram(c, **whole)),
+        ("  whole diagram, C++ TrajectorySource instead of TemplateSource",
+         lambda c: _time_diagram(c, cpp_source=True, **whole)),
     ]
     print(f"CPU real-time factor of a {EPISODE:.0f} s scripted-catch episode (simulated s / CPU s, best of "
           f"{args.repeats}); higher is faster")
@@ -96,12 +127,18 @@ def main() -> None:
             cells.append(f"{EPISODE / cpu:8.2f}x {cpu * 1e3 / (EPISODE / dt) * 1e3:5.0f}us")
         print(f"{name:68s}" + "".join(f"{c:>16s}" for c in cells))
     print("(each cell: CPU real-time factor, then CPU microseconds per plant step)")
+    names = [name for name, _ in rows]
     for dt in steps:
-        cpu = [results[(name, dt)] for name, _ in rows]
+        cpu = [results[(name, dt)] for name in names[:6]]
         shares = np.diff([0.0] + cpu) / cpu[-1] * 100
         print(f"{dt * 1e3:.0f} ms breakdown of the whole diagram's CPU time: " + ", ".join(
             f"{label} {share:.0f}%" for label, share in zip(
-                ("plant", "source+controller", "loggers", "detector", "correction"), shares)))
+                ("plant", "controller (+C++ source)", "Python source over C++", "loggers", "detector", "correction"),
+                shares)))
+        per_step = (results[(names[5], dt)] - results[(names[6], dt)]) / (EPISODE / dt) * 1e6
+        print(f"{dt * 1e3:.0f} ms TemplateSource over the C++ TrajectorySource in the whole diagram: {per_step:+.1f} us "
+              f"per step; whole diagram {EPISODE / results[(names[5], dt)]:.2f}x (Python source) vs "
+              f"{EPISODE / results[(names[6], dt)]:.2f}x (C++ source) real time")
 
     print()
     print("simulate_episode (cached diagram; includes the reference fit, reset, early stops and the metrics)")

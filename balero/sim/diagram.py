@@ -9,7 +9,7 @@ from pydrake.geometry import Meshcat, MeshcatVisualizer, MeshcatVisualizerParams
 from pydrake.multibody.plant import MultibodyPlant
 from pydrake.systems.analysis import ApplySimulatorConfig, Simulator, SimulatorConfig
 from pydrake.systems.controllers import InverseDynamicsController
-from pydrake.systems.framework import Diagram, DiagramBuilder
+from pydrake.systems.framework import Diagram, DiagramBuilder, System
 from pydrake.systems.primitives import Adder, MatrixGain, Saturation, VectorLogSink
 from pydrake.trajectories import PiecewisePolynomial
 
@@ -35,7 +35,7 @@ class BaleroDiagram:
             / "string_visualizer" with a Meshcat.
         scene: the scene's handles (plant, model instances, string joints).
         control_plant: the controller's arm + cup plant.
-        source: the template source.
+        source: the template source (as given, when ``template`` was a source system of its own).
         controller: Drake's InverseDynamicsController.
         correction: the Jacobian-transpose correction, or None.
         detector: the catch detector, or None.
@@ -73,6 +73,9 @@ class BaleroDiagram:
 def _as_source(template, config: BaleroConfig, seed) -> TemplateSource:
     if isinstance(template, TemplateSource):
         return template
+    if (isinstance(template, System) and hasattr(template, "get_desired_state_output_port")
+            and hasattr(template, "get_desired_acceleration_output_port")):
+        return template  # a source of the caller's own with the same two ports (e.g. the benchmark's C++ variant)
     if isinstance(template, PiecewisePolynomial):
         return TemplateSource(template)
     if isinstance(template, tuple) and len(template) == 2 and hasattr(template[0], "sample"):
@@ -80,7 +83,8 @@ def _as_source(template, config: BaleroConfig, seed) -> TemplateSource:
     if isinstance(template, tuple) and len(template) == 2:
         return TemplateSource(samples=template)
     raise ValueError("template must be a TemplateSource, a PiecewisePolynomial of 7 angles, (times, q) with q of "
-                     "shape (T, 7) or (T, 14), or a learned (model, component) pair")
+                     "shape (T, 7) or (T, 14), a learned (model, component) pair, or a System with "
+                     "get_desired_state_output_port() and get_desired_acceleration_output_port()")
 
 
 def MakeBaleroDiagram(config: BaleroConfig | None = None, template=None, *, correction: bool = True,
@@ -99,6 +103,8 @@ def MakeBaleroDiagram(config: BaleroConfig | None = None, template=None, *, corr
         config: the configuration; default ``BaleroConfig()``.
         template: the reference: a TemplateSource, a PiecewisePolynomial of 7 angles (rad), ``(times, q)`` with q
             of shape (T, 7) or (T, 14), or a learned ``(model, component)`` pair. Default ``scripted_catch()``.
+            Any other System with ``get_desired_state_output_port()`` (14) and
+            ``get_desired_acceleration_output_port()`` (7) is wired in as given.
         correction: include the Jacobian-transpose correction. Default True.
         meshcat: draw live in this Meshcat (and allow recording). Default None (no visualisation).
         seed: seeds a learned template's sample. Default 0.

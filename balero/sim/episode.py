@@ -1,8 +1,8 @@
 """simulate_episode: run one reference on the Balero world and summarise what happened.
 
-Cost. A built diagram is cached per (config, correction) in each process and re-used: an episode only swaps the
-reference into the C++ TrajectorySource, resets the context and simulates, so thousands of calls (a CMA-ES search)
-pay the ~80 ms build once. See ``benchmarks/bench_sim.py`` for the measured CPU cost per episode.
+Cost. A built diagram is cached per (config, correction) in each process and re-used: an episode only resets the
+context, sets the reference in the template source's context parameter (``TemplateSource.SetTrajectory``) and
+simulates, so thousands of calls (a CMA-ES search) pay the ~80 ms build once. See ``benchmarks/bench_sim.py`` for the measured CPU cost per episode.
 
 Early termination (never changes ``caught`` or ``catch_time``; ``stop_reason`` says which rule fired):
     * "caught": ``config.stop_after_catch`` seconds after a catch is declared (the catch is latched, so nothing
@@ -150,6 +150,7 @@ class EpisodeRunner:
         self._context = self.simulator.get_mutable_context()
         self._plant_context = self.parts.scene.plant.GetMyMutableContextFromRoot(self._context)
         self._detector_context = self.parts.detector.GetMyContextFromRoot(self._context)
+        self._source_context = self.parts.source.GetMyMutableContextFromRoot(self._context)
         self._kin_context = self.parts.control_plant.CreateDefaultContext()
         self._ball = self.parts.scene.plant.GetBodyByName("ball")
 
@@ -158,9 +159,9 @@ class EpisodeRunner:
         """Runs one episode; see ``simulate_episode`` for the arguments."""
         trajectory = _reference_trajectory(reference, seed)
         parts, config = self.parts, self.config
-        parts.source.UpdateTrajectory(trajectory)
         context = self._context
         parts.diagram.SetDefaultContext(context)
+        parts.source.SetTrajectory(self._source_context, trajectory)  # in the context: the built diagram is unchanged
         context.SetTime(0.0)
         t_ref_end = float(trajectory.end_time())
         q_start = trajectory.value(0.0).ravel()

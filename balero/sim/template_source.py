@@ -7,17 +7,24 @@ every ``knot_spacing`` seconds (default 25 ms, i.e. a ~20 Hz bandwidth, well abo
 and, when they are given, to the velocities at the same time (velocity residuals weighted by
 ``position_noise / velocity_noise``). The velocity reference is the fitted spline's derivative, so it is exactly
 consistent with the position reference. The fit is then resampled at the input times into a C^2 cubic
-``PiecewisePolynomial`` that Drake's ``TrajectorySource`` evaluates in C++ (fast, and its derivatives are exact).
+``PiecewisePolynomial``, whose value and (precomputed) derivative trajectories ``TemplateSource`` evaluates in C++
+(fast, and its derivatives are exact).
+
+Where the reference lives. ``TemplateSource`` is a LeafSystem whose reference is an abstract *parameter* of its
+context, the Drake idiom for "data a calc reads that the user may change between runs" (like
+``ConstantVectorSource``'s value): the calcs are pure functions of (time, parameter), and re-using a built diagram
+for another reference sets that parameter in the context (``SetTrajectory``), never a member of the system.
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from pydrake.systems.framework import Diagram, DiagramBuilder
-from pydrake.systems.primitives import Demultiplexer, TrajectorySource
-from pydrake.trajectories import PiecewisePolynomial
+from pydrake.common.value import Value
+from pydrake.systems.framework import AbstractParameterIndex, Context, LeafSystem
+from pydrake.trajectories import PiecewisePolynomial, Trajectory
 from scipy.interpolate import BSpline
 
 DEFAULT_KNOT_SPACING = 0.025
@@ -123,38 +130,125 @@ def _unpack_template(template) -> tuple[Any, int]:
     return template[0], int(template[1])
 
 
-class TemplateSource(Diagram):
-    """Outputs the desired arm state and acceleration of one motion template or joint trajectory.
 
-    The reference is fixed when the system is built: a template's stochastic sample is drawn once from a
-    generator seeded by ``random_state`` (calcs draw nothing). Before the start the reference holds its first
-    value; after its end it holds the final posture with zero velocity and acceleration. Implemented as a small
-    Diagram around Drake's C++ ``TrajectorySource`` so a 1 ms step costs no Python.
+def _validate_trajectory(trajectory) -> Trajectory:
+    if not isinstance(trajectory, Trajectory):
+        raise ValueError("trajectory must be a pydrake Trajectory (e.g. a PiecewisePolynomial) of the 7 angles, got "
+                         f"{type(trajectory).__name__}")
+    if trajectory.rows() != 7 or trajectory.cols() != 1:
+        raise ValueError(f"trajectory must be 7x1, got {trajectory.rows()}x{trajectory.cols()}")
+    if not trajectory.has_derivative():
+        raise ValueError(f"trajectory must be differentiable (a {type(trajectory).__name__} is not)")
+    if not (np.isfinite(trajectory.start_time()) and np.isfinite(trajectory.end_time())):
+        raise ValueError(f"trajectory must span a finite time interval, got [{trajectory.start_time()}, "
+                         f"{trajectory.end_time()}]")
+    return trajectory
+
+
+@dataclass(frozen=True, eq=False)
+class _Reference:
+    """One reference as a context's parameter holds it, ready for a cheap calc.
+
+    Attributes:
+        position: q_d(t), the 7 angles (rad): a copy of the trajectory given.
+        velocity, acceleration: its first and second derivative trajectories (rad/s, rad/s^2), built once here so a
+            calc only evaluates polynomials in C++.
+        start_time, end_time: the interval (s) on which the derivatives are reported.
+        state_before, state_after: [q_d; 0] held before the start and after the end, shape (14,), read-only.
+    """
+
+    position: Trajectory
+    velocity: Trajectory
+    acceleration: Trajectory
+    start_time: float
+    end_time: float
+    state_before: np.ndarray
+    state_after: np.ndarray
+
+    @classmethod
+    def of(cls, trajectory) -> _Reference:
+        # A copy, as Drake's TrajectorySource keeps: the caller may change their trajectory in place later
+        # (shiftRight, setPolynomialMatrixBlock, ...), which must not change a context behind its caches.
+        trajectory = _validate_trajectory(trajectory).Clone()
+        velocity = trajectory.MakeDerivative(1)
+        t0, t1 = float(trajectory.start_time()), float(trajectory.end_time())
+        before = np.concatenate([trajectory.value(t0)[:, 0], np.zeros(7)])
+        after = np.concatenate([trajectory.value(t1)[:, 0], np.zeros(7)])
+        before.setflags(write=False)
+        after.setflags(write=False)
+        return cls(trajectory, velocity, velocity.MakeDerivative(1), t0, t1, before, after)
+
+    def __deepcopy__(self, memo) -> _Reference:
+        # Drake clones a Value[object] parameter with copy.deepcopy on every context allocation, reset and Clone; an
+        # immutable reference can be shared instead of copying its splines.
+        return self
+
+
+class _DefaultReference:
+    """The parameter's model value: stands for the source's *current* default reference.
+
+    Drake fills a context's parameter (when the context is allocated, and on ``SetDefaultContext``) with a clone,
+    ``copy.deepcopy``, of the model value; this object's clone is the current default ``_Reference``, which is how
+    ``UpdateTrajectory`` changes the default (pydrake does not let a Python system override
+    ``SetDefaultParameters``). While the parameter is declared, Drake clones the given value into the model; then the
+    clone is this object itself, so the model stays this proxy. No context ever holds the proxy.
+    """
+
+    def __init__(self, reference: _Reference):
+        self.reference = reference
+        self.declaring = False
+
+    def __deepcopy__(self, memo):
+        return self if self.declaring else self.reference
+
+
+class TemplateSource(LeafSystem):
+    """Outputs the desired arm state and acceleration of one motion template or joint trajectory.
 
     .. pydrake_system::
 
-        name: TemplateSource
+        name: template_source
         output_ports:
         - desired_state
         - desired_acceleration
 
-    ``desired_state`` is [q_d (7, rad); v_d (7, rad/s)]; ``desired_acceleration`` is (7, rad/s^2).
+    ``desired_state`` is [q_d (7, rad); v_d (7, rad/s)] with v_d = dq_d/dt; ``desired_acceleration`` is
+    dv_d/dt (7, rad/s^2). Before the reference's start both hold its first posture with zero velocity and
+    acceleration; after its end, its final posture with zero velocity and acceleration.
+
+    Where the reference lives. The reference is an abstract *parameter* of the context, not a member of the system:
+    the calcs are pure functions of (time, parameter), a context replays exactly what it holds, and re-using a built
+    diagram for another reference sets it in that diagram's context with ``SetTrajectory(context, trajectory)``
+    (``EpisodeRunner`` does this per episode). ``UpdateTrajectory`` changes the system's default instead, which
+    contexts receive when they are allocated or reset (``SetDefaultContext``), like Drake's own
+    ``TrajectorySource.UpdateTrajectory`` but without touching live contexts. The parameter holds the angle
+    trajectory and its two derivative trajectories, built once per reference, so a step evaluates polynomials in C++
+    and its Python work is a few microseconds. Each output depends on time and on the parameter only (not on
+    state or inputs: it has none), so Drake computes it once per step and caches it.
+
+    A template's stochastic sample is drawn once, at construction, from a generator seeded by ``random_state``;
+    calcs draw nothing.
 
     Args:
-        trajectory: a PiecewisePolynomial of the 7 angles (rad); or None when ``template`` or ``samples`` is given.
+        trajectory: a differentiable pydrake Trajectory (e.g. a PiecewisePolynomial) of the 7 angles (rad), 7x1; or
+            None when ``template`` or ``samples`` is given.
         template: ``(model, component)`` of a learned template (see ``sample_template``).
-        samples: ``(times, X)`` with X of shape (T, 7) or (T, 14), smoothed by ``smooth_joint_trajectory``.
-        random_state: seeds the template's sample. Default 0.
+        samples: ``(times, X)`` with times (s) of shape (T,) and X of shape (T, 7) angles (rad) or (T, 14) angles
+            then velocities (rad/s), smoothed by ``smooth_joint_trajectory``.
+        random_state: seeds the template's sample (``int``, ``None`` or ``np.random.Generator``). Default 0.
         sample_rate: the template's frame rate (Hz). Default 200.
         noise: passed to the template's ``sample``. Default True.
-        smoothing: keyword arguments for ``smooth_joint_trajectory``.
+        smoothing: keyword arguments for ``smooth_joint_trajectory``. Default None (its defaults).
 
     Attributes:
-        trajectory: the angle trajectory in use (PiecewisePolynomial, 7 rows).
-        samples: the raw ``(times, X)`` it was fitted to, or None.
+        samples: the raw ``(times, X)`` the default trajectory was fitted to, or None.
+
+    Raises:
+        ValueError: unless exactly one of ``trajectory``, ``template`` and ``samples`` is given, or on malformed
+            input.
     """
 
-    def __init__(self, trajectory: PiecewisePolynomial | None = None, *, template=None, samples=None,
+    def __init__(self, trajectory: Trajectory | None = None, *, template=None, samples=None,
                  random_state=0, sample_rate: float = 200.0, noise: bool = True, smoothing: dict | None = None):
         super().__init__()
         given = [x is not None for x in (trajectory, template, samples)]
@@ -168,40 +262,102 @@ class TemplateSource(Diagram):
             self.samples = (np.asarray(times, dtype=float), np.asarray(X, dtype=float))
         else:
             self.samples = None
-        if trajectory.rows() != 7 or trajectory.cols() != 1:
-            raise ValueError(f"trajectory must be 7x1, got {trajectory.rows()}x{trajectory.cols()}")
-        self.trajectory = trajectory
-        builder = DiagramBuilder()
-        self._source = builder.AddNamedSystem(
-            "trajectory", TrajectorySource(trajectory, output_derivative_order=2, zero_derivatives_beyond_limits=True))
-        split = builder.AddNamedSystem("split", Demultiplexer([14, 7]))
-        builder.Connect(self._source.get_output_port(), split.get_input_port())
-        builder.ExportOutput(split.get_output_port(0), "desired_state")
-        builder.ExportOutput(split.get_output_port(1), "desired_acceleration")
-        builder.BuildInto(self)
+        self._default = _DefaultReference(_Reference.of(trajectory))
+        self._default.declaring = True
+        try:
+            index = self.DeclareAbstractParameter(Value[object](self._default))
+        finally:
+            self._default.declaring = False
+        self._reference_index = index
+        # Time and the reference only: the outputs are cached across everything else that changes in a step.
+        prerequisites = {self.time_ticket(), self.abstract_parameter_ticket(AbstractParameterIndex(index))}
+        self._desired_state_output = self.DeclareVectorOutputPort(
+            "desired_state", 14, self._calc_desired_state, prerequisites_of_calc=prerequisites)
+        self._desired_acceleration_output = self.DeclareVectorOutputPort(
+            "desired_acceleration", 7, self._calc_desired_acceleration, prerequisites_of_calc=prerequisites)
         self.set_name("template_source")
+
+    def _reference(self, context: Context) -> _Reference:
+        return context.get_abstract_parameter(self._reference_index).get_value()
+
+    def _calc_desired_state(self, context: Context, output) -> None:
+        reference = self._reference(context)
+        t = context.get_time()
+        if t < reference.start_time:
+            output.SetFromVector(reference.state_before)
+        elif t > reference.end_time:
+            output.SetFromVector(reference.state_after)
+        else:
+            x = output.get_mutable_value()  # (14,) view of the output's storage
+            x[:7] = reference.position.value(t)[:, 0]
+            x[7:] = reference.velocity.value(t)[:, 0]
+
+    def _calc_desired_acceleration(self, context: Context, output) -> None:
+        reference = self._reference(context)
+        t = context.get_time()
+        if reference.start_time <= t <= reference.end_time:
+            output.SetFromVector(reference.acceleration.value(t))  # (7, 1)
+        else:
+            output.SetZero()
+
+    @property
+    def trajectory(self) -> Trajectory:
+        """The default angle trajectory (7x1, rad): what a new or reset context holds."""
+        return self._default.reference.position
 
     @property
     def start_time(self) -> float:
-        """Start of the reference (s)."""
-        return float(self.trajectory.start_time())
+        """Start of the default reference (s); its first posture is held before."""
+        return self._default.reference.start_time
 
     @property
     def end_time(self) -> float:
-        """End of the reference (s); the final posture is held afterwards."""
-        return float(self.trajectory.end_time())
+        """End of the default reference (s); its final posture is held afterwards."""
+        return self._default.reference.end_time
 
     def get_desired_state_output_port(self):
-        """The ``desired_state`` output port, [q_d; v_d] (14)."""
-        return self.GetOutputPort("desired_state")
+        """The ``desired_state`` output port, [q_d (rad); v_d (rad/s)] (14)."""
+        return self._desired_state_output
 
     def get_desired_acceleration_output_port(self):
         """The ``desired_acceleration`` output port (7, rad/s^2)."""
-        return self.GetOutputPort("desired_acceleration")
+        return self._desired_acceleration_output
 
-    def UpdateTrajectory(self, trajectory: PiecewisePolynomial) -> None:
-        """Replaces the reference (for re-using a built diagram across episodes)."""
-        if trajectory.rows() != 7 or trajectory.cols() != 1:
-            raise ValueError(f"trajectory must be 7x1, got {trajectory.rows()}x{trajectory.cols()}")
-        self.trajectory = trajectory
-        self._source.UpdateTrajectory(trajectory)
+    def GetTrajectory(self, context: Context) -> Trajectory:
+        """The angle trajectory (7x1, rad) that ``context`` (this system's own context) holds."""
+        self._validate_context(context)
+        return self._reference(context).position
+
+    def SetTrajectory(self, context: Context, trajectory: Trajectory) -> None:
+        """Sets the reference in ``context`` (this system's own; from a diagram's root context use
+        ``source.GetMyMutableContextFromRoot(root_context)``). Outputs evaluated afterwards follow it.
+
+        Args:
+            context: this system's context.
+            trajectory: a differentiable Trajectory of the 7 angles (rad), 7x1.
+
+        Raises:
+            ValueError: on a malformed trajectory or a context that is not this system's.
+        """
+        self._validate_context(context)
+        context.get_mutable_abstract_parameter(self._reference_index).set_value(_Reference.of(trajectory))
+
+    def UpdateTrajectory(self, trajectory: Trajectory) -> None:
+        """Replaces the default reference: what contexts allocated or reset (``SetDefaultContext``) from now on hold.
+
+        Live contexts keep their reference (set one with ``SetTrajectory``). ``samples`` becomes None.
+
+        Args:
+            trajectory: a differentiable Trajectory of the 7 angles (rad), 7x1.
+
+        Raises:
+            ValueError: on a malformed trajectory.
+        """
+        self._default.reference = _Reference.of(trajectory)
+        self.samples = None
+
+    def _validate_context(self, context: Context) -> None:
+        try:
+            self.ValidateContext(context)
+        except RuntimeError as error:
+            raise ValueError(f"not a context of this TemplateSource: {error}") from error

@@ -93,6 +93,46 @@ def test_early_stops_do_not_change_the_outcome():
     assert simulate_episode(scripted_catch(dodge=0.0)).stop_reason == "ball_below"
 
 
+def test_the_template_source_runs_once_per_step_in_the_whole_diagram():
+    calls = []
+
+    class CountingSource(TemplateSource):
+        def _calc_desired_state(self, context, output):
+            calls.append(context.get_time())
+            super()._calc_desired_state(context, output)
+
+        def _calc_desired_acceleration(self, context, output):
+            calls.append(-1.0 - context.get_time())
+            super()._calc_desired_acceleration(context, output)
+
+    times, q = scripted_catch()
+    parts = MakeBaleroDiagram(BaleroConfig(), CountingSource(samples=(times, q)))
+    simulator = parts.CreateSimulator()
+    SetBaleroInitialState(parts.scene, parts.scene.plant.GetMyMutableContextFromRoot(simulator.get_mutable_context()),
+                          q[0])
+    simulator.Initialize()
+    simulator.AdvanceTo(0.05)
+    # Read by the controller, its logger and (through the controller) the correction and the plant, yet each output
+    # is computed once per time: it depends on time and the reference only.
+    assert len(calls) == len(set(calls))
+    assert 2 * 50 <= len(calls) <= 2 * 51
+
+
+def test_a_reused_diagram_runs_each_reference_as_a_fresh_one_would():
+    from balero.sim import EpisodeRunner
+
+    config = BaleroConfig()
+    reused = EpisodeRunner(config)
+    reused.run(scripted_catch(dodge=0.0), record=True)  # leaves another reference behind in its context
+    again = reused.run(scripted_catch(), record=True)
+    fresh = EpisodeRunner(config).run(scripted_catch(), record=True)
+    np.testing.assert_array_equal(again.trajectories.q_desired, fresh.trajectories.q_desired)
+    np.testing.assert_array_equal(again.trajectories.p_ball, fresh.trajectories.p_ball)
+    assert again.caught and again.catch_time == fresh.catch_time
+    # The source's default stays the runner's placeholder: each reference lived in the context only.
+    assert reused.parts.source.end_time == 1.0
+
+
 def test_same_reference_same_result():
     a = simulate_episode(scripted_catch())
     b = simulate_episode(scripted_catch())

@@ -3,6 +3,8 @@
 import numpy as np
 import pytest
 from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import LeafSystem
+from pydrake.trajectories import PiecewisePolynomial
 
 from balero.sim import (
     CUP_FRAME_NAME,
@@ -17,7 +19,6 @@ from balero.sim.catch_detector import ball_inside_cup
 from sim_helpers import RATE, StandInTemplateModel, smooth_motion
 
 
-
 def eval_source(source, t):
     context = source.CreateDefaultContext()
     context.SetTime(t)
@@ -25,12 +26,18 @@ def eval_source(source, t):
     return state[:7], state[7:], source.GetOutputPort("desired_acceleration").Eval(context)
 
 
-def test_template_source_ports():
+def test_template_source_is_a_leaf_system_with_two_named_ports():
     t = np.arange(100) / RATE
     source = TemplateSource(samples=(t, smooth_motion(t)[0]))
-    assert source.num_input_ports() == 0
+    assert isinstance(source, LeafSystem) and source.get_name() == "template_source"
+    assert source.num_input_ports() == 0 and source.num_output_ports() == 2
     assert source.GetOutputPort("desired_state").size() == 14
     assert source.GetOutputPort("desired_acceleration").size() == 7
+    assert source.get_desired_state_output_port().get_name() == "desired_state"
+    assert source.get_desired_acceleration_output_port().get_name() == "desired_acceleration"
+    # No state: everything a calc reads is the time and the reference parameter.
+    context = source.CreateDefaultContext()
+    assert context.num_total_states() == 0 and context.num_abstract_parameters() == 1
 
 
 @pytest.mark.parametrize("columns", [7, 14])
@@ -55,6 +62,106 @@ def test_template_source_holds_the_final_posture():
     np.testing.assert_array_equal(q, q_end)
     np.testing.assert_array_equal(v, np.zeros(7))
     np.testing.assert_array_equal(a, np.zeros(7))
+
+
+def test_template_source_holds_the_first_posture_before_a_late_start():
+    t = 0.5 + np.arange(100) / RATE  # starts at 0.5 s
+    source = TemplateSource(samples=(t, smooth_motion(t)[0]))
+    assert source.start_time == pytest.approx(0.5)
+    q_start, v_start, _ = eval_source(source, 0.5)
+    assert np.abs(v_start).max() > 0.1  # the reference is moving at its start ...
+    for time in (0.0, 0.3, 0.4999):
+        q, v, a = eval_source(source, time)  # ... but before it, it holds still
+        np.testing.assert_array_equal(q, q_start)
+        np.testing.assert_array_equal(v, np.zeros(7))
+        np.testing.assert_array_equal(a, np.zeros(7))
+
+
+def test_template_source_matches_the_trajectory_and_its_derivatives():
+    t = np.arange(200) / RATE
+    trajectory = smooth_joint_trajectory(t, smooth_motion(t)[0])
+    source = TemplateSource(trajectory)
+    assert source.GetTrajectory(source.CreateDefaultContext()) is source.trajectory
+    trajectory_at_construction = trajectory.Clone()
+    trajectory.shiftRight(0.25)  # the source keeps its own copy
+    assert source.trajectory.isApprox(trajectory_at_construction, 0.0)
+    trajectory = trajectory_at_construction
+    for time in (0.0, 0.013, 0.5, 0.77, trajectory.end_time()):
+        q, v, a = eval_source(source, time)
+        np.testing.assert_allclose(q, trajectory.value(time)[:, 0], rtol=0, atol=1e-12)
+        np.testing.assert_allclose(v, trajectory.EvalDerivative(time, 1)[:, 0], rtol=0, atol=1e-9)
+        np.testing.assert_allclose(a, trajectory.EvalDerivative(time, 2)[:, 0], rtol=0, atol=1e-6)
+
+
+def other_trajectory():
+    t = np.arange(150) / RATE
+    q, _ = smooth_motion(t + 0.4)
+    return smooth_joint_trajectory(t, q[:, ::-1] * 0.5)
+
+
+def test_setting_the_trajectory_in_a_context_changes_that_context_only():
+    t = np.arange(200) / RATE
+    first, second = smooth_joint_trajectory(t, smooth_motion(t)[0]), other_trajectory()
+    source = TemplateSource(first)
+    context, untouched = source.CreateDefaultContext(), source.CreateDefaultContext()
+    state = source.get_desired_state_output_port()
+    context.SetTime(0.3)
+    untouched.SetTime(0.3)
+    before = state.Eval(context).copy()  # cached at this time ...
+    source.SetTrajectory(context, second)
+    after = state.Eval(context)  # ... and the swap invalidates it: the parameter is a prerequisite
+    np.testing.assert_allclose(after[:7], second.value(0.3)[:, 0], rtol=0, atol=1e-12)
+    assert not np.allclose(after, before)
+    np.testing.assert_array_equal(state.Eval(untouched), before)
+    assert source.GetTrajectory(context).isApprox(second, 0.0) and source.trajectory.isApprox(first, 0.0)
+    np.testing.assert_array_equal(state.Eval(context.Clone()), after)  # a clone replays what its context holds
+    source.SetDefaultContext(context)
+    np.testing.assert_array_equal(state.Eval(context), before)  # a reset context gets the default back
+    with pytest.raises(ValueError, match="7x1"):
+        source.SetTrajectory(context, PiecewisePolynomial.ZeroOrderHold([0.0, 1.0], np.zeros((6, 2))))
+    with pytest.raises(ValueError, match="Trajectory"):
+        source.SetTrajectory(context, np.zeros((7, 10)))
+
+
+def test_update_trajectory_changes_the_default_not_live_contexts():
+    t = np.arange(200) / RATE
+    first, second = smooth_joint_trajectory(t, smooth_motion(t)[0]), other_trajectory()
+    source = TemplateSource(samples=(t, smooth_motion(t)[0]))
+    live = source.CreateDefaultContext()
+    source.UpdateTrajectory(second)
+    assert source.trajectory.isApprox(second, 0.0) and source.samples is None
+    assert source.end_time == pytest.approx(second.end_time())
+    assert source.GetTrajectory(source.CreateDefaultContext()) is source.trajectory
+    assert source.GetTrajectory(live).isApprox(first, 0.0)
+    source.SetDefaultContext(live)
+    assert source.GetTrajectory(live) is source.trajectory
+
+
+def test_template_source_outputs_are_cached_per_time():
+    calls = []
+
+    class CountingSource(TemplateSource):
+        def _calc_desired_state(self, context, output):
+            calls.append(context.get_time())
+            super()._calc_desired_state(context, output)
+
+    t = np.arange(100) / RATE
+    source = CountingSource(samples=(t, smooth_motion(t)[0]))
+    context = source.CreateDefaultContext()
+    port = source.get_desired_state_output_port()
+    for time in (0.1, 0.2):
+        context.SetTime(time)
+        for _ in range(3):
+            port.Eval(context)
+    assert calls == [0.1, 0.2]
+
+
+def test_template_source_rejects_another_systems_context():
+    t = np.arange(100) / RATE
+    source = TemplateSource(samples=(t, smooth_motion(t)[0]))
+    other = TemplateSource(samples=(t, smooth_motion(t)[0]))
+    with pytest.raises(ValueError, match="not a context of this TemplateSource"):
+        source.GetTrajectory(other.CreateDefaultContext())
 
 
 def test_smoothing_removes_sensor_noise_and_fuses_velocities():
