@@ -96,26 +96,32 @@ def main():
     print(f"initialisation (delay-embedding PCA, k-means++, first q(Theta)): {time.perf_counter() - t0:.2f} s")
     post, hyper, r = state["post"], state["hyper"], state["r"]
 
+    tols = (settings["merge_tol"], settings["steady_state_tol"])
+    workspace = {}  # as in a fit: scratch memory reused by every iteration
+    m_all = np.empty((K, T, N, H))
+    t = time.perf_counter()
+    mx._e_step(data, post, hyper, args.batch, tols, m_all, workspace=workspace)
+    print(f"first E-step of a fit (page faults on fresh memory included): {time.perf_counter() - t:.2f} s")
+
     # --- one E-step, split into the covariance and the mean passes
     t_cov = t_mean = 0.0
-    m_all = np.empty((K, T, N, H))
+    steady = []
     for kb in range(0, K, args.batch):
         sl = slice(kb, min(K, kb + args.batch))
         model = parameters.expected_model(parameters.take(post, sl), parameters.take(hyper, sl))
         t = time.perf_counter()
-        shared = shared_covariances(model, data.unique_lengths)
+        shared = shared_covariances(model, data.unique_lengths, merge_tol=tols[0], steady_tol=tols[1])
         t_cov += time.perf_counter() - t
+        steady.append(shared.t_steady)
         t = time.perf_counter()
-        smoothed_means(model, shared, data.v, data.lengths, time_major=True, out=m_all[sl])
+        smoothed_means(model, shared, data.v, data.lengths, time_major=True, out=m_all[sl], workspace=workspace)
         t_mean += time.perf_counter() - t
-    del m_all
 
     # --- one full VB iteration with all K alive (E-step, bound, q(z), statistics, q(Theta), hyperparameters)
     tracemalloc.start()
     timings = {}
     t = time.perf_counter()
-    m_all = np.empty((K, T, N, H))
-    L, sums = mx._e_step(data, post, hyper, args.batch, settings["merge_tol"], m_all)
+    L, sums = mx._e_step(data, post, hyper, args.batch, tols, m_all, workspace=workspace)
     timings["E-step (smoother, all components)"] = time.perf_counter() - t
     t = time.perf_counter()
     F = mx._bound(L, r, post, hyper, state["gamma"], K, settings["priors"])
@@ -124,7 +130,7 @@ def main():
     r_new = assignments.update_responsibilities(L, r, state["gamma"], K, "exact").r
     timings["q(z) exact sweep"] = time.perf_counter() - t
     t = time.perf_counter()
-    stats = sufficient_statistics(r, m_all, data, sums)  # the initial (soft) r: every r_nk > 0, worst case
+    stats = sufficient_statistics(r, m_all, data, sums, workspace=workspace)  # initial soft r: all r_nk > 0
     timings["statistics (all r_nk > 0)"] = time.perf_counter() - t
     t = time.perf_counter()
     post2 = parameters.update_parameters(stats, hyper, settings["priors"])
@@ -135,19 +141,27 @@ def main():
     _, peak = tracemalloc.get_traced_memory()
     tracemalloc.stop()
     total = sum(timings.values())
+    ts = float(np.mean(steady))
     print(f"bound after one E-step: {F:.6g}")
+    print(f"Riccati steady state reached at t = {min(steady)}..{max(steady)} of {T} (per component batch)")
     print(f"E-step covariance pass (all {K} components): {t_cov:.2f} s; mean pass: {t_mean:.2f} s")
     for name, val in timings.items():
         print(f"  {name:40s} {val:7.2f} s")
     print(f"one VB iteration (all {K} components alive): {total:.2f} s   [target <= 2 s]")
     c_cov, c_mean, c_stats = flop_count(N, T, V, H, K, n_weighted=N * K)
-    achieved = (c_cov + c_mean + c_stats) / total / 1e9
+    c_cov_done = c_cov * min(1.0, 2 * ts / T)  # transient forward and backward steps actually computed
+    achieved = (c_cov_done + c_mean + c_stats) / total / 1e9
     print(
-        f"operation count: covariances {c_cov / 1e9:.1f} + means {c_mean / 1e9:.1f} + statistics "
-        f"{c_stats / 1e9:.1f} GFLOP; achieved {achieved:.1f} GFLOP/s = {100 * achieved / peak_gemm:.0f}% of DGEMM "
-        f"(covariance pass {c_cov / t_cov / 1e9:.1f}, mean pass {c_mean / t_mean / 1e9:.1f} GFLOP/s)"
+        f"operation count: covariances {c_cov / 1e9:.1f} GFLOP for the full recursion, {c_cov_done / 1e9:.1f} "
+        f"executed with the steady state; means {c_mean / 1e9:.1f}; statistics {c_stats / 1e9:.1f} GFLOP"
     )
-    print(f"peak traced memory during the iteration: {peak / 2**30:.2f} GiB")
+    print(
+        f"achieved {achieved:.1f} GFLOP/s = {100 * achieved / peak_gemm:.0f}% of DGEMM (mean pass "
+        f"{c_mean / t_mean / 1e9:.1f} GFLOP/s; with the full covariance count the iteration does the work of "
+        f"{(c_cov + c_mean + c_stats) / total / 1e9:.1f} GFLOP/s)"
+    )
+    print(f"peak traced memory during the iteration: {peak / 2**30:.2f} GiB (smoothed means alone "
+          f"{K * T * N * H * 8 / 2**30:.2f} GiB)")
 
     # --- batched vs per-sequence smoothing of one component
     model1 = parameters.expected_model(parameters.take(post, slice(0, 1)), parameters.take(hyper, slice(0, 1)))

@@ -49,47 +49,55 @@ class CppTrajectorySource(Diagram):
         return self.get_output_port(self._acceleration)
 
 
-def _time_diagram(config, *, cpp_source=False, log=False, detector=False, correction=False, repeats=3) -> float:
-    """Best CPU seconds to simulate EPISODE s of the scripted catch in a diagram with the given parts."""
+def _time_diagram(config, *, cpp_source=False, log=False, detector=False, correction=False) -> float:
+    """CPU seconds to simulate EPISODE s of the scripted catch in a diagram with the given parts (one run)."""
     times, q = scripted_catch()
     trajectory = smooth_joint_trajectory(times, q)
-    best = np.inf
-    for _ in range(repeats):
-        source = CppTrajectorySource(trajectory) if cpp_source else TemplateSource(trajectory)
-        parts = MakeBaleroDiagram(config, source, correction=correction, log=log, catch_detector=detector)
-        simulator = parts.CreateSimulator()
-        context = simulator.get_mutable_context()
-        SetBaleroInitialState(parts.scene, parts.scene.plant.GetMyMutableContextFromRoot(context), q[0])
-        simulator.Initialize()
-        c0 = time.process_time()
-        simulator.AdvanceTo(EPISODE)
-        best = min(best, time.process_time() - c0)
-    return best
+    source = CppTrajectorySource(trajectory) if cpp_source else TemplateSource(trajectory)
+    parts = MakeBaleroDiagram(config, source, correction=correction, log=log, catch_detector=detector)
+    simulator = parts.CreateSimulator()
+    context = simulator.get_mutable_context()
+    SetBaleroInitialState(parts.scene, parts.scene.plant.GetMyMutableContextFromRoot(context), q[0])
+    simulator.Initialize()
+    c0 = time.process_time()
+    simulator.AdvanceTo(EPISODE)
+    return time.process_time() - c0
 
 
-def _time_plant_only(config, repeats=3) -> float:
-    """Best CPU seconds for EPISODE s of the plant alone (gravity compensation torque held constant)."""
+def _time_plant_only(config) -> float:
+    """CPU seconds for EPISODE s of the plant alone, gravity compensation torque held constant (one run)."""
     from pydrake.systems.analysis import Simulator
 
     from balero.sim import AddBaleroScene, MakeControlPlant
 
-    best = np.inf
-    for _ in range(repeats):
-        builder = DiagramBuilder()
-        scene = AddBaleroScene(builder, config)
-        cplant = MakeControlPlant(config)
-        ccontext = cplant.CreateDefaultContext()
-        cplant.SetPositions(ccontext, np.asarray(config.q0))
-        tau_g = -cplant.CalcGravityGeneralizedForces(ccontext)
-        torque = builder.AddSystem(ConstantVectorSource(tau_g))
-        builder.Connect(torque.get_output_port(), scene.plant.get_actuation_input_port(scene.arm))
-        diagram = builder.Build()
-        simulator = Simulator(diagram)
-        simulator.Initialize()
-        c0 = time.process_time()
-        simulator.AdvanceTo(EPISODE)
-        best = min(best, time.process_time() - c0)
-    return best
+    builder = DiagramBuilder()
+    scene = AddBaleroScene(builder, config)
+    cplant = MakeControlPlant(config)
+    ccontext = cplant.CreateDefaultContext()
+    cplant.SetPositions(ccontext, np.asarray(config.q0))
+    tau_g = -cplant.CalcGravityGeneralizedForces(ccontext)
+    torque = builder.AddSystem(ConstantVectorSource(tau_g))
+    builder.Connect(torque.get_output_port(), scene.plant.get_actuation_input_port(scene.arm))
+    diagram = builder.Build()
+    simulator = Simulator(diagram)
+    simulator.Initialize()
+    c0 = time.process_time()
+    simulator.AdvanceTo(EPISODE)
+    return time.process_time() - c0
+
+
+def _time_source_calcs(n_steps: int = 20000) -> float:
+    """CPU microseconds per step for the TemplateSource alone: set a new time, Eval both outputs."""
+    times, q = scripted_catch()
+    source = TemplateSource(smooth_joint_trajectory(times, q))
+    context = source.CreateDefaultContext()
+    state, acceleration = source.get_desired_state_output_port(), source.get_desired_acceleration_output_port()
+    c0 = time.process_time()
+    for t in np.linspace(0.0, times[-1], n_steps):
+        context.SetTime(t)
+        state.Eval(context)
+        acceleration.Eval(context)
+    return (time.process_time() - c0) / n_steps * 1e6
 
 
 def main() -> None:
@@ -97,37 +105,36 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=3)
     args = parser.parse_args()
     steps = (1e-3, 2e-3)
-    whole = dict(log=True, detector=True, correction=True, repeats=args.repeats)
+    whole = dict(log=True, detector=True, correction=True)
     rows = [
-        ("plant only (string, ball, contact; constant torque)", lambda c: _time_plant_only(c, args.repeats)),
-        ("+ C++ TrajectorySource + InverseDynamicsController",
-         lambda c: _time_diagram(c, cpp_source=True, repeats=args.repeats)),
-        ("  the same with TemplateSource (Python LeafSystem) instead",
-         lambda c: _time_diagram(c, repeats=args.repeats)),
-        ("+ metric loggers (5 VectorLogSinks, every step)",
-         lambda c: _time_diagram(c, log=True, repeats=args.repeats)),
-        ("+ CatchDetector (Python, 100 Hz)",
-         lambda c: _time_diagram(c, log=True, detector=True, repeats=args.repeats)),
+        ("plant only (string, ball, contact; constant torque)", _time_plant_only),
+        ("+ C++ TrajectorySource + InverseDynamicsController", lambda c: _time_diagram(c, cpp_source=True)),
+        ("  the same with TemplateSource (Python LeafSystem) instead", _time_diagram),
+        ("+ metric loggers (5 VectorLogSinks, every step)", lambda c: _time_diagram(c, log=True)),
+        ("+ CatchDetector (Python, 100 Hz)", lambda c: _time_diagram(c, log=True, detector=True)),
         ("+ JacobianTransposeCorrection (Python, every step) = whole diagram", lambda c: _time_diagram(c, **whole)),
         ("  whole diagram, C++ TrajectorySource instead of TemplateSource",
          lambda c: _time_diagram(c, cpp_source=True, **whole)),
     ]
+    names = [name for name, _ in rows]
+    # Best of the repeats, the rows run round-robin so that a change in the machine's load (it is shared) hits
+    # every row alike and the side-by-side ratios stay fair.
+    results = {}
+    for dt in steps:
+        config = BaleroConfig(time_step=dt, stop_after_catch=None)
+        for _ in range(args.repeats):
+            for name, fn in rows:
+                results[(name, dt)] = min(results.get((name, dt), np.inf), fn(config))
     print(f"CPU real-time factor of a {EPISODE:.0f} s scripted-catch episode (simulated s / CPU s, best of "
           f"{args.repeats}); higher is faster")
     header = f"{'diagram':68s}" + "".join(f"{f'{dt * 1e3:.0f} ms':>16s}" for dt in steps)
     print(header)
     print("-" * len(header))
-    results = {}
-    for name, fn in rows:
-        cells = []
-        for dt in steps:
-            config = BaleroConfig(time_step=dt, stop_after_catch=None)
-            cpu = fn(config)
-            results[(name, dt)] = cpu
-            cells.append(f"{EPISODE / cpu:8.2f}x {cpu * 1e3 / (EPISODE / dt) * 1e3:5.0f}us")
+    for name in names:
+        cells = [f"{EPISODE / results[(name, dt)]:8.2f}x {results[(name, dt)] / (EPISODE / dt) * 1e6:5.0f}us"
+                 for dt in steps]
         print(f"{name:68s}" + "".join(f"{c:>16s}" for c in cells))
     print("(each cell: CPU real-time factor, then CPU microseconds per plant step)")
-    names = [name for name, _ in rows]
     for dt in steps:
         cpu = [results[(name, dt)] for name in names[:6]]
         shares = np.diff([0.0] + cpu) / cpu[-1] * 100
@@ -139,6 +146,8 @@ def main() -> None:
         print(f"{dt * 1e3:.0f} ms TemplateSource over the C++ TrajectorySource in the whole diagram: {per_step:+.1f} us "
               f"per step; whole diagram {EPISODE / results[(names[5], dt)]:.2f}x (Python source) vs "
               f"{EPISODE / results[(names[6], dt)]:.2f}x (C++ source) real time")
+    print(f"TemplateSource alone (dut, no diagram): {_time_source_calcs():.1f} us CPU per step to evaluate both "
+          "outputs at a new time")
 
     print()
     print("simulate_episode (cached diagram; includes the reference fit, reset, early stops and the metrics)")

@@ -10,7 +10,7 @@ import logging
 import numbers
 import os
 import warnings
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import ProcessPoolExecutor, ThreadPoolExecutor
 from multiprocessing import get_context
 
 import numpy as np
@@ -20,6 +20,7 @@ from balero.learn import assignments, parameters
 from balero.learn.data import Standardisation, fit_standardisation, pack_sequences, validate_sequences
 from balero.learn.initialization import delay_embedding_moments, initial_responsibilities
 from balero.learn.parameters import Hyperparameters, ParameterPosterior, Priors
+from balero.learn.smoother import _buffer as smoother_buffer
 from balero.learn.smoother import shared_covariances, smoothed_means
 from balero.learn.statistics import CovarianceSums, SequenceData, make_sequence_data, sufficient_statistics
 
@@ -27,6 +28,9 @@ logger = logging.getLogger(__name__)
 
 DEAD_COMPONENT_MASS = 1e-6  # MATH.md §8: drop k when sum_n r_nk < this
 MONOTONE_RTOL = 1e-9  # MATH.md §7: rounding allowance when checking that F does not decrease
+# Scratch memory of this process (smoothed means, mean-pass buffers), reused across iterations and restarts
+# because first-touch page faults on fresh large arrays cost more than the arithmetic here; fit() empties it.
+_WORKSPACE: dict = {}
 
 
 class ConvergenceWarning(UserWarning):
@@ -83,6 +87,7 @@ def _settings(est) -> dict:
         learn_ard=bool(est.learn_ard),
         component_batch_size=_as_int("component_batch_size", est.component_batch_size, 1),
         merge_tol=_as_float("merge_tol", est.merge_tol, 0.0, strict=False),
+        steady_state_tol=_as_float("steady_state_tol", est.steady_state_tol, 0.0, strict=False),
     )
 
 
@@ -90,8 +95,14 @@ def _settings(est) -> dict:
 # One restart: pure functions of (data, settings, rng), so that restarts can run in worker processes.
 
 
-def _e_step(data: SequenceData, post, hyper, batch_size, merge_tol, m_out=None, keep_covariances=True):
+def _e_step(
+    data: SequenceData, post, hyper, batch_size, tols, m_out=None, keep_covariances=True, workspace=None,
+    n_threads=1,
+):
     """q(h | z = k) for all components (MATH.md §4, §9), batched over components and sequences.
+
+    Component batches run in ``n_threads`` threads: their small GEMMs are single-threaded inside BLAS, and numpy
+    releases the GIL while they run, so threads fill the cores.
 
     Returns:
         (L (N, K), CovarianceSums or None).
@@ -105,19 +116,33 @@ def _e_step(data: SequenceData, post, hyper, batch_size, merge_tol, m_out=None, 
     )
     d1, dA, dB = parameters.bound_offsets(post)
     mu_term = parameters.mu_variance_offsets(post, hyper)  # (K, T): q(mu) variance term of L_nk
-    for kb in range(0, K, batch_size):
+    n = data.lengths[:, None]
+
+    def run(kb, ws):
         sl = slice(kb, min(K, kb + batch_size))
         model = parameters.expected_model(parameters.take(post, sl), parameters.take(hyper, sl))
-        shared = shared_covariances(model, data.unique_lengths, merge_tol=merge_tol)
+        shared = shared_covariances(model, data.unique_lengths, merge_tol=tols[0], steady_tol=tols[1])
         out = None if m_out is None else m_out[sl]
-        means = smoothed_means(model, shared, data.v, data.lengths, time_major=True, out=out)
-        n = data.lengths[:, None]
+        means = smoothed_means(model, shared, data.v, data.lengths, time_major=True, out=out, workspace=ws)
         L[:, sl] = means.loglik.T + d1[sl] + (n - 1) * dA[sl] + n * dB[sl] + mu_term[sl][:, data.lengths - 1].T
         if keep_covariances:
             sums.sum_cov[:, sl] = shared.sum_cov
             sums.sum_cross[:, sl] = shared.sum_cross
             sums.cov_first[:, sl] = shared.cov_first
             sums.cov_last[:, sl] = shared.F_end
+
+    starts = list(range(0, K, batch_size))
+    n_threads = max(1, min(n_threads, len(starts)))
+    if n_threads == 1:
+        for kb in starts:
+            run(kb, workspace)
+    else:
+        spaces = [workspace.setdefault(f"thread{i}", {}) if workspace is not None else None for i in range(n_threads)]
+        with ThreadPoolExecutor(max_workers=n_threads) as pool:
+            # thread i takes batches i, i + n_threads, ...: each thread owns its scratch space
+            futures = [pool.submit(lambda i: [run(kb, spaces[i]) for kb in starts[i::n_threads]], i) for i in range(n_threads)]
+            for fut in futures:
+                fut.result()
     return L, sums
 
 
@@ -149,14 +174,18 @@ def _run(data: SequenceData, settings: dict, state: dict, max_iter: int, progres
     components = state["components"]
     T, N, _ = data.v.shape
     H = post.m1.shape[1]
-    m_all = np.empty((r.shape[1], T, N, H))
+    workspace = _WORKSPACE  # scratch memory reused by every iteration and restart of this process
+    m_all = smoother_buffer(workspace, "m_all", (r.shape[1], T, N, H))
     bounds, decreases, prune_iters = [], [], []
     converged = False
     n_iter = 0
     after_z = None
     for it in range(max_iter + 1):
         K = r.shape[1]
-        L, sums = _e_step(data, post, hyper, settings["component_batch_size"], settings["merge_tol"], m_all[:K])
+        L, sums = _e_step(
+            data, post, hyper, settings["component_batch_size"], (settings["merge_tol"], settings["steady_state_tol"]),
+            m_all[:K], workspace=workspace, n_threads=settings.get("n_threads", 1),
+        )
         F = _bound(L, r, post, hyper, gamma, K0, priors)
         if bounds and F < bounds[-1] - MONOTONE_RTOL * abs(F) and (it - 1) not in prune_iters:
             step = "q(z) sweep" if after_z is not None and after_z < bounds[-1] - MONOTONE_RTOL * abs(F) else (
@@ -189,7 +218,7 @@ def _run(data: SequenceData, settings: dict, state: dict, max_iter: int, progres
             post, hyper = parameters.take(post, keep), parameters.take(hyper, keep)
             components = components[keep]
         # MATH.md §3 then §6: q(Theta), ARD, omega, mu, gamma
-        stats = sufficient_statistics(r, m_all, data, sums)
+        stats = sufficient_statistics(r, m_all, data, sums, workspace=workspace)
         post = parameters.update_parameters(stats, hyper, priors)
         if settings["learn_ard"]:
             hyper = parameters.update_ard(post, hyper)
@@ -287,6 +316,8 @@ class BayesianLGSSMMixture:
             Default 8.
         merge_tol: relative tolerance for merging the backward covariance passes of different lengths (0: never
             merge, fully exact). Default 1e-13.
+        steady_state_tol: relative tolerance under which the Riccati recursion is treated as converged and held
+            constant (0: never, fully exact). At 1e-13 results equal the full recursion to rounding. Default 1e-13.
         random_state: None, an int or a ``np.random.Generator``; every restart's seed is spawned from it with
             ``np.random.SeedSequence``, so results do not depend on ``n_jobs``.
         warm_start: continue from the fitted state (same sequences) instead of restarting.
@@ -341,6 +372,7 @@ class BayesianLGSSMMixture:
         learn_ard=True,
         component_batch_size=8,
         merge_tol=1e-13,
+        steady_state_tol=1e-13,
         random_state=None,
         warm_start=False,
         verbose=0,
@@ -366,6 +398,7 @@ class BayesianLGSSMMixture:
         self.learn_ard = learn_ard
         self.component_batch_size = component_batch_size
         self.merge_tol = merge_tol
+        self.steady_state_tol = steady_state_tol
         self.random_state = random_state
         self.warm_start = warm_start
         self.verbose = verbose
@@ -434,6 +467,7 @@ class BayesianLGSSMMixture:
         data_arrays = (data.v, data.lengths)
         workers = min((os.cpu_count() or 1) if n_jobs == -1 else n_jobs, len(jobs))
         if workers <= 1:
+            settings["n_threads"] = min(2, os.cpu_count() or 1)  # E-step component batches in threads
             show = self.verbose > 0
             results = [_restart((data_arrays, settings, K, seed, show)) for K, seed in zip(jobs, seeds)]
         else:
@@ -456,6 +490,7 @@ class BayesianLGSSMMixture:
                 )
                 break
         self._store(results[best], data, order, standardisation)
+        _WORKSPACE.clear()
         return self
 
     def _parallel(self, data_arrays, settings, jobs, seeds, workers):
@@ -500,6 +535,7 @@ class BayesianLGSSMMixture:
         data, order = pack_sequences(seqs, standardisation)
         if data.v.shape[0] != self.mu_.shape[1]:
             raise ValueError("warm_start needs sequences of the same lengths as the previous fit")
+        settings["n_threads"] = min(2, os.cpu_count() or 1)
         state = dict(
             r=self.responsibilities_[order], post=self.post_, hyper=self.hyper_, gamma=self.gamma_, K0=self.K0_,
             components=self.active_components_,
@@ -510,6 +546,7 @@ class BayesianLGSSMMixture:
 
             progress = tqdm(total=settings["max_iter"] + 1, desc="warm start", leave=False)
         res = _run(data, settings, state, settings["max_iter"], progress)
+        _WORKSPACE.clear()
         if progress is not None:
             progress.close()
         res["seed"] = None
@@ -629,7 +666,8 @@ class BayesianLGSSMMixture:
             mu[:, :T_mu] = hyper.mu
             mu_var[:, :T_mu] = hyper.mu_var
             hyper = hyper._replace(mu=mu, mu_var=mu_var)
-        L, _ = _e_step(data, self.post_, hyper, self.component_batch_size, self.merge_tol, keep_covariances=False)
+        tols = (self.merge_tol, self.steady_state_tol)
+        L, _ = _e_step(data, self.post_, hyper, self.component_batch_size, tols, keep_covariances=False)
         inv = np.empty_like(order)
         inv[order] = np.arange(order.size)
         return L[inv]

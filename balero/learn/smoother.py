@@ -33,6 +33,7 @@ from typing import NamedTuple
 import numpy as np
 
 LOG_2PI = float(np.log(2.0 * np.pi))
+STEADY_CHUNK = 16  # time steps per chunk of the steady-state mean pass
 
 
 class AugmentedLGSSM(NamedTuple):
@@ -66,11 +67,14 @@ class SharedCovariances(NamedTuple):
 
     Attributes:
         lengths: (G,) distinct sequence lengths, ascending.
-        P_inv: (T, K, H, H) predictive precisions P_{t|t-1}^-1.
-        F: (T, K, H, H) filtered covariances of a sequence that continues after t (with S_A).
+        t_steady: first time index of the Riccati steady state (T if none was reached): for t >= t_steady,
+            P_inv[t], F[t] and J[t] equal their values at ``t_steady``, so they are stored up to it only; index
+            them with ``min(t, t_steady)``.
+        P_inv: (min(T, t_steady+1), K, H, H) predictive precisions P_{t|t-1}^-1.
+        F: (min(T, t_steady+1), K, H, H) filtered covariances of a sequence that continues after t (with S_A).
         F_end: (G, K, H, H) filtered covariance at the last step of a length-``lengths[g]`` sequence (no S_A);
             it is also the smoothed covariance there.
-        J: (T-1, K, H, H) RTS gains J_t = F_t A' P_{t+1|t}^-1.
+        J: (min(T-1, t_steady+1), K, H, H) RTS gains J_t = F_t A' P_{t+1|t}^-1.
         loglik_const: (G, K) data-independent part of log Z for each length.
         entropy: (G, K) entropy of q(h) for each length.
         sum_cov: (G, K, H, H) sum over t of the smoothed covariances Sigma_t.
@@ -81,6 +85,7 @@ class SharedCovariances(NamedTuple):
     """
 
     lengths: np.ndarray
+    t_steady: int
     P_inv: np.ndarray
     F: np.ndarray
     F_end: np.ndarray
@@ -170,11 +175,31 @@ def check_model(model: AugmentedLGSSM) -> tuple[int, int, int, int]:
     return K, mu_shape[1], H, V
 
 
+def _buffer(workspace: dict | None, name: str, shape: tuple) -> np.ndarray:
+    """An uninitialised array of ``shape``, reusing ``workspace[name]``'s memory when it is large enough.
+
+    Page faults on freshly mapped memory dominated the mean pass here (a first call 4x slower than the next), so
+    the estimator keeps one workspace per fit.
+    """
+    size = int(np.prod(shape))
+    if workspace is None:
+        return np.empty(shape)
+    buf = workspace.get(name)
+    if buf is None or buf.size < size:
+        buf = workspace[name] = np.empty(size)
+    return buf[:size].reshape(shape)
+
+
+def _converged(new: np.ndarray, old: np.ndarray, tol: float) -> bool:
+    return bool(np.max(np.abs(new - old)) <= tol * np.max(np.abs(new)))
+
+
 def shared_covariances(
     model: AugmentedLGSSM,
     lengths: np.ndarray,
     *,
     merge_tol: float = 1e-13,
+    steady_tol: float = 1e-13,
     return_marginals: bool = False,
 ) -> SharedCovariances:
     """Forward (information form) and backward (RTS) covariance recursions, once per component.
@@ -184,11 +209,17 @@ def shared_covariances(
     Cov(h_{t+1}, h_t) = Sigma_{t+1} J_t'. Entropy via log|F_t^-1 + A'QA| = log|P_{t+1|t}| + sum log Q + log|Lambda_t|
     (matrix determinant lemma), which avoids forming F_t - J_t P J_t'.
 
+    Riccati steady state (MATH.md §9, optional speed-up): the forward recursion does not depend on the data and
+    converges geometrically; once F_t and P_{t|t-1}^-1 change by less than ``steady_tol`` (relative max-abs) in
+    one step, they are held constant, and so is the backward recursion once it has converged in that region.
+    At the default 1e-13 the result equals the full recursion to rounding; 0 disables it.
+
     Args:
         model: the component batch (the length of ``model.mu`` must cover ``max(lengths)``).
         lengths: (N,) or (G,) sequence lengths (>= 1); duplicates are allowed.
         merge_tol: relative max-abs difference under which a shorter length's backward branch is merged with the
             longest one (0 disables merging; every branch is then run to t = 0).
+        steady_tol: relative tolerance of the steady state (0 disables it).
         return_marginals: also return the per-t smoothed covariances (memory G*T*K*H*H; for tests).
 
     Returns:
@@ -223,9 +254,16 @@ def shared_covariances(
     J = np.empty((max(T - 1, 0), K, H, H))
     loglik_const = np.empty((G, K))
     entropy = np.empty((G, K))
-    cum_loglik = np.zeros(K)  # sum_{s<t} of the log Z terms of continuing steps
+    cum_loglik = np.zeros(K)  # sum_{s<=t} of the log Z terms of continuing steps
     cum_ent = np.zeros(K)  # sum_{s<t} log|F_s^-1 + A'QA|
     logdet_lam_prev = None
+    t_steady = T
+
+    def end_step(t, g, Pi, logdet_P, cum_l, cum_e):
+        F_end[g], logdet_lam_end = _spd_inverse_logdet(Pi + M_end)
+        loglik_const[g] = cum_l + obs_const - 0.5 * (logdet_P + logdet_lam_end)
+        # MATH.md §4: H[q(h)] = L H/2 (1 + log 2pi) + 1/2 log|Sigma_{L-1}| - 1/2 sum_{t<L-1} log|F_t^-1 + A'QA|
+        entropy[g] = 0.5 * (t + 1) * H * (1.0 + LOG_2PI) - 0.5 * logdet_lam_end - 0.5 * cum_e
 
     for t in range(T):
         if t == 0:
@@ -240,30 +278,50 @@ def shared_covariances(
             cum_ent += logdet_P + sum_log_Q + logdet_lam_prev
         P_inv[t] = Pi
         if t in end_group:
-            g = end_group[t]
-            F_end[g], logdet_lam_end = _spd_inverse_logdet(Pi + M_end)
-            loglik_const[g] = cum_loglik + obs_const - 0.5 * (logdet_P + logdet_lam_end)
-            # MATH.md §4: H[q(h)] = L H/2 (1 + log 2pi) + 1/2 log|Sigma_{L-1}| - 1/2 sum_{t<L-1} log|F_t^-1 + A'QA|
-            entropy[g] = 0.5 * (t + 1) * H * (1.0 + LOG_2PI) - 0.5 * logdet_lam_end - 0.5 * cum_ent
+            end_step(t, end_group[t], Pi, logdet_P, cum_loglik, cum_ent)
         if t < T - 1:
             F[t], logdet_lam = _spd_inverse_logdet(Pi + M_mid)
             cum_loglik += obs_const - 0.5 * (logdet_P + logdet_lam)
             logdet_lam_prev = logdet_lam
+            if (
+                steady_tol > 0 and t >= 1 and t < T - 2
+                and _converged(F[t], F[t - 1], steady_tol) and _converged(Pi, P_inv[t - 1], steady_tol)
+            ):
+                t_steady = t
+                break
         else:
             F[t] = F_end[G - 1]
 
+    if t_steady < T:
+        ts = t_steady
+        J[ts] = F[ts] @ At @ P_inv[ts]
+        # every later step repeats step ts: per-step loglik and entropy increments
+        d_loglik = obs_const - 0.5 * (logdet_P + logdet_lam)
+        d_ent = logdet_P + sum_log_Q + logdet_lam
+        for g in np.nonzero(ulen - 1 > ts)[0]:
+            e = int(ulen[g]) - 1
+            # continuing steps ts+1 .. e-1, then the end step e; entropy terms for s = ts .. e-1
+            end_step(e, int(g), P_inv[ts], logdet_P, cum_loglik + (e - ts - 1) * d_loglik, cum_ent + (e - ts) * d_ent)
+        P_inv, F, J = P_inv[: ts + 1], F[: ts + 1], J[: ts + 1]
+
     sum_cov, sum_cross, cov_first, cov, cross = _backward_covariances(
-        A, F, F_end, J, ulen, merge_tol, return_marginals
+        A, F, F_end, J, ulen, t_steady, merge_tol, steady_tol, return_marginals
     )
     return SharedCovariances(
-        lengths=ulen, P_inv=P_inv, F=F, F_end=F_end, J=J, loglik_const=loglik_const, entropy=entropy,
-        sum_cov=sum_cov, sum_cross=sum_cross, cov_first=cov_first, cov=cov, cross=cross,
+        lengths=ulen, t_steady=t_steady, P_inv=P_inv, F=F, F_end=F_end, J=J, loglik_const=loglik_const,
+        entropy=entropy, sum_cov=sum_cov, sum_cross=sum_cross, cov_first=cov_first, cov=cov, cross=cross,
     )
 
 
-def _backward_covariances(A, F, F_end, J, ulen, merge_tol, return_marginals):
-    """Backward covariance passes for every distinct length, run together and merged when they agree."""
-    T, K, H, _ = F.shape
+def _backward_covariances(A, F, F_end, J, ulen, t_steady, merge_tol, steady_tol, return_marginals):
+    """Backward covariance passes for every distinct length, run together and merged when they agree.
+
+    In the forward steady region (t >= t_steady) the recursion has constant coefficients; once only the
+    reference branch is left and it has stopped changing, the steps down to the next branch start (or to
+    t_steady) are added in one go.
+    """
+    T = int(ulen[-1])
+    K, H = F.shape[1], F.shape[2]
     G = ulen.size
     sum_cov = np.zeros((G, K, H, H))
     sum_cross = np.zeros((G, K, H, H))
@@ -271,18 +329,30 @@ def _backward_covariances(A, F, F_end, J, ulen, merge_tol, return_marginals):
     cov = np.zeros((G, T, K, H, H)) if return_marginals else None
     cross = np.zeros((G, T, K, H, H)) if return_marginals else None
     ref = G - 1  # the longest length: every other branch merges into it
+    ends = ulen - 1
     active: list[int] = []
     sig: dict[int, np.ndarray] = {}
     # merged[g] = (t0, ref sums accumulated over t >= t0 at merge time): Sigma^g_s = Sigma^ref_s for s < t0 + 1
     merged: dict[int, tuple[int, np.ndarray, np.ndarray]] = {}
-    for t in range(T - 1, -1, -1):
+    C_steady = None
+    ref_still = False  # the reference branch stopped changing (in the steady region)
+    t = T - 1
+    while t >= 0:
         if active:
-            Jt = J[t]
-            C = F[t] - Jt @ A @ F[t]  # shared part F_t - J_t P_{t+1|t} J_t'
+            i_t = min(t, t_steady)
+            Jt = J[i_t]
+            if t >= t_steady:
+                if C_steady is None:
+                    C_steady = F[i_t] - Jt @ A @ F[i_t]
+                C = C_steady
+            else:
+                C = F[t] - Jt @ A @ F[t]  # shared part F_t - J_t P_{t+1|t} J_t'
             stack = np.stack([sig[g] for g in active])  # (n_active, K, H, H)
             xc = stack @ _T(Jt)  # Cov(h_{t+1}, h_t)
             new = C + Jt @ stack @ _T(Jt)
             new = 0.5 * (new + _T(new))
+            if t >= t_steady and steady_tol > 0 and active == [ref]:
+                ref_still = _converged(new[0], stack[0], steady_tol)
             for i, g in enumerate(active):
                 sig[g] = new[i]
                 sum_cov[g] += new[i]
@@ -290,11 +360,12 @@ def _backward_covariances(A, F, F_end, J, ulen, merge_tol, return_marginals):
                 if return_marginals:
                     cov[g, t] = new[i]
                     cross[g, t + 1] = xc[i]
-        for g in np.nonzero(ulen - 1 == t)[0]:
+        for g in np.nonzero(ends == t)[0]:
             g = int(g)
             sig[g] = F_end[g].copy()
             sum_cov[g] += F_end[g]
             active.append(g)
+            ref_still = False
             if return_marginals:
                 cov[g, t] = F_end[g]
         if t == 0:
@@ -311,6 +382,24 @@ def _backward_covariances(A, F, F_end, J, ulen, merge_tol, return_marginals):
                 else:
                     keep.append(g)
             active = keep
+        if ref_still and active == [ref] and t > t_steady:
+            # Sigma_s = Sigma_t for s = t-1 down to j+1 (no branch starts there and the coefficients are constant)
+            below = ends[ends < t]
+            j = max(int(below.max()) if below.size else -1, t_steady - 1)
+            n_skip = t - 1 - j
+            if n_skip > 0:
+                S = sig[ref]
+                X = S @ _T(J[t_steady])
+                sum_cov[ref] += n_skip * S
+                sum_cross[ref] += n_skip * X
+                if return_marginals:
+                    cov[ref, j + 1 : t] = S
+                    cross[ref, j + 2 : t + 1] = X
+                t = j + 1
+                if t == 0:
+                    cov_first[ref] = S
+                    break
+        t -= 1
     for g, (t0, ref_cov_at, ref_cross_at) in merged.items():
         # Sigma^g_s == Sigma^ref_s for s <= t0, so the sums over s < t0 are the reference's.
         sum_cov[g] += sum_cov[ref] - ref_cov_at
@@ -330,12 +419,15 @@ def smoothed_means(
     *,
     time_major: bool = False,
     out: np.ndarray | None = None,
+    workspace: dict | None = None,
 ) -> SmoothedMeans:
     """Filtered and smoothed means and log Z for all sequences of all components in a batch.
 
     Sequences are processed sorted by length, longest first, so the sequences still running at step t are a
-    prefix and every step is one ``(K, n_t, H) @ (K, H, H)`` product. Pass sequences already sorted that way (as
-    the estimator does) to avoid copies.
+    prefix and every step is one ``(K, n_t, H) @ (K, H, H)`` product. In the Riccati steady state the gains are
+    constant, so only the two recursions p_{t+1} = p_t (P^-1 F A') + c_t and the RTS step stay sequential;
+    everything else there is one large GEMM over all (t, n). Pass sequences already sorted (as the estimator
+    does) to avoid copies.
 
     Args:
         model: the component batch.
@@ -345,6 +437,7 @@ def smoothed_means(
         lengths: (N,) sequence lengths.
         time_major: whether ``v`` is (T, N, V).
         out: optional (K, T, N, H) buffer for the smoothed means.
+        workspace: optional dict in which scratch buffers are kept between calls.
 
     Returns:
         :class:`SmoothedMeans`, with sequences in the order given.
@@ -355,8 +448,8 @@ def smoothed_means(
     K, T_mu, H, V = check_model(model)
     lengths = np.asarray(lengths, dtype=np.int64)
     vt = v if time_major else np.swapaxes(v, 0, 1)
-    T, N, V_data = vt.shape
-    if V_data != V or lengths.shape != (N,) or lengths.max() > T or lengths.min() < 1:
+    T_pad, N, V_data = vt.shape
+    if V_data != V or lengths.shape != (N,) or lengths.max() > T_pad or lengths.min() < 1:
         raise ValueError(f"v has shape {v.shape} and lengths {lengths.shape}, inconsistent with obs_dim={V}")
     order = np.argsort(-lengths, kind="stable")
     permuted = not np.array_equal(order, np.arange(N))
@@ -367,27 +460,30 @@ def smoothed_means(
     group = np.searchsorted(shared.lengths, lengths)
     if not np.array_equal(shared.lengths[np.minimum(group, shared.lengths.size - 1)], lengths):
         raise ValueError("shared covariances were computed for other lengths")
-    n_alive = np.sum(lengths[None, :] > np.arange(T)[:, None], axis=1)  # (T,) sequences with index t
+    n_alive = np.sum(lengths[None, :] > np.arange(T + 1)[:, None], axis=1)  # (T+1,) sequences with index t
+    ts = min(shared.t_steady, T)
 
     if out is None or permuted:
-        m = np.zeros((K, vt.shape[0], N, H))
+        m = np.zeros((K, T_pad, N, H))
     else:
         m = out
-        if m.shape != (K, vt.shape[0], N, H):
-            raise ValueError(f"out has shape {m.shape}, expected {(K, vt.shape[0], N, H)}")
-    p_store = np.empty((K, T, N, H))
-    BR = np.swapaxes(model.B * model.R[:, :, None], 1, 2)  # (K, H, V): B'R
+        if m.shape != (K, T_pad, N, H):
+            raise ValueError(f"out has shape {m.shape}, expected {(K, T_pad, N, H)}")
+    m[:, T:] = 0.0
+    BRt = _T(np.swapaxes(model.B * model.R[:, :, None], 1, 2))  # (K, V, H): rows of v_t -> B'R v_t
     At = _T(model.A)
     quad = np.zeros((K, N))
+
+    # --- transient region, step by step: t < ts
+    p_store = _buffer(workspace, "p_store", (K, ts, N, H))
     p = np.broadcast_to(model.m1[:, None, :], (K, N, H))
-    for t in range(T):
-        na = n_alive[t]
-        ne = n_alive[t + 1] if t + 1 < T else 0  # sequences continuing after t: [0, ne)
+    for t in range(ts):
+        na, ne = n_alive[t], n_alive[t + 1]  # alive at t; continuing after t: [0, ne)
         pt = p[:, :na]
         p_store[:, t, :na] = pt
         # MATH.md §4 (c): eta_t = P^-1 p_t + B'R v_t, f_t = F_t eta_t (row-vector form)
         p_pinv = pt @ shared.P_inv[t]
-        eta = p_pinv + (vt[t, :na] @ _T(BR))
+        eta = p_pinv + vt[t, :na] @ BRt
         f = eta @ shared.F[t]
         quad[:, :na] += 0.5 * (np.einsum("knh,knh->kn", eta, f) - np.einsum("knh,knh->kn", pt, p_pinv))
         m[:, t, :na] = f
@@ -396,16 +492,68 @@ def smoothed_means(
             f_end = eta[:, ne:na] @ shared.F_end[g]
             quad[:, ne:na] += 0.5 * np.einsum("knh,knh->kn", eta[:, ne:na], f_end - f[:, ne:na])
             m[:, t, ne:na] = f_end
+        m[:, t, na:] = 0.0
         if ne > 0:
             p = f[:, :ne] @ At + model.mu[:, t + 1][:, None, :]
-        m[:, t, na:] = 0.0
+
+    # --- steady region, t >= ts: constant P^-1, F, J. Processed in chunks of STEADY_CHUNK steps so that the
+    # chunk's arrays stay in cache: the products are one (n0, H) @ (H, H) GEMM per (k, t) (numpy ran them as
+    # one tall GEMM 5x slower here), and only p_t and m_t go to main memory.
+    p_steady = None
+    if ts < T:
+        Tp, n0 = T - ts, n_alive[ts]
+        Pi, Fs = shared.P_inv[ts], shared.F[ts]
+        FA = Fs @ At
+        Phi = Pi @ FA  # p_{t+1} = p_t Phi + c_t with c_t = B'R v_t F A' + mu_{t+1}
+        p_steady = _buffer(workspace, "p_steady", (K, Tp, n0, H))
+        chunk = min(STEADY_CHUNK, Tp)
+        b_buf = _buffer(workspace, "b", (K, chunk, n0, H))
+        c_buf = _buffer(workspace, "c", (K, chunk, n0, H))
+        pc = np.ascontiguousarray(p[:, :n0])  # p_{t0} of the current chunk
+        end_groups = [(int(shared.lengths[g]) - 1, g) for g in np.nonzero(shared.lengths - 1 >= ts)[0]]
+        for j0 in range(0, Tp, chunk):
+            j1 = min(Tp, j0 + chunk)
+            t0, t1, Lc = ts + j0, ts + j1, j1 - j0
+            b = np.matmul(vt[None, t0:t1, :n0], BRt[:, None], out=b_buf[:, :Lc])  # B'R v_t
+            c = np.matmul(b, FA[:, None], out=c_buf[:, :Lc])
+            c[:, : min(Lc, T - 1 - t0)] += model.mu[:, t0 + 1 : min(t1 + 1, T)][:, :, None, :]
+            P = p_steady[:, j0:j1]
+            for j in range(Lc):
+                n = n_alive[t0 + j]
+                if j:
+                    pc = pc[:, :n] @ Phi + c[:, j - 1, :n]
+                P[:, j, :n] = pc
+                P[:, j, n:] = 0.0  # ended sequences: zero, so that they add nothing below
+                b[:, j, n:] = 0.0
+            if t1 < T:
+                pc = pc[:, : n_alive[t1]] @ Phi + c[:, Lc - 1, : n_alive[t1]]
+            p_pinv = np.matmul(P, Pi[:, None], out=c)  # c is no longer needed
+            quad[:, :n0] -= 0.5 * np.einsum("ktnh,ktnh->kn", P, p_pinv)
+            eta = b
+            eta += p_pinv
+            f = np.matmul(eta, Fs[:, None], out=m[:, t0:t1, :n0])
+            quad[:, :n0] += 0.5 * np.einsum("ktnh,ktnh->kn", eta, f)
+            for e, g in end_groups:
+                if t0 <= e < t1:
+                    rows = np.nonzero(lengths[:n0] == e + 1)[0]
+                    eta_e = eta[:, e - t0, rows]
+                    f_end = eta_e @ shared.F_end[g]
+                    quad[:, rows] += 0.5 * np.einsum("knh,knh->kn", eta_e, f_end - m[:, e, rows])
+                    m[:, e, rows] = f_end
+        m[:, ts:T, n0:] = 0.0  # sequences that ended before ts (``out`` may hold stale values)
+
+    # --- RTS backward pass for the means (a contiguous running m_{t+1}; strided operands were 3x slower)
+    mc = np.ascontiguousarray(m[:, T - 1])
     for t in range(T - 2, -1, -1):
         ne = n_alive[t + 1]
         if ne:
-            m[:, t, :ne] += (m[:, t + 1, :ne] - p_store[:, t + 1, :ne]) @ _T(shared.J[t])
+            p_next = p_store[:, t + 1, :ne] if t + 1 < ts else p_steady[:, t + 1 - ts, :ne]
+            new = m[:, t, :ne] + (mc[:, :ne] - p_next) @ _T(shared.J[min(t, ts)])
+            m[:, t, :ne] = new
+        mc = np.ascontiguousarray(m[:, t])
     # -1/2 sum_t v_t' R v_t (padding excluded)
-    alive = (np.arange(vt.shape[0])[:, None] < lengths[None, :])[:, :, None]
-    v2 = np.sum(np.where(alive, vt, 0.0) ** 2, axis=0)  # (N, V)
+    alive_all = (np.arange(T_pad)[:, None] < lengths[None, :])[:, :, None]
+    v2 = np.sum(np.where(alive_all, vt, 0.0) ** 2, axis=0)  # (N, V)
     loglik = quad - 0.5 * (model.R @ v2.T) + shared.loglik_const[group].T
     if permuted:
         inv = np.empty(N, dtype=np.int64)
@@ -489,7 +637,7 @@ def kalman_smoother_reference(model: AugmentedLGSSM, v: np.ndarray, k: int = 0) 
 
 
 def smooth(
-    model: AugmentedLGSSM, v: np.ndarray, lengths: np.ndarray, *, merge_tol: float = 1e-13
+    model: AugmentedLGSSM, v: np.ndarray, lengths: np.ndarray, *, merge_tol: float = 1e-13, steady_tol: float = 1e-13
 ) -> tuple[SharedCovariances, SmoothedMeans]:
     """Convenience wrapper: :func:`shared_covariances` then :func:`smoothed_means`.
 
@@ -497,10 +645,10 @@ def smooth(
         model: the component batch.
         v: (N, T, V) padded observations.
         lengths: (N,) lengths.
-        merge_tol: see :func:`shared_covariances`.
+        merge_tol, steady_tol: see :func:`shared_covariances`.
 
     Returns:
         (shared covariances, smoothed means).
     """
-    shared = shared_covariances(model, lengths, merge_tol=merge_tol)
+    shared = shared_covariances(model, lengths, merge_tol=merge_tol, steady_tol=steady_tol)
     return shared, smoothed_means(model, shared, v, lengths)

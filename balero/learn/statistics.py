@@ -13,6 +13,7 @@ import numpy as np
 from scipy.linalg import blas
 
 from balero.learn.parameters import SufficientStatistics
+from balero.learn.smoother import _buffer
 
 
 def _gram(X: np.ndarray) -> np.ndarray:
@@ -80,7 +81,8 @@ def make_sequence_data(v: np.ndarray, lengths: np.ndarray) -> SequenceData:
 
 
 def sufficient_statistics(
-    r: np.ndarray, m: np.ndarray, data: SequenceData, cov: CovarianceSums, m_shared: bool = False
+    r: np.ndarray, m: np.ndarray, data: SequenceData, cov: CovarianceSums, m_shared: bool = False,
+    workspace: dict | None = None,
 ) -> SufficientStatistics:
     """Statistics of MATH.md §3 for every component.
 
@@ -91,6 +93,7 @@ def sufficient_statistics(
         data: the training data.
         cov: covariance sums for the same K components.
         m_shared: see ``m``.
+        workspace: optional dict in which scratch buffers are kept between calls.
 
     Returns:
         :class:`SufficientStatistics` with K components.
@@ -110,7 +113,7 @@ def sufficient_statistics(
         idx = np.nonzero(w > 0)[0]
         sw = np.sqrt(w[idx])
         full = idx.size == N
-        X = (mk if full else mk[:, idx]) * sw[None, :, None]  # (T, n, H), zero past each length
+        X = np.multiply(mk if full else mk[:, idx], sw[None, :, None], out=_buffer(workspace, "X", (T, idx.size, H)))
         Xf = X.reshape(-1, H)
         W_B = _gram(Xf)
         cross = _cross(X[1:], X[:-1])
@@ -122,7 +125,8 @@ def sufficient_statistics(
         sm = np.einsum("tn,tnh->th", wt, mk[:, idx])
         sm_prev = np.zeros((T, H))
         sm_prev[1:] = np.einsum("tn,tnh->th", wt[1:], mk[:-1, idx])
-        C_B = _cross((data.v if full else data.v[:, idx]) * sw[None, :, None], X)
+        Vw = np.multiply(data.v if full else data.v[:, idx], sw[None, :, None], out=_buffer(workspace, "Vw", (T, idx.size, V)))
+        C_B = _cross(Vw, X)
         wg = w_group[:, k]
         out["W_B"].append(W_B + np.einsum("g,gij->ij", wg, cov.sum_cov[:, k]))
         out["cross"].append(cross + np.einsum("g,gij->ij", wg, cov.sum_cross[:, k]))

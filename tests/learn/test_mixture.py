@@ -95,7 +95,7 @@ def test_explicit_bound_matches_filter_form(small_data):
     K, H = post.m1.shape
     T, N, V = data.v.shape
     m_all = np.empty((K, T, N, H))
-    L, _ = mx._e_step(data, post, hyper, 2, 0.0, m_all)
+    L, _ = mx._e_step(data, post, hyper, 2, (0.0, 0.0), m_all)
     model = par.expected_model(post, hyper)
     shared = shared_covariances(model, data.unique_lengths, merge_tol=0.0, return_marginals=True)
     eL = lambda a, b: digamma(a) - np.log(b)  # noqa: E731  <log rho>
@@ -138,7 +138,7 @@ def test_hyperparameter_updates_are_stationary_points(small_data, name):
     hyper = par.update_omega(post, hyper)
     # lambda: refresh q(mu) and lambda with the statistics of the final responsibilities
     m_all = np.empty((post.m1.shape[0],) + data.v.shape[:2] + (post.m1.shape[1],))
-    _, sums = mx._e_step(data, post, hyper, 4, 0.0, m_all)
+    _, sums = mx._e_step(data, post, hyper, 4, (0.0, 0.0), m_all)
     from balero.learn.statistics import sufficient_statistics
 
     stats = sufficient_statistics(res["r"], m_all, data, sums)
@@ -169,7 +169,7 @@ def test_mu_update_is_a_stationary_point(small_data, mu_mode):
     K, H = post.m1.shape
     T, N, _ = data.v.shape
     m_all = np.empty((K, T, N, H))
-    _, sums = mx._e_step(data, post, hyper, 4, 0.0, m_all)
+    _, sums = mx._e_step(data, post, hyper, 4, (0.0, 0.0), m_all)
     from balero.learn.statistics import sufficient_statistics
 
     stats = sufficient_statistics(r, m_all, data, sums)

@@ -107,3 +107,46 @@ def test_inconsistent_inputs_are_refused(rng):
         shared_covariances(model, np.array([6]))
     with pytest.raises(ValueError, match="model.B"):
         shared_covariances(model._replace(B=np.zeros((1, 2, 4))), np.array([5]))
+
+
+@pytest.mark.parametrize("return_marginals", [False, True])
+def test_riccati_steady_state_equals_full_recursion(rng, return_marginals):
+    """Long mixed-length sequences whose ends lie in the steady region: the same results as without it."""
+    K, H, V = 2, 3, 3
+    lengths = np.array([150, 120, 150, 97, 8, 149, 131, 131])
+    T = lengths.max()
+    model = random_model(rng, K, T, H, V)
+    v = rng.normal(size=(lengths.size, T, V))
+    fast = shared_covariances(model, lengths, return_marginals=return_marginals)
+    full = shared_covariances(model, lengths, merge_tol=0.0, steady_tol=0.0, return_marginals=return_marginals)
+    assert fast.t_steady < 90 and full.t_steady == T  # the steady state is really used
+    assert fast.P_inv.shape[0] == fast.t_steady + 1
+    for name in ("F_end", "loglik_const", "entropy", "sum_cov", "sum_cross", "cov_first") + (
+        ("cov", "cross") if return_marginals else ()
+    ):
+        np.testing.assert_allclose(getattr(fast, name), getattr(full, name), rtol=1e-10, atol=1e-11, err_msg=name)
+    a = smoothed_means(model, fast, v, lengths)
+    b = smoothed_means(model, full, v, lengths)
+    np.testing.assert_allclose(a.m, b.m, rtol=1e-9, atol=1e-10)
+    np.testing.assert_allclose(a.loglik, b.loglik, rtol=1e-11)
+    for n in (0, 3, 4):
+        ref = kalman_smoother_reference(model, v[n, : lengths[n]], 1)
+        np.testing.assert_allclose(a.m[1, : lengths[n], n], ref.m, rtol=1e-8, atol=1e-9)
+        np.testing.assert_allclose(a.loglik[1, n], ref.log_z, rtol=1e-10)
+
+
+def test_dirty_out_buffer_and_workspace_do_not_leak(rng):
+    """Reused buffers may hold anything: results (zero padding included) must not depend on them."""
+    K, H, V = 2, 3, 2
+    lengths = np.array([120, 120, 90, 7])  # sorted: the estimator's fast path writes straight into ``out``
+    model = random_model(rng, K, 120, H, V)
+    v = rng.normal(size=(4, 120, V))
+    shared = shared_covariances(model, lengths)
+    assert shared.t_steady < 90
+    clean = smoothed_means(model, shared, v, lengths)
+    out = np.full((K, 120, 4, H), np.nan)
+    ws = {name: np.full(10**6, np.nan) for name in ("p_store", "b", "c", "p_steady")}
+    dirty = smoothed_means(model, shared, v, lengths, out=out, workspace=ws)
+    assert dirty.m is out
+    np.testing.assert_array_equal(dirty.m, clean.m)
+    np.testing.assert_array_equal(dirty.loglik, clean.loglik)
