@@ -143,8 +143,8 @@ def main() -> None:
                 ("plant", "controller (+C++ source)", "Python source over C++", "loggers", "detector", "correction"),
                 shares)))
         per_step = (results[(names[5], dt)] - results[(names[6], dt)]) / (EPISODE / dt) * 1e6
-        print(f"{dt * 1e3:.0f} ms TemplateSource over the C++ TrajectorySource in the whole diagram: {per_step:+.1f} us "
-              f"per step; whole diagram {EPISODE / results[(names[5], dt)]:.2f}x (Python source) vs "
+        print(f"{dt * 1e3:.0f} ms TemplateSource over the C++ TrajectorySource in the whole diagram: "
+              f"{per_step:+.1f} us per step; whole diagram {EPISODE / results[(names[5], dt)]:.2f}x (Python source) vs "
               f"{EPISODE / results[(names[6], dt)]:.2f}x (C++ source) real time")
     print(f"TemplateSource alone (dut, no diagram): {_time_source_calcs():.1f} us CPU per step to evaluate both "
           "outputs at a new time")

@@ -21,7 +21,8 @@ Public names
         ``SetBaleroInitialState(scene, plant_context, q, v=None, ball_position_in_cup=None)``  arm at q, ball
                                                              hanging still on a taut string (or placed in the cup).
     Systems
-        ``TemplateSource``                  desired_state (14), desired_acceleration (7) from a template/trajectory.
+        ``TemplateSource``                  desired_state (14), desired_acceleration (7) from a template/trajectory,
+                                            held in a context parameter (``SetTrajectory(context, trajectory)``).
         ``smooth_joint_trajectory(times, X)``  the smoothing spline the source uses on (T, 7) or (T, 14) samples.
         ``JacobianTransposeCorrection``     plant_state, ball_position -> generalized_force (7, N m).
         ``CatchDetector``                   plant_state, ball_position -> caught, catch_time.
@@ -42,11 +43,13 @@ rigid), and over 40 random variants of the scripted catch the two steps disagree
 20 catches at 1 ms, 17 at 2 ms). 2 ms costs about 0.55x the CPU per episode (fixed per-episode work remains),
 a saving that does not pay for a different world. Pass ``BaleroConfig(time_step=2e-3)`` for quick exploration.
 
-Cost (this 2-core VM, CPU time, ``python benchmarks/bench_sim.py``): the whole diagram runs about 6x faster than
-real time at 1 ms (11x at 2 ms); half of it is the plant, and each Python LeafSystem costs about 12 us per step
-just by being in the diagram (pybind overhead), plus its calcs. ``simulate_episode`` on its cached diagram costs
-about 0.28 s CPU for the 1.56 s scripted catch, 0.23 s for an early-stopped miss, and at most about 0.17 s per
-simulated second; the first call in a process adds about 0.1 s to build the diagram.
+Cost (this 2-core VM, CPU time, ``python benchmarks/bench_sim.py``): the whole diagram runs about 5.7x faster than
+real time at 1 ms (10.5x at 2 ms); half of it is the plant, and each Python LeafSystem costs about 12 us per step
+just by being in the diagram (pybind overhead), plus its calcs. The Python ``TemplateSource`` costs 7-17 us per step
+more than Drake's C++ ``TrajectorySource`` in its place (the whole diagram with that: 5.95x at 1 ms), the price of a
+reference held in the context. ``simulate_episode`` on its cached diagram costs about 0.31 s CPU for the 1.56 s
+scripted catch, 0.24 s for an early-stopped miss, and at most about 0.18 s per simulated second; the first call in a
+process adds about 0.07 s to build the diagram.
 
 Frames: world x forward, y lateral (away from the body), z up. Every arm link hangs along -z at q = 0. Positive
 angles: SFE flexion, SAA abduction, HR external rotation, EB flexion, WR supination, WFE flexion, WAA ulnar

@@ -2,7 +2,8 @@
 
 Cost. A built diagram is cached per (config, correction) in each process and re-used: an episode only resets the
 context, sets the reference in the template source's context parameter (``TemplateSource.SetTrajectory``) and
-simulates, so thousands of calls (a CMA-ES search) pay the ~80 ms build once. See ``benchmarks/bench_sim.py`` for the measured CPU cost per episode.
+simulates, so thousands of calls (a CMA-ES search) pay the ~80 ms build once. See ``benchmarks/bench_sim.py`` for
+the measured CPU cost per episode.
 
 Early termination (never changes ``caught`` or ``catch_time``; ``stop_reason`` says which rule fired):
     * "caught": ``config.stop_after_catch`` seconds after a catch is declared (the catch is latched, so nothing

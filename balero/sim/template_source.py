@@ -10,10 +10,8 @@ consistent with the position reference. The fit is then resampled at the input t
 ``PiecewisePolynomial``, whose value and (precomputed) derivative trajectories ``TemplateSource`` evaluates in C++
 (fast, and its derivatives are exact).
 
-Where the reference lives. ``TemplateSource`` is a LeafSystem whose reference is an abstract *parameter* of its
-context, the Drake idiom for "data a calc reads that the user may change between runs" (like
-``ConstantVectorSource``'s value): the calcs are pure functions of (time, parameter), and re-using a built diagram
-for another reference sets that parameter in the context (``SetTrajectory``), never a member of the system.
+``TemplateSource`` itself is a LeafSystem that keeps its reference in an abstract parameter of its context (see its
+docstring for why and how).
 """
 
 from __future__ import annotations
@@ -207,7 +205,7 @@ class TemplateSource(LeafSystem):
 
     .. pydrake_system::
 
-        name: template_source
+        name: TemplateSource
         output_ports:
         - desired_state
         - desired_acceleration
@@ -216,15 +214,20 @@ class TemplateSource(LeafSystem):
     dv_d/dt (7, rad/s^2). Before the reference's start both hold its first posture with zero velocity and
     acceleration; after its end, its final posture with zero velocity and acceleration.
 
-    Where the reference lives. The reference is an abstract *parameter* of the context, not a member of the system:
-    the calcs are pure functions of (time, parameter), a context replays exactly what it holds, and re-using a built
-    diagram for another reference sets it in that diagram's context with ``SetTrajectory(context, trajectory)``
-    (``EpisodeRunner`` does this per episode). ``UpdateTrajectory`` changes the system's default instead, which
-    contexts receive when they are allocated or reset (``SetDefaultContext``), like Drake's own
-    ``TrajectorySource.UpdateTrajectory`` but without touching live contexts. The parameter holds the angle
-    trajectory and its two derivative trajectories, built once per reference, so a step evaluates polynomials in C++
-    and its Python work is a few microseconds. Each output depends on time and on the parameter only (not on
-    state or inputs: it has none), so Drake computes it once per step and caches it.
+    Where the reference lives. In an abstract *parameter* of the context (Drake's place for data that stays fixed
+    during a simulation but may change between runs, as ``ConstantVectorSource`` keeps its value), not in a member
+    of the system and not in state (nothing evolves it). So the calcs are pure functions of (time, parameter), a
+    context or its ``Clone`` replays exactly what it holds, and re-using a built diagram for another reference sets
+    it in that diagram's context with ``SetTrajectory(context, trajectory)`` (``EpisodeRunner`` does this per
+    episode). Drake's C++ ``TrajectorySource`` instead keeps its trajectory as a member, and its
+    ``UpdateTrajectory`` changes every live context at once. Here ``UpdateTrajectory`` changes only the system's
+    *default*, which contexts receive when they are allocated or reset (``SetDefaultContext``).
+
+    Cost. The parameter holds the angle trajectory and its two derivative trajectories, built once per reference,
+    so a step evaluates polynomials in C++ and its Python work is a parameter read, one branch and two copies (about
+    8 us per step for both outputs, see ``benchmarks/bench_sim.py``). Each output depends on time and on the
+    parameter only (the system has no state and no inputs), so Drake computes it once per step and caches it for
+    every reader.
 
     A template's stochastic sample is drawn once, at construction, from a generator seeded by ``random_state``;
     calcs draw nothing.
@@ -280,8 +283,9 @@ class TemplateSource(LeafSystem):
     def _reference(self, context: Context) -> _Reference:
         return context.get_abstract_parameter(self._reference_index).get_value()
 
+    # The two calcs run once per step each, so they are kept to a parameter read, one branch and C++ evaluations.
     def _calc_desired_state(self, context: Context, output) -> None:
-        reference = self._reference(context)
+        reference = context.get_abstract_parameter(self._reference_index).get_value()
         t = context.get_time()
         if t < reference.start_time:
             output.SetFromVector(reference.state_before)
@@ -293,7 +297,7 @@ class TemplateSource(LeafSystem):
             x[7:] = reference.velocity.value(t)[:, 0]
 
     def _calc_desired_acceleration(self, context: Context, output) -> None:
-        reference = self._reference(context)
+        reference = context.get_abstract_parameter(self._reference_index).get_value()
         t = context.get_time()
         if reference.start_time <= t <= reference.end_time:
             output.SetFromVector(reference.acceleration.value(t))  # (7, 1)
