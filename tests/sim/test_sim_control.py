@@ -118,6 +118,35 @@ def test_the_template_source_runs_once_per_step_in_the_whole_diagram():
     assert 2 * 50 <= len(calls) <= 2 * 51
 
 
+def test_the_diagram_takes_a_source_system_of_ones_own():
+    from pydrake.systems.framework import LeafSystem
+
+    class HoldStill(LeafSystem):
+        def __init__(self):
+            super().__init__()
+            x = np.concatenate([DEFAULT_Q0, np.zeros(7)])
+            self._state = self.DeclareVectorOutputPort("desired_state", 14, lambda c, o: o.SetFromVector(x),
+                                                       prerequisites_of_calc={self.nothing_ticket()})
+            self._acceleration = self.DeclareVectorOutputPort("desired_acceleration", 7, lambda c, o: o.SetZero(),
+                                                              prerequisites_of_calc={self.nothing_ticket()})
+            self.set_name("template_source")
+
+        def get_desired_state_output_port(self):
+            return self._state
+
+        def get_desired_acceleration_output_port(self):
+            return self._acceleration
+
+    source = HoldStill()
+    parts = MakeBaleroDiagram(BaleroConfig(), source, log=False)
+    assert parts.source is source
+    controller_context = parts.controller.GetMyContextFromRoot(parts.diagram.CreateDefaultContext())
+    np.testing.assert_array_equal(parts.controller.get_input_port_desired_state().Eval(controller_context)[:7],
+                                  DEFAULT_Q0)
+    with pytest.raises(ValueError, match="template must be"):
+        MakeBaleroDiagram(BaleroConfig(), "scripted catch")
+
+
 def test_a_reused_diagram_runs_each_reference_as_a_fresh_one_would():
     from balero.sim import EpisodeRunner
 

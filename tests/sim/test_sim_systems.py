@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import LeafSystem
+from pydrake.systems.primitives import TrajectorySource
 from pydrake.trajectories import PiecewisePolynomial
 
 from balero.sim import (
@@ -91,6 +92,19 @@ def test_template_source_matches_the_trajectory_and_its_derivatives():
         np.testing.assert_allclose(q, trajectory.value(time)[:, 0], rtol=0, atol=1e-12)
         np.testing.assert_allclose(v, trajectory.EvalDerivative(time, 1)[:, 0], rtol=0, atol=1e-9)
         np.testing.assert_allclose(a, trajectory.EvalDerivative(time, 2)[:, 0], rtol=0, atol=1e-6)
+
+
+def test_template_source_agrees_with_drakes_trajectory_source_including_the_holds():
+    t = 0.2 + np.arange(150) / RATE
+    trajectory = smooth_joint_trajectory(t, smooth_motion(t)[0])
+    source = TemplateSource(trajectory)
+    drake = TrajectorySource(trajectory, output_derivative_order=2, zero_derivatives_beyond_limits=True)
+    drake_context = drake.CreateDefaultContext()
+    for time in (0.0, 0.1999, 0.2, 0.37, 0.6, trajectory.end_time(), trajectory.end_time() + 1e-9, 5.0):
+        drake_context.SetTime(time)
+        expected = drake.get_output_port().Eval(drake_context)  # [q; v; a]
+        q, v, a = eval_source(source, time)
+        np.testing.assert_allclose(np.concatenate([q, v, a]), expected, rtol=0, atol=1e-9)
 
 
 def other_trajectory():
@@ -209,6 +223,10 @@ def test_template_source_rejects_bad_input():
         TemplateSource()
     with pytest.raises(ValueError, match="sample"):
         TemplateSource(template=(object(), 0))
+    with pytest.raises(ValueError, match="7x1"):
+        TemplateSource(PiecewisePolynomial.FirstOrderHold([0.0, 1.0], np.zeros((3, 2))))
+    with pytest.raises(ValueError, match="Trajectory"):
+        TemplateSource(np.zeros((7, 50)))
 
 
 @pytest.fixture(scope="module")
