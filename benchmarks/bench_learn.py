@@ -9,7 +9,9 @@ Sizes (issue 2): N=124 sequences, T=500 steps, V=14, H=35, K=50 components. Prin
   smoother (``kalman_smoother_reference``), and their ratio;
 - peak traced memory (tracemalloc) of one iteration and the process's peak RSS.
 
-Usage: ``python benchmarks/bench_learn.py [--T 500] [--K 50] [--reference-sequences 124]``.
+- a short real ``fit`` (``--fit-iterations`` iterations from K components): wall time and peak memory.
+
+Usage: ``python benchmarks/bench_learn.py [--T 500] [--K 50] [--reference-sequences 124] [--fit-iterations 10]``.
 """
 
 from __future__ import annotations
@@ -80,6 +82,7 @@ def main():
     ap.add_argument("--K", type=int, default=50)
     ap.add_argument("--batch", type=int, default=8, help="component_batch_size")
     ap.add_argument("--reference-sequences", type=int, default=124)
+    ap.add_argument("--fit-iterations", type=int, default=10, help="iterations of the short real fit (0: skip)")
     args = ap.parse_args()
     N, T, V, H, K = args.N, args.T, args.V, args.H, args.K
     print(f"sizes: N={N} T={T} V={V} H={H} K={K} component_batch_size={args.batch}")
@@ -180,8 +183,28 @@ def main():
         f"{'' if n_ref == N else f' (extrapolated from {n_ref})'}; ratio {t_ref / t_batched:.0f}x "
         f"(max |mean difference| {err:.1e})"
     )
+    # --- a real (short) fit: every iteration, pruning included
+    if args.fit_iterations:
+        import warnings
+
+        tracemalloc.start()
+        t = time.perf_counter()
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            fit = BayesianLGSSMMixture(
+                n_components=K, hidden_dim=H, max_iter=args.fit_iterations, tol=0.0, random_state=0,
+                component_batch_size=args.batch,
+            ).fit(seqs)
+        wall = time.perf_counter() - t
+        _, peak_fit = tracemalloc.get_traced_memory()
+        tracemalloc.stop()
+        print(
+            f"fit(max_iter={args.fit_iterations}) from K={K}: {wall:.1f} s wall ({wall / (args.fit_iterations + 1):.2f} s "
+            f"per E-step+update round incl. initialisation), {fit.n_templates_} templates left, peak traced memory "
+            f"{peak_fit / 2**30:.2f} GiB"
+        )
     rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20
-    print(f"process peak RSS: {rss:.2f} GiB")
+    print(f"process peak RSS: {rss:.2f} GiB   [target <= 4 GiB]")
 
 
 if __name__ == "__main__":

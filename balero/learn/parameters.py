@@ -12,7 +12,8 @@ ascents of the bound):
 - q(mu): precision 1/s_{t,i} = <rho^H_i> r_t + lambda, mean mbar_t = s_t * <rho^H> (sum r m_t - A sum r m_{t-1});
 - the E-step uses mbar_t and adds -1/2 sum_{t=2}^{T_n} sum_i <rho^H_i> s_{t,i} to L_nk;
 - d_A uses <mu_t^2> = mbar_t^2 + s_t; F subtracts KL(q(mu) || p(mu));
-- lambda_k <- (T-1) H / sum_{t,i} (mbar^2 + s).
+- lambda_k: maximised jointly with q(mu) (a 1-D problem, see ``_best_mu_precision``); the plain fixed point
+  lambda <- (T-1) H / sum (mbar^2 + s) converged far too slowly when mu is not needed (lambda -> infinity).
 
 Unlike the point estimate, each mu_t now costs its Occam factor, so a component does not gain by fitting the mean
 trajectory of a handful of sequences (the cluster-splitting risk of MATH.md §12).
@@ -324,17 +325,36 @@ def update_mu(
         mu[:, 0] = 0.0
         return hyper._replace(mu=mu)
     rho_H = (post.a_H / post.b_H)[:, None, :]
-    prec = rho_H * stats.r_t[:, :, None] + hyper.mu_precision[:, None, None]
-    mu = rho_H * drive / prec
+    a = rho_H * stats.r_t[:, :, None]  # (K, T, H) data precision of mu_t
+    c = rho_H * drive
+    lam = hyper.mu_precision.copy()
+    if priors.learn_mu_precision:
+        lam = np.array([_best_mu_precision(a[k, 1:].ravel(), c[k, 1:].ravel(), lam[k]) for k in range(lam.size)])
+    prec = a + lam[:, None, None]
+    mu = c / prec
     var = 1.0 / prec
     mu[:, 0] = 0.0
     var[:, 0] = 0.0
-    hyper = hyper._replace(mu=mu, mu_var=var)
-    if priors.learn_mu_precision:
-        n = (mu.shape[1] - 1) * mu.shape[2]
-        lam = n / np.sum(mu[:, 1:] ** 2 + var[:, 1:], axis=(1, 2))
-        hyper = hyper._replace(mu_precision=np.clip(lam, 1.0 / ARD_CAP, ARD_CAP))
-    return hyper
+    return hyper._replace(mu=mu, mu_var=var, mu_precision=lam)
+
+
+def _best_mu_precision(a: np.ndarray, c: np.ndarray, lam_old: float) -> float:
+    """Jointly optimal lambda for q(mu) and lambda (``mu_mode="bayes"``), a 1-D maximisation.
+
+    With q(mu) at its optimum for lambda, the mu part of F is g(lambda) = sum 1/2 c^2 / (a + lambda)
+    + 1/2 log(lambda / (a + lambda)) (a = <rho> r_t, c = <rho> sum r (m_t - A m_{t-1})). Maximising g directly
+    (bounded Brent on log lambda) replaces the fixed point lambda <- n / sum <mu^2>, which crept up by a few
+    per cent per iteration when mu is not needed. The old value is kept unless g improves, so F never decreases.
+    """
+    from scipy.optimize import minimize_scalar
+
+    def neg_g(log_lam):
+        lam = np.exp(log_lam)
+        return -0.5 * np.sum(c**2 / (a + lam) + np.log(lam) - np.log(a + lam))
+
+    lo, hi = -np.log(ARD_CAP), np.log(ARD_CAP)
+    res = minimize_scalar(neg_g, bounds=(lo, hi), method="bounded", options=dict(xatol=1e-10))
+    return float(np.exp(res.x)) if res.fun < neg_g(np.log(lam_old)) else float(lam_old)
 
 
 def initial_hyperparameters(

@@ -89,3 +89,24 @@ def lgssm_clusters(rng: np.random.Generator, n_clusters=3, n_per=10, T=60, H=3, 
             seqs.append(X)
             labels.append(c)
     return seqs, np.array(labels)
+
+
+def driven_clusters(rng: np.random.Generator, n_clusters=3, n_per=10, T=60, H=3, V=4):
+    """Like :func:`lgssm_clusters`, but each cluster also has a shared hidden drive mu_t (a mean trajectory)."""
+    seqs, labels = [], []
+    for c in range(n_clusters):
+        Qm, _ = np.linalg.qr(rng.normal(size=(H, H)))
+        A = Qm @ np.diag(rng.uniform(0.6, 0.9, H)) @ Qm.T
+        B = rng.normal(size=(V, H))
+        freq, phase = rng.uniform(0.05, 0.3), rng.uniform(0.0, 2 * np.pi)
+        mu = np.outer(np.sin(freq * np.arange(T) + phase), rng.normal(size=H))
+        for _ in range(n_per):
+            h = 0.5 * rng.normal(size=H)
+            X = np.empty((T, V))
+            for t in range(T):
+                if t:
+                    h = A @ h + mu[t] + 0.2 * rng.normal(size=H)
+                X[t] = B @ h + 0.1 * rng.normal(size=V)
+            seqs.append(X)
+            labels.append(c)
+    return seqs, np.array(labels)

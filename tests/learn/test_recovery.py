@@ -4,7 +4,7 @@ import warnings
 
 import numpy as np
 import pytest
-from learn_helpers import lgssm_clusters
+from learn_helpers import driven_clusters, lgssm_clusters
 from sklearn.metrics import adjusted_rand_score
 
 from balero.learn import BayesianLGSSMMixture
@@ -26,3 +26,15 @@ def test_true_number_of_templates_and_labels_are_recovered(n_clusters, seed, len
     # the recovered templates generate data on the scale of the training data
     X, _ = model.sample(2, component=0, random_state=seed)
     assert np.all(np.isfinite(X)) and X.std() < 10 * np.concatenate(seqs).std()
+
+
+def test_recovery_with_cluster_specific_mean_trajectories():
+    """Each cluster has its own hidden drive mu_t: the Bayesian mu_t is used (finite lambda) and K is still right."""
+    seqs, labels = driven_clusters(np.random.default_rng(202))
+    model = BayesianLGSSMMixture(n_components=10, hidden_dim=4, n_init=3, max_iter=100, random_state=2)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        model.fit(seqs)
+    assert model.n_templates_ == 3
+    assert adjusted_rand_score(labels, model.predict(seqs)) >= 0.95
+    assert np.min(model.hyper_.mu_precision) < 1e6  # some template keeps a non-trivial mean trajectory
