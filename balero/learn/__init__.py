@@ -8,7 +8,17 @@ Inference kernels are pure functions in their own modules:
 - :mod:`balero.learn.assignments`: q(z) (exact Poisson-binomial or second order) and the concentration.
 - :mod:`balero.learn.parameters`: q(Theta), its KL, ARD / mu / omega updates.
 - :mod:`balero.learn.statistics`: r-weighted sufficient statistics.
+- :mod:`balero.learn.data`: validation, standardisation, padding; :mod:`balero.learn.initialization`: restarts'
+  starting points.
 - :mod:`balero.learn.persistence`: the on-disk format.
+
+Example::
+
+    from balero.learn import BayesianLGSSMMixture
+    model = BayesianLGSSMMixture(n_components=[20, 30], hidden_dim=35, n_init=2, random_state=0, n_jobs=2)
+    labels = model.fit_predict(sequences)          # list of (n_timesteps_i, 14) arrays
+    X, y = model.sample(5, component=0, noise=False, random_state=1)   # (5, n_timesteps_[0], 14), your units
+    model.save("library.npz"); same = BayesianLGSSMMixture.load("library.npz")
 """
 
 from balero.learn.mixture import BayesianLGSSMMixture, ConvergenceWarning

@@ -101,8 +101,9 @@ def _e_step(
 ):
     """q(h | z = k) for all components (MATH.md §4, §9), batched over components and sequences.
 
-    Component batches run in ``n_threads`` threads: their small GEMMs are single-threaded inside BLAS, and numpy
-    releases the GIL while they run, so threads fill the cores.
+    Component batches can run in ``n_threads`` threads (numpy releases the GIL in its GEMMs). fit() uses one: on
+    the shared 2-core machine two threads were slower (2.45 s against 1.68 s for K=50, benchmarks/bench_learn.py),
+    and parallel restarts (n_jobs) use the cores better.
 
     Returns:
         (L (N, K), CovarianceSums or None).
@@ -467,7 +468,6 @@ class BayesianLGSSMMixture:
         data_arrays = (data.v, data.lengths)
         workers = min((os.cpu_count() or 1) if n_jobs == -1 else n_jobs, len(jobs))
         if workers <= 1:
-            settings["n_threads"] = min(2, os.cpu_count() or 1)  # E-step component batches in threads
             show = self.verbose > 0
             results = [_restart((data_arrays, settings, K, seed, show)) for K, seed in zip(jobs, seeds)]
         else:
@@ -535,7 +535,6 @@ class BayesianLGSSMMixture:
         data, order = pack_sequences(seqs, standardisation)
         if data.v.shape[0] != self.mu_.shape[1]:
             raise ValueError("warm_start needs sequences of the same lengths as the previous fit")
-        settings["n_threads"] = min(2, os.cpu_count() or 1)
         state = dict(
             r=self.responsibilities_[order], post=self.post_, hyper=self.hyper_, gamma=self.gamma_, K0=self.K0_,
             components=self.active_components_,

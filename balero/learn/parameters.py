@@ -353,7 +353,7 @@ def _best_mu_precision(a: np.ndarray, c: np.ndarray, lam_old: float) -> float:
         return -0.5 * np.sum(c**2 / (a + lam) + np.log(lam) - np.log(a + lam))
 
     lo, hi = -np.log(ARD_CAP), np.log(ARD_CAP)
-    res = minimize_scalar(neg_g, bounds=(lo, hi), method="bounded", options=dict(xatol=1e-10))
+    res = minimize_scalar(neg_g, bounds=(lo, hi), method="bounded", options=dict(xatol=1e-7))
     return float(np.exp(res.x)) if res.fun < neg_g(np.log(lam_old)) else float(lam_old)
 
 
