@@ -200,7 +200,11 @@ def main():
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")
                 return BayesianLGSSMMixture(
-                    n_components=K, hidden_dim=H, max_iter=n_iter, tol=0.0, random_state=0,
+                    n_components=K,
+                    hidden_dim=H,
+                    max_iter=n_iter,
+                    tol=0.0,
+                    random_state=0,
                     component_batch_size=args.batch,
                 ).fit(seqs)
 
@@ -208,8 +212,8 @@ def main():
         fit = short_fit(args.fit_iterations)
         wall = time.perf_counter() - t
         print(
-            f"fit(max_iter={args.fit_iterations}) from K={K}: {wall:.1f} s wall ({wall / (args.fit_iterations + 1):.2f} s "
-            f"per round incl. initialisation), {fit.n_templates_} templates left"
+            f"fit(max_iter={args.fit_iterations}) from K={K}: {wall:.1f} s wall "
+            f"({wall / (args.fit_iterations + 1):.2f} s per round incl. initialisation), {fit.n_templates_} templates left"
         )
         del fit
         tracemalloc.start()

@@ -105,7 +105,9 @@ def update_responsibilities(
         hankel = np.log(counts[:, None] + counts[None, :] + g)  # log(a + b + g)
         for n in range(N):
             # <log(N^{-n} + g)> = sum_{a, b} prefix(a) suffix(b) log(a + b + g)
-            log_prior[n] = np.einsum("ka,kb,ab->k", prefix[:, : n + 1], suffix[n + 1][:, : N - n], hankel[: n + 1, : N - n])
+            log_prior[n] = np.einsum(
+                "ka,kb,ab->k", prefix[:, : n + 1], suffix[n + 1][:, : N - n], hankel[: n + 1, : N - n]
+            )
             logits = loglik[n] + log_prior[n]
             r[n] = np.exp(logits - logsumexp(logits))
             rn = r[n][:, None]

@@ -53,7 +53,9 @@ def validate_sequences(sequences, obs_dim: int | None = None, min_length: int = 
         except (TypeError, ValueError) as err:
             raise ValueError(f"sequence {i} cannot be converted to a float array: {err}") from None
         if arr.ndim != 2:
-            raise ValueError(f"sequence {i} has {arr.ndim} dimension(s) (shape {arr.shape}), expected (n_timesteps, obs_dim)")
+            raise ValueError(
+                f"sequence {i} has {arr.ndim} dimension(s) (shape {arr.shape}), expected (n_timesteps, obs_dim)"
+            )
         if obs_dim is None:
             obs_dim = arr.shape[1]
             if obs_dim < 1:

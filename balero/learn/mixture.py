@@ -19,7 +19,7 @@ from scipy.special import entr, logsumexp
 from balero.learn import assignments, parameters
 from balero.learn.data import Standardisation, fit_standardisation, pack_sequences, validate_sequences
 from balero.learn.initialization import delay_embedding_moments, initial_responsibilities
-from balero.learn.parameters import Hyperparameters, ParameterPosterior, Priors
+from balero.learn.parameters import Priors
 from balero.learn.smoother import _buffer as smoother_buffer
 from balero.learn.smoother import shared_covariances, smoothed_means
 from balero.learn.statistics import CovarianceSums, SequenceData, make_sequence_data, sufficient_statistics
@@ -74,10 +74,14 @@ def _settings(est) -> dict:
         init_params=est.init_params,
         assignment_update=est.assignment_update,
         priors=Priors(
-            a_H=pairs["hidden_noise_prior"][0], b_H=pairs["hidden_noise_prior"][1],
-            a_V=pairs["obs_noise_prior"][0], b_V=pairs["obs_noise_prior"][1],
-            a_1=pairs["initial_noise_prior"][0], b_1=pairs["initial_noise_prior"][1],
-            mu_mode=est.mu_mode, learn_mu_precision=bool(est.learn_mu_precision),
+            a_H=pairs["hidden_noise_prior"][0],
+            b_H=pairs["hidden_noise_prior"][1],
+            a_V=pairs["obs_noise_prior"][0],
+            b_V=pairs["obs_noise_prior"][1],
+            a_1=pairs["initial_noise_prior"][0],
+            b_1=pairs["initial_noise_prior"][1],
+            mu_mode=est.mu_mode,
+            learn_mu_precision=bool(est.learn_mu_precision),
         ),
         mu_precision=_as_float("mu_precision", est.mu_precision, 0.0),
         initial_mean_precision=_as_float("initial_mean_precision", est.initial_mean_precision, 0.0),
@@ -96,7 +100,14 @@ def _settings(est) -> dict:
 
 
 def _e_step(
-    data: SequenceData, post, hyper, batch_size, tols, m_out=None, keep_covariances=True, workspace=None,
+    data: SequenceData,
+    post,
+    hyper,
+    batch_size,
+    tols,
+    m_out=None,
+    keep_covariances=True,
+    workspace=None,
     n_threads=1,
 ):
     """q(h | z = k) for all components (MATH.md §4, §9), batched over components and sequences.
@@ -112,9 +123,7 @@ def _e_step(
     N = data.lengths.size
     G, H = data.unique_lengths.size, post.m1.shape[1]
     L = np.empty((N, K))
-    sums = (
-        CovarianceSums(*(np.empty((G, K, H, H)) for _ in range(4))) if keep_covariances else None
-    )
+    sums = CovarianceSums(*(np.empty((G, K, H, H)) for _ in range(4))) if keep_covariances else None
     d1, dA, dB = parameters.bound_offsets(post)
     mu_term = parameters.mu_variance_offsets(post, hyper)  # (K, T): q(mu) variance term of L_nk
     n = data.lengths[:, None]
@@ -141,7 +150,9 @@ def _e_step(
         spaces = [workspace.setdefault(f"thread{i}", {}) if workspace is not None else None for i in range(n_threads)]
         with ThreadPoolExecutor(max_workers=n_threads) as pool:
             # thread i takes batches i, i + n_threads, ...: each thread owns its scratch space
-            futures = [pool.submit(lambda i: [run(kb, spaces[i]) for kb in starts[i::n_threads]], i) for i in range(n_threads)]
+            futures = [
+                pool.submit(lambda i: [run(kb, spaces[i]) for kb in starts[i::n_threads]], i) for i in range(n_threads)
+            ]
             for fut in futures:
                 fut.result()
     return L, sums
@@ -150,9 +161,7 @@ def _e_step(
 def _bound(L, r, post, hyper, gamma, K0, priors) -> float:
     """F of MATH.md §7 with q(h) optimal (L from the filter form)."""
     kl = parameters.kl_parameters(post, hyper, priors)
-    return float(
-        np.sum(r * L) + assignments.expected_log_dirichlet(r, gamma, K0) + np.sum(entr(r)) - np.sum(kl)
-    )
+    return float(np.sum(r * L) + assignments.expected_log_dirichlet(r, gamma, K0) + np.sum(entr(r)) - np.sum(kl))
 
 
 def _initial_state(data: SequenceData, settings: dict, K: int, rng: np.random.Generator) -> dict:
@@ -184,13 +193,21 @@ def _run(data: SequenceData, settings: dict, state: dict, max_iter: int, progres
     for it in range(max_iter + 1):
         K = r.shape[1]
         L, sums = _e_step(
-            data, post, hyper, settings["component_batch_size"], (settings["merge_tol"], settings["steady_state_tol"]),
-            m_all[:K], workspace=workspace, n_threads=settings.get("n_threads", 1),
+            data,
+            post,
+            hyper,
+            settings["component_batch_size"],
+            (settings["merge_tol"], settings["steady_state_tol"]),
+            m_all[:K],
+            workspace=workspace,
+            n_threads=settings.get("n_threads", 1),
         )
         F = _bound(L, r, post, hyper, gamma, K0, priors)
         if bounds and F < bounds[-1] - MONOTONE_RTOL * abs(F) and (it - 1) not in prune_iters:
-            step = "q(z) sweep" if after_z is not None and after_z < bounds[-1] - MONOTONE_RTOL * abs(F) else (
-                "q(Theta)/hyperparameter updates"
+            step = (
+                "q(z) sweep"
+                if after_z is not None and after_z < bounds[-1] - MONOTONE_RTOL * abs(F)
+                else ("q(Theta)/hyperparameter updates")
             )
             decreases.append(dict(iteration=it, decrease=bounds[-1] - F, step=step))
             logger.info("bound decreased by %.3g at iteration %d (%s)", bounds[-1] - F, it, step)
@@ -229,8 +246,19 @@ def _run(data: SequenceData, settings: dict, state: dict, max_iter: int, progres
         if settings["learn_concentration"]:
             gamma = assignments.update_concentration(r, gamma, K0)
     return dict(
-        r=r, post=post, hyper=hyper, gamma=gamma, K0=K0, components=components, L=L, lower_bound=bounds[-1],
-        lower_bounds=bounds, n_iter=n_iter, converged=converged, decreases=decreases, prune_iterations=prune_iters,
+        r=r,
+        post=post,
+        hyper=hyper,
+        gamma=gamma,
+        K0=K0,
+        components=components,
+        L=L,
+        lower_bound=bounds[-1],
+        lower_bounds=bounds,
+        n_iter=n_iter,
+        converged=converged,
+        decreases=decreases,
+        prune_iterations=prune_iters,
     )
 
 
@@ -474,8 +502,12 @@ class BayesianLGSSMMixture:
             results = self._parallel(data_arrays, settings, jobs, seeds, workers)
         self.restarts_ = [
             dict(
-                n_components=K, seed=res["seed"], lower_bound=res["lower_bound"], n_templates=int(res["r"].shape[1]),
-                n_iter=res["n_iter"], converged=res["converged"],
+                n_components=K,
+                seed=res["seed"],
+                lower_bound=res["lower_bound"],
+                n_templates=int(res["r"].shape[1]),
+                n_iter=res["n_iter"],
+                converged=res["converged"],
             )
             for K, res in zip(jobs, results)
         ]
@@ -536,7 +568,11 @@ class BayesianLGSSMMixture:
         if data.v.shape[0] != self.mu_.shape[1]:
             raise ValueError("warm_start needs sequences of the same lengths as the previous fit")
         state = dict(
-            r=self.responsibilities_[order], post=self.post_, hyper=self.hyper_, gamma=self.gamma_, K0=self.K0_,
+            r=self.responsibilities_[order],
+            post=self.post_,
+            hyper=self.hyper_,
+            gamma=self.gamma_,
+            K0=self.K0_,
             components=self.active_components_,
         )
         progress = None
@@ -580,7 +616,10 @@ class BayesianLGSSMMixture:
         labels = np.argmax(self.responsibilities_, axis=1)
         lengths = data.lengths[inv]
         self.n_timesteps_ = np.array(
-            [int(lengths[labels == k].max()) if np.any(labels == k) else int(lengths.max()) for k in range(self.n_templates_)]
+            [
+                int(lengths[labels == k].max()) if np.any(labels == k) else int(lengths.max())
+                for k in range(self.n_templates_)
+            ]
         )
 
     # -- fitted summaries ----------------------------------------------------------------------------------------
@@ -737,8 +776,10 @@ class BayesianLGSSMMixture:
         if component is None:
             y = rng.choice(self.n_templates_, size=n_samples, p=self.weights_)
         else:
-            if isinstance(component, bool) or not isinstance(component, numbers.Integral) or not (
-                0 <= component < self.n_templates_
+            if (
+                isinstance(component, bool)
+                or not isinstance(component, numbers.Integral)
+                or not (0 <= component < self.n_templates_)
             ):
                 raise ValueError(f"component must be an int in [0, {self.n_templates_ - 1}], got {component!r}")
             y = np.full(n_samples, int(component))
@@ -751,7 +792,9 @@ class BayesianLGSSMMixture:
             T = _as_int("n_timesteps", n_timesteps, 1)
         T_mu = self.hyper_.mu.shape[1]
         if T > T_mu:
-            warnings.warn(f"n_timesteps={T} exceeds the training length {T_mu}: mu_t = 0 beyond it", UserWarning, stacklevel=2)
+            warnings.warn(
+                f"n_timesteps={T} exceeds the training length {T_mu}: mu_t = 0 beyond it", UserWarning, stacklevel=2
+            )
         H = self.post_.m1.shape[1]
         V = self.mean_.size
         X = np.empty((n_samples, T, V))

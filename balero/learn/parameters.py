@@ -165,8 +165,10 @@ def transition_statistics(stats: SufficientStatistics, mu: np.ndarray, mu_var: n
     W_A = stats.W_B - stats.last_outer
     C_A = stats.cross - np.einsum("kth,ktj->khj", mu[:, 1:], stats.sm_prev[:, 1:])
     diag_2T = np.diagonal(stats.W_B - stats.first_outer, axis1=1, axis2=2)
-    d_A = diag_2T - 2.0 * np.einsum("kth,kth->kh", mu[:, 1:], stats.sm[:, 1:]) + np.einsum(
-        "kt,kth->kh", stats.r_t[:, 1:], mu[:, 1:] ** 2 + mu_var[:, 1:]
+    d_A = (
+        diag_2T
+        - 2.0 * np.einsum("kth,kth->kh", mu[:, 1:], stats.sm[:, 1:])
+        + np.einsum("kt,kth->kh", stats.r_t[:, 1:], mu[:, 1:] ** 2 + mu_var[:, 1:])
     )
     return W_A, C_A, d_A
 
@@ -208,19 +210,41 @@ def update_parameters(stats: SufficientStatistics, hyper: Hyperparameters, prior
     a_1 = priors.a_1 + 0.5 * stats.R[:, None] + np.zeros((K, H))
     b_1 = priors.b_1 + 0.5 * np.maximum(S1 - stats.s_1**2 / kappa[:, None], 0.0)
     return ParameterPosterior(
-        A=A, A_cov=A_cov, A_logdet=A_logdet, a_H=a_H, b_H=b_H, B=B, B_cov=B_cov, B_logdet=B_logdet,
-        a_V=a_V, b_V=b_V, m1=m1, kappa=kappa, a_1=a_1, b_1=b_1,
+        A=A,
+        A_cov=A_cov,
+        A_logdet=A_logdet,
+        a_H=a_H,
+        b_H=b_H,
+        B=B,
+        B_cov=B_cov,
+        B_logdet=B_logdet,
+        a_V=a_V,
+        b_V=b_V,
+        m1=m1,
+        kappa=kappa,
+        a_1=a_1,
+        b_1=b_1,
     )
 
 
 def expected_model(post: ParameterPosterior, hyper: Hyperparameters) -> AugmentedLGSSM:
-    """The augmented LGSSM of MATH.md §4 for q(Theta): means, expected precisions, S_A = sum_i G_i^-1, S_B = V G_B^-1."""
+    """The augmented LGSSM of MATH.md §4 for q(Theta).
+
+    Means of A, B and mu_1, expected precisions, S_A = sum_i G_i^-1 and S_B = V G_B^-1.
+    """
     V = post.B.shape[1]
     S_A = np.sum(post.A_cov, axis=1)
     S_A = 0.5 * (S_A + np.swapaxes(S_A, -1, -2))
     return AugmentedLGSSM(
-        A=post.A, B=post.B, Q=post.a_H / post.b_H, R=post.a_V / post.b_V, P1=post.a_1 / post.b_1, m1=post.m1,
-        mu=hyper.mu, S_A=S_A, S_B=V * post.B_cov,
+        A=post.A,
+        B=post.B,
+        Q=post.a_H / post.b_H,
+        R=post.a_V / post.b_V,
+        P1=post.a_1 / post.b_1,
+        m1=post.m1,
+        mu=hyper.mu,
+        S_A=S_A,
+        S_B=V * post.B_cov,
     )
 
 
@@ -256,17 +280,22 @@ def kl_parameters(post: ParameterPosterior, hyper: Hyperparameters, priors: Prio
     alpha, beta, omega = hyper.alpha, hyper.beta, hyper.omega
     A_diag = np.diagonal(post.A_cov, axis1=-2, axis2=-1)  # (K, i, j)
     kl_A = kl_gamma(post.a_H, post.b_H, priors.a_H, priors.b_H) + 0.5 * (
-        np.sum(alpha * A_diag, axis=2) + rho_H * np.sum(alpha * post.A**2, axis=2) - H + post.A_logdet
+        np.sum(alpha * A_diag, axis=2)
+        + rho_H * np.sum(alpha * post.A**2, axis=2)
+        - H
+        + post.A_logdet
         - np.sum(np.log(alpha), axis=2)
     )
     B_diag = np.diagonal(post.B_cov, axis1=-2, axis2=-1)  # (K, H)
     kl_B = kl_gamma(post.a_V, post.b_V, priors.a_V, priors.b_V) + 0.5 * (
-        np.sum(beta * B_diag, axis=1)[:, None] + rho_V * np.einsum("kh,kvh->kv", beta, post.B**2) - H
-        + post.B_logdet[:, None] - np.sum(np.log(beta), axis=1)[:, None]
+        np.sum(beta * B_diag, axis=1)[:, None]
+        + rho_V * np.einsum("kh,kvh->kv", beta, post.B**2)
+        - H
+        + post.B_logdet[:, None]
+        - np.sum(np.log(beta), axis=1)[:, None]
     )
     kl_1 = kl_gamma(post.a_1, post.b_1, priors.a_1, priors.b_1) + 0.5 * (
-        (omega / post.kappa)[:, None] + rho_1 * omega[:, None] * post.m1**2 - 1.0
-        + np.log(post.kappa / omega)[:, None]
+        (omega / post.kappa)[:, None] + rho_1 * omega[:, None] * post.m1**2 - 1.0 + np.log(post.kappa / omega)[:, None]
     )
     kl = np.sum(kl_A, axis=1) + np.sum(kl_B, axis=1) + np.sum(kl_1, axis=1)
     if priors.mu_mode == "bayes":
@@ -365,7 +394,11 @@ def initial_hyperparameters(
     if priors is not None and priors.mu_mode == "bayes":
         var[:, 1:] = 1.0 / mu_precision
     return Hyperparameters(
-        alpha=np.ones((K, H, H)), beta=np.ones((K, H)), omega=np.ones(K), mu=np.zeros((K, T, H)), mu_var=var,
+        alpha=np.ones((K, H, H)),
+        beta=np.ones((K, H)),
+        omega=np.ones(K),
+        mu=np.zeros((K, T, H)),
+        mu_var=var,
         mu_precision=np.full(K, float(mu_precision)),
     )
 

@@ -32,7 +32,14 @@ FORMAT_NAME = "balero.learn.BayesianLGSSMMixture"
 FORMAT_VERSION = 1
 _TOP_ARRAYS = ("mean_", "scale_", "weights_", "responsibilities_", "n_timesteps_", "active_components_")
 _FITTED_SCALARS = (
-    "gamma_", "K0_", "lower_bound_", "lower_bounds_", "n_iter_", "converged_", "n_templates_", "prune_iterations_",
+    "gamma_",
+    "K0_",
+    "lower_bound_",
+    "lower_bounds_",
+    "n_iter_",
+    "converged_",
+    "n_templates_",
+    "prune_iterations_",
 )
 
 
@@ -71,7 +78,9 @@ def save_mixture(model, path) -> None:
         version=FORMAT_VERSION,
         params=_jsonable(model.get_params()),
         fitted={k: _jsonable(getattr(model, k)) for k in _FITTED_SCALARS}
-        | dict(restarts_=_jsonable(getattr(model, "restarts_", [])), bound_decreases_=_jsonable(model.bound_decreases_)),
+        | dict(
+            restarts_=_jsonable(getattr(model, "restarts_", [])), bound_decreases_=_jsonable(model.bound_decreases_)
+        ),
         arrays={k: dict(shape=list(v.shape), dtype=str(v.dtype), sha256=_sha256(v)) for k, v in arrays.items()},
     )
     arrays["__metadata__"] = np.frombuffer(json.dumps(meta).encode("utf-8"), dtype=np.uint8)

@@ -163,8 +163,14 @@ def check_model(model: AugmentedLGSSM) -> tuple[int, int, int, int]:
     K, H = np.shape(model.m1)
     V = np.shape(model.B)[1]
     expected = {
-        "A": (K, H, H), "B": (K, V, H), "Q": (K, H), "R": (K, V), "P1": (K, H), "m1": (K, H),
-        "S_A": (K, H, H), "S_B": (K, H, H),
+        "A": (K, H, H),
+        "B": (K, V, H),
+        "Q": (K, H),
+        "R": (K, V),
+        "P1": (K, H),
+        "m1": (K, H),
+        "S_A": (K, H, H),
+        "S_B": (K, H, H),
     }
     for name, shape in expected.items():
         if np.shape(getattr(model, name)) != shape:
@@ -284,8 +290,11 @@ def shared_covariances(
             cum_loglik += obs_const - 0.5 * (logdet_P + logdet_lam)
             logdet_lam_prev = logdet_lam
             if (
-                steady_tol > 0 and t >= 1 and t < T - 2
-                and _converged(F[t], F[t - 1], steady_tol) and _converged(Pi, P_inv[t - 1], steady_tol)
+                steady_tol > 0
+                and t >= 1
+                and t < T - 2
+                and _converged(F[t], F[t - 1], steady_tol)
+                and _converged(Pi, P_inv[t - 1], steady_tol)
             ):
                 t_steady = t
                 break
@@ -308,8 +317,19 @@ def shared_covariances(
         A, F, F_end, J, ulen, t_steady, merge_tol, steady_tol, return_marginals
     )
     return SharedCovariances(
-        lengths=ulen, t_steady=t_steady, P_inv=P_inv, F=F, F_end=F_end, J=J, loglik_const=loglik_const,
-        entropy=entropy, sum_cov=sum_cov, sum_cross=sum_cross, cov_first=cov_first, cov=cov, cross=cross,
+        lengths=ulen,
+        t_steady=t_steady,
+        P_inv=P_inv,
+        F=F,
+        F_end=F_end,
+        J=J,
+        loglik_const=loglik_const,
+        entropy=entropy,
+        sum_cov=sum_cov,
+        sum_cross=sum_cross,
+        cov_first=cov_first,
+        cov=cov,
+        cross=cross,
     )
 
 

@@ -75,13 +75,21 @@ def make_sequence_data(v: np.ndarray, lengths: np.ndarray) -> SequenceData:
     T = v.shape[0]
     alive = np.arange(T)[:, None] < lengths[None, :]
     return SequenceData(
-        v=v, lengths=lengths, group=np.searchsorted(unique_lengths, lengths), unique_lengths=unique_lengths,
-        alive=alive, v_sq=np.sum(v**2, axis=0),
+        v=v,
+        lengths=lengths,
+        group=np.searchsorted(unique_lengths, lengths),
+        unique_lengths=unique_lengths,
+        alive=alive,
+        v_sq=np.sum(v**2, axis=0),
     )
 
 
 def sufficient_statistics(
-    r: np.ndarray, m: np.ndarray, data: SequenceData, cov: CovarianceSums, m_shared: bool = False,
+    r: np.ndarray,
+    m: np.ndarray,
+    data: SequenceData,
+    cov: CovarianceSums,
+    m_shared: bool = False,
     workspace: dict | None = None,
 ) -> SufficientStatistics:
     """Statistics of MATH.md §3 for every component.
@@ -125,7 +133,9 @@ def sufficient_statistics(
         sm = np.einsum("tn,tnh->th", wt, mk[:, idx])
         sm_prev = np.zeros((T, H))
         sm_prev[1:] = np.einsum("tn,tnh->th", wt[1:], mk[:-1, idx])
-        Vw = np.multiply(data.v if full else data.v[:, idx], sw[None, :, None], out=_buffer(workspace, "Vw", (T, idx.size, V)))
+        Vw = np.multiply(
+            data.v if full else data.v[:, idx], sw[None, :, None], out=_buffer(workspace, "Vw", (T, idx.size, V))
+        )
         C_B = _cross(Vw, X)
         wg = w_group[:, k]
         out["W_B"].append(W_B + np.einsum("g,gij->ij", wg, cov.sum_cov[:, k]))

@@ -6,13 +6,13 @@ import sys
 import numpy as np
 import pytest
 from learn_helpers import lgssm_clusters
+from scipy.special import digamma
 
 from balero.learn import BayesianLGSSMMixture
 from balero.learn import mixture as mx
 from balero.learn import parameters as par
 from balero.learn.data import fit_standardisation, pack_sequences
 from balero.learn.smoother import LOG_2PI, shared_covariances
-from scipy.special import digamma
 
 
 @pytest.fixture(scope="module")
@@ -30,7 +30,8 @@ def fitted(small_data):
 def _monotone(bounds, prunes):
     b = np.asarray(bounds)
     bad = [
-        (i + 1, b[i] - b[i + 1]) for i in range(len(b) - 1)
+        (i + 1, b[i] - b[i + 1])
+        for i in range(len(b) - 1)
         if b[i + 1] < b[i] - 1e-9 * abs(b[i + 1]) and i not in prunes
     ]
     return bad
@@ -40,7 +41,12 @@ def _monotone(bounds, prunes):
 def test_bound_never_decreases_in_exact_mode(small_data, mu_mode):
     seqs, _ = small_data
     model = BayesianLGSSMMixture(
-        n_components=4, hidden_dim=3, max_iter=120, tol=0.0, mu_mode=mu_mode, learn_initial_mean_precision=True,
+        n_components=4,
+        hidden_dim=3,
+        max_iter=120,
+        tol=0.0,
+        mu_mode=mu_mode,
+        learn_initial_mean_precision=True,
         random_state=1,
     )
     with pytest.warns(mx.ConvergenceWarning):
@@ -111,15 +117,27 @@ def test_explicit_bound_matches_filter_form(small_data):
             total = 0.0
             for t in range(Ln):
                 total += 0.5 * np.sum(eL(post.a_V[k], post.b_V[k])) - 0.5 * V * LOG_2PI
-                total -= 0.5 * np.trace(np.diag(R) @ (np.outer(v[t], v[t]) - 2 * B @ np.outer(m[t], v[t]) + B @ P[t] @ B.T))
+                total -= 0.5 * np.trace(
+                    np.diag(R) @ (np.outer(v[t], v[t]) - 2 * B @ np.outer(m[t], v[t]) + B @ P[t] @ B.T)
+                )
                 total -= 0.5 * np.trace(model.S_B[k] @ P[t])
             for t in range(1, Ln):
                 d = m[t] - A @ m[t - 1]
-                E = P[t] - A @ Pc[t].T - Pc[t] @ A.T + A @ P[t - 1] @ A.T - np.outer(mu[t], d) - np.outer(d, mu[t]) + np.outer(mu[t], mu[t])
+                E = (
+                    P[t]
+                    - A @ Pc[t].T
+                    - Pc[t] @ A.T
+                    + A @ P[t - 1] @ A.T
+                    - np.outer(mu[t], d)
+                    - np.outer(d, mu[t])
+                    + np.outer(mu[t], mu[t])
+                )
                 total += 0.5 * np.sum(eL(post.a_H[k], post.b_H[k])) - 0.5 * H * LOG_2PI
                 total -= 0.5 * np.trace(np.diag(Q) @ E) + 0.5 * np.trace(model.S_A[k] @ P[t - 1]) + 0.5 * Q @ s[t]
             total += 0.5 * np.sum(eL(post.a_1[k], post.b_1[k])) - 0.5 * H * LOG_2PI - 0.5 * H / post.kappa[k]
-            total -= 0.5 * np.trace(np.diag(P1) @ (P[0] - np.outer(m1bar, m[0]) - np.outer(m[0], m1bar) + np.outer(m1bar, m1bar)))
+            total -= 0.5 * np.trace(
+                np.diag(P1) @ (P[0] - np.outer(m1bar, m[0]) - np.outer(m[0], m1bar) + np.outer(m1bar, m1bar))
+            )
             total += shared.entropy[g, k]
             np.testing.assert_allclose(L[n, k], total, rtol=1e-10)
 
@@ -185,7 +203,9 @@ def test_mu_update_is_a_stationary_point(small_data, mu_mode):
             d = m_all[k, 1:Ln, n] - m_all[k, : Ln - 1, n] @ post.A[k].T
             tot += r[n, k] * np.sum(-0.5 * rho[k] * ((d - mu[1:Ln]) ** 2 + var[1:Ln]))
         if mu_mode == "bayes":
-            tot -= par.kl_mu(hyper._replace(mu=mu[None], mu_var=var[None], mu_precision=hyper.mu_precision[k : k + 1]))[0]
+            tot -= par.kl_mu(hyper._replace(mu=mu[None], mu_var=var[None], mu_precision=hyper.mu_precision[k : k + 1]))[
+                0
+            ]
         return tot
 
     rng = np.random.default_rng(1)

@@ -8,8 +8,7 @@ import numpy as np
 import pytest
 from learn_helpers import lgssm_clusters
 
-from balero.learn import BayesianLGSSMMixture
-from balero.learn import persistence
+from balero.learn import BayesianLGSSMMixture, persistence
 
 
 @pytest.fixture(scope="module")

@@ -2,14 +2,13 @@
 
 import numpy as np
 import pytest
+from learn_helpers import dense_joint, random_model
 
 from balero.learn.smoother import (
     kalman_smoother_reference,
     shared_covariances,
     smoothed_means,
 )
-
-from learn_helpers import dense_joint, random_model
 
 
 def _blocks(cov, H, t, s):
@@ -39,11 +38,10 @@ def test_batched_smoother_matches_dense_joint_gaussian(rng, merge_tol):
                 np.testing.assert_allclose(shared.cov[g, t, k], _blocks(cov, H, t, t), atol=1e-12)
                 if t:
                     np.testing.assert_allclose(shared.cross[g, t, k], _blocks(cov, H, t, t - 1), atol=1e-12)
+            np.testing.assert_allclose(shared.sum_cov[g, k], sum(_blocks(cov, H, t, t) for t in range(L)), atol=1e-11)
             np.testing.assert_allclose(
-                shared.sum_cov[g, k], sum(_blocks(cov, H, t, t) for t in range(L)), atol=1e-11
-            )
-            np.testing.assert_allclose(
-                shared.sum_cross[g, k], sum((_blocks(cov, H, t, t - 1) for t in range(1, L)), np.zeros((H, H))),
+                shared.sum_cross[g, k],
+                sum((_blocks(cov, H, t, t - 1) for t in range(1, L)), np.zeros((H, H))),
                 atol=1e-11,
             )
             np.testing.assert_allclose(shared.cov_first[g, k], _blocks(cov, H, 0, 0), atol=1e-12)

@@ -124,7 +124,9 @@ def test_restarts_are_recorded_and_independent_of_n_jobs(seqs):
     assert a.lower_bound_ == max(r["lower_bound"] for r in a.restarts_)
     # same seeds, same restarts (bounds to rounding: worker processes may run BLAS with another thread count)
     for ra, rb in zip(a.restarts_, b.restarts_, strict=True):
-        assert {k: v for k, v in ra.items() if k != "lower_bound"} == {k: v for k, v in rb.items() if k != "lower_bound"}
+        assert {k: v for k, v in ra.items() if k != "lower_bound"} == {
+            k: v for k, v in rb.items() if k != "lower_bound"
+        }
         assert ra["lower_bound"] == pytest.approx(rb["lower_bound"], rel=1e-10)
     np.testing.assert_allclose(a.predict_proba(seqs), b.predict_proba(seqs), atol=1e-8)
     # a Generator random_state works too, and the same int seed reproduces
