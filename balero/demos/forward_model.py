@@ -64,6 +64,8 @@ class Prediction:
             plane before any hit (inf if none); a catch is a crossing inside the clearance.
         clearance: (m) radial offset allowed at entry.
         ball_path: (P, S, 3) ball centre (m) with ``trace=True``, else None.
+        hit_depth: (P,) m, how far inside the cup's footprint (outer radius + ball radius) the ball was at its
+            deepest overlap with the cup's solid (0 without a hit).
     """
 
     caught: np.ndarray
@@ -75,6 +77,7 @@ class Prediction:
     crossing_offset: np.ndarray
     clearance: float
     ball_path: np.ndarray | None = None
+    hit_depth: np.ndarray | None = None
 
     def cost(self) -> np.ndarray:
         """A search objective (P,) in m, lower is better, nearly continuous across the catch boundary.
@@ -84,7 +87,10 @@ class Prediction:
         through the wall still says how near it was).
         """
         caught_cost = np.nan_to_num(self.entry_offset) - self.clearance - 0.02
-        return np.where(self.caught, caught_cost, self.min_distance)
+        # A hit costs a step plus how deep into the cup's footprint the ball went, so the search is pushed to
+        # launch the ball beside the cup rather than through it.
+        miss_cost = self.min_distance + np.where(self.hit_outside, 0.01 + self.hit_depth, 0.0)
+        return np.where(self.caught, caught_cost, miss_cost)
 
 
 def predict(cup_positions: np.ndarray, dt: float, geometry: CupBallGeometry = CupBallGeometry(),
@@ -133,6 +139,7 @@ def predict(cup_positions: np.ndarray, dt: float, geometry: CupBallGeometry = Cu
     gvec = np.array([0.0, 0.0, -GRAVITY * dt])
     prev_rel = ball - cup[:, 0]
     crossing_offset = np.full(n_paths, np.inf)
+    hit_depth = np.zeros(n_paths)
     ball_path = None
     if trace:
         ball_path = np.empty((n_paths, n_steps, 3))
@@ -176,6 +183,7 @@ def predict(cup_positions: np.ndarray, dt: float, geometry: CupBallGeometry = Cu
         # A hit ends the chance of a catch but the flight is followed on (ignoring the collision), so the
         # miss distance stays a smooth objective for the search.
         hit |= overlap
+        hit_depth = np.where(overlap, np.maximum(hit_depth, g.outer_radius + g.ball_radius - rho), hit_depth)
         alive &= ~enter
         prev_rel = rel
         if trace:
@@ -189,4 +197,5 @@ def predict(cup_positions: np.ndarray, dt: float, geometry: CupBallGeometry = Cu
         min_dist[never] = 0.2 + np.linalg.norm(ball[never] - cup[never, -1] - target_offset, axis=1)
     return Prediction(caught=caught, entry_time=entry_time, entry_offset=entry_offset,
                       min_distance=min_dist, hit_outside=hit, release_time=release_time,
-                      crossing_offset=crossing_offset, clearance=clearance, ball_path=ball_path)
+                      crossing_offset=crossing_offset, clearance=clearance, ball_path=ball_path,
+                      hit_depth=hit_depth)

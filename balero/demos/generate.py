@@ -53,8 +53,8 @@ class GeneratorConfig:
         workspace: the arm's cup workspace for re-planning.
         geometry: forward-model sizes (from balero.sim's models).
         max_attempts: intents tried per trial before the slot is given up, default 40.
-        replan_generations: CMA-ES generations of the catch re-planning, default 15.
-        replan_popsize: its population, default 8.
+        replan_generations: CMA-ES generations of the catch re-planning, default 20.
+        replan_popsize: its population, default 10.
         sim_config: the Drake world; default ``balero.sim.BaleroConfig()``.
     """
 
@@ -62,8 +62,8 @@ class GeneratorConfig:
     workspace: search.Workspace = search.Workspace()
     geometry: forward_model.CupBallGeometry = forward_model.CupBallGeometry()
     max_attempts: int = 40
-    replan_generations: int = 15
-    replan_popsize: int = 8
+    replan_generations: int = 20
+    replan_popsize: int = 10
     sim_config: sim.BaleroConfig | None = None
 
 
@@ -77,8 +77,8 @@ def sim_geometry() -> forward_model.CupBallGeometry:
 
 
 def replanned_count(label: int) -> int:
-    """Via-points re-planned at the catch: the pumping swings (C2, C9) also re-plan their last swing."""
-    return 2 if label in (1, 8) else 1
+    """Via-points re-planned: the catch and the one before it (the last swing or jerk, moved half as much)."""
+    return 2
 
 
 @dataclasses.dataclass

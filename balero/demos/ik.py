@@ -39,7 +39,8 @@ class JointTrajectory:
         position_error: largest distance between the planned and reached cup position (m).
         tilt_error: largest angle between the cup axis and the vertical (rad).
         tilt: (T,) angle between the cup axis and the vertical (rad).
-        max_speed_ratio: largest |qdot| / ``balero.sim.VELOCITY_LIMITS`` over joints and time.
+        max_speed_ratio: largest |qdot| / ``balero.sim.VELOCITY_LIMITS`` over joints and time, with qdot the
+            finite difference of the returned samples.
         limit_margin: smallest distance of any joint to its limits (rad); < 0 means clipped at a limit.
     """
 
@@ -52,8 +53,9 @@ class JointTrajectory:
     max_speed_ratio: float
     limit_margin: float
 
-    def feasible(self, position_tolerance: float = 0.005, tilt_tolerance: float = 0.4) -> bool:
-        """On the path (default 5 mm), tilted at most `tilt_tolerance` (default 0.4 rad), within speed limits."""
+    def feasible(self, position_tolerance: float = 0.02, tilt_tolerance: float = 0.4) -> bool:
+        """Near the path (default 2 cm: where the arm cannot follow exactly, the Drake rollout of what it can do
+        decides), tilted at most `tilt_tolerance` (default 0.4 rad), within the joint speed limits."""
         return (self.position_error <= position_tolerance and self.tilt_error <= tilt_tolerance
                 and self.max_speed_ratio <= 1.0)
 
@@ -138,7 +140,6 @@ class CupIK:
         q_out = np.empty((n_out, 7))
         p_out = np.empty((n_out, 3))
         tilt_out = np.empty(n_out)
-        qdot_max = np.zeros(7)
         pos_err = tilt_err = 0.0
         margin = np.inf
         z_up = np.array([0.0, 0.0, 1.0])
@@ -186,9 +187,11 @@ class CupIK:
             q = q + qdot * dt
             margin = min(margin, float(np.min(np.minimum(q - self.lower, self.upper - q))))
             q = np.clip(q, self.lower, self.upper)
-            qdot_max = np.maximum(qdot_max, np.abs(qdot))
         t_out = times[::stride][:n_out]
+        # Speeds of what the controller is given (the sampled trajectory), not of single 1 kHz IK steps, whose
+        # momentary spikes where a joint meets its limit are filtered out by the sampling and smoothing.
+        speed = np.abs(np.gradient(q_out, t_out, axis=0)).max(axis=0)
         return JointTrajectory(times=t_out, q=q_out, cup_position=p_out, position_error=pos_err,
                                tilt_error=tilt_err, tilt=tilt_out,
-                               max_speed_ratio=float(np.max(qdot_max / np.asarray(sim.VELOCITY_LIMITS))),
+                               max_speed_ratio=float(np.max(speed / np.asarray(sim.VELOCITY_LIMITS))),
                                limit_margin=margin if np.isfinite(margin) else 0.0)

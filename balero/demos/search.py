@@ -132,73 +132,109 @@ def robust_cost(vectors: np.ndarray, rest: float, geometry: forward_model.CupBal
     return total, rate
 
 
+def _cma(x0, sigma0, lo, hi, popsize, generations, seed, score, stop_below=None):
+    """Bounded CMA-ES in the unit box; returns (best cost, best vector, evaluations, generations run)."""
+    span = hi - lo
+    es = cma.CMAEvolutionStrategy(np.clip((x0 - lo) / span, 0, 1), sigma0, {
+        "popsize": popsize, "bounds": [0, 1], "seed": seed, "verbose": -9, "maxiter": generations})
+    best_cost, best_x, n_eval, gen = np.inf, np.asarray(x0, float), 0, 0
+    for gen in range(1, generations + 1):
+        xs = np.array(es.ask())
+        cost, best_cost, best_x, n = score(lo + xs * span, best_cost, best_x)
+        n_eval += n
+        es.tell(list(xs), list(cost))
+        if es.stop() or (stop_below is not None and best_cost < stop_below):
+            break
+    return best_cost, best_x, n_eval, gen
+
+
 def search_nominal(label: int, start: styles.StyleParams, *,
                    geometry: forward_model.CupBallGeometry = forward_model.CupBallGeometry(),
-                   workspace: Workspace = Workspace(), generations: int = 40, popsize: int = 14,
-                   n_perturb: int = 8, timing_cv: float = 0.02, scatter: float = 0.01,
-                   random_state: int | np.random.Generator | None = 0,
-                   progress=None) -> tuple[styles.StyleParams, dict]:
-    """Finds a robust nominal for one style with CMA-ES on the forward model.
+                   workspace: Workspace = Workspace(), generations: int = 40, popsize: int = 16,
+                   n_perturb: int = 6, timing_cv: float = 0.02, scatter: float = 0.01,
+                   random_state: int | np.random.Generator | np.random.SeedSequence | None = 0,
+                   explore_restarts: int = 3) -> tuple[styles.StyleParams, dict]:
+    """Finds a robust nominal for one style with CMA-ES on the forward model, in two stages.
+
+    1. Explore: a wide search (σ0 = 0.25 of the box, population 24, ``generations`` generations, up to
+       ``explore_restarts`` restarts) for any candidate whose own rollout catches.
+    2. Robustify: a narrow search (σ0 = 0.08) from the best found, each candidate scored on itself and on
+       ``n_perturb`` perturbed copies (timing CV ``timing_cv``, via-point scatter ``scatter`` m), the copies
+       redrawn every generation and the incumbent rescored on them.
 
     Args:
         label: style 0..8.
-        start: the initial nominal (e.g. Appendix A's), also the centre of the search box.
+        start: the initial nominal (e.g. Appendix A's projected into the workspace), also the box centre.
         geometry: cup, string and ball sizes.
         workspace: reach shell and acceleration cap.
-        generations: CMA-ES iterations, default 40.
-        popsize: CMA-ES population, default 14.
-        n_perturb: perturbed copies per candidate, default 8 (common to all candidates of a generation).
+        generations: CMA-ES generations per stage, default 40.
+        popsize: population of the robust stage, default 16.
+        n_perturb: perturbed copies per candidate, default 6.
         timing_cv: relative timing noise of the copies, default 0.02.
         scatter: via-point scatter of the copies (m), default 0.01.
-        random_state: seed or generator for CMA-ES and the perturbations.
-        progress: optional callable(generation, best_cost) for progress reporting.
+        random_state: seed, SeedSequence or generator.
+        explore_restarts: restarts of the exploring stage until a catch is found, default 3.
 
     Returns:
-        (nominal, info) with ``info`` holding the best cost, its robust catch rate and the evaluations used.
+        (nominal, info) with ``info`` holding the final robust cost and catch rate (on 32 fresh copies), and
+        the evaluations used.
     """
     rng = np.random.default_rng(random_state)
     lo, hi = style_bounds(label, start)
-    span = hi - lo
-    x0 = (start.to_vector() - lo) / span
-    es = cma.CMAEvolutionStrategy(np.clip(x0, 0, 1), 0.12, {
-        "popsize": popsize, "bounds": [0, 1], "seed": int(rng.integers(1, 2**31 - 1)),
-        "verbose": -9, "maxiter": generations})
     n_via = start.n_via
-    best = (np.inf, start.to_vector(), 0.0)
-    n_eval = 0
-    for gen in range(generations):
-        xs = np.array(es.ask())
-        vecs = lo + xs * span
-        # Always rescore the incumbent with this generation's perturbations: fair comparison.
-        cand = np.vstack([vecs, best[1]])
-        cost, rate = robust_cost(cand, start.rest, geometry, workspace,
-                                 _perturbations(rng, n_perturb, n_via, timing_cv, scatter))
-        n_eval += cand.shape[0] * (n_perturb + 1)
-        es.tell(list(xs), list(cost[:-1]))
+
+    def plain(vecs, best_cost, best_x):
+        cost, _ = robust_cost(vecs, start.rest, geometry, workspace)
         i = int(np.argmin(cost))
-        best = (cost[i], cand[i], rate[i])
-        if progress is not None:
-            progress(gen, best[0])
-        if es.stop():
+        if cost[i] < best_cost:
+            best_cost, best_x = cost[i], vecs[i]
+        return cost, best_cost, best_x, len(vecs)
+
+    best_cost, best_x, n_eval = np.inf, start.to_vector(), 0
+    for _ in range(explore_restarts):
+        c, x, n, _ = _cma(best_x if np.isfinite(best_cost) else start.to_vector(), 0.25, lo, hi, 24,
+                          generations, int(rng.integers(1, 2**31 - 1)), plain, stop_below=-0.025)
+        n_eval += n
+        if c < best_cost:
+            best_cost, best_x = c, x
+        if best_cost < 0:
             break
-    final_cost, final_rate = robust_cost(best[1][None], start.rest, geometry, workspace,
+
+    def robust(vecs, best_cost, best_x):
+        cand = np.vstack([vecs, best_x])
+        copies, _ = robust_cost(cand, start.rest, geometry, workspace,
+                                _perturbations(rng, n_perturb, n_via, timing_cv, scatter))
+        own, _ = robust_cost(cand, start.rest, geometry, workspace)
+        # robust_cost averages the candidate with its copies; weigh the candidate's own rollout up to half.
+        cost = 0.5 * own + 0.5 * copies
+        # The incumbent is rescored on this generation's copies: a fair comparison, no lucky survivor.
+        i = int(np.argmin(cost))
+        return cost[:-1], cost[i], cand[i], len(cand) * (n_perturb + 1)
+
+    explored_x = best_x
+    _, best_x, n, gens = _cma(best_x, 0.08, lo, hi, popsize, generations, int(rng.integers(1, 2**31 - 1)),
+                              robust)
+    n_eval += n
+    _, own = robust_cost(best_x[None], start.rest, geometry, workspace)
+    if own[0] == 0 and best_cost < 0:
+        best_x = explored_x  # the robust stage drifted off a catching nominal: keep the one that catches
+    final_cost, final_rate = robust_cost(best_x[None], start.rest, geometry, workspace,
                                          _perturbations(np.random.default_rng(12345), 32, n_via,
                                                         timing_cv, scatter))
-    nominal = styles.StyleParams.from_vector(best[1], rest=start.rest)
+    nominal = styles.StyleParams.from_vector(best_x, rest=start.rest)
+    _, own_rate = robust_cost(best_x[None], start.rest, geometry, workspace)
     return nominal, {"cost": float(final_cost[0]), "robust_catch_rate": float(final_rate[0]),
-                     "evaluations": n_eval, "generations": gen + 1}
+                     "catches_unperturbed": bool(own_rate[0] > 0), "evaluations": n_eval}
 
 
 def _search_style(args):
     label, generations, seed, workspace = args
     start = workspace.project(styles.appendix_a_nominal(label))
-    best = None
-    for restart in range(2):
-        nominal, info = search_nominal(label, start, workspace=workspace, generations=generations, popsize=16,
-                                       n_perturb=6, random_state=np.random.SeedSequence([seed, label, restart]))
-        if best is None or info["cost"] < best[1]["cost"]:
-            best = (nominal, info)
-    nominal, info = best
+    from balero.demos import generate
+
+    nominal, info = search_nominal(label, start, workspace=workspace, generations=generations,
+                                   geometry=generate.sim_geometry(),
+                                   random_state=np.random.SeedSequence([seed, label]))
     info["drake"] = check_in_drake(nominal)
     return label, nominal, info
 
@@ -226,7 +262,7 @@ def search_all(labels, *, generations: int = 60, seed: int = 0, jobs: int = 1, p
     """Searches the nominals of several styles (in parallel over styles) and checks each in Drake.
 
     Each style starts from the notes' Appendix A nominal projected into the arm's workspace
-    (:meth:`Workspace.project`) and keeps the better of two CMA-ES restarts of :func:`search_nominal`.
+    (:meth:`Workspace.project`); see :func:`search_nominal` for the two stages.
 
     Returns:
         (label -> nominal, info with per-style ``scores``: forward-model cost, robust catch rate, evaluations,
@@ -256,7 +292,7 @@ def search_all(labels, *, generations: int = 60, seed: int = 0, jobs: int = 1, p
     if bar is not None:
         bar.close()
     info = {"source": (f"balero.demos.search.search_all: CMA-ES on the forward model from Appendix A projected into "
-                       f"the workspace; best of 2 restarts, {generations} generations, popsize 16, 6 perturbed "
-                       f"copies (2 % timing, 1 cm); seed {seed}"),
+                       f"the workspace; explore (sigma 0.25, popsize 24) then robustify (sigma 0.08, popsize 16, "
+                       f"6 perturbed copies: 2 % timing, 1 cm), {generations} generations each; seed {seed}"),
             "scores": {str(k): v[1] for k, v in sorted(out.items())}}
     return {k: v[0] for k, v in out.items()}, info

@@ -92,35 +92,45 @@ def sample_intent(nominal: styles.StyleParams, rng: np.random.Generator,
                   tempo=tempo, gains=gains)
 
 
-def motor_noise(path: np.ndarray, dt: float, seed: int, model: VariabilityModel = VariabilityModel()) -> np.ndarray:
-    """Signal-dependent displacement noise for a planned cup path.
+NOISE_HORIZON = 6.0
+"""Length of the canonical motor-noise realisation (s of movement time): longer than any movement."""
+NOISE_STEP = 1e-3
+
+
+def motor_noise(params: styles.StyleParams, times: np.ndarray, seed: int,
+                model: VariabilityModel = VariabilityModel()) -> np.ndarray:
+    """Signal-dependent displacement noise of a planned cup path.
+
+    The white noise is drawn on one canonical grid (``NOISE_STEP`` over ``NOISE_HORIZON``, from movement time
+    0), so one seed is one realisation whatever times it is evaluated at: the re-planned path of a trial meets
+    the same noise as its intent, and the executed path the same noise that the re-planning saw.
 
     Args:
-        path: (S, 3) planned cup offsets (m) sampled every `dt` s.
-        dt: sample period (s).
-        seed: seed of the noise realisation (the same seed gives the same noise on a re-planned path).
+        params: the planned via-points.
+        times: (S,) movement times (s; negative before the movement).
+        seed: seed of the realisation.
         model: variability sizes.
 
     Returns:
-        (S, 3) displacement noise (m) to add to the path; zero before the movement starts.
+        (S, 3) displacement noise (m): zero before the movement, constant after it.
     """
     rng = np.random.default_rng(seed)
-    speed = np.linalg.norm(np.gradient(path, dt, axis=0), axis=1)
-    white = rng.standard_normal(path.shape)
-    sos = butter(2, model.motor_noise_cutoff, fs=1.0 / dt, output="sos")
+    grid = np.arange(0.0, NOISE_HORIZON, NOISE_STEP)
+    path = styles.sample_path(params, grid)
+    speed = np.linalg.norm(np.gradient(path, NOISE_STEP, axis=0), axis=1)
+    sos = butter(2, model.motor_noise_cutoff, fs=1.0 / NOISE_STEP, output="sos")
     # Unit-variance low-passed noise, scaled by the planned speed: SD of the velocity error = k |v|.
-    smooth = sosfiltfilt(sos, white, axis=0)
-    smooth /= max(smooth.std(), 1e-12)
-    velocity_noise = model.motor_noise * speed[:, None] * smooth
-    return np.cumsum(velocity_noise, axis=0) * dt
+    smooth = sosfiltfilt(sos, rng.standard_normal((grid.size, 3)), axis=0)
+    smooth /= smooth.std(axis=0)
+    displacement = np.cumsum(model.motor_noise * speed[:, None] * smooth, axis=0) * NOISE_STEP
+    t = np.clip(np.asarray(times, dtype=float), 0.0, grid[-1])
+    return np.stack([np.interp(t, grid, displacement[:, i]) for i in range(3)], axis=1)
 
 
 def noisy_path(params: styles.StyleParams, times: np.ndarray, noise_seed: int,
                model: VariabilityModel = VariabilityModel()) -> np.ndarray:
-    """The cup offsets (S, 3) in m that the presenter executes: the planned path plus motor noise."""
-    dt = float(times[1] - times[0])
-    path = styles.sample_path(params, times)
-    return path + motor_noise(path, dt, noise_seed, model)
+    """The cup offsets (S, 3) in m that the presenter executes at movement `times` (s): plan plus motor noise."""
+    return styles.sample_path(params, times) + motor_noise(params, times, noise_seed, model)
 
 
 def replan_catch(intent: Intent, *, geometry: forward_model.CupBallGeometry = forward_model.CupBallGeometry(),
@@ -179,7 +189,9 @@ def replan_catch(intent: Intent, *, geometry: forward_model.CupBallGeometry = fo
     margin = pred0.caught[0] and cost0[0] < -0.004
     if margin:
         return finish(free.reshape(-1), 1, 0, True)
-    scale = np.tile([2.0 * sigma, sigma, sigma, sigma], k)
+    # The catch moves most; an earlier re-planned via-point (the last swing or jerk) moves half as much.
+    scale = np.concatenate([np.array([2.0 * sigma, sigma, sigma, sigma]) * (1.0 if i == k - 1 else 0.5)
+                            for i in range(k)])
     es = cma.CMAEvolutionStrategy(np.zeros(4 * k), 1.0, {
         "popsize": popsize, "seed": int(rng.integers(1, 2**31 - 1)), "verbose": -9,
         "CMA_stds": scale, "maxiter": generations})
