@@ -60,7 +60,7 @@ def make_data(rng, N, T, V, n_styles=9, H_true=6):
     return seqs
 
 
-def flop_count(N, T, V, H, K, n_weighted):
+def flop_count(steps, T, V, H, K, weighted_fraction):
     """Operation count (multiply-add = 2) of one iteration's dominant kernels.
 
     Covariance pass per (t, k): forward A F A' (4H^3), two SPD inverses via Cholesky + triangular inverse +
@@ -69,8 +69,8 @@ def flop_count(N, T, V, H, K, n_weighted):
     Gram (H^2), cross (2H^2), C_B (2VH).
     """
     cov = 25 * H**3 * T * K
-    means = (8 * H**2 + 2 * V * H) * N * T * K
-    stats = (3 * H**2 + 2 * V * H) * T * n_weighted
+    means = (8 * H**2 + 2 * V * H) * steps * K  # steps = sum of the sequence lengths
+    stats = (3 * H**2 + 2 * V * H) * steps * K * weighted_fraction
     return cov, means, stats
 
 
@@ -78,6 +78,7 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--N", type=int, default=124)
     ap.add_argument("--T", type=int, default=500)
+    ap.add_argument("--min-T", type=int, default=None, help="variable lengths: uniform in [min-T, T]")
     ap.add_argument("--V", type=int, default=14)
     ap.add_argument("--H", type=int, default=35)
     ap.add_argument("--K", type=int, default=50)
@@ -86,12 +87,15 @@ def main():
     ap.add_argument("--fit-iterations", type=int, default=10, help="iterations of the short real fit (0: skip)")
     args = ap.parse_args()
     N, T, V, H, K = args.N, args.T, args.V, args.H, args.K
-    print(f"sizes: N={N} T={T} V={V} H={H} K={K} component_batch_size={args.batch}")
+    lengths_note = f"T={T}" if args.min_T is None else f"T uniform in [{args.min_T}, {T}]"
+    print(f"sizes: N={N} {lengths_note} V={V} H={H} K={K} component_batch_size={args.batch}")
     peak_gemm = dgemm_rate()
     print(f"machine large-DGEMM rate (3000^2, numpy @): {peak_gemm:.1f} GFLOP/s")
 
     rng = np.random.default_rng(0)
     seqs = make_data(rng, N, T, V)
+    if args.min_T is not None:
+        seqs = [x[: int(L)] for x, L in zip(seqs, rng.integers(args.min_T, T + 1, size=N))]
     est = BayesianLGSSMMixture(n_components=K, hidden_dim=H, component_batch_size=args.batch)
     settings = mx._settings(est)
     data, _ = pack_sequences(seqs, fit_standardisation(seqs))
@@ -162,7 +166,7 @@ def main():
         f"{np.mean(r_new > 0):.0%} of r_nk > 0: {t_stats_typical:.2f} s, so a typical iteration takes "
         f"{total - timings['statistics (all r_nk > 0)'] + t_stats_typical:.2f} s)"
     )
-    c_cov, c_mean, c_stats = flop_count(N, T, V, H, K, n_weighted=N * K)
+    c_cov, c_mean, c_stats = flop_count(int(data.lengths.sum()), T, V, H, K, weighted_fraction=1.0)
     c_cov_done = c_cov * min(1.0, 2 * ts / T)  # transient forward and backward steps actually computed
     achieved = (c_cov_done + c_mean + c_stats) / total / 1e9
     print(

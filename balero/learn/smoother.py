@@ -334,11 +334,13 @@ def shared_covariances(
 
 
 def _backward_covariances(A, F, F_end, J, ulen, t_steady, merge_tol, steady_tol, return_marginals):
-    """Backward covariance passes for every distinct length, run together and merged when they agree.
+    """Backward covariance passes for every distinct length (MATH.md §9, variable lengths).
 
-    In the forward steady region (t >= t_steady) the recursion has constant coefficients; once only the
-    reference branch is left and it has stopped changing, the steps down to the next branch start (or to
-    t_steady) are added in one go.
+    Steady region (t >= t_steady): the recursion has constant coefficients and every length ending there starts
+    from the same F_end, so each is a time shift of one sequence S_j = Sigma_{end-j} (S_0 = F_end,
+    S_{j+1} = C + J S_j J'), computed once until it converges; sums over t follow from prefix sums of S.
+    Transient region (t < t_steady) and lengths ending there: the passes run together as branches and merge
+    with the longest one as soon as they agree to ``merge_tol``. Exact up to the two tolerances.
     """
     T = int(ulen[-1])
     K, H = F.shape[1], F.shape[2]
@@ -348,31 +350,75 @@ def _backward_covariances(A, F, F_end, J, ulen, t_steady, merge_tol, steady_tol,
     cov_first = np.zeros((G, K, H, H))
     cov = np.zeros((G, T, K, H, H)) if return_marginals else None
     cross = np.zeros((G, T, K, H, H)) if return_marginals else None
-    ref = G - 1  # the longest length: every other branch merges into it
     ends = ulen - 1
+    ref = G - 1  # the longest length: every other branch merges into it
     active: list[int] = []
     sig: dict[int, np.ndarray] = {}
-    # merged[g] = (t0, ref sums accumulated over t >= t0 at merge time): Sigma^g_s = Sigma^ref_s for s < t0 + 1
-    merged: dict[int, tuple[int, np.ndarray, np.ndarray]] = {}
-    C_steady = None
-    ref_still = False  # the reference branch stopped changing (in the steady region)
-    t = T - 1
-    while t >= 0:
-        if active:
-            i_t = min(t, t_steady)
-            Jt = J[i_t]
-            if t >= t_steady:
-                if C_steady is None:
-                    C_steady = F[i_t] - Jt @ A @ F[i_t]
-                C = C_steady
+    merges: list[tuple[int, int, int, np.ndarray, np.ndarray]] = []  # (g, into, t, into's sums at that time)
+    t_top = T - 1
+
+    if t_steady < T:
+        ts = t_steady
+        t_top = ts - 1
+        Jss = J[ts]
+        Css = F[ts] - Jss @ A @ F[ts]
+        S_list, X_list = [F_end[ref]], []
+        converged = False
+        while len(S_list) - 1 < T - 1 - ts:
+            prev = S_list[-1]
+            X_list.append(prev @ _T(Jss))  # Cov(h_{t+1}, h_t) with Sigma_{t+1} = prev
+            nxt = Css + Jss @ prev @ _T(Jss)
+            S_list.append(0.5 * (nxt + _T(nxt)))
+            if steady_tol > 0 and _converged(S_list[-1], prev, steady_tol):
+                converged = True
+                break
+        S = np.stack(S_list)  # (nS, K, H, H); S[-1] is the fixed point if converged
+        nS = S.shape[0]
+        X_last = S[-1] @ _T(Jss)
+        A_pre = np.concatenate([np.zeros((1, K, H, H)), np.cumsum(S, axis=0)])  # A_pre[n] = sum_{i<n} S_i
+        X_all = np.stack(X_list) if X_list else np.zeros((0, K, H, H))
+        X_pre = np.concatenate([np.zeros((1, K, H, H)), np.cumsum(X_all, axis=0)])
+
+        def s_sum(n):  # sum_{i<n} S_i
+            return A_pre[n] if n <= nS else A_pre[nS] + (n - nS) * S[-1]
+
+        def x_sum(n):  # sum_{i<n} X_i
+            return X_pre[n] if n <= X_all.shape[0] else X_pre[-1] + (n - X_all.shape[0]) * X_last
+
+        rep = None  # the branch that carries every length whose S has converged by t_steady
+        for g in range(G - 1, -1, -1):
+            d = int(ends[g]) - ts
+            if d < 0:
+                break
+            sum_cov[g] += s_sum(d + 1)
+            sum_cross[g] += x_sum(d)
+            if return_marginals:
+                idx = np.minimum(ends[g] - np.arange(ts, ends[g] + 1), nS - 1)
+                cov[g, ts : ends[g] + 1] = S[idx]
+                for i in range(d):
+                    cross[g, ends[g] - i] = X_all[i] if i < X_all.shape[0] else X_last
+            if converged and d >= nS - 1:
+                if rep is None:
+                    rep = g
+                    sig[g] = S[-1].copy()
+                    active.append(g)
+                else:
+                    merges.append((g, rep, ts, sum_cov[rep].copy(), sum_cross[rep].copy()))
             else:
-                C = F[t] - Jt @ A @ F[t]  # shared part F_t - J_t P_{t+1|t} J_t'
+                sig[g] = S[min(d, nS - 1)].copy()
+                active.append(g)
+        if ts == 0:  # cannot happen (t_steady >= 1), kept for safety
+            for g in active:
+                cov_first[g] = sig[g]
+
+    for t in range(t_top, -1, -1):
+        if active:
+            Jt = J[t]
+            C = F[t] - Jt @ A @ F[t]  # shared part F_t - J_t P_{t+1|t} J_t'
             stack = np.stack([sig[g] for g in active])  # (n_active, K, H, H)
             xc = stack @ _T(Jt)  # Cov(h_{t+1}, h_t)
             new = C + Jt @ stack @ _T(Jt)
             new = 0.5 * (new + _T(new))
-            if t >= t_steady and steady_tol > 0 and active == [ref]:
-                ref_still = _converged(new[0], stack[0], steady_tol)
             for i, g in enumerate(active):
                 sig[g] = new[i]
                 sum_cov[g] += new[i]
@@ -385,49 +431,31 @@ def _backward_covariances(A, F, F_end, J, ulen, t_steady, merge_tol, steady_tol,
             sig[g] = F_end[g].copy()
             sum_cov[g] += F_end[g]
             active.append(g)
-            ref_still = False
             if return_marginals:
                 cov[g, t] = F_end[g]
         if t == 0:
             for g in active:
                 cov_first[g] = sig[g]
             break
-        if merge_tol > 0 and len(active) > 1:
+        if merge_tol > 0 and len(active) > 1 and ref in sig:
             scale = np.max(np.abs(sig[ref]))
             keep = []
             for g in active:
                 if g != ref and np.max(np.abs(sig[g] - sig[ref])) <= merge_tol * scale:
-                    merged[g] = (t, sum_cov[ref].copy(), sum_cross[ref].copy())
+                    merges.append((g, ref, t, sum_cov[ref].copy(), sum_cross[ref].copy()))
                     del sig[g]
                 else:
                     keep.append(g)
             active = keep
-        if ref_still and active == [ref] and t > t_steady:
-            # Sigma_s = Sigma_t for s = t-1 down to j+1 (no branch starts there and the coefficients are constant)
-            below = ends[ends < t]
-            j = max(int(below.max()) if below.size else -1, t_steady - 1)
-            n_skip = t - 1 - j
-            if n_skip > 0:
-                S = sig[ref]
-                X = S @ _T(J[t_steady])
-                sum_cov[ref] += n_skip * S
-                sum_cross[ref] += n_skip * X
-                if return_marginals:
-                    cov[ref, j + 1 : t] = S
-                    cross[ref, j + 2 : t + 1] = X
-                t = j + 1
-                if t == 0:
-                    cov_first[ref] = S
-                    break
-        t -= 1
-    for g, (t0, ref_cov_at, ref_cross_at) in merged.items():
-        # Sigma^g_s == Sigma^ref_s for s <= t0, so the sums over s < t0 are the reference's.
-        sum_cov[g] += sum_cov[ref] - ref_cov_at
-        sum_cross[g] += sum_cross[ref] - ref_cross_at
-        cov_first[g] = cov_first[ref]
+    # Sigma^g_s == Sigma^into_s for s < t0 (merged at t0), so those sums are the target's; resolve the latest
+    # merges (smallest t0) first, because a target may itself have merged later.
+    for g, into, t0, cov_at, cross_at in sorted(merges, key=lambda item: item[2]):
+        sum_cov[g] += sum_cov[into] - cov_at
+        sum_cross[g] += sum_cross[into] - cross_at
+        cov_first[g] = cov_first[into]
         if return_marginals:
-            cov[g, :t0] = cov[ref, :t0]
-            cross[g, 1 : t0 + 1] = cross[ref, 1 : t0 + 1]
+            cov[g, :t0] = cov[into, :t0]
+            cross[g, 1 : t0 + 1] = cross[into, 1 : t0 + 1]
     return sum_cov, sum_cross, cov_first, cov, cross
 
 

@@ -107,15 +107,15 @@ def test_inconsistent_inputs_are_refused(rng):
         shared_covariances(model._replace(B=np.zeros((1, 2, 4))), np.array([5]))
 
 
-@pytest.mark.parametrize("return_marginals", [False, True])
-def test_riccati_steady_state_equals_full_recursion(rng, return_marginals):
+@pytest.mark.parametrize("return_marginals, merge_tol", [(False, 1e-13), (True, 1e-13), (True, 0.0)])
+def test_riccati_steady_state_equals_full_recursion(rng, return_marginals, merge_tol):
     """Long mixed-length sequences whose ends lie in the steady region: the same results as without it."""
     K, H, V = 2, 3, 3
-    lengths = np.array([150, 120, 150, 97, 8, 149, 131, 131])
+    lengths = np.array([150, 120, 150, 97, 8, 149, 131, 131, 25, 21])
     T = lengths.max()
     model = random_model(rng, K, T, H, V)
     v = rng.normal(size=(lengths.size, T, V))
-    fast = shared_covariances(model, lengths, return_marginals=return_marginals)
+    fast = shared_covariances(model, lengths, merge_tol=merge_tol, return_marginals=return_marginals)
     full = shared_covariances(model, lengths, merge_tol=0.0, steady_tol=0.0, return_marginals=return_marginals)
     assert fast.t_steady < 90 and full.t_steady == T  # the steady state is really used
     assert fast.P_inv.shape[0] == fast.t_steady + 1
