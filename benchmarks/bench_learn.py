@@ -23,6 +23,7 @@ import time
 import tracemalloc
 
 import numpy as np
+import scipy.optimize  # noqa: F401  (its one-off import, ~0.2 s, would otherwise land in the first q(Theta) timing)
 
 from balero.learn import BayesianLGSSMMixture, assignments, parameters
 from balero.learn import mixture as mx
