@@ -351,7 +351,9 @@ class BayesianLGSSMMixture:
             ``np.random.SeedSequence``, so results do not depend on ``n_jobs``.
         warm_start: continue from the fitted state (same sequences) instead of restarting.
         verbose: 0 silent; 1 progress bars (bound and number of live templates).
-        n_jobs: worker processes for the restarts (-1: all cores). Default 1.
+        n_jobs: worker processes for the restarts (-1: all cores), each with one BLAS thread. Workers are
+            spawned, so a script that fits with n_jobs > 1 needs the usual ``if __name__ == "__main__":`` guard.
+            Default 1.
 
     Attributes (after ``fit``; components are relabelled 0..n_templates_-1 by decreasing weight):
         n_templates_: number of surviving components.
