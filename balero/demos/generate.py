@@ -251,8 +251,12 @@ def generate(n: int = 124, *, seed: int = 0, counts: tuple[int, ...] | None = No
     config = config or GeneratorConfig(geometry=sim_geometry())
     nominals = nominals or styles.load_nominals()[0]
     counts = _resolve_counts(n, counts, labels)
-    slot_labels = np.repeat(np.arange(styles.N_STYLES), counts)
-    seeds = np.random.SeedSequence(seed).spawn(len(slot_labels))
+    # Trials in a seeded random order of styles, as a presenter choosing freely would give them (and so a
+    # learner cannot lean on the order); each slot has its own child seed.
+    master = np.random.SeedSequence(seed)
+    order_seed, slot_seed = master.spawn(2)
+    slot_labels = np.random.default_rng(order_seed).permutation(np.repeat(np.arange(styles.N_STYLES), counts))
+    seeds = slot_seed.spawn(len(slot_labels))
     tasks = [(i, int(k), nominals[int(k)].to_json(), seeds[i], config) for i, k in enumerate(slot_labels)]
     results = {}
     t0 = time.perf_counter()
@@ -289,8 +293,8 @@ def _tick(bar, results):
         return
     accepted = sum(r[1] is not None for r in results.values())
     attempts = sum(r[2].intents for r in results.values())
-    bar.set_postfix(accepted=accepted, attempts=attempts)
     bar.update(1)
+    bar.set_postfix(accepted=accepted, attempts=attempts)
 
 
 def _resolve_counts(n, counts, labels) -> np.ndarray:

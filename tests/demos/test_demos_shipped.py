@@ -1,0 +1,80 @@
+"""The shipped default dataset: what the main job learns from. Each property here can fail."""
+
+import numpy as np
+import pytest
+
+import balero.demos
+from balero import sim
+from balero.demos import recording, styles
+
+
+@pytest.fixture(scope="module")
+def data():
+    return balero.demos.load_default()
+
+
+def _relative_ranges(data, idx):
+    return np.array([np.ptp(data.cup_paths[i], axis=0) for i in idx])  # (n, 3): x, y, z range (m)
+
+
+def test_contract(data):
+    assert len(data) == 124
+    assert data.sample_rate == 200.0
+    assert data.style_names == list(styles.STYLE_NAMES)
+    assert {s.shape for s in data.sequences} == {(recording.N_FRAMES, 14)}
+    assert set(np.unique(data.labels)) <= set(range(9))
+    counts = data.counts()
+    assert counts.min() >= 3 and len(set(counts.tolist())) > 1  # every style present, uneven like real data
+    for t, q in data.commanded[:5]:
+        assert q.shape == (t.size, 7)
+
+
+def test_velocities_agree_with_the_angles_to_noise_level(data):
+    for n in range(0, len(data), 13):
+        seq = data.sequences[n]
+        fd = np.gradient(seq[:, :7], 1.0 / data.sample_rate, axis=0)
+        sigma = np.radians(data.metadata["noise_deg"][n])
+        # A central difference of white noise has SD sigma * rate / sqrt(2); the estimate is smoother still.
+        bound = 3.0 * sigma * data.sample_rate / np.sqrt(2.0)
+        assert np.sqrt(np.mean((fd - seq[:, 7:]) ** 2)) < bound
+        # ...and it is an estimate: it does not equal the true derivative exactly either.
+        assert not np.allclose(fd, seq[:, 7:])
+
+
+def test_styles_are_physically_distinct(data):
+    ranges = {k: np.median(_relative_ranges(data, np.flatnonzero(data.labels == k)), axis=0) for k in range(9)}
+    drops = [ranges[3][2], ranges[4][2]]
+    swings = [ranges[k][2] for k in (0, 1, 2, 7, 8)]
+    assert min(drops) > 1.3 * max(swings)  # the drops' vertical range dwarfs the swings'
+    for k in (0, 1, 2):  # sideways styles move mostly in y
+        assert ranges[k][1] > ranges[k][0]
+    for k in (7, 8):  # forward-backward styles move mostly in x
+        assert ranges[k][0] > ranges[k][1]
+    assert ranges[8][2] < ranges[7][2]  # C9 loses little height, C8 rises
+
+
+def test_variability_is_real(data):
+    flat = np.stack([s.ravel() for s in data.sequences])
+    d = np.linalg.norm(flat[:, None] - flat[None], axis=-1)
+    assert d[np.triu_indices(len(data), 1)].min() > 0.0  # no two trials identical
+    for k in range(9):
+        idx = np.flatnonzero(data.labels == k)
+        duration = data.metadata["movement_duration"][idx]
+        cv = duration.std() / duration.mean()
+        assert 0.02 < cv < 0.25, (k, cv)
+        amp = np.linalg.norm(_relative_ranges(data, idx), axis=1)
+        assert 0.02 < amp.std() / amp.mean() < 0.35, k
+
+
+def test_alignment_and_length_do_not_give_the_style_away(data):
+    onset_frames = (data.metadata["onset_time"] - data.metadata["window_start"]) * data.sample_rate
+    assert np.ptp(onset_frames) >= 20  # a jittered pre-roll, not a fixed start
+
+
+@pytest.mark.slow
+def test_replayed_trials_catch(data):
+    # One trial of three different styles, through the same controller the templates use, no correction.
+    for n in (int(np.flatnonzero(data.labels == k)[0]) for k in (0, 3, 7)):
+        result = sim.simulate_episode(data.commanded[n], correction=False)
+        assert result.caught, n
+        assert abs(result.catch_time - data.metadata["catch_time"][n]) < 0.02
