@@ -4,7 +4,8 @@ One trial of style k (:func:`perform_trial`):
 
 1. draw the intent around the style's nominal (:func:`balero.demos.variability.sample_intent`);
 2. re-plan the catch under the trial's own motor noise until the presenter's forward model predicts a catch
-   (:func:`balero.demos.variability.replan_catch`);
+   (:func:`balero.demos.variability.replan_catch`); it returns up to four distinct predicted catches, tried
+   in the world best first;
 3. map the cup path to the 7 joints (:class:`balero.demos.ik.CupIK`: Drake InverseKinematics for the start
    posture, differential IK with a posture term for the movement), rejecting plans outside the joint-speed
    limits, off the path, or with a tilted cup at the catch;
@@ -55,6 +56,7 @@ class GeneratorConfig:
         max_attempts: intents tried per trial before the slot is given up, default 40.
         replan_generations: CMA-ES generations of the catch re-planning, default 20.
         replan_popsize: its population, default 10.
+        alternatives: predicted catches of one re-planning tried in the Drake world, best first, default 4.
         sim_config: the Drake world; default ``balero.sim.BaleroConfig()``.
     """
 
@@ -64,6 +66,7 @@ class GeneratorConfig:
     max_attempts: int = 40
     replan_generations: int = 20
     replan_popsize: int = 10
+    alternatives: int = 4
     sim_config: sim.BaleroConfig | None = None
 
 
@@ -134,7 +137,10 @@ def plan_commanded(params: styles.StyleParams, intent: variability.Intent, model
     path = solver.default_cup_position + intent.start_offset + offsets
     posture = np.clip(solver.q_default + intent.posture_offset, solver.lower, solver.upper)
     q_start = solver.solve_start(path[0], posture)
-    return solver.follow(times, path, q_start, posture, output_period=COMMAND_PERIOD), times, path
+    # The null space is pulled to the start posture itself (already the upright posture nearest the trial's
+    # relaxed one): pulling to the relaxed posture would move the arm during the initial hold, and that
+    # motion starts the ball swinging before the movement does.
+    return solver.follow(times, path, q_start, q_start, output_period=COMMAND_PERIOD), times, path
 
 
 def perform_trial(label: int, nominal: styles.StyleParams, seed_seq: np.random.SeedSequence,
@@ -161,26 +167,33 @@ def perform_trial(label: int, nominal: styles.StyleParams, seed_seq: np.random.S
         params, rinfo = variability.replan_catch(
             intent, geometry=config.geometry, workspace=config.workspace, model=config.variability,
             n_replanned=replanned_count(label), popsize=config.replan_popsize,
-            generations=config.replan_generations, rng=rng)
+            generations=config.replan_generations, rng=rng, n_alternatives=config.alternatives)
         counts.forward_rollouts += rinfo["rollouts"]
         if not rinfo["predicted_catch"]:
             counts.replan_failed += 1
             continue
-        try:
-            plan, _, _ = plan_commanded(params, intent, config.variability)
-        except RuntimeError:
-            counts.ik_failed += 1
-            continue
-        catch_at = HOLD_BEFORE + params.rest + params.durations.sum()
-        near_catch = np.abs(plan.times - catch_at) < 0.3
-        if not plan.feasible() or plan.tilt[near_catch].max() > MAX_CATCH_TILT:
-            counts.ik_failed += 1
-            continue
-        commanded = (plan.times, plan.q)
-        counts.drake_episodes += 1
-        quick = sim.simulate_episode(commanded, config=sim_config, correction=False)
-        if not quick.caught:
-            counts.sim_missed += 1
+        # Execute the predicted catches in the world, best first, until one is caught.
+        caught, executed = False, False
+        for params in rinfo["alternatives"]:
+            try:
+                plan, _, _ = plan_commanded(params, intent, config.variability)
+            except RuntimeError:
+                continue
+            catch_at = HOLD_BEFORE + params.rest + params.durations.sum()
+            near_catch = np.abs(plan.times - catch_at) < 0.3
+            if not plan.feasible() or plan.tilt[near_catch].max() > MAX_CATCH_TILT:
+                continue
+            commanded = (plan.times, plan.q)
+            counts.drake_episodes += 1
+            executed = True
+            if sim.simulate_episode(commanded, config=sim_config, correction=False).caught:
+                caught = True
+                break
+        if not caught:
+            if executed:
+                counts.sim_missed += 1
+            else:
+                counts.ik_failed += 1
             continue
         counts.drake_episodes += 1
         full = sim.simulate_episode(commanded, config=record_config, correction=False, record=True,
@@ -229,7 +242,7 @@ def _slot(args):
 def generate(n: int = 124, *, seed: int = 0, counts: tuple[int, ...] | None = None,
              nominals: dict[int, styles.StyleParams] | None = None, jobs: int = 1,
              config: GeneratorConfig | None = None, progress: bool = True,
-             labels: list[int] | None = None) -> tuple[Demonstrations, dict]:
+             labels: list[int] | None = None, checkpoint: str | None = None) -> tuple[Demonstrations, dict]:
     """Generates a demonstrations dataset.
 
     Args:
@@ -241,6 +254,8 @@ def generate(n: int = 124, *, seed: int = 0, counts: tuple[int, ...] | None = No
         config: generator settings; default ``GeneratorConfig`` with balero.sim's cup geometry.
         progress: show a tqdm progress bar.
         labels: generate only these styles (the others get 0 trials).
+        checkpoint: if given, the trials accepted so far are saved there (atomically) every 10 finished slots,
+            so a long run that is interrupted leaves a usable partial dataset.
 
     Returns:
         (dataset, report) where the report holds per-style attempt counts, acceptance rates and timings.
@@ -260,6 +275,17 @@ def generate(n: int = 124, *, seed: int = 0, counts: tuple[int, ...] | None = No
     tasks = [(i, int(k), nominals[int(k)].to_json(), seeds[i], config) for i, k in enumerate(slot_labels)]
     results = {}
     t0 = time.perf_counter()
+
+    def save_checkpoint():
+        if checkpoint is None or len(results) % 10:
+            return
+        done = [results[i][1] for i in sorted(results) if results[i][1] is not None]
+        if done:
+            from balero.demos import dataset
+
+            dataset.save(_assemble(done, seed, config, _report(results, time.perf_counter() - t0, jobs)),
+                          checkpoint)
+
     bar = None
     if progress:
         from tqdm.auto import tqdm
@@ -271,12 +297,14 @@ def generate(n: int = 124, *, seed: int = 0, counts: tuple[int, ...] | None = No
                 index, label, trial, c = _slot(task)
                 results[index] = (label, trial, c)
                 _tick(bar, results)
+                save_checkpoint()
         else:
             with concurrent.futures.ProcessPoolExecutor(max_workers=jobs) as pool:
                 for fut in concurrent.futures.as_completed([pool.submit(_slot, t) for t in tasks]):
                     index, label, trial, c = fut.result()
                     results[index] = (label, trial, c)
                     _tick(bar, results)
+                    save_checkpoint()
     finally:
         if bar is not None:
             bar.close()

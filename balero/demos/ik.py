@@ -105,7 +105,7 @@ class CupIK:
         q = ik.q()
         ik.AddPositionConstraint(self.cup, np.zeros(3), self.world, np.asarray(cup_position) - 1e-4,
                                  np.asarray(cup_position) + 1e-4)
-        ik.AddAngleBetweenVectorsConstraint(self.cup, [0.0, 0.0, 1.0], self.world, [0.0, 0.0, 1.0], 0.0, 0.01)
+        ik.AddAngleBetweenVectorsConstraint(self.cup, [0.0, 0.0, 1.0], self.world, [0.0, 0.0, 1.0], 0.0, 1e-4)
         prog = ik.get_mutable_prog()
         prog.AddQuadraticErrorCost(np.eye(7), np.asarray(posture, dtype=float), q)
         prog.SetInitialGuess(q, np.clip(posture, self.lower, self.upper))

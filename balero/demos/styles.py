@@ -211,6 +211,7 @@ def save_nominals(nominals: dict[int, StyleParams], path: str, info: dict | None
     try:
         with os.fdopen(fd, "w") as f:
             json.dump(doc, f, indent=1)
+        os.chmod(tmp, 0o644)
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):

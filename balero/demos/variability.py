@@ -136,7 +136,9 @@ def noisy_path(params: styles.StyleParams, times: np.ndarray, noise_seed: int,
 def replan_catch(intent: Intent, *, geometry: forward_model.CupBallGeometry = forward_model.CupBallGeometry(),
                  workspace: search.Workspace = search.Workspace(), model: VariabilityModel = VariabilityModel(),
                  n_replanned: int = 1, sigma: float = 0.05, popsize: int = 8, generations: int = 15,
-                 rng: np.random.Generator | None = None, horizon: float = 0.8) -> tuple[styles.StyleParams, dict]:
+                 rng: np.random.Generator | None = None, horizon: float = 0.8,
+                 execution_error=None, centring: float = 0.008,
+                 n_alternatives: int = 4) -> tuple[styles.StyleParams, dict]:
     """Re-plans the last via-point(s) of a trial so the forward model predicts a catch.
 
     The presenter keeps the first part of the movement and moves the catch (its position and when it is
@@ -154,10 +156,17 @@ def replan_catch(intent: Intent, *, geometry: forward_model.CupBallGeometry = fo
         generations: at most this many generations, default 15.
         rng: generator for CMA-ES's seed.
         horizon: time followed after the settle knot (s).
+        execution_error: optional callable(times (S,) movement time s) -> (S, 3) m: how the executed cup
+            path was seen to deviate from the plan in an earlier execution (inverse kinematics and tracking);
+            the forward model then predicts plan + error, like a person correcting for their own bias.
+        centring: a re-planned catch must bring the ball into the cup within this distance of its axis (m),
+            default 0.008: the search stops early only for such a catch.
+        n_alternatives: at most this many distinct predicted catches are returned, best first, default 4.
 
     Returns:
-        (params, info) where info has ``predicted_catch`` (bool), ``rollouts`` (forward-model evaluations) and
-        ``generations``.
+        (params, info) where params is the best re-planned trial and info has ``predicted_catch`` (bool),
+        ``alternatives`` (up to `n_alternatives` distinct predicted catches, best first, as StyleParams),
+        ``costs`` (their forward-model costs), ``rollouts`` (forward-model evaluations) and ``generations``.
     """
     rng = rng if rng is not None else np.random.default_rng(0)
     base = intent.params.to_vector().reshape(-1, 4)
@@ -173,39 +182,62 @@ def replan_catch(intent: Intent, *, geometry: forward_model.CupBallGeometry = fo
         times = np.arange(0.0, t_end, search.DT)
         paths = np.stack([noisy_path(styles.StyleParams.from_vector(c, intent.params.rest), times,
                                      intent.noise_seed, model) for c in cands])
+        if execution_error is not None:
+            paths = paths + execution_error(times)[None]
         pred = forward_model.predict(paths, search.DT, geometry)
         accel = np.abs(np.diff(paths, 2, axis=1) / search.DT**2).max(axis=(1, 2))
         penalty = 0.001 * np.maximum(accel - workspace.max_acceleration, 0) + 2.0 * workspace.violation(paths)
         return pred.cost() + penalty, pred
 
-    def finish(free_vector, rollouts, gens, caught):
+    def to_params(free_vector):
         v = base.copy()
         v[n_via - k:] = free_vector.reshape(k, 4)
         v[:, 0] = np.maximum(v[:, 0], 0.06)
-        return styles.StyleParams.from_vector(v.reshape(-1), intent.params.rest), {
-            "predicted_catch": bool(caught), "rollouts": rollouts, "generations": gens}
+        return styles.StyleParams.from_vector(v.reshape(-1), intent.params.rest)
 
+    def finish(rollouts, gens):
+        # Every distinct predicted catch, best first: the caller tries them in the world in that order (a
+        # person who sees the first correction fail tries the next best one).
+        catches.sort(key=lambda c: c[0])
+        kept = []
+        for c, x in catches:
+            if all(np.linalg.norm(x - y) > 0.005 for _, y in kept):
+                kept.append((c, x))
+            if len(kept) == n_alternatives:
+                break
+        best = kept[0][1] if kept else best_x
+        return to_params(best), {"predicted_catch": bool(kept), "rollouts": rollouts, "generations": gens,
+                                 "alternatives": [to_params(x) for _, x in kept],
+                                 "costs": [float(c) for c, _ in kept]}
+
+    catches = []
     cost0, pred0 = evaluate(free.reshape(1, -1))
-    margin = pred0.caught[0] and cost0[0] < -0.004
-    if margin:
-        return finish(free.reshape(-1), 1, 0, True)
+    # Forward-model cost of a catch is entry offset - clearance - 0.02 (see Prediction.cost): a catch whose
+    # ball enters within ``centring`` of the cup axis has the margin to survive the model's few-mm errors.
+    good_enough = -0.02 - (pred0.clearance - centring)
+    best_cost, best_x, rollouts = cost0[0], free.reshape(-1), 1
+    if pred0.caught[0]:
+        catches.append((cost0[0], free.reshape(-1)))
+    if cost0[0] < good_enough:
+        return finish(1, 0)
     # The catch moves most; an earlier re-planned via-point (the last swing or jerk) moves half as much.
     scale = np.concatenate([np.array([2.0 * sigma, sigma, sigma, sigma]) * (1.0 if i == k - 1 else 0.5)
                             for i in range(k)])
     es = cma.CMAEvolutionStrategy(np.zeros(4 * k), 1.0, {
         "popsize": popsize, "seed": int(rng.integers(1, 2**31 - 1)), "verbose": -9,
         "CMA_stds": scale, "maxiter": generations})
-    best_cost, best_x, rollouts = cost0[0], free.reshape(-1), 1
-    for gen in range(generations):
+    gen = 0
+    for gen in range(1, generations + 1):
         steps = np.array(es.ask())
         xs = free.reshape(-1) + steps
-        cost, _ = evaluate(xs)
+        cost, pred = evaluate(xs)
         rollouts += len(xs)
         es.tell(list(steps), list(cost))
+        catches.extend((c, x) for c, x, ok in zip(cost, xs, pred.caught) if ok and c < -0.02)
         i = int(np.argmin(cost))
         if cost[i] < best_cost:
             best_cost, best_x = cost[i], xs[i]
-        # Stop once the predicted catch has a few millimetres of margin: a person stops correcting then.
-        if best_cost < -0.004:
+        # Stop once a predicted catch is well centred: a person stops correcting then.
+        if best_cost < good_enough:
             break
-    return finish(best_x, rollouts, gen + 1, best_cost < 0)
+    return finish(rollouts, gen)
