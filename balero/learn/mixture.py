@@ -55,8 +55,8 @@ def _as_float(name, value, minimum, strict=True):
 
 def _settings(est) -> dict:
     """Validated, picklable settings of one fit (shared by every restart)."""
-    if est.init_params not in ("kmeans", "random"):
-        raise ValueError(f"init_params must be 'kmeans' or 'random', got {est.init_params!r}")
+    if est.init_params not in ("mixed", "kmeans", "random"):
+        raise ValueError(f"init_params must be 'mixed', 'kmeans' or 'random', got {est.init_params!r}")
     if est.assignment_update not in ("exact", "second_order"):
         raise ValueError(f"assignment_update must be 'exact' or 'second_order', got {est.assignment_update!r}")
     if est.mu_mode not in ("free", "bayes", "zero"):
@@ -84,6 +84,8 @@ def _settings(est) -> dict:
             learn_mu_precision=bool(est.learn_mu_precision),
         ),
         mu_precision=_as_float("mu_precision", est.mu_precision, 0.0),
+        mu_burn_in=_as_int("mu_burn_in", est.mu_burn_in, 0),
+        mu_refine_iter=_as_int("mu_refine_iter", est.mu_refine_iter, 0),
         initial_mean_precision=_as_float("initial_mean_precision", est.initial_mean_precision, 0.0),
         learn_initial_mean_precision=bool(est.learn_initial_mean_precision),
         concentration=_as_float("concentration", est.concentration, 0.0),
@@ -178,56 +180,69 @@ def _initial_state(data: SequenceData, settings: dict, K: int, rng: np.random.Ge
 
 
 def _run(data: SequenceData, settings: dict, state: dict, max_iter: int, progress=None) -> dict:
-    """VB iterations from ``state`` (MATH.md §2 outer iteration); returns the final state and its history."""
+    """VB iterations from ``state`` (MATH.md §2 outer iteration); returns the final state and its history.
+
+    Two phases: up to ``max_iter`` rounds with the chosen ``mu_mode`` (which selects the templates), then, unless
+    that mode is already ``"free"``, up to ``mu_refine_iter`` rounds with mu_t as free type-II ML estimates (the
+    paper's model) so that each template reproduces its members' mean trajectory. Pruned components are gone by
+    then, so the refinement cannot split clusters; from ``"zero"`` the switch leaves F unchanged (mu is merely
+    unfrozen), from ``"bayes"`` F is re-evaluated without q(mu)'s terms (recorded in ``phase_switches``).
+    """
     priors = settings["priors"]
     r, post, hyper, gamma, K0 = state["r"], state["post"], state["hyper"], state["gamma"], state["K0"]
     components = state["components"]
+    state_it0 = state.get("n_iter", 0)  # rounds already done (warm start)
     T, N, _ = data.v.shape
     H = post.m1.shape[1]
     workspace = _WORKSPACE  # scratch memory reused by every iteration and restart of this process
     m_all = smoother_buffer(workspace, "m_all", (r.shape[1], T, N, H))
-    bounds, decreases, prune_iters = [], [], []
+    budgets = [max_iter]
+    if settings["mu_refine_iter"] > 0 and priors.mu_mode != "free":
+        budgets.append(settings["mu_refine_iter"])
+    bounds, decreases, prune_marks, switches = [], [], [], []
     converged = False
-    n_iter = 0
+    n_iter = rounds = phase = 0
     after_z = None
-    for it in range(max_iter + 1):
+    while True:
         K = r.shape[1]
         L, sums = _e_step(
-            data,
-            post,
-            hyper,
-            settings["component_batch_size"],
-            (settings["merge_tol"], settings["steady_state_tol"]),
-            m_all[:K],
-            workspace=workspace,
-            n_threads=settings.get("n_threads", 1),
+            data, post, hyper, settings["component_batch_size"], (settings["merge_tol"], settings["steady_state_tol"]),
+            m_all[:K], workspace=workspace, n_threads=settings.get("n_threads", 1),
         )
         F = _bound(L, r, post, hyper, gamma, K0, priors)
-        if bounds and F < bounds[-1] - MONOTONE_RTOL * abs(F) and (it - 1) not in prune_iters:
-            step = (
-                "q(z) sweep"
-                if after_z is not None and after_z < bounds[-1] - MONOTONE_RTOL * abs(F)
-                else ("q(Theta)/hyperparameter updates")
+        if bounds and F < bounds[-1] - MONOTONE_RTOL * abs(F) and (len(bounds) - 1) not in prune_marks:
+            step = "q(z) sweep" if after_z is not None and after_z < bounds[-1] - MONOTONE_RTOL * abs(F) else (
+                "q(Theta)/hyperparameter updates"
             )
-            decreases.append(dict(iteration=it, decrease=bounds[-1] - F, step=step))
-            logger.info("bound decreased by %.3g at iteration %d (%s)", bounds[-1] - F, it, step)
+            decreases.append(dict(iteration=len(bounds), decrease=bounds[-1] - F, step=step))
+            logger.info("bound decreased by %.3g at iteration %d (%s)", bounds[-1] - F, len(bounds), step)
         bounds.append(F)
         if progress is not None:
             progress.update(1)
-            progress.set_postfix(bound=f"{F:.6g}", templates=K)
-        if it > 0 and abs(F - bounds[-2]) <= settings["tol"] * abs(F):
-            converged = True
-            break
-        if it == max_iter:
-            break
+            progress.set_postfix(bound=f"{F:.6g}", templates=K, phase=phase + 1)
+        met_tol = rounds > 0 and abs(F - bounds[-2]) <= settings["tol"] * abs(F)
+        if met_tol or rounds == budgets[phase]:
+            if phase == 0:
+                converged = met_tol
+            if phase + 1 == len(budgets):
+                break
+            # switch to free mu: drop q(mu)'s variance term from L (the means do not depend on it), re-evaluate F
+            phase, rounds = phase + 1, 0
+            L = L - parameters.mu_variance_offsets(post, hyper)[:, data.lengths - 1].T
+            priors = priors._replace(mu_mode="free")
+            hyper = hyper._replace(mu_var=np.zeros_like(hyper.mu_var))
+            F = _bound(L, r, post, hyper, gamma, K0, priors)
+            switches.append(len(bounds))
+            bounds.append(F)
         n_iter += 1
+        rounds += 1
         # MATH.md §5: sequential q(z) sweep
         r = assignments.update_responsibilities(L, r, gamma, K0, settings["assignment_update"]).r
         after_z = _bound(L, r, post, hyper, gamma, K0, priors)
         # MATH.md §8: prune dead components
         keep = np.nonzero(r.sum(axis=0) >= DEAD_COMPONENT_MASS)[0]
         if keep.size < K:
-            prune_iters.append(it)
+            prune_marks.append(len(bounds) - 1)
             r = r[:, keep] / r[:, keep].sum(axis=1, keepdims=True)
             for new, old in enumerate(keep):
                 if new != old:
@@ -242,23 +257,15 @@ def _run(data: SequenceData, settings: dict, state: dict, max_iter: int, progres
             hyper = parameters.update_ard(post, hyper)
         if settings["learn_initial_mean_precision"]:
             hyper = parameters.update_omega(post, hyper)
-        hyper = parameters.update_mu(stats, post, hyper, priors)
+        # lambda is held at its starting value for the first mu_burn_in rounds (still an ascent: q(mu) is updated)
+        burn = priors._replace(learn_mu_precision=False) if state_it0 + n_iter <= settings["mu_burn_in"] else priors
+        hyper = parameters.update_mu(stats, post, hyper, burn)
         if settings["learn_concentration"]:
             gamma = assignments.update_concentration(r, gamma, K0)
     return dict(
-        r=r,
-        post=post,
-        hyper=hyper,
-        gamma=gamma,
-        K0=K0,
-        components=components,
-        L=L,
-        lower_bound=bounds[-1],
-        lower_bounds=bounds,
-        n_iter=n_iter,
-        converged=converged,
-        decreases=decreases,
-        prune_iterations=prune_iters,
+        r=r, post=post, hyper=hyper, gamma=gamma, K0=K0, components=components, L=L, lower_bound=bounds[-1],
+        lower_bounds=bounds, n_iter=n_iter, converged=converged, decreases=decreases, prune_iterations=prune_marks,
+        phase_switches=switches, selection_bound=bounds[switches[0] - 1] if switches else bounds[-1],
     )
 
 
@@ -323,16 +330,26 @@ class BayesianLGSSMMixture:
         max_iter: maximum VB iterations per restart. Default 300.
         tol: stop when |Delta F| <= tol |F|. Default 1e-6.
         n_init: restarts per value of ``n_components``; the restart with the highest final bound is kept.
-        init_params: ``"kmeans"`` (k-means++ on trajectory and lag-covariance features) or ``"random"``
-            (Dirichlet(1) responsibilities). Default ``"kmeans"``.
+        init_params: ``"kmeans"`` (k-means++ on trajectory and lag-covariance features), ``"random"``
+            (Dirichlet(1) responsibilities) or ``"mixed"`` (the ``n_init`` restarts of each ``n_components``
+            alternate the two, k-means first). Default ``"mixed"``: k-means starts can leave a cluster split in
+            a local optimum that random starts avoid (and the bound then picks the right one).
         assignment_update: ``"exact"`` (Poisson-binomial expectation: an exact coordinate ascent, the bound never
             decreases) or ``"second_order"`` (the paper's expansion). Default ``"exact"``.
-        mu_mode: treatment of the hidden-noise means mu_{2:T} (MATH.md §12 risk): ``"free"`` (the paper's
-            unpenalised type-II ML point estimates), ``"bayes"`` (Gaussian prior N(0, I/lambda) and a Gaussian
-            q(mu), so that each mu_t pays its Occam factor) or ``"zero"``. Default ``"bayes"``; see
-            :mod:`balero.learn.parameters`.
+        mu_mode: treatment of the hidden-noise means mu_{2:T} (MATH.md §12 risk): ``"zero"`` (mu_t = 0: the
+            templates are autonomous LGSSMs started at mu_1), ``"free"`` (the paper's unpenalised type-II ML point
+            estimates) or ``"bayes"`` (Gaussian prior N(0, I/lambda) and a Gaussian q(mu), so that each mu_t pays
+            its Occam factor; see :mod:`balero.learn.parameters`). Default ``"zero"``, the only mode that found
+            the true number of clusters in every recovery experiment: ``"free"`` splits clusters of plain LGSSM
+            data (its best-bound restart had 5-6 templates for 3 true ones), ``"bayes"`` merged 9 Balero-like
+            styles (T 400-600, V=14, H=35) into 3-4, where ``"zero"`` and ``"free"`` found all 9.
         mu_precision: starting lambda of ``mu_mode="bayes"`` (standardised hidden units). Default 1.0.
         learn_mu_precision: type-II ML for lambda. Default True.
+        mu_burn_in: rounds during which lambda is held at ``mu_precision`` before it is learned. Default 20.
+        mu_refine_iter: after the ``mu_mode`` phase, rounds with mu_t as free type-II ML estimates (the paper's
+            model), so that noise-free template means follow their members' mean trajectory; 0 keeps the
+            ``mu_mode`` model. The surplus components are pruned by then, so this cannot split clusters. Default
+            50.
         hidden_noise_prior: (shape, rate) of the Gamma prior on each hidden-noise precision. Default (1e-3, 1e-3).
         obs_noise_prior: (shape, rate) for the observation-noise precisions. Default (1e-3, 1e-3).
         initial_noise_prior: (shape, rate) for the initial-state precisions. Default (1.0, 1.0).
@@ -362,7 +379,10 @@ class BayesianLGSSMMixture:
             E-step, its number of update rounds and whether it met ``tol``.
         active_components_: (n_templates_,) indices, among the kept restart's K0 initial components, of the
             survivors.
-        restarts_: list of dicts (n_components, seed, lower_bound, n_templates, n_iter, converged), one per restart.
+        restarts_: list of dicts (n_components, seed, lower_bound, selection_bound, n_templates, n_iter,
+            converged), one per restart. The kept restart has the highest ``selection_bound``, the bound at the end
+            of the ``mu_mode`` phase (equal to ``lower_bound`` when there is no ``mu_refine_iter`` phase).
+        selection_bound_: that bound for the kept restart.
         responsibilities_: (N, n_templates_) q(z) of the training sequences.
         A_, B_: (n_templates_, H, H), (n_templates_, V, H) posterior means of A and B (standardised units).
         mu_: (n_templates_, T, H) hidden-noise means (``mu_[:, 0]`` unused); initial_mean_: (n_templates_, H).
@@ -374,8 +394,10 @@ class BayesianLGSSMMixture:
         mean_, scale_: (V,) the per-dimension standardisation.
         bound_decreases_: list of dicts (iteration, decrease, step) for any decrease of the bound (pruning
             steps excepted).
-        prune_iterations_: iterations whose update round dropped dead components (the bound may move by their
-            residual mass there, MATH.md §8).
+        prune_iterations_: indices i into lower_bounds_ after which an update round dropped dead components (the
+            bound may move by their residual mass there, MATH.md §8).
+        phase_switches_: indices into lower_bounds_ of the bound re-evaluated when mu_t is unfrozen
+            (``mu_refine_iter``); lower_bounds_ is non-decreasing within each phase.
     """
 
     _FORMAT_VERSION = 1
@@ -388,11 +410,13 @@ class BayesianLGSSMMixture:
         max_iter=300,
         tol=1e-6,
         n_init=1,
-        init_params="kmeans",
+        init_params="mixed",
         assignment_update="exact",
-        mu_mode="bayes",
+        mu_mode="zero",
         mu_precision=1.0,
         learn_mu_precision=True,
+        mu_burn_in=20,
+        mu_refine_iter=50,
         hidden_noise_prior=(1e-3, 1e-3),
         obs_noise_prior=(1e-3, 1e-3),
         initial_noise_prior=(1.0, 1.0),
@@ -419,6 +443,8 @@ class BayesianLGSSMMixture:
         self.mu_mode = mu_mode
         self.mu_precision = mu_precision
         self.learn_mu_precision = learn_mu_precision
+        self.mu_burn_in = mu_burn_in
+        self.mu_refine_iter = mu_refine_iter
         self.hidden_noise_prior = hidden_noise_prior
         self.obs_noise_prior = obs_noise_prior
         self.initial_noise_prior = initial_noise_prior
@@ -493,27 +519,39 @@ class BayesianLGSSMMixture:
         standardisation = fit_standardisation(seqs)
         data, order = pack_sequences(seqs, standardisation)
         jobs = [K for K in Ks for _ in range(n_init)]
+        # "mixed": the restarts of each n_components alternate k-means and random starts (k-means first)
+        inits = [
+            ("kmeans" if i % 2 == 0 else "random") if settings["init_params"] == "mixed" else settings["init_params"]
+            for _ in Ks for i in range(n_init)
+        ]
+        job_settings = [dict(settings, init_params=init) for init in inits]
         children = _seed_sequence(self.random_state).spawn(len(jobs))
         seeds = [int(c.generate_state(1, np.uint64)[0]) for c in children]
         data_arrays = (data.v, data.lengths)
         workers = min((os.cpu_count() or 1) if n_jobs == -1 else n_jobs, len(jobs))
         if workers <= 1:
             show = self.verbose > 0
-            results = [_restart((data_arrays, settings, K, seed, show)) for K, seed in zip(jobs, seeds)]
+            results = [
+                _restart((data_arrays, st, K, seed, show)) for st, K, seed in zip(job_settings, jobs, seeds)
+            ]
         else:
-            results = self._parallel(data_arrays, settings, jobs, seeds, workers)
+            results = self._parallel(data_arrays, job_settings, jobs, seeds, workers)
         self.restarts_ = [
             dict(
                 n_components=K,
+                init=init,
                 seed=res["seed"],
                 lower_bound=res["lower_bound"],
+                selection_bound=res["selection_bound"],
                 n_templates=int(res["r"].shape[1]),
                 n_iter=res["n_iter"],
                 converged=res["converged"],
             )
-            for K, res in zip(jobs, results)
+            for K, init, res in zip(jobs, inits, results)
         ]
-        best = int(np.argmax([res["lower_bound"] for res in results]))
+        # Restarts are compared by the bound of the mu_mode phase: the free-mu refinement favours restarts with more
+        # templates (each gains from its own mean trajectory), the very MATH.md §12 risk the mu_mode avoids.
+        best = int(np.argmax([res["selection_bound"] for res in results]))
         for res in results:
             if not res["converged"]:
                 warnings.warn(
@@ -527,7 +565,7 @@ class BayesianLGSSMMixture:
         _WORKSPACE.clear()
         return self
 
-    def _parallel(self, data_arrays, settings, jobs, seeds, workers):
+    def _parallel(self, data_arrays, job_settings, jobs, seeds, workers):
         # One BLAS thread per worker when there are as many workers as cores; set before the workers start.
         threads = str(max(1, (os.cpu_count() or 1) // workers))
         saved = {k: os.environ.get(k) for k in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")}
@@ -535,7 +573,8 @@ class BayesianLGSSMMixture:
         try:
             with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn")) as pool:
                 futures = [
-                    pool.submit(_restart, (data_arrays, settings, K, seed, False)) for K, seed in zip(jobs, seeds)
+                    pool.submit(_restart, (data_arrays, st, K, seed, False))
+                    for st, K, seed in zip(job_settings, jobs, seeds)
                 ]
                 results = []
                 bar = None
@@ -565,11 +604,15 @@ class BayesianLGSSMMixture:
                 f"warm_start needs the same sequences as the previous fit ({self.responsibilities_.shape[0]} "
                 f"sequences of {self.mean_.size} columns), got {len(seqs)} of {seqs[0].shape[1]}"
             )
+        if getattr(self, "mu_refined_", False):  # the model already has free mu_t: continue in that model
+            settings["priors"] = settings["priors"]._replace(mu_mode="free")
+            settings["mu_refine_iter"] = 0
         standardisation = Standardisation(self.mean_, self.scale_)
         data, order = pack_sequences(seqs, standardisation)
         if data.v.shape[0] != self.mu_.shape[1]:
             raise ValueError("warm_start needs sequences of the same lengths as the previous fit")
         state = dict(
+            n_iter=len(self.lower_bounds_) - 1,
             r=self.responsibilities_[order],
             post=self.post_,
             hyper=self.hyper_,
@@ -609,11 +652,14 @@ class BayesianLGSSMMixture:
         self.active_components_ = np.asarray(res["components"])[relabel]
         self.n_templates_ = int(r.shape[1])
         self.lower_bound_ = float(res["lower_bound"])
+        self.selection_bound_ = float(res.get("selection_bound", res["lower_bound"]))
         self.lower_bounds_ = [float(x) for x in res["lower_bounds"]]
         self.n_iter_ = int(res["n_iter"])
         self.converged_ = bool(res["converged"])
         self.bound_decreases_ = list(res["decreases"])
         self.prune_iterations_ = list(res["prune_iterations"])
+        self.phase_switches_ = list(res.get("phase_switches", []))
+        self.mu_refined_ = bool(self.phase_switches_) or self.mu_mode == "free" or bool(getattr(self, "mu_refined_", False))
         self.mean_, self.scale_ = standardisation.mean, standardisation.scale
         labels = np.argmax(self.responsibilities_, axis=1)
         lengths = data.lengths[inv]

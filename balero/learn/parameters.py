@@ -16,7 +16,9 @@ ascents of the bound):
   lambda <- (T-1) H / sum (mbar^2 + s) converged far too slowly when mu is not needed (lambda -> infinity).
 
 Unlike the point estimate, each mu_t now costs its Occam factor, so a component does not gain by fitting the mean
-trajectory of a handful of sequences (the cluster-splitting risk of MATH.md §12).
+trajectory of a handful of sequences (the cluster-splitting risk of MATH.md §12). It fixed the splitting on plain
+LGSSM clusters, but on Balero-like data (mean trajectories, H=35) it merged distinct styles, so the estimator's
+default is ``mu_mode="zero"`` (see :class:`~balero.learn.BayesianLGSSMMixture`).
 """
 
 from __future__ import annotations

@@ -40,6 +40,9 @@ _FITTED_SCALARS = (
     "converged_",
     "n_templates_",
     "prune_iterations_",
+    "phase_switches_",
+    "mu_refined_",
+    "selection_bound_",
 )
 
 

@@ -27,7 +27,8 @@ def fitted(small_data):
     return BayesianLGSSMMixture(n_components=3, hidden_dim=3, max_iter=40, random_state=0).fit(seqs)
 
 
-def _monotone(bounds, prunes):
+def _monotone(bounds, prunes, switches=()):
+    prunes = set(prunes) | {s - 1 for s in switches}  # a phase switch re-evaluates F under another model
     b = np.asarray(bounds)
     bad = [
         (i + 1, b[i] - b[i + 1])
@@ -37,13 +38,15 @@ def _monotone(bounds, prunes):
     return bad
 
 
-@pytest.mark.parametrize("mu_mode", ["bayes", "free"])
+@pytest.mark.parametrize("mu_mode", ["zero", "bayes", "free"])
 def test_bound_never_decreases_in_exact_mode(small_data, mu_mode):
+    """Over 100+ rounds (and 20 more with mu_t unfrozen for "zero"/"bayes"), within 1e-9 relative."""
     seqs, _ = small_data
     model = BayesianLGSSMMixture(
         n_components=4,
         hidden_dim=3,
-        max_iter=120,
+        max_iter=110,
+        mu_refine_iter=20,
         tol=0.0,
         mu_mode=mu_mode,
         learn_initial_mean_precision=True,
@@ -51,15 +54,22 @@ def test_bound_never_decreases_in_exact_mode(small_data, mu_mode):
     )
     with pytest.warns(mx.ConvergenceWarning):
         model.fit(seqs)
-    assert len(model.lower_bounds_) == 121
-    assert _monotone(model.lower_bounds_, model.prune_iterations_) == []
+    assert len(model.lower_bounds_) == 111 + (0 if mu_mode == "free" else 21)
+    if mu_mode == "zero":  # unfreezing mu_t leaves the bound unchanged
+        (s,) = model.phase_switches_
+        assert model.lower_bounds_[s] == pytest.approx(model.lower_bounds_[s - 1], rel=1e-13)
+    if mu_mode != "free":
+        assert model.mu_refined_ and np.any(model.mu_ != 0.0)
+    assert _monotone(model.lower_bounds_, model.prune_iterations_, model.phase_switches_) == []
     assert model.bound_decreases_ == []
     assert np.all(np.isfinite(model.lower_bounds_))
 
 
 def test_warm_start_steps_never_decrease_the_bound(small_data):
     seqs, _ = small_data
-    model = BayesianLGSSMMixture(n_components=3, hidden_dim=3, max_iter=1, warm_start=True, tol=0.0, random_state=2)
+    model = BayesianLGSSMMixture(
+        n_components=3, hidden_dim=3, max_iter=1, mu_refine_iter=0, warm_start=True, tol=0.0, random_state=2
+    )
     import warnings
 
     bounds = []
@@ -80,11 +90,12 @@ def test_second_order_mode_records_every_decrease(small_data):
     with pytest.warns(mx.ConvergenceWarning):
         model.fit(seqs)
     recorded = {d["iteration"] for d in model.bound_decreases_}
-    assert {i for i, _ in _monotone(model.lower_bounds_, model.prune_iterations_)} == recorded
+    assert {i for i, _ in _monotone(model.lower_bounds_, model.prune_iterations_, model.phase_switches_)} == recorded
     assert all(d["step"] in ("q(z) sweep", "q(Theta)/hyperparameter updates") for d in model.bound_decreases_)
 
 
 def _state(seqs, K=3, H=3, mu_mode="bayes", n_iter=6, seed=0):
+    # "bayes" exercises every term of the bound (q(mu) variances included)
     est = BayesianLGSSMMixture(n_components=K, hidden_dim=H, mu_mode=mu_mode)
     settings = mx._settings(est)
     data, _ = pack_sequences(seqs, fit_standardisation(seqs))

@@ -28,13 +28,19 @@ def test_true_number_of_templates_and_labels_are_recovered(n_clusters, seed, len
     assert np.all(np.isfinite(X)) and X.std() < 10 * np.concatenate(seqs).std()
 
 
-def test_recovery_with_cluster_specific_mean_trajectories():
-    """Each cluster has its own hidden drive mu_t: the Bayesian mu_t is used (finite lambda) and K is still right."""
+@pytest.mark.parametrize("mu_mode", ["zero", "bayes"])
+def test_recovery_with_cluster_specific_mean_trajectories(mu_mode):
+    """Each cluster has its own hidden drive mu_t; with ``"bayes"`` the drive is used (finite lambda)."""
     seqs, labels = driven_clusters(np.random.default_rng(202))
-    model = BayesianLGSSMMixture(n_components=10, hidden_dim=4, n_init=3, max_iter=100, random_state=2)
+    model = BayesianLGSSMMixture(
+        n_components=10, hidden_dim=4, n_init=3, max_iter=100, mu_mode=mu_mode, random_state=2
+    )
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         model.fit(seqs)
     assert model.n_templates_ == 3
     assert adjusted_rand_score(labels, model.predict(seqs)) >= 0.95
-    assert np.min(model.hyper_.mu_precision) < 1e6  # some template keeps a non-trivial mean trajectory
+    if mu_mode == "bayes":
+        assert np.min(model.hyper_.mu_precision) < 1e6  # some template keeps a non-trivial mean trajectory
+    else:
+        assert np.all(model.mu_ == 0.0)

@@ -119,9 +119,13 @@ def test_restarts_are_recorded_and_independent_of_n_jobs(seqs):
         a = _fit(seqs, **kw)
         b = _fit(seqs, **kw, n_jobs=2)
     assert [r["n_components"] for r in a.restarts_] == [2, 2, 3, 3]
-    assert set(a.restarts_[0]) == {"n_components", "seed", "lower_bound", "n_templates", "n_iter", "converged"}
+    assert [r["init"] for r in a.restarts_] == ["kmeans", "random", "kmeans", "random"]
+    assert set(a.restarts_[0]) == {
+        "n_components", "init", "seed", "lower_bound", "selection_bound", "n_templates", "n_iter", "converged"
+    }
     assert len({r["seed"] for r in a.restarts_}) == 4
-    assert a.lower_bound_ == max(r["lower_bound"] for r in a.restarts_)
+    best = max(a.restarts_, key=lambda r: r["selection_bound"])
+    assert a.lower_bound_ == best["lower_bound"] and a.selection_bound_ == best["selection_bound"]
     # same seeds, same restarts (bounds to rounding: worker processes may run BLAS with another thread count)
     for ra, rb in zip(a.restarts_, b.restarts_, strict=True):
         assert {k: v for k, v in ra.items() if k != "lower_bound"} == {
