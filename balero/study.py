@@ -270,10 +270,12 @@ def run_study(config: StudyConfig, dataset=None) -> dict:
         for corr in (True, False):
             tasks.append((np.arange(len(means[k])) * dt, means[k], corr, 0, None))
             index.append((k, "mean", corr))
+        # Member recordings replayed as references, with the correction as for the generated movements: if
+        # these miss, the recordings themselves are not precise enough to catch open loop (a diagnosis).
         for n in library.members[k][: config.n_member_replays]:
             x = dataset.sequences[n]
-            tasks.append((np.arange(len(x)) * dt, x, False, 0, None))
-            index.append((k, "member", False))
+            tasks.append((np.arange(len(x)) * dt, x, True, 0, None))
+            index.append((k, "member", True))
     results = execute(tasks, config.jobs, progress=config.progress)
     timings["execute"] = time.perf_counter() - t0
 
