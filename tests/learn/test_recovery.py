@@ -17,7 +17,11 @@ from balero.learn import BayesianLGSSMMixture
 def test_true_number_of_templates_and_labels_are_recovered(n_clusters, seed, lengths):
     rng = np.random.default_rng(100 + seed)
     seqs, labels = lgssm_clusters(rng, n_clusters=n_clusters, n_per=10, T=60, H=3, V=4, lengths=lengths)
-    model = BayesianLGSSMMixture(n_components=10, hidden_dim=4, n_init=3, max_iter=100, random_state=seed)
+    # defaults: mu_mode="zero" selects the templates, restarts alternate k-means and random starts; the short
+    # free-mu refinement does not change the selection
+    model = BayesianLGSSMMixture(
+        n_components=10, hidden_dim=4, n_init=4, max_iter=100, mu_refine_iter=10, random_state=seed
+    )
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         model.fit(seqs)
@@ -30,17 +34,15 @@ def test_true_number_of_templates_and_labels_are_recovered(n_clusters, seed, len
 
 @pytest.mark.parametrize("mu_mode", ["zero", "bayes"])
 def test_recovery_with_cluster_specific_mean_trajectories(mu_mode):
-    """Each cluster has its own hidden drive mu_t; with ``"bayes"`` the drive is used (finite lambda)."""
+    """Each cluster has its own hidden drive mu_t, with either template-selection mode."""
     seqs, labels = driven_clusters(np.random.default_rng(202))
     model = BayesianLGSSMMixture(
-        n_components=10, hidden_dim=4, n_init=3, max_iter=100, mu_mode=mu_mode, random_state=2
+        n_components=10, hidden_dim=4, n_init=4, max_iter=100, mu_mode=mu_mode, mu_refine_iter=10, random_state=2
     )
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         model.fit(seqs)
     assert model.n_templates_ == 3
     assert adjusted_rand_score(labels, model.predict(seqs)) >= 0.95
-    if mu_mode == "bayes":
-        assert np.min(model.hyper_.mu_precision) < 1e6  # some template keeps a non-trivial mean trajectory
-    else:
-        assert np.all(model.mu_ == 0.0)
+    # after the refinement every template has a free mean drive mu_t
+    assert model.mu_refined_ and np.all(np.any(model.mu_ != 0.0, axis=(1, 2)))
