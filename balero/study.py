@@ -41,7 +41,9 @@ class StudyConfig:
         hidden_dim: hidden dimension H of every LGSSM (the paper: 35).
         n_components: initial component counts to restart from (the paper: 20..50).
         n_init: restarts (seeds) per initial component count.
-        max_iter: VB iterations per restart.
+        max_iter: VB iterations per restart in the template-selection phase (the learner then refines the
+            templates' mu_t for its ``mu_refine_iter`` rounds). The bound's relative change plateaus near 1e-5
+            (ARD precisions keep creeping), so a fixed budget is the practical stop.
         tol: relative convergence tolerance on the lower bound.
         n_rollouts: generated movements per template, each executed with and without correction.
         n_member_replays: member recordings per template replayed on the arm (diagnosis).
@@ -57,7 +59,7 @@ class StudyConfig:
     hidden_dim: int = 35
     n_components: tuple[int, ...] = (20, 30, 40, 50)
     n_init: int = 1
-    max_iter: int = 300
+    max_iter: int = 150
     tol: float = 1e-6
     n_rollouts: int = 10
     n_member_replays: int = 2
@@ -70,8 +72,8 @@ class StudyConfig:
     @classmethod
     def quick(cls, **overrides) -> "StudyConfig":
         """A first look in a few minutes: one restart, fewer iterations, fewer rollouts."""
-        base = cls(hidden_dim=35, n_components=(20,), n_init=1, max_iter=60, tol=1e-5, n_rollouts=3,
-                   n_member_replays=1, replays=True)
+        base = cls(hidden_dim=35, n_components=(20,), n_init=1, max_iter=40, tol=1e-5, n_rollouts=3,
+                   n_member_replays=1, replays=True, learner_options={"mu_refine_iter": 20})
         return replace(base, **overrides)
 
 
