@@ -114,6 +114,39 @@ class Demonstrations:
         return "\n".join(lines)
 
 
+def concatenate(datasets: list, info: dict | None = None) -> Demonstrations:
+    """Joins datasets with the same styles and rate (e.g. a run and a top-up of one style).
+
+    Per-trial metadata must have the same keys; 2-D entries of different widths are padded with NaN.
+
+    Args:
+        datasets: the Demonstrations to join, in order.
+        info: provenance of the result; default ``{"parts": [each part's info]}``.
+
+    Raises:
+        ValueError: if the parts differ in styles, sample rate or metadata keys.
+    """
+    first = datasets[0]
+    for d in datasets[1:]:
+        if d.style_names != first.style_names or d.sample_rate != first.sample_rate:
+            raise ValueError("datasets to join must have the same style names and sample rate")
+        if set(d.metadata) != set(first.metadata):
+            raise ValueError(f"datasets to join have different metadata keys: {sorted(set(d.metadata) ^ set(first.metadata))}")
+    metadata = {}
+    for key in first.metadata:
+        parts = [np.asarray(d.metadata[key]) for d in datasets]
+        if parts[0].ndim == 2:
+            width = max(p.shape[1] for p in parts)
+            parts = [np.pad(p.astype(float), ((0, 0), (0, width - p.shape[1])), constant_values=np.nan)
+                     for p in parts]
+        metadata[key] = np.concatenate(parts)
+    join = lambda name: [x for d in datasets for x in getattr(d, name)]  # noqa: E731
+    return Demonstrations(sequences=join("sequences"), labels=np.concatenate([d.labels for d in datasets]),
+                          style_names=first.style_names, sample_rate=first.sample_rate,
+                          cup_paths=join("cup_paths"), ball_paths=join("ball_paths"), commanded=join("commanded"),
+                          metadata=metadata, info=info if info is not None else {"parts": [d.info for d in datasets]})
+
+
 REQUIRED_METADATA = ("window_start", "catch_time", "onset_time", "seed")
 
 
@@ -284,5 +317,5 @@ def load_default() -> Demonstrations:
     return load(default_path())
 
 
-__all__ = ["Demonstrations", "FORMAT_NAME", "FORMAT_VERSION", "STYLE_NAMES", "default_path", "load",
+__all__ = ["Demonstrations", "FORMAT_NAME", "concatenate", "FORMAT_VERSION", "STYLE_NAMES", "default_path", "load",
            "load_default", "save", "validate"]

@@ -88,3 +88,15 @@ def test_subset_keeps_everything_aligned():
     np.testing.assert_array_equal(sub.labels, data.labels[[3, 1]])
     np.testing.assert_array_equal(sub.sequences[0], data.sequences[3])
     np.testing.assert_array_equal(sub.metadata["seed"], [3, 1])
+
+
+def test_concatenate_joins_and_pads():
+    a, b = _tiny(3, seed=1), _tiny(2, seed=2)
+    b.metadata["gains"] = np.ones((2, 5))
+    joined = dataset.concatenate([a, b])
+    assert len(joined) == 5
+    np.testing.assert_array_equal(joined.sequences[3], b.sequences[0])
+    assert joined.metadata["gains"].shape == (5, 5) and np.isnan(joined.metadata["gains"][0, 4])
+    del b.metadata["seed"]
+    with pytest.raises(ValueError, match="metadata keys"):
+        dataset.concatenate([a, b])
