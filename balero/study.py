@@ -141,14 +141,23 @@ def _rollout(task):
     from balero.sim import simulate_episode
 
     times, x, correction, seed, record = task
-    result = simulate_episode((times, x), correction=correction, seed=seed, record=record,
-                              meshcat=_worker_meshcat() if record else None)
-    out = {}
+    try:
+        result = simulate_episode((times, x), correction=correction, seed=seed, record=record,
+                                  meshcat=_worker_meshcat() if record else None)
+    except RuntimeError as err:
+        # A generated movement can be violent enough for the contact solver to fail (e.g. SAP's "factorization
+        # not ready"): that movement did not catch; keep the reason instead of losing the whole study.
+        return {**_FAILED_EPISODE, "error": str(err).splitlines()[0][:200]}
+    out = {"error": None}
     for name in _RESULT_FIELDS:
         value = getattr(result, name, None)
         out[name] = _plain(np.asarray(value)) if isinstance(value, (np.ndarray, list, tuple)) else _plain(value)
     return out
 
+
+_FAILED_EPISODE = {"duration": 0.0, "caught": False, "catch_time": float("nan"), "min_ball_cup_distance": float("nan"),
+                   "max_tracking_error": float("nan"), "max_torque": [float("nan")] * 7,
+                   "correction_active_time": 0.0, "correction_peak_torque": 0.0, "realtime_factor": float("nan")}
 
 _MESHCAT = None
 
@@ -195,6 +204,10 @@ def diagnose(rollouts_with, mean_with, member_replays, catch_rate_with, *, bar=0
     track = np.array([r["max_tracking_error"] for r in rollouts_with], float)
     caught = np.array([bool(r["caught"]) for r in rollouts_with])
     reasons = []
+    failures = sum(r.get("error") is not None for r in rollouts_with)
+    if failures:
+        reasons.append(f"{failures}/{len(rollouts_with)} sampled movements were so violent that the contact solver "
+                       "failed")
     if member_replays and not all(r["caught"] for r in member_replays):
         reasons.append(f"{sum(not r['caught'] for r in member_replays)}/{len(member_replays)} replayed member "
                        "recordings miss too, so the recorded joint angles themselves are not precise enough "
@@ -317,10 +330,12 @@ def run_study(config: StudyConfig, dataset=None) -> dict:
             "catch_rate_without_correction": rate_without,
             "correction_active_time_mean": float(np.mean([r["correction_active_time"] for r in with_c])),
             "correction_peak_torque_max": float(np.max([np.max(r["correction_peak_torque"]) for r in with_c])),
-            "max_tracking_error_median": float(np.median([r["max_tracking_error"] for r in with_c])),
+            "max_tracking_error_median": float(np.nanmedian([r["max_tracking_error"] for r in with_c]))
+            if any(np.isfinite(r["max_tracking_error"]) for r in with_c) else float("nan"),
             "mean_movement_caught_with_correction": bool(mean_with["caught"]),
             "mean_movement_caught_without_correction": bool(mean_without["caught"]),
             "member_replays_caught": [bool(r["caught"]) for r in members],
+            "simulation_failures": sum(r.get("error") is not None for r in with_c + without_c),
             "diagnosis": diagnose(with_c, mean_with, members, rate_with),
             "replay": os.path.relpath(replay_files[k], out) if replay_files else None,
         })

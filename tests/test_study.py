@@ -98,3 +98,20 @@ def test_diagnosis_names_the_cause():
     shaky = [_rollout(True, 0.01)] * 3 + [_rollout(False, 0.2)] * 7
     assert "tracking" in diagnose(shaky, _rollout(False), [], 0.3)
     assert "replayed member" in diagnose(noisy, _rollout(False), [_rollout(False)], 0.3)
+
+
+def test_a_solver_failure_counts_as_a_miss_with_its_reason(monkeypatch):
+    import balero.sim
+    from balero.study import _rollout
+
+    def failing(*args, **kwargs):
+        raise RuntimeError("Call to Solve() failed: factorization not ready.\nmore")
+
+    monkeypatch.setattr(balero.sim, "simulate_episode", failing)
+    out = _rollout((np.arange(10) / 200.0, np.zeros((10, 14)), True, 0, None))
+    assert out["caught"] is False and out["error"].startswith("Call to Solve() failed")
+    assert "contact solver failed" in diagnose([out, _rollout_ok()], None, [], 0.0)
+
+
+def _rollout_ok():
+    return {**_rollout(True), "error": None}
