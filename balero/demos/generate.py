@@ -22,13 +22,12 @@ from __future__ import annotations
 
 import concurrent.futures
 import dataclasses
-import os
 import time
 
 import numpy as np
 
 from balero import sim
-from balero.demos import forward_model, recording, search, styles, variability
+from balero.demos import forward_model, ik, recording, search, styles, variability
 from balero.demos.dataset import Demonstrations
 
 DEFAULT_COUNTS = (16, 18, 12, 14, 12, 14, 12, 14, 12)
@@ -116,12 +115,11 @@ class Attempts:
 _WORKER: dict = {}
 
 
-def _ik() -> "ik_module.CupIK":  # noqa: F821
-    from balero.demos import ik as ik_module
-
+def _ik() -> ik.CupIK:
+    """This process's inverse-kinematics solver (its control plant is built once per worker)."""
     solver = _WORKER.get("ik")
     if solver is None:
-        solver = _WORKER["ik"] = ik_module.CupIK()
+        solver = _WORKER["ik"] = ik.CupIK()
     return solver
 
 
@@ -205,9 +203,7 @@ def perform_trial(label: int, nominal: styles.StyleParams, seed_seq: np.random.S
             rec = recording.record(tr.times, tr.q, tr.p_cup, tr.p_ball, rng)
             if not rec.window_start < full.catch_time < rec.window_start + recording.WINDOW - 0.3:
                 raise ValueError("catch outside the recording window")
-        except ValueError as err:
-            if os.environ.get("BALERO_DEMOS_DEBUG"):
-                print(f"record failed: {err}")
+        except ValueError:
             counts.record_failed += 1
             continue
         counts.accepted += 1
@@ -384,7 +380,3 @@ def _assemble(trials: list[Trial], seed: int, config: GeneratorConfig, report: d
         style_names=list(styles.STYLE_NAMES), sample_rate=recording.SAMPLE_RATE,
         cup_paths=[t.recording.cup_path for t in trials], ball_paths=[t.recording.ball_path for t in trials],
         commanded=[t.commanded for t in trials], metadata=metadata, info=info)
-
-
-def cpu_count() -> int:
-    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
