@@ -45,6 +45,7 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--seed", type=int, default=0, help="master seed (default: %(default)s)")
     run.add_argument("--rollouts", type=_positive_int, help="generated movements per template")
     run.add_argument("--no-replays", action="store_true", help="skip the Meshcat HTML replays")
+    run.add_argument("--library", help="execute and score this learned library instead of learning one")
     run.set_defaults(func=_cmd_run)
 
     learn = sub.add_parser("learn", help="learn a template library from a dataset",
@@ -101,7 +102,7 @@ def _cmd_run(args) -> int:
     from balero.study import StudyConfig, run_study
 
     overrides = {"data": args.data, "out": args.out, "jobs": args.jobs, "seed": args.seed,
-                 "replays": not args.no_replays}
+                 "replays": not args.no_replays, "library": args.library}
     if args.rollouts:
         overrides["n_rollouts"] = args.rollouts
     config = StudyConfig.quick(**overrides) if args.quick else StudyConfig(**overrides)
@@ -139,7 +140,7 @@ def _cmd_execute(args) -> int:
     library.template(args.template)  # validates the index with a clear message
     x, _ = library.sample(1, component=args.template, random_state=np.random.default_rng(args.seed),
                           noise=not args.mean)
-    times = np.arange(x.shape[1]) / library.sample_rate
+    times = 0.5 + np.arange(x.shape[1]) / library.sample_rate  # a 0.5 s hold first, as in balero.study
     meshcat = None
     if args.meshcat or args.record:
         from pydrake.geometry import StartMeshcat

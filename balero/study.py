@@ -47,7 +47,12 @@ class StudyConfig:
         tol: relative convergence tolerance on the lower bound.
         n_rollouts: generated movements per template, each executed with and without correction.
         n_member_replays: member recordings per template replayed on the arm (diagnosis).
+        lead_in: the arm holds a movement's first posture this long before the movement starts (s). The
+            recordings begin only 0.1-0.3 s before movement onset; started from rest that late, the hanging ball
+            has not settled and replays of member recordings miss (4/12 caught), while with the demonstrations'
+            own hold before the window (about 0.5 s) they all catch (12/12).
         seed: master seed; every random choice of the study derives from it.
+        library: an already learned library directory to execute and score instead of learning one.
         jobs: worker processes for restarts and rollouts.
         replays: write one Meshcat HTML replay per template.
         learner_options: extra keyword arguments for BayesianLGSSMMixture.
@@ -63,8 +68,10 @@ class StudyConfig:
     tol: float = 1e-6
     n_rollouts: int = 10
     n_member_replays: int = 2
+    lead_in: float = 0.5
     seed: int = 0
     jobs: int = 2
+    library: str | None = None
     replays: bool = True
     learner_options: dict = field(default_factory=dict)
     progress: bool = True
@@ -249,7 +256,14 @@ def run_study(config: StudyConfig, dataset=None) -> dict:
         f"{dataset.sample_rate:g} Hz)")
 
     t0 = time.perf_counter()
-    library = learn_library(dataset, config, verbose=1 if config.progress else 0)
+    if config.library is not None:
+        from balero.library import TemplateLibrary
+
+        library = TemplateLibrary.load(config.library)
+        library.members = [np.flatnonzero(library.model.predict(dataset.sequences) == k).tolist()
+                           for k in range(library.n_templates)]
+    else:
+        library = learn_library(dataset, config, verbose=1 if config.progress else 0)
     library.save(out / "library")
     timings["learn"] = time.perf_counter() - t0
     n_templates = library.n_templates
@@ -276,20 +290,24 @@ def run_study(config: StudyConfig, dataset=None) -> dict:
 
     t0 = time.perf_counter()
     dt = 1.0 / library.sample_rate
+
+    def times_of(x):
+        return config.lead_in + np.arange(len(x)) * dt
+
     tasks, index = [], []
     for k in range(n_templates):
         for i, x in enumerate(generated[k]):
             for corr in (True, False):
-                tasks.append((np.arange(len(x)) * dt, x, corr, i, None))
+                tasks.append((times_of(x), x, corr, i, None))
                 index.append((k, "sample", corr))
         for corr in (True, False):
-            tasks.append((np.arange(len(means[k])) * dt, means[k], corr, 0, None))
+            tasks.append((times_of(means[k]), means[k], corr, 0, None))
             index.append((k, "mean", corr))
         # Member recordings replayed as references, with the correction as for the generated movements: if
         # these miss, the recordings themselves are not precise enough to catch open loop (a diagnosis).
         for n in library.members[k][: config.n_member_replays]:
             x = dataset.sequences[n]
-            tasks.append((np.arange(len(x)) * dt, x, True, 0, None))
+            tasks.append((times_of(x), x, True, 0, None))
             index.append((k, "member", True))
     results = execute(tasks, config.jobs, progress=config.progress)
     timings["execute"] = time.perf_counter() - t0
@@ -297,7 +315,7 @@ def run_study(config: StudyConfig, dataset=None) -> dict:
     t0 = time.perf_counter()
     replay_files = []
     if config.replays:
-        replay_tasks = [(np.arange(len(means[k])) * dt, means[k], True, 0, str(out / "replays" / f"template_{k}.html"))
+        replay_tasks = [(times_of(means[k]), means[k], True, 0, str(out / "replays" / f"template_{k}.html"))
                         for k in range(n_templates)]
         (out / "replays").mkdir(exist_ok=True)
         execute(replay_tasks, config.jobs, progress=config.progress, desc="meshcat replays")

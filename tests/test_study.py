@@ -115,3 +115,13 @@ def test_a_solver_failure_counts_as_a_miss_with_its_reason(monkeypatch):
 
 def _rollout_ok():
     return {**_rollout(True), "error": None}
+
+
+def test_a_study_can_execute_a_saved_library_without_learning(tiny_report, tmp_path):
+    report, out = tiny_report
+    config = StudyConfig(out=str(tmp_path), library=str(out / "library"), n_rollouts=1, n_member_replays=0,
+                         jobs=1, replays=False, progress=False)
+    again = run_study(config, dataset=_tiny_dataset())
+    assert again["n_templates"] == report["n_templates"] and again["ari"] == report["ari"]
+    assert [t["member_indices"] for t in again["templates"]] == [t["member_indices"] for t in report["templates"]]
+    assert again["lower_bound"] == report["lower_bound"]  # the same model, not a new fit
