@@ -79,7 +79,7 @@ class StudyConfig:
     @classmethod
     def quick(cls, **overrides) -> "StudyConfig":
         """A first look in a few minutes: one restart, fewer iterations, fewer rollouts."""
-        base = cls(hidden_dim=35, n_components=(20,), n_init=1, max_iter=40, tol=1e-5, n_rollouts=3,
+        base = cls(hidden_dim=35, n_components=(20,), n_init=1, max_iter=40, tol=1e-5, n_rollouts=2,
                    n_member_replays=1, replays=True, learner_options={"mu_refine_iter": 20})
         return replace(base, **overrides)
 
