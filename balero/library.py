@@ -121,7 +121,7 @@ class TemplateLibrary:
                 "members": [list(map(int, m)) for m in self.members],
                 "created": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
                 "balero_version": _balero_version(),
-                "info": _jsonable(self.info),
+                "info": to_jsonable(self.info),
             }
             (tmp / _META_FILE).write_text(json.dumps(meta, indent=2))
             _replace_dir(tmp, path)
@@ -208,12 +208,12 @@ def _replace_dir(src: Path, dst: Path) -> None:
         os.replace(src, dst)
 
 
-def _jsonable(obj):
-    """Convert numpy scalars/arrays inside ``obj`` to plain JSON types."""
+def to_jsonable(obj):
+    """Convert numpy scalars/arrays inside ``obj`` (dicts, lists, tuples) to plain JSON types."""
     if isinstance(obj, dict):
-        return {str(k): _jsonable(v) for k, v in obj.items()}
+        return {str(k): to_jsonable(v) for k, v in obj.items()}
     if isinstance(obj, (list, tuple)):
-        return [_jsonable(v) for v in obj]
+        return [to_jsonable(v) for v in obj]
     if isinstance(obj, np.ndarray):
         return obj.tolist()
     if isinstance(obj, np.generic):

@@ -19,7 +19,7 @@ import json
 import os
 import tempfile
 import time
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import asdict, dataclass, field, replace
 from multiprocessing import get_context
 from pathlib import Path
@@ -120,15 +120,9 @@ def learn_library(dataset, config: StudyConfig, *, verbose=1):
 
 
 def _restarts(model):
-    return [{k: _plain(v) for k, v in r.items()} for r in getattr(model, "restarts_", [])]
+    from balero.library import to_jsonable
 
-
-def _plain(v):
-    if isinstance(v, np.generic):
-        return v.item()
-    if isinstance(v, np.ndarray):
-        return v.tolist()
-    return v
+    return to_jsonable(getattr(model, "restarts_", []))
 
 
 def generate_movements(library, template, n, seed):
@@ -155,11 +149,9 @@ def _rollout(task):
         # A generated movement can be violent enough for the contact solver to fail (e.g. SAP's "factorization
         # not ready"): that movement did not catch; keep the reason instead of losing the whole study.
         return {**_FAILED_EPISODE, "error": str(err).splitlines()[0][:200]}
-    out = {"error": None}
-    for name in _RESULT_FIELDS:
-        value = getattr(result, name, None)
-        out[name] = _plain(np.asarray(value)) if isinstance(value, (np.ndarray, list, tuple)) else _plain(value)
-    return out
+    from balero.library import to_jsonable
+
+    return {"error": None, **to_jsonable({name: getattr(result, name, None) for name in _RESULT_FIELDS})}
 
 
 _FAILED_EPISODE = {"duration": 0.0, "caught": False, "catch_time": float("nan"), "min_ball_cup_distance": float("nan"),
@@ -194,8 +186,6 @@ def execute(tasks, jobs, *, progress=True, desc="executing"):
             # not safe.
             with ProcessPoolExecutor(max_workers=jobs, mp_context=get_context("spawn")) as pool:
                 futures = {pool.submit(_rollout, t): i for i, t in enumerate(tasks)}
-                from concurrent.futures import as_completed
-
                 for f in as_completed(futures):
                     results[futures[f]] = f.result()
                     bar.update()
