@@ -16,7 +16,7 @@ information-form filter's log-likelihood and the VB bound ``L_nk`` is ``log Z`` 
 Design (MATH.md §9): every covariance (``P_{t|t-1}``, ``F_t``, ``J_t``, smoothed ``Sigma_t``, cross-covariances,
 log-determinants, entropies) is independent of the data, so :func:`shared_covariances` computes it once per
 component; :func:`smoothed_means` then runs the linear mean recursions for all sequences of all components of a
-batch as ``(K, N, H) @ (K, H, H)`` products. Sequences of different lengths share the forward pass; each distinct
+batch, one ``(K, N, .) @ (K, ., H)`` product per time step and pass. Sequences of different lengths share the forward pass; each distinct
 length needs its own backward covariance pass, and these are run together as "branches" that are merged with the
 longest one as soon as they agree to ``merge_tol`` (the backward recursion contracts, so they agree after a few
 tens of steps); before merging every branch is exact.
@@ -472,10 +472,21 @@ def smoothed_means(
     """Filtered and smoothed means and log Z for all sequences of all components in a batch.
 
     Sequences are processed sorted by length, longest first, so the sequences still running at step t are a
-    prefix and every step is one ``(K, n_t, H) @ (K, H, H)`` product. In the Riccati steady state the gains are
-    constant, so only the two recursions p_{t+1} = p_t (P^-1 F A') + c_t and the RTS step stay sequential;
-    everything else there is one large GEMM over all (t, n). Pass sequences already sorted (as the estimator
-    does) to avoid copies.
+    prefix. Both recursions run on the information vector eta_t = P_t^-1 p_t + B'R v_t (MATH.md §4 (c)), so
+    that each time step is one GEMM per component with the constant terms folded in through a column of ones
+    (row-vector form, one row per sequence)::
+
+        forward   eta_t = [1, eta_{t-1}, v_t] @ [mu_t P_t^-1; J_{t-1}; R B]        (J_{t-1}' = P_t^-1 A F_{t-1})
+        backward  m_t   = [1, eta_t, m_{t+1}] @ [-mu_{t+1} J_t'; C_t'; J_t']         (C_t = F_t - J_t A F_t)
+
+    the backward step being m_t = f_t + J_t (m_{t+1} - A f_t - mu_{t+1}) with f_t = F_t eta_t; a sequence's last
+    step has m_t = f_t with ``F_end``. This does 6H^2 + 4VH flops per (t, n, k) where the filter form did
+    10H^2 + 2VH, in two GEMMs per step instead of five. The GEMM operands sit in small buffers that stay in
+    cache; only eta_t (for the backward pass) and m_t go to main memory.
+
+    log Z's data term comes from the smoothed means: log p~ is -1/2 h'Lambda h + b'h - c/2 in the stacked h, so
+    log Z = 1/2 b'm - c/2 + (log-determinants, ``shared.loglik_const``), with b_t = B'R v_t + g_t and g_t, c
+    independent of the data. Pass sequences already sorted (as the estimator does) to avoid copies.
 
     Args:
         model: the component batch.
@@ -518,91 +529,100 @@ def smoothed_means(
         if m.shape != (K, T_pad, N, H):
             raise ValueError(f"out has shape {m.shape}, expected {(K, T_pad, N, H)}")
     m[:, T:] = 0.0
+
+    A, Q, m1 = model.A, model.Q, model.m1
+    mu = model.mu[:, :T]
     BRt = _T(np.swapaxes(model.B * model.R[:, :, None], 1, 2))  # (K, V, H): rows of v_t -> B'R v_t
-    At = _T(model.A)
-    quad = np.zeros((K, N))
 
-    # --- transient region, step by step: t < ts
-    p_store = _buffer(workspace, "p_store", (K, ts, N, H))
-    p = np.broadcast_to(model.m1[:, None, :], (K, N, H))
-    for t in range(ts):
+    def idx(t):  # P_inv, F, J are stored up to the steady state
+        return min(t, ts)
+
+    # data-independent rows of the two GEMMs and of b_t (row form; mu[:, 0] is unused)
+    muP = np.empty((K, T, H))  # mu_t P_t^-1, m1 P_0^-1 at t = 0
+    muP[:, 0] = (m1[:, None, :] @ shared.P_inv[0])[:, 0]
+    t_tr = min(ts, T - 1)  # transient steps 1..t_tr have their own P_t^-1
+    if t_tr >= 1:
+        muP[:, 1 : t_tr + 1] = np.einsum("kth,tkhj->ktj", mu[:, 1 : t_tr + 1], shared.P_inv[1 : t_tr + 1])
+    if t_tr + 1 < T:
+        muP[:, t_tr + 1 :] = mu[:, t_tr + 1 :] @ shared.P_inv[ts]
+    muJ = np.empty((K, max(T - 1, 0), H))  # -mu_{t+1} J_t'
+    if T > 1:
+        j_tr = min(ts, T - 2)
+        muJ[:, : j_tr + 1] = -np.einsum("kth,tkjh->ktj", mu[:, 1 : j_tr + 2], shared.J[: j_tr + 1])
+        if j_tr + 1 < T - 1:
+            muJ[:, j_tr + 1 :] = -(mu[:, j_tr + 2 :] @ np.ascontiguousarray(_T(shared.J[ts])))
+    muQA = (mu * Q[:, None, :]) @ A  # (K, T, H): row t is (A' Q mu_t)'
+    g = np.zeros((K, T, H))  # b_t - B'R v_t for a sequence that continues after t
+    g[:, 0] = model.P1 * m1
+    g[:, 1:] = mu[:, 1:] * Q[:, None, :]
+    g[:, :-1] -= muQA[:, 1:]
+    # c (without v'Rv): m1' P1 m1 + sum_{1 <= t < L} mu_t' Q mu_t, per length
+    c_cum = np.einsum("kh,kh->k", m1, model.P1 * m1)[:, None] + np.concatenate(
+        [np.zeros((K, 1)), np.cumsum(np.einsum("kth,kth->kt", mu[:, 1:], mu[:, 1:] * Q[:, None, :]), axis=1)], axis=1
+    )  # (K, T): value for a sequence of length t + 1
+    n_C = min(ts, T - 2) + 1  # C_t = F_t - J_t A F_t for t < T - 1, constant from ts on
+    C_T = _T(shared.F[:n_C] - shared.J[:n_C] @ A @ shared.F[:n_C]) if T > 1 else None
+
+    # GEMM operands live in two-slot buffers that stay in cache: X[:, s] = [1, eta_{t-1}, v_t] (forward) and
+    # [1, eta_t, m_{t+1}] (backward); eta_t is kept for the backward pass in ``eta_all``, m_t goes to ``m``.
+    W = 2 * H + 1
+    X = _buffer(workspace, "X", (K, 2, N, 1 + H + max(H, V)))
+    X[:, :, :, 0] = 1.0
+    X[:, 0, :, 1 : H + 1] = 0.0  # eta_{-1}: m1 enters through mu_0 P_0^-1 = m1 P_0^-1
+    eta_all = _buffer(workspace, "eta", (K, T, N, H))
+    Wf = np.zeros((K, 1 + H + V, H))  # forward matrix [mu_t P_t^-1; J_{t-1}; R B]
+    Wf[:, H + 1 :] = BRt
+    Wb = np.empty((K, W, H))  # backward matrix [-mu_{t+1} J_t'; C_t'; J_t']
+    S = np.zeros((K, N))  # sum_t b_t . m_t
+    end_groups = {int(shared.lengths[i]) - 1: i for i in range(shared.lengths.size)}
+    if n_alive[T - 1] < N:  # variable lengths: padding must add nothing to b'm
+        vt = np.where((np.arange(T_pad)[:, None] < lengths[None, :])[:, :, None], vt, 0.0)
+
+    # --- forward pass
+    for t in range(T):
         na, ne = n_alive[t], n_alive[t + 1]  # alive at t; continuing after t: [0, ne)
-        pt = p[:, :na]
-        p_store[:, t, :na] = pt
-        # MATH.md §4 (c): eta_t = P^-1 p_t + B'R v_t, f_t = F_t eta_t (row-vector form)
-        p_pinv = pt @ shared.P_inv[t]
-        eta = p_pinv + vt[t, :na] @ BRt
-        f = eta @ shared.F[t]
-        quad[:, :na] += 0.5 * (np.einsum("knh,knh->kn", eta, f) - np.einsum("knh,knh->kn", pt, p_pinv))
-        m[:, t, :na] = f
-        if ne < na:  # sequences ending at t use the filtered covariance without S_A
-            g = group[ne]
-            f_end = eta[:, ne:na] @ shared.F_end[g]
-            quad[:, ne:na] += 0.5 * np.einsum("knh,knh->kn", eta[:, ne:na], f_end - f[:, ne:na])
-            m[:, t, ne:na] = f_end
-        m[:, t, na:] = 0.0
-        if ne > 0:
-            p = f[:, :ne] @ At + model.mu[:, t + 1][:, None, :]
-
-    # --- steady region, t >= ts: constant P^-1, F, J. Processed in chunks of STEADY_CHUNK steps so that the
-    # chunk's arrays stay in cache: the products are one (n0, H) @ (H, H) GEMM per (k, t) (numpy ran them as
-    # one tall GEMM 5x slower here), and only p_t and m_t go to main memory.
-    p_steady = None
-    if ts < T:
-        Tp, n0 = T - ts, n_alive[ts]
-        Pi, Fs = shared.P_inv[ts], shared.F[ts]
-        FA = Fs @ At
-        Phi = Pi @ FA  # p_{t+1} = p_t Phi + c_t with c_t = B'R v_t F A' + mu_{t+1}
-        p_steady = _buffer(workspace, "p_steady", (K, Tp, n0, H))
-        chunk = min(STEADY_CHUNK, Tp)
-        b_buf = _buffer(workspace, "b", (K, chunk, n0, H))
-        c_buf = _buffer(workspace, "c", (K, chunk, n0, H))
-        pc = np.ascontiguousarray(p[:, :n0])  # p_{t0} of the current chunk
-        end_groups = [(int(shared.lengths[g]) - 1, g) for g in np.nonzero(shared.lengths - 1 >= ts)[0]]
-        for j0 in range(0, Tp, chunk):
-            j1 = min(Tp, j0 + chunk)
-            t0, t1, Lc = ts + j0, ts + j1, j1 - j0
-            b = np.matmul(vt[None, t0:t1, :n0], BRt[:, None], out=b_buf[:, :Lc])  # B'R v_t
-            c = np.matmul(b, FA[:, None], out=c_buf[:, :Lc])
-            c[:, : min(Lc, T - 1 - t0)] += model.mu[:, t0 + 1 : min(t1 + 1, T)][:, :, None, :]
-            P = p_steady[:, j0:j1]
-            for j in range(Lc):
-                n = n_alive[t0 + j]
-                if j:
-                    pc = pc[:, :n] @ Phi + c[:, j - 1, :n]
-                P[:, j, :n] = pc
-                P[:, j, n:] = 0.0  # ended sequences: zero, so that they add nothing below
-                b[:, j, n:] = 0.0
-            if t1 < T:
-                pc = pc[:, : n_alive[t1]] @ Phi + c[:, Lc - 1, : n_alive[t1]]
-            p_pinv = np.matmul(P, Pi[:, None], out=c)  # c is no longer needed
-            quad[:, :n0] -= 0.5 * np.einsum("ktnh,ktnh->kn", P, p_pinv)
-            eta = b
-            eta += p_pinv
-            f = np.matmul(eta, Fs[:, None], out=m[:, t0:t1, :n0])
-            quad[:, :n0] += 0.5 * np.einsum("ktnh,ktnh->kn", eta, f)
-            for e, g in end_groups:
-                if t0 <= e < t1:
-                    rows = np.nonzero(lengths[:n0] == e + 1)[0]
-                    eta_e = eta[:, e - t0, rows]
-                    f_end = eta_e @ shared.F_end[g]
-                    quad[:, rows] += 0.5 * np.einsum("knh,knh->kn", eta_e, f_end - m[:, e, rows])
-                    m[:, e, rows] = f_end
-        m[:, ts:T, n0:] = 0.0  # sequences that ended before ts (``out`` may hold stale values)
-
-    # --- RTS backward pass for the means (a contiguous running m_{t+1}; strided operands were 3x slower)
-    mc = np.ascontiguousarray(m[:, T - 1])
-    for t in range(T - 2, -1, -1):
-        ne = n_alive[t + 1]
+        x = X[:, t % 2]
+        x[:, :na, H + 1 : H + 1 + V] = vt[t, :na]
+        Wf[:, 0] = muP[:, t]
+        if 1 <= t <= ts + 1:
+            Wf[:, 1 : H + 1] = shared.J[idx(t - 1)]
+        eta = np.matmul(x[:, :na, : 1 + H + V], Wf, out=eta_all[:, t, :na])
         if ne:
-            p_next = p_store[:, t + 1, :ne] if t + 1 < ts else p_steady[:, t + 1 - ts, :ne]
-            new = m[:, t, :ne] + (mc[:, :ne] - p_next) @ _T(shared.J[min(t, ts)])
-            m[:, t, :ne] = new
-        mc = np.ascontiguousarray(m[:, t])
+            X[:, (t + 1) % 2, :ne, 1 : H + 1] = eta[:, :ne]
+        if ne < na:  # sequences ending at t: m_t = f_t with the filtered covariance without S_A
+            f_end = np.matmul(eta[:, ne:na], shared.F_end[end_groups[t]], out=m[:, t, ne:na])
+            if t < T - 1:  # b_t of a sequence ending at t has no -A'Q mu_{t+1}
+                S[:, ne:na] += np.einsum("kh,knh->kn", muQA[:, t + 1], f_end)
+        m[:, t, na:] = 0.0  # sequences that have ended
+
+    # --- backward pass, in chunks of time steps whose means then go into b'm while in cache
+    G = np.empty((K, STEADY_CHUNK, H, V + 1))  # [g_t', R B'] so that m_t @ G_t . [1, v_t] = b_t . m_t
+    G[:, :, :, 1:] = _T(BRt)[:, None]
+    set_at = None  # idx(t) whose C_t, J_t are in Wb
+    for t1 in range(T, 0, -STEADY_CHUNK):
+        t0 = max(0, t1 - STEADY_CHUNK)
+        for t in range(t1 - 1, t0 - 1, -1):
+            x = X[:, t % 2]
+            if t < T - 1:
+                ne = n_alive[t + 1]
+                x[:, :ne, 1 : H + 1] = eta_all[:, t, :ne]
+                Wb[:, 0] = muJ[:, t]
+                if idx(t) != set_at:
+                    set_at = idx(t)
+                    Wb[:, 1 : H + 1] = C_T[set_at]
+                    Wb[:, H + 1 :] = _T(shared.J[set_at])
+                np.matmul(x[:, :ne, :W], Wb, out=m[:, t, :ne])
+            if t:
+                na = n_alive[t]
+                X[:, (t - 1) % 2, :na, H + 1 : W] = m[:, t, :na]
+        Lc = t1 - t0
+        G[:, :Lc, :, 0] = g[:, t0:t1]
+        Y = np.matmul(m[:, t0:t1], G[:, :Lc], out=_buffer(workspace, "Y", (K, Lc, N, V + 1)))
+        S += np.einsum("ktnj,tnj->kn", Y[..., 1:], vt[t0:t1]) + np.sum(Y[..., 0], axis=1)
     # -1/2 sum_t v_t' R v_t (padding excluded)
     alive_all = (np.arange(T_pad)[:, None] < lengths[None, :])[:, :, None]
     v2 = np.sum(np.where(alive_all, vt, 0.0) ** 2, axis=0)  # (N, V)
-    loglik = quad - 0.5 * (model.R @ v2.T) + shared.loglik_const[group].T
+    loglik = 0.5 * (S - c_cum[:, lengths - 1]) - 0.5 * (model.R @ v2.T) + shared.loglik_const[group].T
     if permuted:
         inv = np.empty(N, dtype=np.int64)
         inv[order] = np.arange(N)

@@ -143,8 +143,26 @@ def test_dirty_out_buffer_and_workspace_do_not_leak(rng):
     assert shared.t_steady < 90
     clean = smoothed_means(model, shared, v, lengths)
     out = np.full((K, 120, 4, H), np.nan)
-    ws = {name: np.full(10**6, np.nan) for name in ("p_store", "b", "c", "p_steady")}
+    ws = {name: np.full(10**6, np.nan) for name in ("X", "eta", "Y")}
     dirty = smoothed_means(model, shared, v, lengths, out=out, workspace=ws)
     assert dirty.m is out
     np.testing.assert_array_equal(dirty.m, clean.m)
     np.testing.assert_array_equal(dirty.loglik, clean.loglik)
+
+
+@pytest.mark.parametrize("steady_tol", [1e-13, 0.0])
+def test_information_form_mean_pass_equals_the_filter_form(rng, steady_tol):
+    """The one-GEMM-per-step mean pass against the previous filter-form kernel (mixed lengths, ends in and
+    before the steady region, V > H and V < H)."""
+    from filter_form_smoother import filter_form_smoothed_means
+
+    lengths = np.array([90, 61, 90, 3, 1, 47, 89, 61])
+    for K, H, V in ((3, 4, 6), (2, 5, 2)):
+        model = random_model(rng, K, lengths.max(), H, V)
+        v = rng.normal(size=(lengths.size, lengths.max(), V))
+        shared = shared_covariances(model, lengths, steady_tol=steady_tol)
+        assert (shared.t_steady < 40) == (steady_tol > 0)
+        new = smoothed_means(model, shared, v, lengths)
+        old = filter_form_smoothed_means(model, shared, v, lengths)
+        np.testing.assert_allclose(new.m, old.m, rtol=1e-10, atol=1e-11)
+        np.testing.assert_allclose(new.loglik, old.loglik, rtol=1e-11)
