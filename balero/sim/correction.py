@@ -7,16 +7,34 @@ from pydrake.multibody.plant import MultibodyPlant
 from pydrake.multibody.tree import JacobianWrtVariable
 from pydrake.systems.framework import BasicVector, Context, LeafSystem
 
-from balero.sim.config import CUP_FRAME_NAME
+from balero.sim.config import BALL_RADIUS, CUP_FRAME_NAME, CUP_INNER_DEPTH, CUP_INNER_RADIUS
+
+
+def gap_to_opening(p_CBall: np.ndarray) -> float:
+    """How far the ball's surface is from the cup's opening (m), for the ball centre p_CBall in the cup frame.
+
+    The opening is the disc of radius ``CUP_INNER_RADIUS`` at the rim, ``CUP_INNER_DEPTH`` above the cup frame's
+    origin. The gap is the distance from the ball centre to that disc less ``BALL_RADIUS`` (negative when the ball
+    overlaps the disc, i.e. is passing through the opening).
+    """
+    x, y, z = (float(c) for c in p_CBall)
+    radial = max(0.0, np.hypot(x, y) - CUP_INNER_RADIUS)
+    return float(np.hypot(radial, z - CUP_INNER_DEPTH) - BALL_RADIUS)
 
 
 class JacobianTransposeCorrection(LeafSystem):
-    """Joint torques that pull the cup's target point towards the ball, only while the ball is close.
+    """Joint torques that pull the cup's target point towards the ball, only while the ball is near the opening.
 
-    tau = J^T K (p_WBall - p_WT) when |p_WBall - p_WT| < radius, else exactly 0, where T is a point fixed in the cup
-    frame (default: where a ball rests on the inner bottom) and J = d p_WT / d q (3x7) is its translational
-    Jacobian. It is the joint torque of a spring force K (p_WBall - p_WT) applied at T, so by virtual work
-    tau . dq = F . dp_WT.
+    tau = J^T F with F = K (p_WBall - p_WT), its magnitude capped at ``max_force``, while the ball's surface is
+    within ``radius`` of the cup's opening (``gap_to_opening``), else exactly 0. T is a point fixed in the cup frame
+    (default: where a ball rests on the inner bottom) and J = d p_WT / d q (3x7) is its translational Jacobian. It
+    is the joint torque of the force F applied at T, so by virtual work tau . dq = F . dp_WT.
+
+    Why the opening and not the target: the paper's term acts "when the ball was within 3 cm" to help the catch,
+    i.e. while the ball is about to enter; measured from the resting point it would only switch on once the ball
+    is already inside. Why a large stiffness: the inverse-dynamics controller holds the arm on its reference with
+    a Cartesian stiffness of roughly kp x (effective mass at the cup), a few thousand N/m, so a force of tens of N
+    is needed to shift the cup by a centimetre or two; the cap keeps the torque small against the arm's limits.
 
     .. pydrake_system::
 
@@ -32,13 +50,15 @@ class JacobianTransposeCorrection(LeafSystem):
 
     Args:
         control_plant: the arm + cup plant (``MakeControlPlant``) used for the kinematics; finalized.
-        gain: stiffness K (N/m). Default 100.
-        radius: activation radius (m). Default 0.03.
+        gain: stiffness K (N/m). Default 1500.
+        radius: the correction acts while the ball's surface is within this distance of the cup's opening (m).
+            Default 0.03 (the paper's 3 cm).
         target: p_CT, the target point in the cup frame (m), shape (3,). Default (0, 0, 0.02).
+        max_force: cap on |F| (N). Default 60.
     """
 
-    def __init__(self, control_plant: MultibodyPlant, gain: float = 100.0, radius: float = 0.03,
-                 target=(0.0, 0.0, 0.02)):
+    def __init__(self, control_plant: MultibodyPlant, gain: float = 1500.0, radius: float = 0.03,
+                 target=(0.0, 0.0, 0.02), max_force: float = 60.0):
         super().__init__()
         if control_plant.num_positions() != 7 or control_plant.num_velocities() != 7:
             raise ValueError(f"control_plant must have 7 positions and velocities, got "
@@ -47,6 +67,8 @@ class JacobianTransposeCorrection(LeafSystem):
             raise ValueError(f"gain must be >= 0 N/m, got {gain}")
         if not radius > 0:
             raise ValueError(f"radius must be > 0 m, got {radius}")
+        if not (max_force > 0):
+            raise ValueError(f"max_force must be > 0 N, got {max_force}")
         self._plant = control_plant
         # A scratch context for kinematics only; it holds no state of this system.
         self._plant_context = control_plant.CreateDefaultContext()
@@ -54,6 +76,7 @@ class JacobianTransposeCorrection(LeafSystem):
         self._world = control_plant.world_frame()
         self._gain = float(gain)
         self._radius = float(radius)
+        self._max_force = float(max_force)
         self._target = np.asarray(target, dtype=float).reshape(3, 1)
         self._zeros = np.zeros(7)
         self._state_input = self.DeclareVectorInputPort("plant_state", 14)
@@ -69,8 +92,19 @@ class JacobianTransposeCorrection(LeafSystem):
 
     @property
     def radius(self) -> float:
-        """Activation radius (m)."""
+        """Activation distance from the ball's surface to the cup's opening (m)."""
         return self._radius
+
+    @property
+    def max_force(self) -> float:
+        """Cap on the correction force's magnitude (N)."""
+        return self._max_force
+
+    def is_active(self, q, p_WBall) -> bool:
+        """Whether the correction acts for arm angles q (rad, (7,)) and the ball centre p_WBall (m, (3,))."""
+        self._plant.SetPositions(self._plant_context, q)
+        X_WC = self._cup_frame.CalcPoseInWorld(self._plant_context)
+        return gap_to_opening(X_WC.inverse() @ np.asarray(p_WBall, dtype=float)) < self._radius
 
     def get_plant_state_input_port(self):
         return self._state_input
@@ -90,11 +124,14 @@ class JacobianTransposeCorrection(LeafSystem):
     def _calc_generalized_force(self, context: Context, output: BasicVector) -> None:
         q = self._state_input.Eval(context)[:7]
         p_WBall = self._ball_input.Eval(context)
-        p_WT = self.target_position(q)
-        error = p_WBall - p_WT
-        if error @ error >= self._radius * self._radius:
+        if not self.is_active(q, p_WBall):  # also sets the scratch context's positions to q
             output.SetFromVector(self._zeros)
             return
+        p_WT = self._plant.CalcPointsPositions(self._plant_context, self._cup_frame, self._target, self._world)[:, 0]
+        force = self._gain * (p_WBall - p_WT)
+        magnitude = np.linalg.norm(force)
+        if magnitude > self._max_force:
+            force *= self._max_force / magnitude
         J = self._plant.CalcJacobianTranslationalVelocity(self._plant_context, JacobianWrtVariable.kQDot,
                                                           self._cup_frame, self._target, self._world, self._world)
-        output.SetFromVector(J.T @ (self._gain * error))
+        output.SetFromVector(J.T @ force)

@@ -145,7 +145,8 @@ def MakeBaleroDiagram(config: BaleroConfig | None = None, template=None, *, corr
     corrector = None
     if correction:
         corrector = builder.AddNamedSystem("correction", JacobianTransposeCorrection(
-            control_plant, config.correction_gain, config.correction_radius, config.correction_target))
+            control_plant, config.correction_gain, config.correction_radius, config.correction_target,
+            config.correction_max_force))
         builder.Connect(arm_state, corrector.get_plant_state_input_port())
         builder.Connect(ball_position.get_output_port(), corrector.get_ball_position_input_port())
         adder = builder.AddNamedSystem("torque_adder", Adder(2, 7))

@@ -76,8 +76,12 @@ def test_episode_record_is_complete_and_consistent():
     assert result.max_tracking_error == pytest.approx(np.abs(traj.q_desired - traj.q).max())
     np.testing.assert_allclose(result.max_torque, np.abs(traj.commanded_torque).max(axis=0))
     assert result.correction_active_time > 0.0 and result.correction_peak_torque > 0.0
-    # The correction is small: a few N m at most (a "minor correction").
-    assert result.correction_peak_torque < 5.0
+    # A "minor correction": it shifts the cup by a few centimetres at most, against the same episode without it.
+    plain = simulate_episode(scripted_catch(), record=True, correction=False).trajectories
+    n = min(len(plain.times), n)
+    shift = np.linalg.norm(traj.p_cup[:n] - plain.p_cup[:n], axis=1).max()
+    assert 0.002 < shift < 0.04
+    assert result.correction_active_time < 0.5
     assert result.realtime_factor > 0 and result.cpu_time > 0
 
 

@@ -17,6 +17,8 @@ from balero.sim import (
     smooth_joint_trajectory,
 )
 from balero.sim.catch_detector import ball_inside_cup
+from balero.sim.config import BALL_RADIUS, CUP_INNER_DEPTH, CUP_INNER_RADIUS
+from balero.sim.correction import gap_to_opening
 from sim_helpers import RATE, StandInTemplateModel, smooth_motion
 
 
@@ -248,14 +250,39 @@ def test_correction_ports(control_plant):
     assert dut.GetOutputPort("generalized_force").size() == 7
 
 
-def test_correction_is_exactly_zero_beyond_the_radius(control_plant):
+def test_gap_to_opening_geometry():
+    r, depth = CUP_INNER_RADIUS, CUP_INNER_DEPTH
+    assert gap_to_opening(np.array([0.0, 0.0, depth + 0.05])) == pytest.approx(0.05 - BALL_RADIUS)
+    assert gap_to_opening(np.array([0.01, -0.02, depth])) == pytest.approx(-BALL_RADIUS)  # in the opening
+    assert gap_to_opening(np.array([r + 0.03, 0.0, depth])) == pytest.approx(0.03 - BALL_RADIUS)  # beside the rim
+    assert gap_to_opening(np.array([0.0, 0.0, BALL_RADIUS])) == pytest.approx(depth - 2 * BALL_RADIUS)  # resting
+
+
+def test_correction_is_exactly_zero_unless_the_ball_is_near_the_opening(control_plant):
     dut = JacobianTransposeCorrection(control_plant, gain=100.0, radius=0.03)
     q = np.array(DEFAULT_Q0)
-    p_T = dut.target_position(q)
-    direction = np.array([0.3, -0.5, 0.8]) / np.linalg.norm([0.3, -0.5, 0.8])
-    for distance in (0.0301, 0.05, 0.4):
-        np.testing.assert_array_equal(correction_output(dut, q, p_T + distance * direction), np.zeros(7))
-    assert np.abs(correction_output(dut, q, p_T + 0.0299 * direction)).max() > 0.01
+    X_WC = cup_pose(control_plant, q)
+    above = lambda h: X_WC @ np.array([0.0, 0.0, CUP_INNER_DEPTH + BALL_RADIUS + h])  # noqa: E731
+    beside = lambda h: X_WC @ np.array([CUP_INNER_RADIUS + BALL_RADIUS + h, 0.0, CUP_INNER_DEPTH])  # noqa: E731
+    for p_ball in (above(0.0301), above(0.2), beside(0.0301), X_WC @ np.array([0.0, 0.0, BALL_RADIUS])):
+        np.testing.assert_array_equal(correction_output(dut, q, p_ball), np.zeros(7))
+    for p_ball in (above(0.0299), beside(0.0299), above(-0.03)):
+        assert np.abs(correction_output(dut, q, p_ball)).max() > 0.01
+
+
+def test_correction_force_is_capped(control_plant):
+    dut = JacobianTransposeCorrection(control_plant, gain=1e5, radius=0.03, max_force=25.0)
+    q = np.array(DEFAULT_Q0)
+    X_WC = cup_pose(control_plant, q)
+    p_ball = X_WC @ np.array([0.01, 0.0, CUP_INNER_DEPTH + BALL_RADIUS + 0.01])
+    tau = correction_output(dut, q, p_ball)
+    h = 1e-6
+    J = np.stack([(dut.target_position(q + h * e) - dut.target_position(q - h * e)) / (2 * h)
+                  for e in np.eye(7)], axis=1)
+    force = np.linalg.lstsq(J.T, tau, rcond=None)[0]
+    assert np.linalg.norm(force) == pytest.approx(25.0, rel=1e-5)
+    direction = p_ball - dut.target_position(q)
+    np.testing.assert_allclose(force / 25.0, direction / np.linalg.norm(direction), atol=1e-5)
 
 
 def test_correction_jacobian_matches_finite_differences_and_virtual_work(control_plant):
@@ -282,6 +309,8 @@ def test_correction_rejects_bad_parameters(control_plant):
         JacobianTransposeCorrection(control_plant, gain=-1.0)
     with pytest.raises(ValueError, match="radius"):
         JacobianTransposeCorrection(control_plant, radius=0.0)
+    with pytest.raises(ValueError, match="max_force"):
+        JacobianTransposeCorrection(control_plant, max_force=0.0)
 
 
 def test_ball_inside_cup_geometry():
@@ -290,6 +319,12 @@ def test_ball_inside_cup_geometry():
     assert not ball_inside_cup(np.array([0.041, 0.0, 0.02]))  # outside the wall
     assert not ball_inside_cup(np.array([0.0, 0.0, 0.08]))  # above the rim
     assert not ball_inside_cup(np.array([0.0, 0.0, -0.01]))  # below the bottom
+
+
+def cup_pose(control_plant, q):
+    context = control_plant.CreateDefaultContext()
+    control_plant.SetPositions(context, q)
+    return control_plant.GetFrameByName(CUP_FRAME_NAME).CalcPoseInWorld(context)
 
 
 def cup_point(control_plant, q, p_C):
