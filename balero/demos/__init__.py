@@ -13,10 +13,8 @@ velocities). balero's presenter re-creates such data in the Drake world of :mod:
   (:mod:`balero.demos.generate`);
 * a motion-capture style **recording** (:mod:`balero.demos.recording`): 200 Hz, 0.3-0.5 degree angle noise,
   Savitzky-Golay velocity estimates, and this **cut rule**: movement onset (detected in the recording: first
-  frame where a smoothed joint speed exceeds 0.3 rad/s) minus a random pre-roll of 0.10-0.30 s, then a fixed
-  3.0 s window (600 frames) for every trial. Equal lengths and a jittered start keep length and alignment
-  from giving the style away; the window always holds the whole movement, the catch, and a quiet hold with
-  the ball in the cup;
+  frame where a smoothed joint speed exceeds 0.3 rad/s) minus 0.10 s, up to 0.40 s after the declared catch
+  (0.7 s after the ball entered the cup), so lengths vary from trial to trial (about 1.4-3.0 s);
 * the **dataset** container and file format (:mod:`balero.demos.dataset`), figures
   (:mod:`balero.demos.figures`) and the ``balero demos`` command (:mod:`balero.demos.cli`).
 
@@ -24,7 +22,7 @@ Quick use::
 
     import balero.demos
     data = balero.demos.load_default()      # 124 trials, seconds
-    data.sequences[0].shape                 # (600, 14)
+    data.sequences[0].shape                 # (T_0, 14), T_0 frames at 200 Hz
     data.style_names[data.labels[0]]
     balero.sim.simulate_episode(data.commanded[0], correction=False).caught   # True
 """

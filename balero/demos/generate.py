@@ -69,6 +69,11 @@ class GeneratorConfig:
     sim_config: sim.BaleroConfig | None = None
 
 
+CUT_RULE = (f"from {recording.PREROLL} s before the onset (first frame with an estimated joint speed > "
+            f"{recording.ONSET_SPEED} rad/s) to {recording.TAIL} s after the declared catch")
+"""The cut rule in words, as stored in a dataset's ``info["cut_rule"]``."""
+
+
 def sim_geometry() -> forward_model.CupBallGeometry:
     """The forward model's sizes taken from balero.sim's models."""
     cfg = sim.BaleroConfig()
@@ -200,9 +205,7 @@ def perform_trial(label: int, nominal: styles.StyleParams, seed_seq: np.random.S
         try:
             if not full.caught:
                 raise ValueError("the recording run did not catch")
-            rec = recording.record(tr.times, tr.q, tr.p_cup, tr.p_ball, rng)
-            if not rec.window_start < full.catch_time < rec.window_start + recording.WINDOW - 0.3:
-                raise ValueError("catch outside the recording window")
+            rec = recording.record(tr.times, tr.q, tr.p_cup, tr.p_ball, rng, full.catch_time)
         except ValueError:
             counts.record_failed += 1
             continue
@@ -370,9 +373,7 @@ def _assemble(trials: list[Trial], seed: int, config: GeneratorConfig, report: d
                        "geometry": dataclasses.asdict(config.geometry), "max_attempts": config.max_attempts,
                        "replan_generations": config.replan_generations,
                        "replan_popsize": config.replan_popsize},
-            "cut_rule": (f"onset (first frame with an estimated joint speed > {recording.ONSET_SPEED} rad/s) minus "
-                         f"a pre-roll ~ U{recording.PREROLL_RANGE} s, then {recording.WINDOW} s "
-                         f"({recording.N_FRAMES} frames)"),
+            "cut_rule": CUT_RULE,
             "sensor": {"noise_deg_range": recording.NOISE_DEG_RANGE, "savgol_window": recording.SAVGOL_WINDOW,
                        "savgol_order": recording.SAVGOL_ORDER}}
     return Demonstrations(
@@ -380,3 +381,41 @@ def _assemble(trials: list[Trial], seed: int, config: GeneratorConfig, report: d
         style_names=list(styles.STYLE_NAMES), sample_rate=recording.SAMPLE_RATE,
         cup_paths=[t.recording.cup_path for t in trials], ball_paths=[t.recording.ball_path for t in trials],
         commanded=[t.commanded for t in trials], metadata=metadata, info=info)
+
+
+def recut(data: Demonstrations) -> Demonstrations:
+    """Applies the current cut rule (``recording.cut_window``) to trials cut by an earlier, wider rule.
+
+    Balero's first dataset kept a 3.0 s window from a random 0.10-0.30 s pre-roll before the onset. Since that
+    window holds the whole of the current one (the pre-roll was never under ``recording.PREROLL`` and every
+    catch is at least ``recording.TAIL`` before its end) and the velocities were estimated over the whole
+    episode before cutting, re-cutting gives exactly what recording the same trials under the current rule
+    gives. The commanded trajectories, labels and metadata are unchanged except ``window_start`` and
+    ``preroll``.
+
+    Raises:
+        ValueError: if a trial's window does not hold the current rule's window.
+    """
+    sequences, cups, balls, starts, prerolls = [], [], [], [], []
+    meta = data.metadata
+    for n in range(len(data)):
+        frame_times = data.times(n)
+        start, stop = recording.cut_window(frame_times, float(meta["onset_time"][n]), float(meta["catch_time"][n]))
+        if start < 0 or stop > len(frame_times) or abs(frame_times[start] - (meta["onset_time"][n]
+                                                                            - recording.PREROLL)) > 1e-6:
+            raise ValueError(f"trial {n}'s recording does not hold the window of the current cut rule")
+        sequences.append(data.sequences[n][start:stop])
+        cups.append(data.cup_paths[n][start:stop])
+        balls.append(data.ball_paths[n][start:stop])
+        starts.append(frame_times[start])
+        prerolls.append(meta["onset_time"][n] - frame_times[start])
+    metadata = {**meta, "window_start": np.asarray(starts), "preroll": np.asarray(prerolls)}
+    info = {**data.info, "cut_rule": CUT_RULE,
+            "recut": f"re-cut by balero.demos.generate.recut from: {data.info.get('cut_rule', _FIRST_CUT_RULE)}"}
+    return Demonstrations(sequences=sequences, labels=data.labels, style_names=data.style_names,
+                          sample_rate=data.sample_rate, cup_paths=cups, ball_paths=balls, commanded=data.commanded,
+                          metadata=metadata, info=info)
+
+
+_FIRST_CUT_RULE = ("onset (first frame with an estimated joint speed > 0.3 rad/s) minus a pre-roll ~ U(0.10, 0.30) s, "
+                   "then 3.0 s (600 frames)")

@@ -10,11 +10,14 @@ From the simulated arm's true joint angles (balero.sim's per-step records at 1 k
 4. **Cut rule** (documented in ``balero/demos/__init__.py``): movement onset is detected in the recording
    itself, as the first frame where any joint speed, estimated with a longer Savitzky-Golay window
    (``ONSET_WINDOW`` = 41 samples, 205 ms; noise SD ~0.02 rad/s), exceeds ``ONSET_SPEED`` (0.3 rad/s); the
-   window starts a random pre-roll (uniform in
-   [``PREROLL_RANGE``] = [0.10, 0.30] s) before it and lasts ``WINDOW`` = 3.0 s (600 frames), whatever the
-   style. Every trial thus has the same length T = 600 (the paper's v_{1:T}), its start is jittered so the
-   alignment does not give the style away, and the window holds the whole movement, the catch and a quiet
-   hold with the ball in the cup.
+   trial starts ``PREROLL`` = 0.10 s before it (so it starts at rest, before the slow first part of the
+   movement the detector cannot see) and ends ``TAIL`` = 0.40 s after the declared catch (0.7 s after the
+   ball entered the cup). Lengths therefore differ from trial to trial, as a lab's cut recordings do.
+
+   Why aligned at the onset and not jittered (balero's first dataset drew the pre-roll uniformly in
+   0.10-0.30 s): a template is a generative model indexed by time since its start, so a random offset of up to
+   0.2 s between its members smears their average and the template's mean movement misses the ball; a lab
+   cuts at the detected onset, and the detection's own jitter (noise, each style's speed profile) remains.
 """
 
 from __future__ import annotations
@@ -37,11 +40,10 @@ ONSET_SPEED = 0.3
 ONSET_WINDOW = 41
 """Savitzky-Golay window of the onset detector (samples): the 11-sample estimate's noise (SD ~0.17 rad/s at
 0.5 degrees) would trigger it."""
-PREROLL_RANGE = (0.10, 0.30)
-"""Pre-roll before the onset kept in the window (s), uniform."""
-WINDOW = 3.0
-"""Length of every recorded trial (s)."""
-N_FRAMES = int(round(WINDOW * SAMPLE_RATE))
+PREROLL = 0.10
+"""Kept before the detected onset (s)."""
+TAIL = 0.40
+"""Kept after the declared catch (s)."""
 
 
 @dataclasses.dataclass
@@ -49,9 +51,9 @@ class Recording:
     """One recorded trial.
 
     Attributes:
-        sequence: (N_FRAMES, 14) noisy angles (rad), then estimated velocities (rad/s).
-        cup_path: (N_FRAMES, 3) cup position in the world (m), as simulated.
-        ball_path: (N_FRAMES, 3) ball centre in the world (m), as simulated.
+        sequence: (T, 14) noisy angles (rad), then estimated velocities (rad/s).
+        cup_path: (T, 3) cup position in the world (m), as simulated.
+        ball_path: (T, 3) ball centre in the world (m), as simulated.
         window_start: episode time of frame 0 (s).
         onset_time: detected movement onset, episode time (s).
         preroll: onset_time - window_start (s).
@@ -91,7 +93,7 @@ def detect_onset(angles: np.ndarray, sample_rate: float = SAMPLE_RATE, threshold
 
 
 def record(times: np.ndarray, q: np.ndarray, p_cup: np.ndarray, p_ball: np.ndarray,
-           rng: np.random.Generator) -> Recording:
+           rng: np.random.Generator, catch_time: float) -> Recording:
     """Records one simulated trial.
 
     Args:
@@ -99,13 +101,15 @@ def record(times: np.ndarray, q: np.ndarray, p_cup: np.ndarray, p_ball: np.ndarr
         q: (N, 7) true joint angles (rad).
         p_cup: (N, 3) cup positions (m, world).
         p_ball: (N, 3) ball positions (m, world).
-        rng: draws the noise SD, the noise and the pre-roll.
+        rng: draws the noise SD and the noise.
+        catch_time: when the catch was declared (episode time, s); the trial ends ``TAIL`` after it.
 
     Returns:
         The Recording.
 
     Raises:
-        ValueError: if the episode is too short for the window, or has no movement.
+        ValueError: if the episode does not hold the window, the catch is not after the onset, or the arm never
+            moves.
     """
     times = np.asarray(times, dtype=float)
     step = float(np.median(np.diff(times)))
@@ -117,13 +121,30 @@ def record(times: np.ndarray, q: np.ndarray, p_cup: np.ndarray, p_ball: np.ndarr
     angles = q[::stride] + np.radians(noise_deg) * rng.standard_normal(q[::stride].shape)
     velocities = estimate_velocities(angles)
     onset = detect_onset(angles)
-    preroll_frames = int(round(rng.uniform(*PREROLL_RANGE) * SAMPLE_RATE))
-    start = onset - preroll_frames
-    if start < SAVGOL_WINDOW // 2 or start + N_FRAMES > len(t200) - SAVGOL_WINDOW // 2:
-        raise ValueError(f"episode of {times[-1]:.2f} s is too short for a {WINDOW} s window starting at "
-                         f"{t200[max(start, 0)]:.2f} s")
-    window = slice(start, start + N_FRAMES)
+    start, stop = cut_window(t200, float(t200[onset]), float(catch_time))
+    if start < SAVGOL_WINDOW // 2 or stop > len(t200) - SAVGOL_WINDOW // 2:
+        raise ValueError(f"episode of {times[-1]:.2f} s is too short for a window from {t200[max(start, 0)]:.2f} s "
+                         f"to {catch_time + TAIL:.2f} s")
+    window = slice(start, stop)
     return Recording(sequence=np.hstack([angles[window], velocities[window]]),
                      cup_path=p_cup[::stride][window].copy(), ball_path=p_ball[::stride][window].copy(),
                      window_start=float(t200[start]), onset_time=float(t200[onset]),
-                     preroll=preroll_frames / SAMPLE_RATE, noise_deg=noise_deg)
+                     preroll=float(t200[onset] - t200[start]), noise_deg=noise_deg)
+
+
+def cut_window(frame_times: np.ndarray, onset_time: float, catch_time: float) -> tuple[int, int]:
+    """The cut rule: frame indices [start, stop) from ``PREROLL`` before the onset up to ``TAIL`` after the catch.
+
+    Args:
+        frame_times: (F,) episode times of the 200 Hz frames (s).
+        onset_time: detected movement onset (s), one of ``frame_times``.
+        catch_time: declared catch (s).
+
+    Raises:
+        ValueError: if the catch is not after the onset.
+    """
+    if not catch_time > onset_time:
+        raise ValueError(f"catch at {catch_time:.3f} s is not after the movement onset at {onset_time:.3f} s")
+    start = int(np.searchsorted(frame_times, onset_time - PREROLL - 0.25 / SAMPLE_RATE))
+    stop = int(np.searchsorted(frame_times, catch_time + TAIL - 0.25 / SAMPLE_RATE))
+    return start, stop

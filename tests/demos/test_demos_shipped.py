@@ -22,7 +22,14 @@ def test_contract(data):
     assert len(data) == 124
     assert data.sample_rate == 200.0
     assert data.style_names == list(styles.STYLE_NAMES)
-    assert {s.shape for s in data.sequences} == {(recording.N_FRAMES, 14)}
+    assert {s.shape[1] for s in data.sequences} == {14}
+    # The cut rule: PREROLL before the detected onset, up to TAIL after the declared catch.
+    meta = data.metadata
+    np.testing.assert_allclose(meta["onset_time"] - meta["window_start"], recording.PREROLL, atol=1e-9)
+    ends = meta["window_start"] + (np.array([len(s) for s in data.sequences]) - 1) / data.sample_rate
+    assert np.all(ends < meta["catch_time"] + recording.TAIL)
+    assert np.all(ends >= meta["catch_time"] + recording.TAIL - 1.0 / data.sample_rate - 1e-9)
+    assert len({len(s) for s in data.sequences}) > 20  # lengths vary with each trial's catch time
     assert set(np.unique(data.labels)) <= set(range(9))
     counts = data.counts()
     assert counts.min() >= 3 and len(set(counts.tolist())) > 1  # every style present, uneven like real data
@@ -62,7 +69,8 @@ def test_styles_are_physically_distinct(data):
 
 
 def test_variability_is_real(data):
-    flat = np.stack([s.ravel() for s in data.sequences])
+    shortest = min(len(s) for s in data.sequences)
+    flat = np.stack([s[:shortest].ravel() for s in data.sequences])
     assert pdist(flat).min() > 0.0  # no two trials identical
     assert pdist(np.stack([c[1][::10].ravel() for c in data.commanded])).min() > 0.0  # nor two commands
     for k in range(9):
@@ -78,9 +86,11 @@ def test_variability_is_real(data):
     assert 0.02 < tempo.std() < 0.08
 
 
-def test_alignment_and_length_do_not_give_the_style_away(data):
-    onset_frames = (data.metadata["onset_time"] - data.metadata["window_start"]) * data.sample_rate
-    assert np.ptp(onset_frames) >= 20  # a jittered pre-roll, not a fixed start
+def test_lengths_vary_within_a_style(data):
+    # The catch time, hence the length, varies with each trial's tempo and catch: length alone is not the style.
+    lengths = np.array([len(s) for s in data.sequences])
+    for k in range(9):
+        assert np.ptp(lengths[data.labels == k]) >= 10, k
 
 
 @pytest.mark.slow
