@@ -74,7 +74,8 @@ class TemplateLibrary:
     def obs_dim(self) -> int:
         return len(self.obs_names)
 
-    def sample(self, n_samples=1, component=None, n_timesteps=None, random_state=None, noise=True):
+    def sample(self, n_samples=1, component=None, n_timesteps=None, random_state=None, noise=True,
+               observation_noise=None):
         """Generate movements from the library; same contract as ``BayesianLGSSMMixture.sample``.
 
         Returns:
@@ -82,7 +83,8 @@ class TemplateLibrary:
             the template of each movement.
         """
         return self.model.sample(
-            n_samples, component=component, n_timesteps=n_timesteps, random_state=random_state, noise=noise
+            n_samples, component=component, n_timesteps=n_timesteps, random_state=random_state, noise=noise,
+            observation_noise=observation_noise,
         )
 
     def template(self, k: int):

@@ -800,7 +800,8 @@ class BayesianLGSSMMixture:
         p = self.post_
         return var(p.a_H[k], p.b_H[k]), var(p.a_V[k], p.b_V[k]), var(p.a_1[k], p.b_1[k])
 
-    def sample(self, n_samples=1, component=None, n_timesteps=None, random_state=None, noise=True):
+    def sample(self, n_samples=1, component=None, n_timesteps=None, random_state=None, noise=True,
+               observation_noise=None):
         """Generate trajectories from the templates (MATH.md §10), in the original units.
 
         Args:
@@ -810,6 +811,10 @@ class BayesianLGSSMMixture:
                 (with a warning).
             random_state: None, int or Generator for the draws.
             noise: False gives the noise-free mean trajectory (h_1 = mean, no hidden nor observation noise).
+            observation_noise: with ``noise``, whether to add the observation noise eta^v too; None follows
+                ``noise`` (the paper's generation). False draws the movement itself, B h_t with h_1 and eta^h
+                sampled, without the part of the data the model explains as measurement noise: what a robot
+                should be commanded to execute.
 
         Returns:
             (X (n_samples, n_timesteps, obs_dim), y (n_samples,) template indices).
@@ -821,6 +826,7 @@ class BayesianLGSSMMixture:
         self._check_fitted()
         n_samples = _as_int("n_samples", n_samples, 1)
         rng = np.random.default_rng(random_state)
+        add_observation_noise = bool(noise) if observation_noise is None else bool(noise) and bool(observation_noise)
         if component is None:
             y = rng.choice(self.n_templates_, size=n_samples, p=self.weights_)
         else:
@@ -858,7 +864,7 @@ class BayesianLGSSMMixture:
                     if noise:
                         h = h + np.sqrt(var_H) * rng.standard_normal(H)
                 v = B @ h
-                if noise:
+                if add_observation_noise:
                     v = v + np.sqrt(var_V) * rng.standard_normal(V)
                 X[i, t] = v
         return X * self.scale_ + self.mean_, y

@@ -1,8 +1,10 @@
 """r-weighted sufficient statistics of q(h) for the q(Theta) update (MATH.md §3, §9).
 
-The means part is one GEMM per component over all (t, n) pairs, restricted to the sequences with r_nk > 0 (after
-a few iterations almost every r_nk underflows to exactly 0, so this costs about one component's worth per
-sequence). The covariance part uses the per-length sums of :class:`~balero.learn.smoother.SharedCovariances`.
+The means part of each component is a sum over all (t, n) pairs of products of r-weighted means, restricted to
+the sequences with r_nk > 0 (after a few iterations almost every r_nk underflows to exactly 0, so this costs
+about one component's worth per sequence). It runs as small GEMMs over blocks of ~100 (t, n) rows, chunk by
+chunk so that the weighted means stay in cache (see :func:`_sum_of_products`). The covariance part uses the
+per-length sums of :class:`~balero.learn.smoother.SharedCovariances`.
 """
 
 from __future__ import annotations
@@ -10,24 +12,72 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import numpy as np
-from scipy.linalg import blas
 
 from balero.learn.parameters import SufficientStatistics
 from balero.learn.smoother import _buffer
 
 
-def _gram(X: np.ndarray) -> np.ndarray:
-    """X' X for a tall (M, H) C-contiguous X, through BLAS syrk on the F-ordered view X' (no copy).
+GEMM_ROWS = 100  # rows (sequence, time pairs) per small GEMM of the statistics, at least
+CHUNK_ROWS = 4096  # rows per chunk, whose weighted means (~1 MB at H=35) stay in cache
 
-    numpy's ``X.T @ X`` on such tall-skinny operands ran 10x slower here (2 GFLOP/s).
+
+def _sum_of_products(left: np.ndarray, right: np.ndarray, b: int, out: np.ndarray) -> np.ndarray:
+    """sum_t left_t' right_t for left (L, n, P), right (L, n, Q), as GEMMs over blocks of ``b`` time steps.
+
+    ``out`` receives the per-block products (L // b, P, Q) first. OpenBLAS ran such GEMMs with inner dimension
+    ~100-200 at ~50 GFLOP/s here, against ~25 for one GEMM with inner dimension L*n (and ~1 with its two threads
+    on that shape), hence the blocks.
     """
-    U = blas.dsyrk(1.0, X.T, trans=0)
-    return np.triu(U) + np.triu(U, 1).T
+    L, n, P = left.shape
+    nb, rem = divmod(L, b)
+    res = np.zeros((P, right.shape[2]))
+    if nb:
+        lb = np.swapaxes(left[: nb * b].reshape(nb, b * n, P), 1, 2)
+        res += np.matmul(lb, right[: nb * b].reshape(nb, b * n, -1), out=out[:nb]).sum(axis=0)
+    if rem:
+        res += left[nb * b :].reshape(rem * n, P).T @ right[nb * b :].reshape(rem * n, -1)
+    return res
 
 
-def _cross(X: np.ndarray, Y: np.ndarray) -> np.ndarray:
-    """sum_t X_t' Y_t for X (T, n, P), Y (T, n, Q): one small gemm per t (steadier here than one tall gemm)."""
-    return np.sum(np.swapaxes(X, 1, 2) @ Y, axis=0)
+def _weighted_products(mk: np.ndarray, v1: np.ndarray, w: np.ndarray, workspace: dict | None):
+    """The means part of the statistics of one component: products of diag(w)-weighted means, summed over (t, n).
+
+    Args:
+        mk: (T, n, H) C-contiguous means (zero past each length).
+        v1: (T, n, V + 1) C-contiguous [v_t, 1] (v zero-padded).
+        w: (n,) positive weights.
+        workspace: optional dict for scratch buffers.
+
+    Returns:
+        (sum_t m_t' W m_t (H, H), sum_{t>=1} m_t' W m_{t-1} (H, H), sum_t v_t' W m_t (V, H), sum_n w_n m_tn (T, H)).
+    """
+    T, n, H = mk.shape
+    V = v1.shape[2] - 1
+    if n == 0:
+        return np.zeros((H, H)), np.zeros((H, H)), np.zeros((V, H)), np.zeros((T, H))
+    b = -(-GEMM_ROWS // n)  # time steps per GEMM
+    Lc = max(1, CHUNK_ROWS // (n * b)) * b  # time steps per chunk, a multiple of b
+    W = np.zeros((H, H))
+    X = np.zeros((H, H))
+    C = np.zeros((V + 1, H))
+    sm = np.empty((T, H))
+    Lc = min(Lc, T)
+    Y_buf = _buffer(workspace, "stats_Y", (Lc, n, H))
+    P_buf = _buffer(workspace, "stats_P", (-(-Lc // b), H, H))
+    C_buf = _buffer(workspace, "stats_C", (-(-Lc // b), V + 1, H))
+    for t0 in range(0, T, Lc):
+        t1 = min(T, t0 + Lc)
+        Y = np.multiply(mk[t0:t1], w[None, :, None], out=Y_buf[: t1 - t0])  # (L, n, H) weighted means
+        W += _sum_of_products(mk[t0:t1], Y, b, P_buf)
+        C += _sum_of_products(v1[t0:t1], Y, b, C_buf)
+        if b == 1:  # the rows of ones gave sum_n w_n m_tn
+            sm[t0:t1] = C_buf[: t1 - t0, V]
+        else:
+            sm[t0:t1] = Y.sum(axis=1)
+        s0 = max(t0, 1)  # cross terms of t >= 1
+        if s0 < t1:
+            X += _sum_of_products(Y[s0 - t0 :], mk[s0 - 1 : t1 - 1], b, P_buf)
+    return 0.5 * (W + W.T), X, C[:V], sm
 
 
 class CovarianceSums(NamedTuple):
@@ -115,28 +165,30 @@ def sufficient_statistics(
     w_group = onehot.T @ r  # (G, K) responsibility mass per length
     out = {name: [] for name in SufficientStatistics._fields}
     last_idx = data.lengths - 1
+    varying = data.lengths[-1] < T  # some sequence ends before T
+    v1 = _buffer(workspace, "stats_v1", (T, N, V + 1))
+    v1[:, :, :V] = data.v
+    v1[:, :, V] = 1.0
     for k in range(K):
         mk = m if m_shared else m[k]
         w = r[:, k]
         idx = np.nonzero(w > 0)[0]
-        sw = np.sqrt(w[idx])
         full = idx.size == N
-        X = np.multiply(mk if full else mk[:, idx], sw[None, :, None], out=_buffer(workspace, "X", (T, idx.size, H)))
-        Xf = X.reshape(-1, H)
-        W_B = _gram(Xf)
-        cross = _cross(X[1:], X[:-1])
+        wi = w[idx]
+        m_sub = mk if full else mk[:, idx]
+        W_B, cross, C_B, sm = _weighted_products(m_sub, v1 if full else v1[:, idx], wi, workspace)
         m_last = mk[last_idx[idx], idx]  # (n, H)
         m_first = mk[0, idx]
-        last_outer = (m_last * w[idx, None]).T @ m_last
-        first_outer = (m_first * w[idx, None]).T @ m_first
-        wt = data.alive[:, idx] * w[idx][None, :]  # (T, n)
-        sm = np.einsum("tn,tnh->th", wt, mk[:, idx])
+        last_outer = (m_last * wi[:, None]).T @ m_last
+        first_outer = (m_first * wi[:, None]).T @ m_first
         sm_prev = np.zeros((T, H))
-        sm_prev[1:] = np.einsum("tn,tnh->th", wt[1:], mk[:-1, idx])
-        Vw = np.multiply(
-            data.v if full else data.v[:, idx], sw[None, :, None], out=_buffer(workspace, "Vw", (T, idx.size, V))
-        )
-        C_B = _cross(Vw, X)
+        sm_prev[1:] = sm[:-1]
+        r_t = np.full(T, wi.sum())
+        if varying:  # sequences that end at t - 1 reach t - 1 but not t
+            ends = np.zeros((T + 1, H))
+            np.add.at(ends, data.lengths[idx], m_last * wi[:, None])
+            sm_prev[1:] -= ends[1:T]
+            r_t = (data.alive[:, idx] * wi[None, :]).sum(axis=1)
         wg = w_group[:, k]
         out["W_B"].append(W_B + np.einsum("g,gij->ij", wg, cov.sum_cov[:, k]))
         out["cross"].append(cross + np.einsum("g,gij->ij", wg, cov.sum_cross[:, k]))
@@ -144,10 +196,10 @@ def sufficient_statistics(
         out["first_outer"].append(first_outer + np.einsum("g,gij->ij", wg, cov.cov_first[:, k]))
         out["sm"].append(sm)
         out["sm_prev"].append(sm_prev)
-        out["r_t"].append(wt.sum(axis=1))
+        out["r_t"].append(r_t)
         out["C_B"].append(C_B)
         out["d_B"].append(w @ data.v_sq)
-        out["s_1"].append(m_first.T @ w[idx])
+        out["s_1"].append(m_first.T @ wi)
         out["R"].append(w.sum())
         out["n_A"].append(w @ (data.lengths - 1))
         out["n_B"].append(w @ data.lengths)

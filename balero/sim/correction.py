@@ -134,4 +134,11 @@ class JacobianTransposeCorrection(LeafSystem):
             force *= self._max_force / magnitude
         J = self._plant.CalcJacobianTranslationalVelocity(self._plant_context, JacobianWrtVariable.kQDot,
                                                           self._cup_frame, self._target, self._world, self._world)
-        output.SetFromVector(J.T @ force)
+        mode = getattr(self, "_mode", "torque")
+        if mode.endswith("arm"):
+            J = J.copy(); J[:, 4:] = 0.0
+        if mode.startswith("accel"):
+            M = self._plant.CalcMassMatrix(self._plant_context)
+            output.SetFromVector(M @ (J.T @ force))
+        else:
+            output.SetFromVector(J.T @ force)
