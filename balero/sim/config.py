@@ -82,10 +82,10 @@ class BaleroConfig:
         kd: inverse-dynamics velocity gains (1/s), scalar or 7 values. Default 100 (critically damped with kp).
         lump_ball_mass: add the ball's and bead's mass to the control plant, at the string anchor. Default True.
         saturate_torque: clip the commanded torque to ``TORQUE_LIMITS``. Default True.
-        correction_gain: Jacobian-transpose correction stiffness K (N/m). Default 1500.
+        correction_gain: Jacobian-transpose correction gain K (1/(m^2 s^2)): joint acceleration per unit of J^T e.
+            Default 2000.
         correction_radius: the correction acts only while the ball's surface is within this distance of the cup's
             opening (m). Default 0.03 (the paper's 3 cm).
-        correction_max_force: cap on the correction force (N). Default 60.
         catch_hold_time: the ball centre must stay inside the cup below the rim this long to declare a catch (s).
             Default 0.3.
         catch_check_period: period of the catch detector's update (s). Default 0.01.
@@ -105,9 +105,8 @@ class BaleroConfig:
     kd: tuple[float, ...] = (100.0,) * 7
     lump_ball_mass: bool = True
     saturate_torque: bool = True
-    correction_gain: float = 1500.0
+    correction_gain: float = 2000.0
     correction_radius: float = 0.03
-    correction_max_force: float = 60.0
     catch_hold_time: float = 0.3
     catch_check_period: float = 0.01
     settle_time: float = 1.0
@@ -121,8 +120,7 @@ class BaleroConfig:
         if self.contact_approximation not in ("sap", "similar", "lagged"):
             raise ValueError(f"contact_approximation must be 'sap', 'similar' or 'lagged' (the string needs the "
                              f"SAP family), got {self.contact_approximation!r}")
-        positive = ("time_step", "string_length", "string_mass", "correction_radius", "correction_max_force",
-                    "catch_hold_time",
+        positive = ("time_step", "string_length", "string_mass", "correction_radius", "catch_hold_time",
                     "catch_check_period")
         for name in positive:
             if not (getattr(self, name) > 0 and math.isfinite(getattr(self, name))):

@@ -23,18 +23,19 @@ def gap_to_opening(p_CBall: np.ndarray) -> float:
 
 
 class JacobianTransposeCorrection(LeafSystem):
-    """Joint torques that pull the cup's target point towards the ball, only while the ball is near the opening.
+    """Joint torques that accelerate the cup's target point towards the ball, only while the ball is near the opening.
 
-    tau = J^T F with F = K (p_WBall - p_WT), its magnitude capped at ``max_force``, while the ball's surface is
-    within ``radius`` of the cup's opening (``gap_to_opening``), else exactly 0. T is a point fixed in the cup frame
-    (default: where a ball rests on the inner bottom) and J = d p_WT / d q (3x7) is its translational Jacobian. It
-    is the joint torque of the force F applied at T, so by virtual work tau . dq = F . dp_WT.
+    tau = M(q) J^T K (p_WBall - p_WT) while the ball's surface is within ``radius`` of the cup's opening
+    (``gap_to_opening``), else exactly 0. T is a point fixed in the cup frame (default: where a ball rests on the
+    inner bottom), J = d p_WT / d q (3x7) its translational Jacobian and M(q) the arm's mass matrix. Added to the
+    inverse-dynamics controller's torque, it adds the joint acceleration J^T K e to the arm's reference dynamics:
+    the Jacobian-transpose direction, which moves T towards the ball to first order (e' J J^T e >= 0).
 
-    Why the opening and not the target: the paper's term acts "when the ball was within 3 cm" to help the catch,
-    i.e. while the ball is about to enter; measured from the resting point it would only switch on once the ball
-    is already inside. Why a large stiffness: the inverse-dynamics controller holds the arm on its reference with
-    a Cartesian stiffness of roughly kp x (effective mass at the cup), a few thousand N/m, so a force of tens of N
-    is needed to shift the cup by a centimetre or two; the cap keeps the torque small against the arm's limits.
+    Why the opening: the paper's term acts "when the ball was within 3 cm" to help the catch, i.e. while the ball
+    is about to enter; measured from the resting point it would only switch on once the ball is inside.
+    Why M(q) J^T and not the plain J^T K e of a spring force: against the controller's stiff tracking a spring
+    small enough for the shoulder barely moves the cup, and one large enough spins the light wrist (a 0.3 rad
+    wrist error was measured), tipping the cup; scaled by M(q) every joint moves by its own lever.
 
     .. pydrake_system::
 
@@ -50,15 +51,14 @@ class JacobianTransposeCorrection(LeafSystem):
 
     Args:
         control_plant: the arm + cup plant (``MakeControlPlant``) used for the kinematics; finalized.
-        gain: stiffness K (N/m). Default 1500.
+        gain: K (1/(m^2 s^2), radians being dimensionless): the joint acceleration per unit of J^T e. Default 2000.
         radius: the correction acts while the ball's surface is within this distance of the cup's opening (m).
             Default 0.03 (the paper's 3 cm).
         target: p_CT, the target point in the cup frame (m), shape (3,). Default (0, 0, 0.02).
-        max_force: cap on |F| (N). Default 60.
     """
 
-    def __init__(self, control_plant: MultibodyPlant, gain: float = 1500.0, radius: float = 0.03,
-                 target=(0.0, 0.0, 0.02), max_force: float = 60.0):
+    def __init__(self, control_plant: MultibodyPlant, gain: float = 2000.0, radius: float = 0.03,
+                 target=(0.0, 0.0, 0.02)):
         super().__init__()
         if control_plant.num_positions() != 7 or control_plant.num_velocities() != 7:
             raise ValueError(f"control_plant must have 7 positions and velocities, got "
@@ -67,8 +67,6 @@ class JacobianTransposeCorrection(LeafSystem):
             raise ValueError(f"gain must be >= 0 N/m, got {gain}")
         if not radius > 0:
             raise ValueError(f"radius must be > 0 m, got {radius}")
-        if not (max_force > 0):
-            raise ValueError(f"max_force must be > 0 N, got {max_force}")
         self._plant = control_plant
         # A scratch context for kinematics only; it holds no state of this system.
         self._plant_context = control_plant.CreateDefaultContext()
@@ -76,7 +74,6 @@ class JacobianTransposeCorrection(LeafSystem):
         self._world = control_plant.world_frame()
         self._gain = float(gain)
         self._radius = float(radius)
-        self._max_force = float(max_force)
         self._target = np.asarray(target, dtype=float).reshape(3, 1)
         self._zeros = np.zeros(7)
         self._state_input = self.DeclareVectorInputPort("plant_state", 14)
@@ -87,18 +84,13 @@ class JacobianTransposeCorrection(LeafSystem):
 
     @property
     def gain(self) -> float:
-        """K (N/m)."""
+        """K (1/(m^2 s^2))."""
         return self._gain
 
     @property
     def radius(self) -> float:
         """Activation distance from the ball's surface to the cup's opening (m)."""
         return self._radius
-
-    @property
-    def max_force(self) -> float:
-        """Cap on the correction force's magnitude (N)."""
-        return self._max_force
 
     def is_active(self, q, p_WBall) -> bool:
         """Whether the correction acts for arm angles q (rad, (7,)) and the ball centre p_WBall (m, (3,))."""
@@ -128,17 +120,7 @@ class JacobianTransposeCorrection(LeafSystem):
             output.SetFromVector(self._zeros)
             return
         p_WT = self._plant.CalcPointsPositions(self._plant_context, self._cup_frame, self._target, self._world)[:, 0]
-        force = self._gain * (p_WBall - p_WT)
-        magnitude = np.linalg.norm(force)
-        if magnitude > self._max_force:
-            force *= self._max_force / magnitude
         J = self._plant.CalcJacobianTranslationalVelocity(self._plant_context, JacobianWrtVariable.kQDot,
                                                           self._cup_frame, self._target, self._world, self._world)
-        mode = getattr(self, "_mode", "torque")
-        if mode.endswith("arm"):
-            J = J.copy(); J[:, 4:] = 0.0
-        if mode.startswith("accel"):
-            M = self._plant.CalcMassMatrix(self._plant_context)
-            output.SetFromVector(M @ (J.T @ force))
-        else:
-            output.SetFromVector(J.T @ force)
+        M = self._plant.CalcMassMatrix(self._plant_context)
+        output.SetFromVector(M @ (J.T @ (self._gain * (p_WBall - p_WT))))

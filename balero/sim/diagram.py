@@ -145,10 +145,7 @@ def MakeBaleroDiagram(config: BaleroConfig | None = None, template=None, *, corr
     corrector = None
     if correction:
         corrector = builder.AddNamedSystem("correction", JacobianTransposeCorrection(
-            control_plant, config.correction_gain, config.correction_radius, config.correction_target,
-            config.correction_max_force))
-        import os
-        corrector._mode = os.environ.get("BALERO_CORR_MODE", "torque")
+            control_plant, config.correction_gain, config.correction_radius, config.correction_target))
         builder.Connect(arm_state, corrector.get_plant_state_input_port())
         builder.Connect(ball_position.get_output_port(), corrector.get_ball_position_input_port())
         adder = builder.AddNamedSystem("torque_adder", Adder(2, 7))

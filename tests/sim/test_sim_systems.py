@@ -270,22 +270,7 @@ def test_correction_is_exactly_zero_unless_the_ball_is_near_the_opening(control_
         assert np.abs(correction_output(dut, q, p_ball)).max() > 0.01
 
 
-def test_correction_force_is_capped(control_plant):
-    dut = JacobianTransposeCorrection(control_plant, gain=1e5, radius=0.03, max_force=25.0)
-    q = np.array(DEFAULT_Q0)
-    X_WC = cup_pose(control_plant, q)
-    p_ball = X_WC @ np.array([0.01, 0.0, CUP_INNER_DEPTH + BALL_RADIUS + 0.01])
-    tau = correction_output(dut, q, p_ball)
-    h = 1e-6
-    J = np.stack([(dut.target_position(q + h * e) - dut.target_position(q - h * e)) / (2 * h)
-                  for e in np.eye(7)], axis=1)
-    force = np.linalg.lstsq(J.T, tau, rcond=None)[0]
-    assert np.linalg.norm(force) == pytest.approx(25.0, rel=1e-5)
-    direction = p_ball - dut.target_position(q)
-    np.testing.assert_allclose(force / 25.0, direction / np.linalg.norm(direction), atol=1e-5)
-
-
-def test_correction_jacobian_matches_finite_differences_and_virtual_work(control_plant):
+def test_correction_is_the_mass_matrix_times_the_jacobian_transpose_direction(control_plant):
     gain = 80.0
     dut = JacobianTransposeCorrection(control_plant, gain=gain, radius=0.03)
     rng = np.random.default_rng(1)
@@ -296,12 +281,13 @@ def test_correction_jacobian_matches_finite_differences_and_virtual_work(control
     h = 1e-6
     J_fd = np.stack([(dut.target_position(q + h * e) - dut.target_position(q - h * e)) / (2 * h)
                      for e in np.eye(7)], axis=1)  # (3, 7)
-    np.testing.assert_allclose(tau, J_fd.T @ (gain * error), rtol=1e-6, atol=1e-9)
-    # Virtual work: tau . dq equals the work of the spring force on the target point's displacement.
-    for _ in range(5):
-        dq = rng.normal(0, 1e-6, 7)
-        work = gain * error @ (dut.target_position(q + dq) - dut.target_position(q))
-        assert tau @ dq == pytest.approx(work, rel=1e-4)
+    context = control_plant.CreateDefaultContext()
+    control_plant.SetPositions(context, q)
+    M = control_plant.CalcMassMatrix(context)
+    np.testing.assert_allclose(tau, M @ (J_fd.T @ (gain * error)), rtol=1e-6, atol=1e-9)
+    # The joint acceleration it adds, M^-1 tau, moves the target point towards the ball (first order).
+    qdd = np.linalg.solve(M, tau)
+    assert (J_fd @ qdd) @ error > 0
 
 
 def test_correction_rejects_bad_parameters(control_plant):
@@ -309,8 +295,6 @@ def test_correction_rejects_bad_parameters(control_plant):
         JacobianTransposeCorrection(control_plant, gain=-1.0)
     with pytest.raises(ValueError, match="radius"):
         JacobianTransposeCorrection(control_plant, radius=0.0)
-    with pytest.raises(ValueError, match="max_force"):
-        JacobianTransposeCorrection(control_plant, max_force=0.0)
 
 
 def test_ball_inside_cup_geometry():
