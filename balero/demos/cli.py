@@ -28,9 +28,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--max-attempts", type=int, default=40,
                         help="intents tried per trial before giving the slot up (default: %(default)s)")
     parser.add_argument("--search-nominals", action="store_true",
-                        help="run the CMA-ES nominal search instead (forward model, then checked in Drake)")
+                        help="run the CMA-ES nominal search instead (forward model, then in the Drake world)")
     parser.add_argument("--generations", type=int, default=60,
                         help="CMA-ES generations per style for --search-nominals (default: %(default)s)")
+    parser.add_argument("--drake-generations", type=int, default=8,
+                        help="CMA-ES generations of the last search stage, in the Drake world (default: %(default)s)")
     parser.add_argument("--figures", metavar="DIR", help="write figures of the dataset (--data, or the one "
                                                          "just generated, or the shipped one) to DIR")
     parser.add_argument("--data", help="dataset to draw or describe (default: the shipped one)")
@@ -86,7 +88,7 @@ def _search(args) -> int:
     out = args.out or styles.nominals_path()
     labels = args.styles if args.styles is not None else list(range(styles.N_STYLES))
     nominals, info = search.search_all(labels, generations=args.generations, seed=args.seed, jobs=args.jobs,
-                                       progress=not args.no_progress)
+                                       progress=not args.no_progress, drake_generations=args.drake_generations)
     if len(labels) < styles.N_STYLES:
         try:
             old, old_info = styles.load_nominals(out)

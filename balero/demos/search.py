@@ -6,8 +6,10 @@ Two stages, both driven by the ``cma`` package:
    (:mod:`balero.demos.forward_model`): each candidate is scored on itself and on a fixed set of small
    perturbations (timing and via-point scatter), so the nominal found is one a varied human can still hit.
    Thousands of candidates a second; a style takes seconds.
-2. The nominal is then checked (and, if it fails, re-searched with a short CMA-ES whose objective is the
-   Drake world's ``min_ball_cup_distance``) by :mod:`balero.demos.generate`'s ``search_nominals``.
+2. :func:`refine_in_drake`: a short CMA-ES from that nominal whose objective is the Drake world itself: each
+   candidate is planned with the presenter's IK and executed by ``balero.sim.simulate_episode`` (no
+   correction), with a few perturbed copies, and scored by whether it catches and how close the ball came.
+   About 1.3 s of CPU per episode, so a few minutes per style.
 """
 
 from __future__ import annotations
@@ -67,14 +69,24 @@ def style_bounds(label: int, nominal: styles.StyleParams) -> tuple[np.ndarray, n
     """The search box of style `label` around `nominal` (layout of ``StyleParams.to_vector``).
 
     The box is ±0.10 m and ±35 % around the nominal, narrowed where the style's identity needs it: C9 (level
-    swing) keeps every height within ±0.03 m of the nominal, so it cannot turn into C8.
+    swing) keeps every height within ±0.03 m of the nominal, so it cannot turn into C8; C3 (sideways loop) keeps
+    every forward offset within ±``C3_MAX_FORWARD`` of the start, so its loop stays in the sideways-vertical
+    plane and it cannot drift into a forward-backward swing like C8.
     """
     lo, hi = styles.search_bounds(nominal)
+    column = np.arange(lo.size) % 4
     if label == 8:
-        z = np.arange(lo.size) % 4 == 3
+        z = column == 3
         centre = nominal.to_vector()[z]
         lo[z], hi[z] = centre - 0.03, centre + 0.03
+    if label == 2:
+        x = column == 1
+        lo[x], hi[x] = -C3_MAX_FORWARD, C3_MAX_FORWARD
     return lo, hi
+
+
+C3_MAX_FORWARD = 0.03
+"""Largest forward (x) via-point offset of C3's loop (m)."""
 
 
 def paths_of(vectors: np.ndarray, rest: float, times: np.ndarray) -> np.ndarray:
@@ -228,13 +240,17 @@ def search_nominal(label: int, start: styles.StyleParams, *,
 
 
 def _search_style(args):
-    label, generations, seed, workspace = args
+    label, generations, seed, workspace, drake_generations = args
     start = workspace.project(styles.appendix_a_nominal(label))
     from balero.demos import generate
 
     nominal, info = search_nominal(label, start, workspace=workspace, generations=generations,
                                    geometry=generate.sim_geometry(),
                                    random_state=np.random.SeedSequence([seed, label]))
+    info["drake_before_refinement"] = check_in_drake(nominal)
+    if drake_generations > 0:
+        nominal, info["drake_refinement"] = refine_in_drake(label, nominal, generations=drake_generations,
+                                                            random_state=np.random.SeedSequence([seed, label, 1]))
     info["drake"] = check_in_drake(nominal)
     return label, nominal, info
 
@@ -257,12 +273,71 @@ def check_in_drake(nominal: styles.StyleParams) -> dict:
             "min_ball_cup_distance": float(result.min_ball_cup_distance)}
 
 
+def drake_cost(params: styles.StyleParams, copies: list[styles.StyleParams]) -> tuple[float, float]:
+    """Scores a nominal in the Drake world: the mean over it and its perturbed ``copies`` of -1 per catch, else
+    the closest ball-cup distance (m, >= 0). Returns (cost, catch rate)."""
+    outcomes = [check_in_drake(p) for p in [params, *copies]]
+    scores = [-1.0 if o["caught"] and o["ik_feasible"] else o["min_ball_cup_distance"] + (0 if o["ik_feasible"]
+                                                                                          else 1.0)
+              for o in outcomes]
+    return float(np.mean(scores)), float(np.mean([o["caught"] for o in outcomes]))
+
+
+def refine_in_drake(label: int, start: styles.StyleParams, *, generations: int = 8, popsize: int = 8,
+                    sigma0: float = 0.05, n_perturb: int = 2, timing_cv: float = 0.02, scatter: float = 0.01,
+                    random_state=0) -> tuple[styles.StyleParams, dict]:
+    """CMA-ES on the Drake world's catch outcome, from `start` (e.g. the forward model's nominal).
+
+    Each candidate is executed with ``n_perturb`` perturbed copies (timing CV ``timing_cv``, via-point scatter
+    ``scatter`` m, redrawn every generation) and scored by :func:`drake_cost`; the incumbent is rescored on each
+    generation's copies. The search box is ``style_bounds(label, start)``; σ0 is a fraction of it.
+
+    Returns:
+        (nominal, info) with the Drake ``cost`` and ``catch_rate`` of the nominal over 4 fresh copies and itself,
+        ``episodes`` run, and ``improved`` (whether the nominal differs from `start`).
+    """
+    rng = np.random.default_rng(random_state)
+    lo, hi = style_bounds(label, start)
+    n_via = start.n_via
+    episodes = 0
+
+    def copies_of(vec, scale, shift):
+        v = vec.reshape(n_via, 4).copy()
+        out = []
+        for s, d in zip(scale, shift):
+            w = v.copy()
+            w[:, 0] *= s
+            w[:, 1:] += d
+            out.append(styles.StyleParams.from_vector(w.reshape(-1), rest=start.rest))
+        return out
+
+    def score(vecs, best_cost, best_x):
+        nonlocal episodes
+        scale, shift = _perturbations(rng, n_perturb, n_via, timing_cv, scatter)
+        cand = np.vstack([vecs, best_x])
+        costs = np.array([drake_cost(styles.StyleParams.from_vector(v, rest=start.rest),
+                                     copies_of(v, scale, shift))[0] for v in cand])
+        episodes += len(cand) * (n_perturb + 1)
+        i = int(np.argmin(costs))
+        return costs[:-1], costs[i], cand[i], len(cand)
+
+    x0 = start.to_vector()
+    _, best_x, _, gens = _cma(x0, sigma0, lo, hi, popsize, generations, int(rng.integers(1, 2**31 - 1)), score)
+    nominal = styles.StyleParams.from_vector(best_x, rest=start.rest)
+    check = np.random.default_rng(12345)
+    cost, rate = drake_cost(nominal, copies_of(best_x, *_perturbations(check, 4, n_via, timing_cv, scatter)))
+    return nominal, {"drake_cost": cost, "drake_catch_rate": rate, "episodes": episodes + 5,
+                     "generations": gens, "improved": bool(not np.allclose(best_x, x0))}
+
+
 def search_all(labels, *, generations: int = 60, seed: int = 0, jobs: int = 1, progress: bool = True,
-               workspace: Workspace = Workspace()) -> tuple[dict[int, styles.StyleParams], dict]:
-    """Searches the nominals of several styles (in parallel over styles) and checks each in Drake.
+               workspace: Workspace = Workspace(),
+               drake_generations: int = 8) -> tuple[dict[int, styles.StyleParams], dict]:
+    """Searches the nominals of several styles (in parallel over styles), refining each in Drake.
 
     Each style starts from the notes' Appendix A nominal projected into the arm's workspace
-    (:meth:`Workspace.project`); see :func:`search_nominal` for the two stages.
+    (:meth:`Workspace.project`); see :func:`search_nominal` for the forward-model stages and
+    :func:`refine_in_drake` for the last, in the Drake world (``drake_generations`` generations; 0 skips it).
 
     Returns:
         (label -> nominal, info with per-style ``scores``: forward-model cost, robust catch rate, evaluations,
@@ -270,7 +345,7 @@ def search_all(labels, *, generations: int = 60, seed: int = 0, jobs: int = 1, p
     """
     import concurrent.futures
 
-    tasks = [(int(k), generations, seed, workspace) for k in labels]
+    tasks = [(int(k), generations, seed, workspace, drake_generations) for k in labels]
     out = {}
     bar = None
     if progress:
@@ -293,6 +368,8 @@ def search_all(labels, *, generations: int = 60, seed: int = 0, jobs: int = 1, p
         bar.close()
     info = {"source": (f"balero.demos.search.search_all: CMA-ES on the forward model from Appendix A projected into "
                        f"the workspace; explore (sigma 0.25, popsize 24) then robustify (sigma 0.08, popsize 16, "
-                       f"6 perturbed copies: 2 % timing, 1 cm), {generations} generations each; seed {seed}"),
+                       f"6 perturbed copies: 2 % timing, 1 cm), {generations} generations each; then CMA-ES in the "
+                       f"Drake world (sigma 0.05, popsize 8, 2 perturbed copies), {drake_generations} generations; "
+                       f"seed {seed}"),
             "scores": {str(k): v[1] for k, v in sorted(out.items())}}
     return {k: v[0] for k, v in out.items()}, info
