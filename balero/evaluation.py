@@ -165,3 +165,37 @@ def resemblance(generated, demos, demo_templates, template: int, *, scale, strid
     to_own = d[:, own].min(axis=1)
     to_other = d[:, other].min(axis=1) if other.size else np.full(len(generated), np.inf)
     return Resemblance(to_own=to_own, to_other=to_other, nearest_is_own=float(np.mean(to_own <= to_other)))
+
+
+@dataclass
+class Spread:
+    """How much a template's movements vary, in joint angles (rad, RMS over the 7 angles and the common length).
+
+    Attributes:
+        samples: of the sampled movements about the template's noise-free mean.
+        members: of the member demonstrations about their own average (aligned at their start).
+        mean_to_member_average: of the template's mean about the members' average.
+    """
+
+    samples: float
+    members: float
+    mean_to_member_average: float
+
+
+def spread(generated, mean, members, n_angles: int = 7) -> Spread:
+    """Compares the spread of `generated` movements (list of (T, D)) about `mean` ((T, D)) with that of
+    `members` (list of (T_i, D), at least one) about their average, over the first ``n_angles`` columns.
+
+    Why: a template that reproduces its members' variability can still miss the ball if the members' variations
+    were coordinated (each adapted its catch to its own swing) and the model's are not; if the samples spread
+    far more than the members, the model's noise is too large instead.
+    """
+    if not members:
+        raise ValueError("spread needs at least one member demonstration")
+    length = min(len(mean), min(len(m) for m in members), min(len(g) for g in generated))
+    g = np.stack([np.asarray(x)[:length, :n_angles] for x in generated])
+    m = np.stack([np.asarray(x)[:length, :n_angles] for x in members])
+    mu = np.asarray(mean)[:length, :n_angles]
+    average = m.mean(axis=0)
+    rms = lambda d: float(np.sqrt(np.mean(d ** 2)))  # noqa: E731
+    return Spread(samples=rms(g - mu), members=rms(m - average), mean_to_member_average=rms(mu - average))

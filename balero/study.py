@@ -194,8 +194,9 @@ def execute(tasks, jobs, *, progress=True, desc="executing"):
     return results
 
 
-def diagnose(rollouts_with, mean_with, member_replays, catch_rate_with, *, bar=0.8):
-    """One sentence on why a template falls short of ``bar`` (or that it does not)."""
+def diagnose(rollouts_with, mean_with, member_replays, catch_rate_with, spread=None, *, bar=0.8):
+    """One sentence on why a template falls short of ``bar`` (or that it does not); ``spread`` is the template's
+    ``balero.evaluation.Spread`` (or None)."""
     if catch_rate_with >= bar:
         return "meets the bar"
     track = np.array([r["max_tracking_error"] for r in rollouts_with], float)
@@ -216,8 +217,22 @@ def diagnose(rollouts_with, mean_with, member_replays, catch_rate_with, *, bar=0
     if mean_with is not None and mean_with["caught"]:
         reasons.append("sampling noise: the noise-free mean movement catches, sampled ones scatter too much")
     elif mean_with is not None:
+        detail = ""
+        if spread is not None and np.isfinite(spread.mean_to_member_average):
+            gap = spread.mean_to_member_average
+            detail = (f"; it is the members' average to {gap:.3f} rad, so averaging the members' joint angles is "
+                      f"what misses" if gap < 0.03 else f"; it departs from the members' average by {gap:.3f} rad")
         reasons.append(f"the template itself: even its noise-free mean movement misses (closest ball-cup "
-                       f"distance {100 * mean_with['min_ball_cup_distance']:.1f} cm)")
+                       f"distance {100 * mean_with['min_ball_cup_distance']:.1f} cm){detail}")
+    if spread is not None and np.isfinite(spread.members) and spread.members > 0:
+        ratio = spread.samples / spread.members
+        if ratio > 1.5:
+            reasons.append(f"the model's noise is too large: sampled movements spread {spread.samples:.2f} rad about "
+                           f"the mean, {ratio:.1f}x the members' {spread.members:.2f} rad")
+        else:
+            reasons.append(f"sampled movements vary about as much as the members ({spread.samples:.2f} vs "
+                           f"{spread.members:.2f} rad RMS) but not in the members' coordinated way (each member's "
+                           f"catch fits its own swing)")
     return "; ".join(reasons) or "no single cause found"
 
 
@@ -231,7 +246,7 @@ def run_study(config: StudyConfig, dataset=None) -> dict:
             and ``cup_paths`` (as ``balero.demos.load`` returns); default: loaded from ``config.data``.
     """
     from balero import plots
-    from balero.evaluation import clustering_agreement, recognition_rate, resemblance
+    from balero.evaluation import clustering_agreement, recognition_rate, resemblance, spread
 
     out = Path(config.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -276,6 +291,8 @@ def run_study(config: StudyConfig, dataset=None) -> dict:
     for k in range(n_templates):
         recognition.append(recognition_rate(library.model, np.stack(generated[k]), k))
         resemblances.append(resemblance(generated[k], dataset.sequences, demo_templates, k, scale=scale))
+    spreads = [spread(generated[k], means[k], [dataset.sequences[n] for n in library.members[k]])
+               if library.members[k] else None for k in range(n_templates)]
     timings["generate"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
@@ -344,7 +361,10 @@ def run_study(config: StudyConfig, dataset=None) -> dict:
             "mean_movement_caught_without_correction": bool(mean_without["caught"]),
             "member_replays_caught": [bool(r["caught"]) for r in members],
             "simulation_failures": sum(r.get("error") is not None for r in with_c + without_c),
-            "diagnosis": diagnose(with_c, mean_with, members, rate_with),
+            "sample_spread_rad": spreads[k].samples if spreads[k] else float("nan"),
+            "member_spread_rad": spreads[k].members if spreads[k] else float("nan"),
+            "mean_to_member_average_rad": spreads[k].mean_to_member_average if spreads[k] else float("nan"),
+            "diagnosis": diagnose(with_c, mean_with, members, rate_with, spreads[k]),
             "replay": os.path.relpath(replay_files[k], out) if replay_files else None,
         })
 

@@ -5,7 +5,7 @@ import itertools
 import numpy as np
 import pytest
 
-from balero.evaluation import clustering_agreement, dtw_distance_matrix, recognition_rate, resemblance
+from balero.evaluation import clustering_agreement, dtw_distance_matrix, recognition_rate, resemblance, spread
 
 
 def _rand_index_brute_force(a, b):
@@ -89,3 +89,21 @@ def test_recognition_rate_counts_matching_predictions():
             return np.array([0, 1, 1, 1])
 
     assert recognition_rate(Stub(), np.zeros((4, 3, 2)), 1) == 0.75
+
+
+def test_spread_against_brute_force():
+    rng = np.random.default_rng(0)
+    mean = rng.normal(size=(30, 14))
+    generated = [mean + 0.3 * rng.normal(size=(30, 14)) for _ in range(4)]
+    members = [mean[:25] + 0.1 * rng.normal(size=(25, 14)) for _ in range(3)] + [mean + 0.1 * rng.normal(size=(30, 14))]
+    out = spread(generated, mean, members)
+    L = 25
+    g = np.array([x[:L, :7] - mean[:L, :7] for x in generated])
+    avg = np.mean([m[:L, :7] for m in members], axis=0)
+    m = np.array([x[:L, :7] - avg for x in members])
+    assert out.samples == pytest.approx(np.sqrt((g ** 2).mean()))
+    assert out.members == pytest.approx(np.sqrt((m ** 2).mean()))
+    assert out.mean_to_member_average == pytest.approx(np.sqrt(((mean[:L, :7] - avg) ** 2).mean()))
+    assert 2.0 < out.samples / out.members < 4.5
+    with pytest.raises(ValueError, match="at least one member"):
+        spread(generated, mean, [])

@@ -98,6 +98,11 @@ def test_diagnosis_names_the_cause():
     shaky = [_rollout(True, 0.01)] * 3 + [_rollout(False, 0.2)] * 7
     assert "tracking" in diagnose(shaky, _rollout(False), [], 0.3)
     assert "replayed member" in diagnose(noisy, _rollout(False), [_rollout(False)], 0.3)
+    from balero.evaluation import Spread
+
+    assert "too large" in diagnose(noisy, _rollout(True), [], 0.3, Spread(0.4, 0.1, 0.01))
+    assert "coordinated" in diagnose(noisy, _rollout(True), [], 0.3, Spread(0.12, 0.1, 0.01))
+    assert "members' average to 0.010 rad" in diagnose(noisy, _rollout(False), [], 0.3, Spread(0.12, 0.1, 0.01))
 
 
 def test_a_solver_failure_counts_as_a_miss_with_its_reason(monkeypatch):
