@@ -131,3 +131,19 @@ def test_library_module_does_not_import_drake():
 
     code = "import sys, balero.library; assert 'pydrake' not in sys.modules, 'pydrake imported'"
     assert subprocess.run([sys.executable, "-c", code]).returncode == 0
+
+
+def test_sampling_without_observation_noise_is_the_hidden_path_read_out_exactly(fitted, monkeypatch):
+    library, _ = fitted
+    model = library.model
+    mean, _ = library.sample(1, component=0, noise=False)
+    var_H, var_V, var_1 = model._noise_covariances(0)
+    # With the hidden noise switched off, observation_noise=False leaves exactly the noise-free mean...
+    monkeypatch.setattr(model, "_noise_covariances", lambda k: (0.0 * var_H, var_V, 0.0 * var_1))
+    quiet, _ = library.sample(2, component=0, random_state=1, observation_noise=False)
+    np.testing.assert_allclose(quiet, np.repeat(mean, 2, axis=0), rtol=0, atol=1e-12)
+    # ...and the default (the paper's generation) still adds the observation noise.
+    noisy, _ = library.sample(2, component=0, random_state=1)
+    assert np.abs(noisy - mean).max() > 1e-3
+    # observation_noise has no effect without noise.
+    np.testing.assert_array_equal(library.sample(1, component=0, noise=False, observation_noise=True)[0], mean)
