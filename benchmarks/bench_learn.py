@@ -3,8 +3,8 @@
 Sizes (issue 2): N=124 sequences, T=500 steps, V=14, H=35, K=50 components. Prints, measured in the same run:
 
 - the machine's large-DGEMM rate (numpy ``@`` on 3000 x 3000, best of 3);
-- one VB E-step and one full VB iteration with all K components alive, split into its parts, with the
-  achieved GFLOP/s from an operation count of the kernels;
+- one VB E-step and one full VB iteration with all K components alive, split into its parts, threaded as fit()
+  does it and in one thread, with the achieved GFLOP/s from an operation count of the kernels;
 - one component's batched smoothing of all N sequences against the straightforward per-sequence reference
   smoother (``kalman_smoother_reference``), and their ratio;
 - peak traced memory (tracemalloc) of one iteration and the process's peak RSS.
@@ -67,12 +67,24 @@ def flop_count(steps, T, V, H, K, weighted_fraction):
     Covariance pass per (t, k): forward A F A' (4H^3), two SPD inverses via Cholesky + triangular inverse +
     product (2 x 3.3H^3), J_t (4H^3); backward J A F (4H^3), J Sigma J' (4H^3), cross (2H^3): ~25H^3.
     Means per (t, n, k): four H x H products and B'R v (8H^2 + 2VH). Statistics per (t, n) with r_nk > 0:
-    Gram (H^2), cross (2H^2), C_B (2VH).
+    Gram (H^2), cross (2H^2), C_B (2VH). These reference counts (the filter-form kernels') define the work, so
+    that GFLOP/s compare across versions; :func:`executed_count` is what the present kernels execute.
     """
     cov = 25 * H**3 * T * K
     means = (8 * H**2 + 2 * V * H) * steps * K  # steps = sum of the sequence lengths
     stats = (3 * H**2 + 2 * V * H) * steps * K * weighted_fraction
     return cov, means, stats
+
+
+def executed_count(steps, V, H, K, weighted_fraction):
+    """Flops the present kernels execute for the means and the statistics (the reference count's parts).
+
+    Means per (t, n, k): forward [1, eta, v] @ (1+H+V, H), backward [1, eta, m] @ (2H+1, H), log Z's b'm
+    (m @ (H, V+1)). Statistics per (t, n) with r_nk > 0: m' (r m), m_{t-1}' (r m), [v, 1]' (r m), full GEMMs.
+    """
+    means = 2 * H * ((1 + H + V) + (2 * H + 1) + (V + 1)) * steps * K
+    stats = 2 * H * (2 * H + V + 1) * steps * K * weighted_fraction
+    return means, stats
 
 
 def main():
@@ -126,14 +138,15 @@ def main():
         smoothed_means(model, shared, data.v, data.lengths, time_major=True, out=m_all[sl], workspace=workspace)
         t_mean += time.perf_counter() - t
 
-    # --- one full VB iteration with all K alive (E-step, bound, q(z), statistics, q(Theta), hyperparameters)
-    threads = min(2, os.cpu_count() or 1)
+    # --- one full VB iteration with all K alive (E-step, bound, q(z), statistics, q(Theta), hyperparameters),
+    # threaded as fit() does it (mx.FIT_THREADS), and the E-step and statistics once more in one thread
+    threads = mx.FIT_THREADS if K * T * N * H >= mx.THREAD_MIN_WORK else 1
     t = time.perf_counter()
-    mx._e_step(data, post, hyper, args.batch, tols, m_all, workspace=workspace, n_threads=threads)
-    t_e2 = time.perf_counter() - t
+    mx._e_step(data, post, hyper, args.batch, tols, m_all, workspace=workspace, n_threads=1)
+    t_e1 = time.perf_counter() - t
     timings = {}
     t = time.perf_counter()
-    L, sums = mx._e_step(data, post, hyper, args.batch, tols, m_all, workspace=workspace)  # as fit(): 1 thread
+    L, sums = mx._e_step(data, post, hyper, args.batch, tols, m_all, workspace=workspace, n_threads=threads)
     timings["E-step (smoother, all components)"] = time.perf_counter() - t
     t = time.perf_counter()
     F = mx._bound(L, r, post, hyper, state["gamma"], K, settings["priors"])
@@ -142,11 +155,15 @@ def main():
     r_new = assignments.update_responsibilities(L, r, state["gamma"], K, "exact").r
     timings["q(z) exact sweep"] = time.perf_counter() - t
     t = time.perf_counter()
-    stats = sufficient_statistics(r, m_all, data, sums, workspace=workspace)  # initial soft r: all r_nk > 0
+    # the initial soft r: all r_nk > 0
+    stats = sufficient_statistics(r, m_all, data, sums, workspace=workspace, n_threads=threads)
     timings["statistics (all r_nk > 0)"] = time.perf_counter() - t
     t = time.perf_counter()
-    sufficient_statistics(r_new, m_all, data, sums, workspace=workspace)
+    sufficient_statistics(r_new, m_all, data, sums, workspace=workspace, n_threads=threads)
     t_stats_typical = time.perf_counter() - t
+    t = time.perf_counter()
+    sufficient_statistics(r, m_all, data, sums, workspace=workspace, n_threads=1)
+    t_stats1 = time.perf_counter() - t
     t = time.perf_counter()
     post2 = parameters.update_parameters(stats, hyper, settings["priors"])
     hyper2 = parameters.update_ard(post2, hyper)
@@ -157,22 +174,25 @@ def main():
     ts = float(np.mean(steady))
     print(f"bound after one E-step: {F:.6g}")
     print(f"Riccati steady state reached at t = {min(steady)}..{max(steady)} of {T} (per component batch)")
-    print(f"E-step covariance pass (all {K} components): {t_cov:.2f} s; mean pass: {t_mean:.2f} s")
+    print(f"E-step covariance pass (all {K} components): {t_cov:.2f} s; mean pass: {t_mean:.2f} s (one thread)")
     for name, val in timings.items():
         print(f"  {name:40s} {val:7.2f} s")
-    print(f"one VB iteration (all {K} components alive): {total:.2f} s   [target <= 2 s]")
+    print(f"one VB iteration (all {K} components alive, {threads} threads as in fit): {total:.2f} s   [target <= 2 s]")
     print(
-        f"  (E-step with component batches in {threads} threads: {t_e2:.2f} s; statistics with the responsibilities "
-        f"after one q(z) sweep, "
+        f"  (in one thread: E-step {t_e1:.2f} s, statistics {t_stats1:.2f} s, so the iteration "
+        f"{total - timings['E-step (smoother, all components)'] - timings['statistics (all r_nk > 0)'] + t_e1 + t_stats1:.2f} s;"
+        f" statistics with the responsibilities after one q(z) sweep, "
         f"{np.mean(r_new > 0):.0%} of r_nk > 0: {t_stats_typical:.2f} s, so a typical iteration takes "
         f"{total - timings['statistics (all r_nk > 0)'] + t_stats_typical:.2f} s)"
     )
     c_cov, c_mean, c_stats = flop_count(int(data.lengths.sum()), T, V, H, K, weighted_fraction=1.0)
     c_cov_done = c_cov * min(1.0, 2 * ts / T)  # transient forward and backward steps actually computed
     achieved = (c_cov_done + c_mean + c_stats) / total / 1e9
+    x_mean, x_stats = executed_count(int(data.lengths.sum()), V, H, K, weighted_fraction=1.0)
     print(
         f"operation count: covariances {c_cov / 1e9:.1f} GFLOP for the full recursion, {c_cov_done / 1e9:.1f} "
-        f"executed with the steady state; means {c_mean / 1e9:.1f}; statistics {c_stats / 1e9:.1f} GFLOP"
+        f"executed with the steady state; means {c_mean / 1e9:.1f}; statistics {c_stats / 1e9:.1f} GFLOP "
+        f"(the kernels execute {x_mean / 1e9:.1f} and {x_stats / 1e9:.1f})"
     )
     print(
         f"achieved {achieved:.1f} GFLOP/s = {100 * achieved / peak_gemm:.0f}% of DGEMM (mean pass "

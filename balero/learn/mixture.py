@@ -28,6 +28,12 @@ logger = logging.getLogger(__name__)
 
 DEAD_COMPONENT_MASS = 1e-6  # MATH.md §8: drop k when sum_n r_nk < this
 MONOTONE_RTOL = 1e-9  # MATH.md §7: rounding allowance when checking that F does not decrease
+# Threads of the E-step and of the statistics in a sequential fit. The mean pass's GEMMs are too small for
+# OpenBLAS to spread over cores, so the component batches are split over threads instead: on the 2-core machine
+# one E-step at K=50 took 0.70 s against 1.15 s in one thread (benchmarks/bench_learn.py, idle machine), and
+# about the same (1.2 s) with both cores busy with other work.
+FIT_THREADS = min(2, os.cpu_count() or 1)
+THREAD_MIN_WORK = 2e7  # K * T * N * H under which one thread is faster (thread start-up, small GEMMs)
 # Scratch memory of this process (smoothed means, mean-pass buffers), reused across iterations and restarts
 # because first-touch page faults on fresh large arrays cost more than the arithmetic here; fit() empties it.
 _WORKSPACE: dict = {}
@@ -91,6 +97,7 @@ def _settings(est) -> dict:
         concentration=_as_float("concentration", est.concentration, 0.0),
         learn_concentration=bool(est.learn_concentration),
         learn_ard=bool(est.learn_ard),
+        n_threads=FIT_THREADS,
         component_batch_size=_as_int("component_batch_size", est.component_batch_size, 1),
         merge_tol=_as_float("merge_tol", est.merge_tol, 0.0, strict=False),
         steady_state_tol=_as_float("steady_state_tol", est.steady_state_tol, 0.0, strict=False),
@@ -114,9 +121,9 @@ def _e_step(
 ):
     """q(h | z = k) for all components (MATH.md §4, §9), batched over components and sequences.
 
-    Component batches can run in ``n_threads`` threads (numpy releases the GIL in its GEMMs). fit() uses one: on
-    the shared 2-core machine two threads were slower (2.45 s against 1.68 s for K=50, benchmarks/bench_learn.py),
-    and parallel restarts (n_jobs) use the cores better.
+    Component batches can run in ``n_threads`` threads (numpy releases the GIL in its GEMMs); fit() uses
+    :data:`FIT_THREADS` for sequential restarts and one thread per worker process with ``n_jobs``. Results do not
+    depend on the number of threads.
 
     Returns:
         (L (N, K), CovarianceSums or None).
@@ -205,9 +212,10 @@ def _run(data: SequenceData, settings: dict, state: dict, max_iter: int, progres
     after_z = None
     while True:
         K = r.shape[1]
+        n_threads = settings.get("n_threads", 1) if K * T * N * H >= THREAD_MIN_WORK else 1
         L, sums = _e_step(
             data, post, hyper, settings["component_batch_size"], (settings["merge_tol"], settings["steady_state_tol"]),
-            m_all[:K], workspace=workspace, n_threads=settings.get("n_threads", 1),
+            m_all[:K], workspace=workspace, n_threads=n_threads,
         )
         F = _bound(L, r, post, hyper, gamma, K0, priors)
         if bounds and F < bounds[-1] - MONOTONE_RTOL * abs(F) and (len(bounds) - 1) not in prune_marks:
@@ -251,7 +259,7 @@ def _run(data: SequenceData, settings: dict, state: dict, max_iter: int, progres
             post, hyper = parameters.take(post, keep), parameters.take(hyper, keep)
             components = components[keep]
         # MATH.md §3 then §6: q(Theta), ARD, omega, mu, gamma
-        stats = sufficient_statistics(r, m_all, data, sums, workspace=workspace)
+        stats = sufficient_statistics(r, m_all, data, sums, workspace=workspace, n_threads=n_threads)
         post = parameters.update_parameters(stats, hyper, priors)
         if settings["learn_ard"]:
             hyper = parameters.update_ard(post, hyper)
@@ -535,6 +543,7 @@ class BayesianLGSSMMixture:
                 _restart((data_arrays, st, K, seed, show)) for st, K, seed in zip(job_settings, jobs, seeds)
             ]
         else:
+            job_settings = [dict(st, n_threads=1) for st in job_settings]  # the workers share the cores
             results = self._parallel(data_arrays, job_settings, jobs, seeds, workers)
         self.restarts_ = [
             dict(

@@ -611,7 +611,12 @@ def smoothed_means(
                     set_at = idx(t)
                     Wb[:, 1 : H + 1] = C_T[set_at]
                     Wb[:, H + 1 :] = _T(shared.J[set_at])
-                np.matmul(x[:, :ne, :W], Wb, out=m[:, t, :ne])
+                # in row halves above OpenBLAS's threading threshold (M N K > 2^18): its threads cost more than
+                # they gave on these shapes, and they collide with fit()'s own threads
+                h = ne // 2 if ne * W * H > 2**18 else ne
+                np.matmul(x[:, :h, :W], Wb, out=m[:, t, :h])
+                if h < ne:
+                    np.matmul(x[:, h:ne, :W], Wb, out=m[:, t, h:ne])
             if t:
                 na = n_alive[t]
                 X[:, (t - 1) % 2, :na, H + 1 : W] = m[:, t, :na]

@@ -9,6 +9,7 @@ per-length sums of :class:`~balero.learn.smoother.SharedCovariances`.
 
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
 from typing import NamedTuple
 
 import numpy as np
@@ -141,6 +142,7 @@ def sufficient_statistics(
     cov: CovarianceSums,
     m_shared: bool = False,
     workspace: dict | None = None,
+    n_threads: int = 1,
 ) -> SufficientStatistics:
     """Statistics of MATH.md §3 for every component.
 
@@ -152,6 +154,8 @@ def sufficient_statistics(
         cov: covariance sums for the same K components.
         m_shared: see ``m``.
         workspace: optional dict in which scratch buffers are kept between calls.
+        n_threads: components are split over this many threads (numpy releases the GIL in its GEMMs); the
+            results do not depend on it.
 
     Returns:
         :class:`SufficientStatistics` with K components.
@@ -163,20 +167,21 @@ def sufficient_statistics(
     onehot = np.zeros((N, G))
     onehot[np.arange(N), data.group] = 1.0
     w_group = onehot.T @ r  # (G, K) responsibility mass per length
-    out = {name: [] for name in SufficientStatistics._fields}
     last_idx = data.lengths - 1
     varying = data.lengths[-1] < T  # some sequence ends before T
     v1 = _buffer(workspace, "stats_v1", (T, N, V + 1))
     v1[:, :, :V] = data.v
     v1[:, :, V] = 1.0
-    for k in range(K):
+    results = [None] * K
+
+    def one(k, ws):
         mk = m if m_shared else m[k]
         w = r[:, k]
         idx = np.nonzero(w > 0)[0]
         full = idx.size == N
         wi = w[idx]
         m_sub = mk if full else mk[:, idx]
-        W_B, cross, C_B, sm = _weighted_products(m_sub, v1 if full else v1[:, idx], wi, workspace)
+        W_B, cross, C_B, sm = _weighted_products(m_sub, v1 if full else v1[:, idx], wi, ws)
         m_last = mk[last_idx[idx], idx]  # (n, H)
         m_first = mk[0, idx]
         last_outer = (m_last * wi[:, None]).T @ m_last
@@ -190,17 +195,33 @@ def sufficient_statistics(
             sm_prev[1:] -= ends[1:T]
             r_t = (data.alive[:, idx] * wi[None, :]).sum(axis=1)
         wg = w_group[:, k]
-        out["W_B"].append(W_B + np.einsum("g,gij->ij", wg, cov.sum_cov[:, k]))
-        out["cross"].append(cross + np.einsum("g,gij->ij", wg, cov.sum_cross[:, k]))
-        out["last_outer"].append(last_outer + np.einsum("g,gij->ij", wg, cov.cov_last[:, k]))
-        out["first_outer"].append(first_outer + np.einsum("g,gij->ij", wg, cov.cov_first[:, k]))
-        out["sm"].append(sm)
-        out["sm_prev"].append(sm_prev)
-        out["r_t"].append(r_t)
-        out["C_B"].append(C_B)
-        out["d_B"].append(w @ data.v_sq)
-        out["s_1"].append(m_first.T @ wi)
-        out["R"].append(w.sum())
-        out["n_A"].append(w @ (data.lengths - 1))
-        out["n_B"].append(w @ data.lengths)
-    return SufficientStatistics(**{name: np.asarray(vals) for name, vals in out.items()})
+        results[k] = dict(
+            W_B=W_B + np.einsum("g,gij->ij", wg, cov.sum_cov[:, k]),
+            cross=cross + np.einsum("g,gij->ij", wg, cov.sum_cross[:, k]),
+            last_outer=last_outer + np.einsum("g,gij->ij", wg, cov.cov_last[:, k]),
+            first_outer=first_outer + np.einsum("g,gij->ij", wg, cov.cov_first[:, k]),
+            sm=sm,
+            sm_prev=sm_prev,
+            r_t=r_t,
+            C_B=C_B,
+            d_B=w @ data.v_sq,
+            s_1=m_first.T @ wi,
+            R=w.sum(),
+            n_A=w @ (data.lengths - 1),
+            n_B=w @ data.lengths,
+        )
+
+    n_threads = max(1, min(n_threads, K))
+    if n_threads == 1:
+        for k in range(K):
+            one(k, workspace)
+    else:
+        spaces = [workspace.setdefault(f"stats_thread{i}", {}) if workspace is not None else None for i in range(n_threads)]
+        with ThreadPoolExecutor(max_workers=n_threads) as pool:
+            # thread i takes components i, i + n_threads, ...: each thread owns its scratch space
+            futures = [
+                pool.submit(lambda i: [one(k, spaces[i]) for k in range(i, K, n_threads)], i) for i in range(n_threads)
+            ]
+            for fut in futures:
+                fut.result()
+    return SufficientStatistics(**{name: np.asarray([res[name] for res in results]) for name in SufficientStatistics._fields})

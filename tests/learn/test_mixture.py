@@ -311,3 +311,31 @@ def test_verbose_shows_a_progress_bar(small_data, capsys):
 def test_import_leaves_pydrake_out():
     code = "import sys, balero.learn; assert 'pydrake' not in sys.modules, 'pydrake imported'"
     subprocess.run([sys.executable, "-c", code], check=True)
+
+
+def test_threads_do_not_change_results(small_data, monkeypatch):
+    """The E-step's component batches and the statistics' components split over threads: bit-identical."""
+    from balero.learn.statistics import sufficient_statistics
+
+    seqs, _ = small_data
+    data, settings, res = _state(seqs, K=5)
+    post, hyper, r = res["post"], res["hyper"], res["r"]
+    K, H = post.m1.shape
+    T, N, _ = data.v.shape
+    m1, m2 = np.empty((K, T, N, H)), np.empty((K, T, N, H))
+    L1, sums1 = mx._e_step(data, post, hyper, 2, (1e-13, 1e-13), m1, workspace={})
+    L2, sums2 = mx._e_step(data, post, hyper, 2, (1e-13, 1e-13), m2, workspace={}, n_threads=2)
+    np.testing.assert_array_equal(L1, L2)
+    np.testing.assert_array_equal(m1, m2)
+    for a, b in zip(sums1, sums2):
+        np.testing.assert_array_equal(a, b)
+    s1 = sufficient_statistics(r, m1, data, sums1, workspace={})
+    s2 = sufficient_statistics(r, m1, data, sums1, workspace={}, n_threads=2)
+    for name in s1._fields:
+        np.testing.assert_array_equal(getattr(s1, name), getattr(s2, name), err_msg=name)
+    # and a whole fit, with the threshold lowered so that the threads are used
+    monkeypatch.setattr(mx, "THREAD_MIN_WORK", 0)
+    threaded = BayesianLGSSMMixture(n_components=3, hidden_dim=3, max_iter=5, random_state=0).fit(seqs)
+    monkeypatch.setattr(mx, "FIT_THREADS", 1)
+    single = BayesianLGSSMMixture(n_components=3, hidden_dim=3, max_iter=5, random_state=0).fit(seqs)
+    assert threaded.lower_bounds_ == single.lower_bounds_
