@@ -147,6 +147,45 @@ def concatenate(datasets: list, info: dict | None = None) -> Demonstrations:
                           metadata=metadata, info=info if info is not None else {"parts": [d.info for d in datasets]})
 
 
+def replace_style(data: Demonstrations, label: int, new: Demonstrations, note: str = "") -> Demonstrations:
+    """Replaces every trial of style `label` by the trials of `new`, which must all be of that style.
+
+    The new trials take the old ones' places in the trial order (extra trials go to the end, missing ones leave
+    their places out), so the rest of the dataset keeps its order and a learner sees the same shuffled sequence
+    of styles. Used to regenerate one style after its nominal changed (``data/README.md``).
+
+    Args:
+        data: the dataset.
+        label: the style to replace.
+        new: the replacement trials (all labelled `label`).
+        note: why, recorded in ``info["replaced"]``.
+
+    Raises:
+        ValueError: if `new` holds other styles or its metadata keys differ.
+    """
+    if np.any(new.labels != label):
+        raise ValueError(f"the replacement trials must all be of style {label}, got labels {sorted(set(new.labels))}")
+    old_at = np.nonzero(data.labels == label)[0]
+    joined = concatenate([data, new], info=dict(data.info))
+    new_idx = len(data) + np.arange(len(new))
+    order = []
+    slots = iter(new_idx)
+    for i in range(len(data)):
+        if data.labels[i] != label:
+            order.append(i)
+        else:
+            nxt = next(slots, None)
+            if nxt is not None:
+                order.append(nxt)
+    order.extend(slots)
+    result = joined.subset(order)
+    result.info = dict(data.info)
+    result.info.setdefault("replaced", []).append(
+        {"label": int(label), "old_trials": int(old_at.size), "new_trials": len(new), "note": note,
+         "new_info": new.info})
+    return result
+
+
 REQUIRED_METADATA = ("window_start", "catch_time", "onset_time", "seed")
 
 

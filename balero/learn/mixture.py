@@ -10,7 +10,7 @@ import logging
 import numbers
 import os
 import warnings
-from concurrent.futures import ProcessPoolExecutor, ThreadPoolExecutor
+from concurrent.futures import ProcessPoolExecutor
 from multiprocessing import get_context
 
 import numpy as np
@@ -23,6 +23,7 @@ from balero.learn.parameters import Priors
 from balero.learn.smoother import _buffer as smoother_buffer
 from balero.learn.smoother import shared_covariances, smoothed_means
 from balero.learn.statistics import CovarianceSums, SequenceData, make_sequence_data, sufficient_statistics
+from balero.learn.threads import run_interleaved
 
 logger = logging.getLogger(__name__)
 
@@ -152,18 +153,9 @@ def _e_step(
 
     starts = list(range(0, K, batch_size))
     n_threads = max(1, min(n_threads, len(starts)))
-    if n_threads == 1:
-        for kb in starts:
-            run(kb, workspace)
-    else:
-        spaces = [workspace.setdefault(f"thread{i}", {}) if workspace is not None else None for i in range(n_threads)]
-        with ThreadPoolExecutor(max_workers=n_threads) as pool:
-            # thread i takes batches i, i + n_threads, ...: each thread owns its scratch space
-            futures = [
-                pool.submit(lambda i: [run(kb, spaces[i]) for kb in starts[i::n_threads]], i) for i in range(n_threads)
-            ]
-            for fut in futures:
-                fut.result()
+    spaces = [workspace] if n_threads == 1 else [
+        workspace.setdefault(f"thread{i}", {}) if workspace is not None else None for i in range(n_threads)]
+    run_interleaved(lambda i, ws: run(starts[i], ws), len(starts), n_threads, spaces)
     return L, sums
 
 

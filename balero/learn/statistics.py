@@ -9,13 +9,13 @@ per-length sums of :class:`~balero.learn.smoother.SharedCovariances`.
 
 from __future__ import annotations
 
-from concurrent.futures import ThreadPoolExecutor
 from typing import NamedTuple
 
 import numpy as np
 
 from balero.learn.parameters import SufficientStatistics
 from balero.learn.smoother import _buffer
+from balero.learn.threads import run_interleaved
 
 
 GEMM_ROWS = 100  # rows (sequence, time pairs) per small GEMM of the statistics, at least
@@ -212,16 +212,7 @@ def sufficient_statistics(
         )
 
     n_threads = max(1, min(n_threads, K))
-    if n_threads == 1:
-        for k in range(K):
-            one(k, workspace)
-    else:
-        spaces = [workspace.setdefault(f"stats_thread{i}", {}) if workspace is not None else None for i in range(n_threads)]
-        with ThreadPoolExecutor(max_workers=n_threads) as pool:
-            # thread i takes components i, i + n_threads, ...: each thread owns its scratch space
-            futures = [
-                pool.submit(lambda i: [one(k, spaces[i]) for k in range(i, K, n_threads)], i) for i in range(n_threads)
-            ]
-            for fut in futures:
-                fut.result()
+    spaces = [workspace] if n_threads == 1 else [
+        workspace.setdefault(f"stats_thread{i}", {}) if workspace is not None else None for i in range(n_threads)]
+    run_interleaved(one, K, n_threads, spaces)
     return SufficientStatistics(**{name: np.asarray([res[name] for res in results]) for name in SufficientStatistics._fields})

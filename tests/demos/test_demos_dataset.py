@@ -100,3 +100,21 @@ def test_concatenate_joins_and_pads():
     del b.metadata["seed"]
     with pytest.raises(ValueError, match="metadata keys"):
         dataset.concatenate([a, b])
+
+
+def test_replace_style_keeps_the_order_of_the_other_trials():
+    data = _tiny(n=7)  # labels 0 1 2 3 4 5 6
+    data.labels[[1, 4]] = 2  # style 2 at positions 1, 2, 4
+    new = _tiny(n=4, seed=5)
+    new.labels[:] = 2
+    out = dataset.replace_style(data, 2, new, note="test")
+    assert len(out) == 8 and out.counts()[2] == 4
+    np.testing.assert_array_equal(out.labels, [0, 2, 2, 3, 2, 5, 6, 2])
+    for at, i in zip([1, 2, 4, 7], range(4)):  # the new trials fill the old places, the extra one goes last
+        np.testing.assert_array_equal(out.sequences[at], new.sequences[i])
+    np.testing.assert_array_equal(out.sequences[3], data.sequences[3])
+    assert out.info["replaced"][0]["old_trials"] == 3 and out.info["seed"] == 3
+    fewer = dataset.replace_style(data, 2, new.subset([0]))
+    np.testing.assert_array_equal(fewer.labels, [0, 2, 3, 5, 6])
+    with pytest.raises(ValueError, match="must all be of style 2"):
+        dataset.replace_style(data, 2, _tiny(n=2))

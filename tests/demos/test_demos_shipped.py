@@ -61,8 +61,9 @@ def test_styles_are_physically_distinct(data):
     # not the paper's > 1.2 m: balero.sim's arm cannot hold the cup upright higher; see the demos README.)
     assert min(ranges[k][2] for k in drops) > max(ranges[k][2] for k in others)
     assert max(down[k] for k in drops) < min(down[k] for k in swings)  # (negative: downward speeds)
-    for k in (0, 1):  # the sideways jerk and the sideways pumping move mostly in y
+    for k in (0, 1, 2):  # the sideways jerk, pumping and loop move mostly in y
         assert ranges[k][1] > 1.3 * ranges[k][0]
+    assert ranges[2][1] > 3 * ranges[2][0] and ranges[2][2] > 3 * ranges[2][0]  # C3 loops in the y-z plane
     for k in (7, 8):  # forward-backward styles move mostly in x
         assert ranges[k][0] > ranges[k][1]
     assert ranges[8][2] < 0.5 * ranges[7][2]  # C9 loses little height, C8 rises

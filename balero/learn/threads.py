@@ -1,0 +1,44 @@
+"""Running the learner's component loops in threads without oversubscribing the cores.
+
+numpy releases the GIL inside its GEMMs, so independent component batches can run in threads. OpenBLAS would
+then also split each GEMM over its own threads, and the two kinds of threads fight over the same cores: on the
+2-core machine one K=50 E-step took 0.9-1.0 s in 2 threads with OpenBLAS held to one thread, and 0.95-1.8 s
+without (``/tmp`` experiment of 2026-12-14; ``benchmarks/bench_learn.py`` prints the figures of a fit). While
+our threads run, OpenBLAS is held to one thread with ``threadpoolctl`` when it is installed (it comes with
+scikit-learn); without it, the loops still run, only less predictably fast.
+"""
+
+from __future__ import annotations
+
+import contextlib
+from concurrent.futures import ThreadPoolExecutor
+
+try:  # optional: the learner needs only numpy and scipy
+    from threadpoolctl import threadpool_limits
+except ImportError:  # pragma: no cover - exercised only without scikit-learn/threadpoolctl
+    threadpool_limits = None
+
+
+def single_threaded_blas():
+    """A context in which BLAS uses one thread (a no-op without threadpoolctl)."""
+    if threadpool_limits is None:
+        return contextlib.nullcontext()
+    return threadpool_limits(limits=1, user_api="blas")
+
+
+def run_interleaved(work, n_items: int, n_threads: int, spaces: list) -> None:
+    """Calls ``work(i, spaces[j])`` for every item i, thread j taking items j, j + n_threads, ...
+
+    Each thread owns its scratch space ``spaces[j]``; with one thread the items run here in order. Exceptions
+    raised by ``work`` propagate.
+    """
+    n_threads = max(1, min(n_threads, n_items))
+    if n_threads == 1:
+        for i in range(n_items):
+            work(i, spaces[0])
+        return
+    with single_threaded_blas(), ThreadPoolExecutor(max_workers=n_threads) as pool:
+        futures = [pool.submit(lambda j: [work(i, spaces[j]) for i in range(j, n_items, n_threads)], j)
+                   for j in range(n_threads)]
+        for fut in futures:
+            fut.result()
