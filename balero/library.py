@@ -126,6 +126,7 @@ class TemplateLibrary:
                 "info": to_jsonable(self.info),
             }
             (tmp / _META_FILE).write_text(json.dumps(meta, indent=2))
+            tmp.chmod(0o755)  # mkdtemp makes it private; a library is meant to be shared
             _replace_dir(tmp, path)
         except BaseException:
             shutil.rmtree(tmp, ignore_errors=True)

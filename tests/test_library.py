@@ -147,3 +147,11 @@ def test_sampling_without_observation_noise_is_the_hidden_path_read_out_exactly(
     assert np.abs(noisy - mean).max() > 1e-3
     # observation_noise has no effect without noise.
     np.testing.assert_array_equal(library.sample(1, component=0, noise=False, observation_noise=True)[0], mean)
+
+
+def test_a_saved_library_is_readable_by_others(fitted, tmp_path):
+    """Atomic writes go through private temp files; the library that lands is shared like any other file."""
+    lib, _ = fitted
+    path = lib.save(tmp_path / "lib")
+    for p in [path, *path.iterdir()]:
+        assert p.stat().st_mode & 0o044 == 0o044, f"{p.name} is not readable by group and others"

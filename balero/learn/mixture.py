@@ -29,10 +29,10 @@ logger = logging.getLogger(__name__)
 
 DEAD_COMPONENT_MASS = 1e-6  # MATH.md §8: drop k when sum_n r_nk < this
 MONOTONE_RTOL = 1e-9  # MATH.md §7: rounding allowance when checking that F does not decrease
-# Threads of the E-step and of the statistics in a sequential fit. The mean pass's GEMMs are too small for
-# OpenBLAS to spread over cores, so the component batches are split over threads instead: on the 2-core machine
-# one E-step at K=50 took 0.70 s against 1.15 s in one thread (benchmarks/bench_learn.py, idle machine), and
-# about the same (1.2 s) with both cores busy with other work.
+# Threads of the E-step and of the statistics in a sequential fit (OpenBLAS held to one thread meanwhile,
+# balero.learn.threads). The statistics' per-component GEMMs split well over the 2 cores (0.41 s against 0.69 s in
+# one thread at K=50, benchmarks/bench_learn.py); the E-step's mean pass is limited by memory traffic and gains
+# less (1.22 s against 1.32 s). One VB iteration with all 50 components alive: 1.87 s against 2.26 s.
 FIT_THREADS = min(2, os.cpu_count() or 1)
 THREAD_MIN_WORK = 2e7  # K * T * N * H under which one thread is faster (thread start-up, small GEMMs)
 # Scratch memory of this process (smoothed means, mean-pass buffers), reused across iterations and restarts

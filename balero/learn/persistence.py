@@ -95,6 +95,7 @@ def save_mixture(model, path) -> None:
             np.savez(fh, **arrays)
             fh.flush()
             os.fsync(fh.fileno())
+        os.chmod(tmp, 0o644)  # mkstemp makes it private; a library is meant to be shared
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):

@@ -2,10 +2,10 @@
 
 numpy releases the GIL inside its GEMMs, so independent component batches can run in threads. OpenBLAS would
 then also split each GEMM over its own threads, and the two kinds of threads fight over the same cores: on the
-2-core machine one K=50 E-step took 0.9-1.0 s in 2 threads with OpenBLAS held to one thread, and 0.95-1.8 s
-without (``/tmp`` experiment of 2026-12-14; ``benchmarks/bench_learn.py`` prints the figures of a fit). While
-our threads run, OpenBLAS is held to one thread with ``threadpoolctl`` when it is installed (it comes with
-scikit-learn); without it, the loops still run, only less predictably fast.
+2-core machine one K=50 E-step (N=124, T=500, H=35) took 0.9-1.0 s in 2 threads with OpenBLAS held to one
+thread, and anywhere from 0.95 to 1.8 s without (timed side by side, 2026-12-14; ``benchmarks/bench_learn.py``
+prints the figures of a fit). While our threads run, OpenBLAS is held to one thread with ``threadpoolctl``
+when it is installed (it comes with scikit-learn); without it, the loops still run, only less predictably fast.
 """
 
 from __future__ import annotations

@@ -82,5 +82,6 @@ def write_html(meshcat: Meshcat, path) -> Path:
     fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".html.tmp")
     with os.fdopen(fd, "w", encoding="utf-8") as f:
         f.write(meshcat.StaticHtml())
+    os.chmod(tmp, 0o644)  # mkstemp makes it private; a replay is meant to be shared
     os.replace(tmp, path)
     return path

@@ -1,0 +1,41 @@
+"""The learner's thread helper: every item once, in its thread's own scratch space, BLAS single-threaded."""
+
+import threading
+
+import pytest
+
+from balero.learn import threads
+
+
+def test_every_item_runs_once_with_its_threads_scratch_space():
+    seen, lock = [], threading.Lock()
+    spaces = [{"name": "a"}, {"name": "b"}]
+
+    def work(i, space):
+        with lock:
+            seen.append((i, space["name"]))
+
+    threads.run_interleaved(work, 7, 2, spaces)
+    assert sorted(i for i, _ in seen) == list(range(7))
+    assert all(name == "ab"[i % 2] for i, name in seen)  # thread j takes items j, j + 2, ...
+    seen.clear()
+    threads.run_interleaved(work, 3, 1, spaces[:1])
+    assert seen == [(0, "a"), (1, "a"), (2, "a")]  # one thread: in order, here
+
+
+def test_blas_is_held_to_one_thread_while_our_threads_run():
+    threadpoolctl = pytest.importorskip("threadpoolctl")
+    inside = []
+    threads.run_interleaved(
+        lambda i, _: inside.append(max(p["num_threads"] for p in threadpoolctl.threadpool_info()
+                                       if p["user_api"] == "blas")), 2, 2, [None, None])
+    assert inside == [1, 1]
+
+
+def test_errors_in_a_thread_propagate():
+    def work(i, _):
+        if i == 3:
+            raise ValueError("item 3 failed")
+
+    with pytest.raises(ValueError, match="item 3 failed"):
+        threads.run_interleaved(work, 4, 2, [None, None])
