@@ -12,7 +12,8 @@ from balero.learn import BayesianLGSSMMixture
 
 @pytest.mark.parametrize(
     "n_clusters, seed, lengths",
-    [(3, 0, None), (3, 1, [60, 45, 52, 38]), (4, 2, None), (4, 3, [60, 45, 52, 38])],
+    [(3, 0, None), (3, 1, [60, 45, 52, 38]), (4, 2, None), (4, 3, [60, 45, 52, 38]), (5, 4, None),
+     (5, 5, [60, 45, 52, 38])],
 )
 def test_true_number_of_templates_and_labels_are_recovered(n_clusters, seed, lengths):
     rng = np.random.default_rng(100 + seed)
