@@ -353,6 +353,9 @@ def run_study(config: StudyConfig, dataset=None) -> dict:
             "n_rollouts": len(with_c),
             "catch_rate_with_correction": rate_with,
             "catch_rate_without_correction": rate_without,
+            # how far the misses are (ball centre to the cup's inner bottom centre)
+            "closest_ball_cup_distance_median_m": float(np.nanmedian([r["min_ball_cup_distance"] for r in with_c]))
+            if any(np.isfinite(r["min_ball_cup_distance"]) for r in with_c) else float("nan"),
             "correction_active_time_mean": float(np.mean([r["correction_active_time"] for r in with_c])),
             "correction_peak_torque_max": float(np.max([np.max(r["correction_peak_torque"]) for r in with_c])),
             "max_tracking_error_median": float(np.nanmedian([r["max_tracking_error"] for r in with_c]))
@@ -458,20 +461,24 @@ def summary_markdown(report, confusion_table) -> str:
         "## Templates",
         "",
         "| template | members | mostly | recognised | DTW own / other | catch w/ corr. | catch w/o | "
-        "corr. active s | mean mvt catches | diagnosis |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "closest cm | corr. active s | mean mvt catches | diagnosis |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for t in report["templates"]:
         lines.append(
             f"| T{t['template']} | {t['members']} | {t['majority_style']} | {t['recognition_rate']:.2f} | "
             f"{t['dtw_to_own_members_mean']:.1f} / {t['dtw_to_other_templates_mean']:.1f} | "
             f"{t['catch_rate_with_correction']:.2f} | {t['catch_rate_without_correction']:.2f} | "
+            f"{100 * t['closest_ball_cup_distance_median_m']:.1f} | "
             f"{t['correction_active_time_mean']:.2f} | {'yes' if t['mean_movement_caught_with_correction'] else 'no'}"
             f" | {t['diagnosis']} |")
     lines += [
         "",
         f"Mean catch rate over templates: **{report['catch_rate_with_correction_mean']:.2f}** with the "
-        f"Jacobian-transpose correction, **{report['catch_rate_without_correction_mean']:.2f}** without.",
+        f"Jacobian-transpose correction, **{report['catch_rate_without_correction_mean']:.2f}** without. "
+        "\"closest cm\" is the median, over the rollouts with correction, of the closest the ball centre came to "
+        "the cup's inner bottom centre (where a caught ball rests; the opening is 7.5 cm above it); the correction "
+        "acts only while the ball is within 3 cm of the opening (\"corr. active s\").",
         "",
         "![catch rates](figures/catch_rates.png) ![lower bound](figures/lower_bound.png)",
         "",

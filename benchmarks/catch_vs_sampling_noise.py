@@ -2,7 +2,8 @@
 
 For each chosen template of a learned library, draws movements with the noise sources of MATH.md §10 switched on
 and off, executes each on the arm with the Jacobian-transpose correction (after the study's 0.5 s hold), and
-prints how many catch and the median closest ball-cup distance:
+prints how many catch and the median closest distance of the ball centre to the cup's inner bottom centre
+(where a caught ball rests; the opening is 7.5 cm above it):
 
 - the paper's generation (h_1, eta^h and eta^v sampled);
 - without the observation noise eta^v (``sample(observation_noise=False)``);

@@ -60,6 +60,11 @@ def test_report_has_every_promised_field(tiny_report):
         for key in ("recognition_rate", "catch_rate_with_correction", "catch_rate_without_correction"):
             assert 0.0 <= t[key] <= 1.0
         assert t["diagnosis"]
+        # a miss is measured, and a caught ball came within the cup
+        assert 0.0 <= t["closest_ball_cup_distance_median_m"] < 2.0
+        if t["catch_rate_with_correction"] > 0.5:
+            assert t["closest_ball_cup_distance_median_m"] < 0.03
+    assert "closest cm" in (out / "summary.md").read_text()
     assert {"load", "learn", "generate", "execute", "report", "total"} <= set(report["timings"])
 
 
