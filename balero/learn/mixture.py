@@ -100,6 +100,8 @@ def _settings(est) -> dict:
         learn_ard=bool(est.learn_ard),
         n_threads=FIT_THREADS,
         component_batch_size=_as_int("component_batch_size", est.component_batch_size, 1),
+        merge_moves=_as_int("merge_moves", est.merge_moves, 0),
+        merge_iter=_as_int("merge_iter", est.merge_iter, 1),
         merge_tol=_as_float("merge_tol", est.merge_tol, 0.0, strict=False),
         steady_state_tol=_as_float("steady_state_tol", est.steady_state_tol, 0.0, strict=False),
     )
@@ -198,7 +200,8 @@ def _run(data: SequenceData, settings: dict, state: dict, max_iter: int, progres
     budgets = [max_iter]
     if settings["mu_refine_iter"] > 0 and priors.mu_mode != "free":
         budgets.append(settings["mu_refine_iter"])
-    bounds, decreases, prune_marks, switches = [], [], [], []
+    bounds, decreases, prune_marks, switches, merges = [], [], [], [], []
+    merge_trials = 0
     converged = False
     n_iter = rounds = phase = 0
     after_z = None
@@ -224,6 +227,30 @@ def _run(data: SequenceData, settings: dict, state: dict, max_iter: int, progres
         if met_tol or rounds == budgets[phase]:
             if phase == 0:
                 converged = met_tol
+                if settings.get("merge_moves", 0) > 0 and K > 1:
+                    incumbent = dict(r=r, post=post, hyper=hyper, gamma=gamma, K0=K0, components=components, L=L,
+                                     lower_bound=F, n_iter=state_it0 + n_iter)
+                    final, accepted, trials = _merge_moves(data, settings, incumbent)
+                    merge_trials += trials
+                    if accepted:
+                        r, post, hyper, gamma, components = (final[x] for x in ("r", "post", "hyper", "gamma", "components"))
+                        n_iter += sum(m["rounds"] for m in accepted)
+                        K = r.shape[1]
+                    # the trial runs reused this process's scratch memory (the smoothed means): redo the E-step of
+                    # the state we go on from (deterministic: without a kept merge, L and F come out unchanged)
+                    L, sums = _e_step(
+                        data, post, hyper, settings["component_batch_size"],
+                        (settings["merge_tol"], settings["steady_state_tol"]), m_all[:K], workspace=workspace,
+                        n_threads=settings.get("n_threads", 1) if K * T * N * H >= THREAD_MIN_WORK else 1,
+                    )
+                    if accepted:
+                        F = _bound(L, r, post, hyper, gamma, K0, priors)
+                        for m in accepted:
+                            m["iteration"] = len(bounds)
+                        merges.extend(accepted)
+                        bounds.append(F)
+                        if progress is not None:
+                            progress.set_postfix(bound=f"{F:.6g}", templates=K, phase=1, merges=len(merges))
             if phase + 1 == len(budgets):
                 break
             # switch to free mu: drop q(mu)'s variance term from L (the means do not depend on it), re-evaluate F
@@ -266,7 +293,81 @@ def _run(data: SequenceData, settings: dict, state: dict, max_iter: int, progres
         r=r, post=post, hyper=hyper, gamma=gamma, K0=K0, components=components, L=L, lower_bound=bounds[-1],
         lower_bounds=bounds, n_iter=n_iter, converged=converged, decreases=decreases, prune_iterations=prune_marks,
         phase_switches=switches, selection_bound=bounds[switches[0] - 1] if switches else bounds[-1],
+        merges=merges, merge_trials=merge_trials,
     )
+
+
+MERGE_MIN_GAIN = 1e-9  # relative: a merge must raise F by more than rounding to be kept
+
+
+def _merge_candidates(L: np.ndarray, r: np.ndarray, n: int) -> list[tuple[int, int]]:
+    """The ``n`` most promising merges (keep k, absorb l), most promising first.
+
+    A merge of l into k is promising when l's members lose little log-likelihood under k: the score is the
+    responsibility-weighted mean of L[n, k] - L[n, l] over l's members (L from the last E-step), and each
+    unordered pair is tried in its better direction only.
+    """
+    mass = r.sum(axis=0)
+    score = (r * L).sum(axis=0)  # sum_n r_nl L_nl, per l
+    cross = L.T @ r  # cross[k, l] = sum_n r_nl L_nk
+    gain = (cross - score[None, :]) / np.maximum(mass, 1e-300)[None, :]  # (keep k, absorb l)
+    K = r.shape[1]
+    pairs = sorted(((gain[k, l], k, l) for k in range(K) for l in range(K) if k != l), reverse=True)
+    seen, out = set(), []
+    for _, k, l in pairs:
+        if frozenset((k, l)) not in seen:
+            seen.add(frozenset((k, l)))
+            out.append((k, l))
+        if len(out) == n:
+            break
+    return out
+
+
+def _merge_moves(data: SequenceData, settings: dict, incumbent: dict) -> tuple[dict, list, int]:
+    """Merge moves at the end of the template-selection phase (a departure from MATH.md, see the class docstring).
+
+    VB ascends F locally, and a true cluster can end up split over two components that no single update
+    joins (seen on the shipped demonstrations: one style alone is best fitted by one template, yet restarts from
+    several components keep it as two or three). Each round takes the ``merge_moves`` most promising pairs
+    (:func:`_merge_candidates`); for each, one component absorbs the other's responsibilities and parameters are
+    re-estimated by up to ``merge_iter`` VB rounds. The incumbent, unmerged, is given the same rounds, so that
+    a candidate is judged by its merge and not by the extra rounds (an unconverged incumbent still gains from
+    them); the first candidate whose bound beats the continued incumbent's is kept and a new round starts. When
+    none does, the incumbent is returned as it was (not continued), so a fit without kept merges is the fit
+    without merge moves. The model and its bound are unchanged: a merge is kept only when it raises F.
+
+    Returns:
+        (the final state, the accepted merges, the number of candidates tried).
+    """
+    trial_settings = dict(settings, mu_refine_iter=0, merge_moves=0)
+    accepted, trials = [], 0
+    def state_of(inc, stay=None):
+        stay = np.arange(inc["r"].shape[1]) if stay is None else stay
+        return dict(r=inc["r"][:, stay], post=parameters.take(inc["post"], stay),
+                    hyper=parameters.take(inc["hyper"], stay), gamma=inc["gamma"], K0=inc["K0"],
+                    components=np.asarray(inc["components"])[stay], n_iter=inc["n_iter"])
+
+    while incumbent["r"].shape[1] > 1:
+        control = _run(data, trial_settings, state_of(incumbent), settings["merge_iter"])["lower_bound"]
+        for keep, absorb in _merge_candidates(incumbent["L"], incumbent["r"], settings["merge_moves"]):
+            trials += 1
+            r = incumbent["r"].copy()
+            r[:, keep] += r[:, absorb]
+            state = state_of(dict(incumbent, r=r), np.delete(np.arange(r.shape[1]), absorb))
+            out = _run(data, trial_settings, state, settings["merge_iter"])
+            before = incumbent["lower_bound"]
+            if out["lower_bound"] > control + MERGE_MIN_GAIN * abs(control):
+                accepted.append(dict(kept=int(incumbent["components"][keep]),
+                                     absorbed=int(incumbent["components"][absorb]), bound_before=float(before),
+                                     bound_unmerged=float(control), bound_after=float(out["lower_bound"]),
+                                     rounds=int(out["n_iter"]), n_templates=int(out["r"].shape[1])))
+                logger.info("merge kept: component %d absorbed %d, F %.6g -> %.6g", accepted[-1]["kept"],
+                            accepted[-1]["absorbed"], before, out["lower_bound"])
+                incumbent = dict(out, n_iter=incumbent["n_iter"] + out["n_iter"])
+                break
+        else:
+            break
+    return incumbent, accepted, trials
 
 
 def _restart(args) -> dict:
@@ -360,6 +461,15 @@ class BayesianLGSSMMixture:
         learn_ard: type-II ML for the ARD precisions alpha, beta. Default True.
         component_batch_size: components smoothed together (memory ~ batch * T * N * H * 8 bytes a buffer).
             Default 8.
+        merge_moves: merge moves at the end of the template-selection phase (not in MATH.md; the model and its
+            bound are unchanged): each round tries this many candidate pairs of templates, most promising first,
+            merging one into the other and re-estimating for up to ``merge_iter`` rounds; a merge is kept only if
+            it raises F, then a new round starts. VB otherwise keeps a true cluster split over two components when
+            no single update joins them (MATH.md §12 lists the related risk). 0 (the default) disables them: on the
+            shipped demonstrations they merge distinct styles too (from 11 templates to 2, each merge raising F
+            against the unmerged fit given the same rounds), so the bound of ``mu_mode="zero"`` templates does
+            not prefer the styles there; see the README.
+        merge_iter: VB rounds given to each merge candidate. Default 20.
         merge_tol: relative tolerance for merging the backward covariance passes of different lengths (0: never
             merge, fully exact). Default 1e-13.
         steady_state_tol: relative tolerance under which the Riccati recursion is treated as converged and held
@@ -398,6 +508,10 @@ class BayesianLGSSMMixture:
             bound may move by their residual mass there, MATH.md §8).
         phase_switches_: indices into lower_bounds_ of the bound re-evaluated when mu_t is unfrozen
             (``mu_refine_iter``); lower_bounds_ is non-decreasing within each phase.
+        merges_: the merge moves kept for the kept restart (``merge_moves``), each a dict with the merged
+            components (``kept``, ``absorbed``, indices of the initial components), ``bound_before``,
+            ``bound_unmerged`` (the incumbent given the same rounds), ``bound_after``, the VB ``rounds`` it took and ``iteration``: the index into lower_bounds_ of the bound
+            after the merge stage (that of the last kept merge; lower_bounds_ only rises there).
     """
 
     _FORMAT_VERSION = 1
@@ -426,6 +540,8 @@ class BayesianLGSSMMixture:
         learn_concentration=True,
         learn_ard=True,
         component_batch_size=8,
+        merge_moves=0,
+        merge_iter=20,
         merge_tol=1e-13,
         steady_state_tol=1e-13,
         random_state=None,
@@ -454,6 +570,8 @@ class BayesianLGSSMMixture:
         self.learn_concentration = learn_concentration
         self.learn_ard = learn_ard
         self.component_batch_size = component_batch_size
+        self.merge_moves = merge_moves
+        self.merge_iter = merge_iter
         self.merge_tol = merge_tol
         self.steady_state_tol = steady_state_tol
         self.random_state = random_state
@@ -547,6 +665,8 @@ class BayesianLGSSMMixture:
                 n_templates=int(res["r"].shape[1]),
                 n_iter=res["n_iter"],
                 converged=res["converged"],
+                merges=len(res.get("merges", [])),
+                merge_trials=int(res.get("merge_trials", 0)),
             )
             for K, init, res in zip(jobs, inits, results)
         ]
@@ -660,6 +780,7 @@ class BayesianLGSSMMixture:
         self.bound_decreases_ = list(res["decreases"])
         self.prune_iterations_ = list(res["prune_iterations"])
         self.phase_switches_ = list(res.get("phase_switches", []))
+        self.merges_ = [dict(m) for m in res.get("merges", [])]
         self.mu_refined_ = bool(self.phase_switches_) or self.mu_mode == "free" or bool(getattr(self, "mu_refined_", False))
         self.mean_, self.scale_ = standardisation.mean, standardisation.scale
         labels = np.argmax(self.responsibilities_, axis=1)

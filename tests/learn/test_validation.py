@@ -121,7 +121,8 @@ def test_restarts_are_recorded_and_independent_of_n_jobs(seqs):
     assert [r["n_components"] for r in a.restarts_] == [2, 2, 3, 3]
     assert [r["init"] for r in a.restarts_] == ["kmeans", "random", "kmeans", "random"]
     assert set(a.restarts_[0]) == {
-        "n_components", "init", "seed", "lower_bound", "selection_bound", "n_templates", "n_iter", "converged"
+        "n_components", "init", "seed", "lower_bound", "selection_bound", "n_templates", "n_iter", "converged",
+        "merges", "merge_trials",
     }
     assert len({r["seed"] for r in a.restarts_}) == 4
     best = max(a.restarts_, key=lambda r: r["selection_bound"])
