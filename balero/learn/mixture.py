@@ -154,10 +154,7 @@ def _e_step(
             sums.cov_last[:, sl] = shared.F_end
 
     starts = list(range(0, K, batch_size))
-    n_threads = max(1, min(n_threads, len(starts)))
-    spaces = [workspace] if n_threads == 1 else [
-        workspace.setdefault(f"thread{i}", {}) if workspace is not None else None for i in range(n_threads)]
-    run_interleaved(lambda i, ws: run(starts[i], ws), len(starts), n_threads, spaces)
+    run_interleaved(lambda i, ws: run(starts[i], ws), len(starts), n_threads, workspace, "thread")
     return L, sums
 
 
@@ -205,13 +202,18 @@ def _run(data: SequenceData, settings: dict, state: dict, max_iter: int, progres
     converged = False
     n_iter = rounds = phase = 0
     after_z = None
-    while True:
-        K = r.shape[1]
+
+    def e_step(post, hyper, K):
         n_threads = settings.get("n_threads", 1) if K * T * N * H >= THREAD_MIN_WORK else 1
         L, sums = _e_step(
             data, post, hyper, settings["component_batch_size"], (settings["merge_tol"], settings["steady_state_tol"]),
             m_all[:K], workspace=workspace, n_threads=n_threads,
         )
+        return L, sums, n_threads
+
+    while True:
+        K = r.shape[1]
+        L, sums, n_threads = e_step(post, hyper, K)
         F = _bound(L, r, post, hyper, gamma, K0, priors)
         if bounds and F < bounds[-1] - MONOTONE_RTOL * abs(F) and (len(bounds) - 1) not in prune_marks:
             step = "q(z) sweep" if after_z is not None and after_z < bounds[-1] - MONOTONE_RTOL * abs(F) else (
@@ -238,11 +240,7 @@ def _run(data: SequenceData, settings: dict, state: dict, max_iter: int, progres
                         K = r.shape[1]
                     # the trial runs reused this process's scratch memory (the smoothed means): redo the E-step of
                     # the state we go on from (deterministic: without a kept merge, L and F come out unchanged)
-                    L, sums = _e_step(
-                        data, post, hyper, settings["component_batch_size"],
-                        (settings["merge_tol"], settings["steady_state_tol"]), m_all[:K], workspace=workspace,
-                        n_threads=settings.get("n_threads", 1) if K * T * N * H >= THREAD_MIN_WORK else 1,
-                    )
+                    L, sums, n_threads = e_step(post, hyper, K)
                     if accepted:
                         F = _bound(L, r, post, hyper, gamma, K0, priors)
                         for m in accepted:
@@ -510,8 +508,9 @@ class BayesianLGSSMMixture:
             (``mu_refine_iter``); lower_bounds_ is non-decreasing within each phase.
         merges_: the merge moves kept for the kept restart (``merge_moves``), each a dict with the merged
             components (``kept``, ``absorbed``, indices of the initial components), ``bound_before``,
-            ``bound_unmerged`` (the incumbent given the same rounds), ``bound_after``, the VB ``rounds`` it took and ``iteration``: the index into lower_bounds_ of the bound
-            after the merge stage (that of the last kept merge; lower_bounds_ only rises there).
+            ``bound_unmerged`` (the incumbent given the same rounds), ``bound_after``, the VB ``rounds`` it took
+            and ``iteration``: the index into lower_bounds_ of the bound after the merge stage (that of the last
+            kept merge; lower_bounds_ only rises there).
     """
 
     _FORMAT_VERSION = 1

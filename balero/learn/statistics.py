@@ -211,8 +211,5 @@ def sufficient_statistics(
             n_B=w @ data.lengths,
         )
 
-    n_threads = max(1, min(n_threads, K))
-    spaces = [workspace] if n_threads == 1 else [
-        workspace.setdefault(f"stats_thread{i}", {}) if workspace is not None else None for i in range(n_threads)]
-    run_interleaved(one, K, n_threads, spaces)
+    run_interleaved(one, K, n_threads, workspace, "stats_thread")
     return SufficientStatistics(**{name: np.asarray([res[name] for res in results]) for name in SufficientStatistics._fields})

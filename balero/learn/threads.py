@@ -26,17 +26,19 @@ def single_threaded_blas():
     return threadpool_limits(limits=1, user_api="blas")
 
 
-def run_interleaved(work, n_items: int, n_threads: int, spaces: list) -> None:
-    """Calls ``work(i, spaces[j])`` for every item i, thread j taking items j, j + n_threads, ...
+def run_interleaved(work, n_items: int, n_threads: int, workspace: dict | None, prefix: str) -> None:
+    """Calls ``work(i, space)`` for every item i, thread j taking items j, j + n_threads, ...
 
-    Each thread owns its scratch space ``spaces[j]``; with one thread the items run here in order. Exceptions
-    raised by ``work`` propagate.
+    With one thread the items run here, in order, with ``workspace`` itself as their scratch space; with more,
+    thread j owns the scratch space ``workspace[f"{prefix}{j}"]`` (kept between calls, like the workspace).
+    Exceptions raised by ``work`` propagate.
     """
     n_threads = max(1, min(n_threads, n_items))
     if n_threads == 1:
         for i in range(n_items):
-            work(i, spaces[0])
+            work(i, workspace)
         return
+    spaces = [None if workspace is None else workspace.setdefault(f"{prefix}{j}", {}) for j in range(n_threads)]
     with single_threaded_blas(), ThreadPoolExecutor(max_workers=n_threads) as pool:
         futures = [pool.submit(lambda j: [work(i, spaces[j]) for i in range(j, n_items, n_threads)], j)
                    for j in range(n_threads)]
