@@ -46,6 +46,9 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--rollouts", type=_positive_int, help="generated movements per template")
     run.add_argument("--no-replays", action="store_true", help="skip the Meshcat HTML replays")
     run.add_argument("--library", help="execute and score this learned library instead of learning one")
+    run.add_argument("--paper-sampling", action="store_true",
+                     help="execute only movements sampled the paper's way, not conditioned on a predicted catch "
+                          "(see balero.conditioning)")
     run.set_defaults(func=_cmd_run)
 
     learn = sub.add_parser("learn", help="learn a template library from a dataset",
@@ -68,7 +71,11 @@ def build_parser() -> argparse.ArgumentParser:
     ex.add_argument("library", help="library directory (from `balero learn` or `balero run`)")
     ex.add_argument("--template", type=int, required=True, help="template index")
     ex.add_argument("--seed", type=int, default=0, help="seed of the sampled movement (default: %(default)s)")
-    ex.add_argument("--mean", action="store_true", help="execute the noise-free mean movement")
+    kind = ex.add_mutually_exclusive_group()
+    kind.add_argument("--mean", action="store_true", help="execute the noise-free mean movement")
+    kind.add_argument("--catch-conditioned", action="store_true",
+                      help="search the template's movements for one the ball's forward model predicts to catch "
+                           "(balero.conditioning) and execute that")
     ex.add_argument("--no-correction", action="store_true", help="switch the Jacobian-transpose correction off")
     ex.add_argument("--meshcat", action="store_true", help="visualise live in Meshcat (prints the URL)")
     ex.add_argument("--record", metavar="FILE.html", help="save a standalone Meshcat HTML replay")
@@ -102,7 +109,8 @@ def _cmd_run(args) -> int:
     from balero.study import StudyConfig, run_study
 
     overrides = {"data": args.data, "out": args.out, "jobs": args.jobs, "seed": args.seed,
-                 "replays": not args.no_replays, "library": args.library}
+                 "replays": not args.no_replays, "library": args.library,
+                 "catch_conditioning": not args.paper_sampling}
     if args.rollouts:
         overrides["n_rollouts"] = args.rollouts
     config = StudyConfig.quick(**overrides) if args.quick else StudyConfig(**overrides)
@@ -138,8 +146,17 @@ def _cmd_execute(args) -> int:
 
     library = TemplateLibrary.load(args.library)
     library.template(args.template)  # validates the index with a clear message
-    x, _ = library.sample(1, component=args.template, random_state=np.random.default_rng(args.seed),
-                          noise=not args.mean)
+    if args.catch_conditioned:
+        from balero.conditioning import sample_catching
+
+        (found,) = sample_catching(library.model, args.template, 1, random_state=args.seed,
+                                   sample_rate=library.sample_rate)
+        print(f"template {args.template}: {'a catch predicted' if found.predicted_catch else 'no catch predicted'} "
+              f"after {found.rollouts} forward-model rollouts (|z| = {found.z_norm:.1f})")
+        x = found.movement[None]
+    else:
+        x, _ = library.sample(1, component=args.template, random_state=np.random.default_rng(args.seed),
+                              noise=not args.mean)
     times = 0.5 + np.arange(x.shape[1]) / library.sample_rate  # a 0.5 s hold first, as in balero.study
     meshcat = None
     if args.meshcat or args.record:

@@ -6,9 +6,12 @@
 2. **learn** the library: restarts over seeds and initial component counts (the paper's 20..50), H = 35,
    in parallel over restarts, keeping the best lower bound; the learner never sees the style labels;
 3. **agreement** of the library's partition with the presenter's style labels (ARI, NMI, confusion table);
-4. **generation**: per template, sampled movements; recognition by the library, DTW resemblance to members;
+4. **generation**: per template, movements sampled the paper's way, and (by default) movements conditioned on
+   a catch predicted by the ball's forward model (``balero.conditioning``); recognition by the library, DTW
+   resemblance to members;
 5. **execution**: each generated movement through template source -> inverse dynamics -> arm in Drake, with
-   and without the Jacobian-transpose correction (same movement both ways), plus the template's noise-free
+   and without the Jacobian-transpose correction (same movement both ways): the catch-conditioned ones are the
+   study's headline figures, the paper-sampled ones are reported beside them; plus the template's noise-free
    mean movement and a few member recordings replayed, to tell *why* a template falls short;
 6. **report**: ``report.json``, ``summary.md``, figures and one Meshcat HTML replay per template in ``out``.
 """
@@ -45,7 +48,11 @@ class StudyConfig:
             templates' mu_t for its ``mu_refine_iter`` rounds). The bound's relative change plateaus near 1e-5
             (ARD precisions keep creeping), so a fixed budget is the practical stop.
         tol: relative convergence tolerance on the lower bound.
-        n_rollouts: generated movements per template, each executed with and without correction.
+        n_rollouts: generated movements per template, each executed with and without correction (this many
+            catch-conditioned ones and this many sampled the paper's way).
+        catch_conditioning: condition the executed movements on a catch predicted by the internal forward model
+            (``balero.conditioning``); False executes only the paper's plain samples.
+        conditioning: keyword arguments for ``balero.conditioning.ConditioningConfig``.
         n_member_replays: member recordings per template replayed on the arm (diagnosis).
         lead_in: the arm holds a movement's first posture this long before the movement starts (s). The
             recordings begin only 0.1-0.3 s before movement onset; started from rest that late, the hanging ball
@@ -67,6 +74,8 @@ class StudyConfig:
     max_iter: int = 150
     tol: float = 1e-6
     n_rollouts: int = 10
+    catch_conditioning: bool = True
+    conditioning: dict = field(default_factory=dict)
     n_member_replays: int = 2
     lead_in: float = 0.5
     seed: int = 0
@@ -173,19 +182,24 @@ def _worker_meshcat():
 
 def execute(tasks, jobs, *, progress=True, desc="executing"):
     """Run rollout tasks ``(times, x, correction, seed, record)`` in ``jobs`` processes; results in order."""
+    return _parallel_map(_rollout, tasks, jobs, progress=progress, desc=desc, unit="episode")
+
+
+def _parallel_map(fn, tasks, jobs, *, progress, desc, unit):
+    """``[fn(t) for t in tasks]`` over ``jobs`` processes, in order, with a progress bar."""
     tasks = list(tasks)
-    bar = tqdm(total=len(tasks), desc=desc, disable=not progress, unit="episode")
+    bar = tqdm(total=len(tasks), desc=desc, disable=not progress, unit=unit)
     results = [None] * len(tasks)
     try:
         if jobs <= 1:
             for i, t in enumerate(tasks):
-                results[i] = _rollout(t)
+                results[i] = fn(t)
                 bar.update()
         else:
             # spawn: a fresh interpreter per worker; forking a process that already holds Drake/BLAS threads is
             # not safe.
             with ProcessPoolExecutor(max_workers=jobs, mp_context=get_context("spawn")) as pool:
-                futures = {pool.submit(_rollout, t): i for i, t in enumerate(tasks)}
+                futures = {pool.submit(fn, t): i for i, t in enumerate(tasks)}
                 for f in as_completed(futures):
                     results[futures[f]] = f.result()
                     bar.update()
@@ -194,14 +208,72 @@ def execute(tasks, jobs, *, progress=True, desc="executing"):
     return results
 
 
-def diagnose(rollouts_with, mean_with, member_replays, catch_rate_with, spread=None, *, bar=0.8):
+# ----------------------------------------------------------------------------------- catch conditioning
+_SAMPLERS: dict = {}
+
+
+def _condition_task(task):
+    """Worker: one catch-conditioned movement of template k of the library saved at ``library_dir``."""
+    from balero.conditioning import CatchConditionedSampler, ConditioningConfig
+    from balero.library import TemplateLibrary
+
+    library_dir, k, seed, options = task
+    key = (library_dir, k, tuple(sorted(options.items())))
+    if key not in _SAMPLERS:
+        library = TemplateLibrary.load(library_dir)
+        _SAMPLERS[key] = CatchConditionedSampler(library.model, k, sample_rate=library.sample_rate,
+                                                 config=ConditioningConfig(**options))
+    t0 = time.perf_counter()
+    m = _SAMPLERS[key].sample(np.random.default_rng(seed))
+    info = {name: getattr(m, name) for name in ("predicted_catch", "predicted_entry_time", "predicted_miss_distance",
+                                                "z_norm", "z0_norm", "attempts", "rollouts", "noise_scale")}
+    return m.movement, {**info, "seconds": time.perf_counter() - t0}
+
+
+def condition_movements(library_dir, n_templates, n, seed, *, options=None, jobs=1, progress=True):
+    """``n`` catch-conditioned movements per template (``balero.conditioning``), searched in ``jobs`` processes.
+
+    Returns:
+        (movements, infos): per template a list of ``n`` (T, 14) arrays and a list of ``n`` dicts (predicted
+        catch, entry time, miss distance, |z|, attempts, rollouts, seconds).
+    """
+    _SAMPLERS.clear()  # the in-process cache is keyed by path: a new library may sit at the same path
+    seeds = np.random.SeedSequence([seed, 1]).spawn(n_templates)
+    tasks = [(str(library_dir), k, int(s), dict(options or {}))
+             for k in range(n_templates) for s in seeds[k].generate_state(n)]
+    results = _parallel_map(_condition_task, tasks, jobs, progress=progress, desc="conditioning on a catch",
+                            unit="movement")
+    movements = [[results[k * n + i][0] for i in range(n)] for k in range(n_templates)]
+    infos = [[results[k * n + i][1] for i in range(n)] for k in range(n_templates)]
+    return movements, infos
+
+
+def diagnose(rollouts_with, mean_with, member_replays, catch_rate_with, spread=None, *, bar=0.8,
+             conditioning=None):
     """One sentence on why a template falls short of ``bar`` (or that it does not); ``spread`` is the template's
-    ``balero.evaluation.Spread`` (or None)."""
+    ``balero.evaluation.Spread`` (or None); ``conditioning`` the per-movement search infos when the rollouts are
+    catch-conditioned (``condition_movements``)."""
     if catch_rate_with >= bar:
         return "meets the bar"
     track = np.array([r["max_tracking_error"] for r in rollouts_with], float)
     caught = np.array([bool(r["caught"]) for r in rollouts_with])
     reasons = []
+    if conditioning is not None:
+        predicted = np.array([i["predicted_catch"] for i in conditioning])
+        if (~predicted).any():
+            near = np.median([i["predicted_miss_distance"] for i in conditioning if not i["predicted_catch"]])
+            reasons.append(f"the search found no movement predicted to catch for {(~predicted).sum()}/"
+                           f"{predicted.size} draws (median best near miss {100 * near:.1f} cm): the template "
+                           f"rarely reaches a catch near its typical initial states")
+        lost = predicted & ~caught
+        if lost.any():
+            reasons.append(f"{lost.sum()} of {predicted.sum()} predicted catches missed in Drake: the forward "
+                           f"model (point ball, rigid string, commanded cup path) and the world disagree there")
+        if track.size and caught.any() and (~caught).any() and \
+                np.nanmedian(track[~caught]) > max(0.05, 2 * np.nanmedian(track[caught])):
+            reasons.append(f"tracking: failed rollouts track worse (median max error "
+                           f"{np.nanmedian(track[~caught]):.3f} rad)")
+        return "; ".join(reasons) or "no single cause found"
     failures = sum(r.get("error") is not None for r in rollouts_with)
     if failures:
         reasons.append(f"{failures}/{len(rollouts_with)} sampled movements were so violent that the contact solver "
@@ -286,11 +358,19 @@ def run_study(config: StudyConfig, dataset=None) -> dict:
         g, m = generate_movements(library, k, config.n_rollouts, int(rng_seeds[k].generate_state(1)[0]))
         generated.append(g)
         means.append(m)
+    conditioning = None
+    if config.catch_conditioning:
+        conditioned, conditioning = condition_movements(out / "library", n_templates, config.n_rollouts,
+                                                        config.seed, options=config.conditioning,
+                                                        jobs=config.jobs, progress=config.progress)
+    # The executed movements: the catch-conditioned ones when conditioning, else the paper's plain samples.
+    executed = conditioned if config.catch_conditioning else generated
     scale = np.std(np.concatenate(dataset.sequences), axis=0)
-    recognition, resemblances = [], []
+    recognition, resemblances, recognition_plain = [], [], []
     for k in range(n_templates):
-        recognition.append(recognition_rate(library.model, np.stack(generated[k]), k))
-        resemblances.append(resemblance(generated[k], dataset.sequences, demo_templates, k, scale=scale))
+        recognition.append(recognition_rate(library.model, np.stack(executed[k]), k))
+        recognition_plain.append(recognition_rate(library.model, np.stack(generated[k]), k))
+        resemblances.append(resemblance(executed[k], dataset.sequences, demo_templates, k, scale=scale))
     spreads = [spread(generated[k], means[k], [dataset.sequences[n] for n in library.members[k]])
                if library.members[k] else None for k in range(n_templates)]
     timings["generate"] = time.perf_counter() - t0
@@ -303,10 +383,15 @@ def run_study(config: StudyConfig, dataset=None) -> dict:
 
     tasks, index = [], []
     for k in range(n_templates):
-        for i, x in enumerate(generated[k]):
+        for i, x in enumerate(executed[k]):
             for corr in (True, False):
                 tasks.append((times_of(x), x, corr, i, None))
                 index.append((k, "sample", corr))
+        if config.catch_conditioning:
+            for i, x in enumerate(generated[k]):
+                for corr in (True, False):
+                    tasks.append((times_of(x), x, corr, i, None))
+                    index.append((k, "paper", corr))
         for corr in (True, False):
             tasks.append((times_of(means[k]), means[k], corr, 0, None))
             index.append((k, "mean", corr))
@@ -322,7 +407,9 @@ def run_study(config: StudyConfig, dataset=None) -> dict:
     t0 = time.perf_counter()
     replay_files = []
     if config.replays:
-        replay_tasks = [(times_of(means[k]), means[k], True, 0, str(out / "replays" / f"template_{k}.html"))
+        # One executed movement per template (the first catch-conditioned one, or the noise-free mean).
+        shown = [executed[k][0] if config.catch_conditioning else means[k] for k in range(n_templates)]
+        replay_tasks = [(times_of(shown[k]), shown[k], True, 0, str(out / "replays" / f"template_{k}.html"))
                         for k in range(n_templates)]
         (out / "replays").mkdir(exist_ok=True)
         execute(replay_tasks, config.jobs, progress=config.progress, desc="meshcat replays")
@@ -337,8 +424,9 @@ def run_study(config: StudyConfig, dataset=None) -> dict:
         with_c, without_c = pick("sample", True), pick("sample", False)
         mean_with, mean_without = pick("mean", True)[0], pick("mean", False)[0]
         members = pick("member")
-        rate_with = float(np.mean([r["caught"] for r in with_c])) if with_c else float("nan")
-        rate_without = float(np.mean([r["caught"] for r in without_c])) if without_c else float("nan")
+        rate_with, rate_without = _rate(with_c), _rate(without_c)
+        paper_with, paper_without = (pick("paper", True), pick("paper", False)) if config.catch_conditioning \
+            else (with_c, without_c)
         style = int(agreement.style_of_template[k]) if k < agreement.style_of_template.size else -1
         templates.append({
             "template": k,
@@ -354,8 +442,7 @@ def run_study(config: StudyConfig, dataset=None) -> dict:
             "catch_rate_with_correction": rate_with,
             "catch_rate_without_correction": rate_without,
             # how far the misses are (ball centre to the cup's inner bottom centre)
-            "closest_ball_cup_distance_median_m": float(np.nanmedian([r["min_ball_cup_distance"] for r in with_c]))
-            if any(np.isfinite(r["min_ball_cup_distance"]) for r in with_c) else float("nan"),
+            "closest_ball_cup_distance_median_m": _closest(with_c),
             "correction_active_time_mean": float(np.mean([r["correction_active_time"] for r in with_c])),
             "correction_peak_torque_max": float(np.max([np.max(r["correction_peak_torque"]) for r in with_c])),
             "max_tracking_error_median": float(np.nanmedian([r["max_tracking_error"] for r in with_c]))
@@ -367,11 +454,21 @@ def run_study(config: StudyConfig, dataset=None) -> dict:
             "sample_spread_rad": spreads[k].samples if spreads[k] else float("nan"),
             "member_spread_rad": spreads[k].members if spreads[k] else float("nan"),
             "mean_to_member_average_rad": spreads[k].mean_to_member_average if spreads[k] else float("nan"),
-            "diagnosis": diagnose(with_c, mean_with, members, rate_with, spreads[k]),
+            "generation": "catch-conditioned" if config.catch_conditioning else "paper",
+            "paper_sampling": {
+                "n_rollouts": len(paper_with),
+                "catch_rate_with_correction": _rate(paper_with),
+                "catch_rate_without_correction": _rate(paper_without),
+                "recognition_rate": recognition_plain[k],
+                "closest_ball_cup_distance_median_m": _closest(paper_with),
+            },
+            "conditioning": _conditioning_summary(conditioning[k], with_c) if conditioning else None,
+            "diagnosis": diagnose(with_c, mean_with, members, rate_with, spreads[k],
+                                  conditioning=conditioning[k] if conditioning else None),
             "replay": os.path.relpath(replay_files[k], out) if replay_files else None,
         })
 
-    figures = _figures(out, dataset, library, demo_templates, generated, templates, agreement, plots)
+    figures = _figures(out, dataset, library, demo_templates, executed, templates, agreement, plots)
     timings["report"] = time.perf_counter() - t0
     timings["total"] = time.perf_counter() - t_start
 
@@ -392,8 +489,13 @@ def run_study(config: StudyConfig, dataset=None) -> dict:
         "lower_bound": float(library.model.lower_bound_),
         "restarts": library.info.get("restarts", []),
         "templates": templates,
+        "generation": "catch-conditioned" if config.catch_conditioning else "paper",
         "catch_rate_with_correction_mean": float(np.mean(rates_with)),
         "catch_rate_without_correction_mean": float(np.mean(rates_without)),
+        "paper_sampling_catch_rate_with_correction_mean": float(np.mean(
+            [t["paper_sampling"]["catch_rate_with_correction"] for t in templates])),
+        "paper_sampling_catch_rate_without_correction_mean": float(np.mean(
+            [t["paper_sampling"]["catch_rate_without_correction"] for t in templates])),
         "recognition_rate_mean": float(np.mean(recognition)),
         "figures": {k: os.path.relpath(v, out) for k, v in figures.items()},
         "timings": timings,
@@ -406,6 +508,30 @@ def run_study(config: StudyConfig, dataset=None) -> dict:
     return report
 
 
+def _rate(results):
+    return float(np.mean([bool(r["caught"]) for r in results])) if results else float("nan")
+
+
+def _closest(results):
+    d = np.array([r["min_ball_cup_distance"] for r in results], float)
+    return float(np.nanmedian(d)) if np.isfinite(d).any() else float("nan")
+
+
+def _conditioning_summary(infos, rollouts_with):
+    """How the catch-conditioned movements of one template were found, and how the prediction held in Drake."""
+    predicted = np.array([i["predicted_catch"] for i in infos])
+    caught = np.array([bool(r["caught"]) for r in rollouts_with])
+    return {
+        "predicted_catch_rate": float(predicted.mean()),
+        "caught_when_predicted": float(caught[predicted].mean()) if predicted.any() else float("nan"),
+        "z_norm_median": float(np.median([i["z_norm"] for i in infos])),
+        "z0_norm_median": float(np.median([i["z0_norm"] for i in infos])),
+        "forward_rollouts_median": float(np.median([i["rollouts"] for i in infos])),
+        "reduced_noise_share": float(np.mean([i["noise_scale"] < 1.0 for i in infos])),
+        "seconds_median": float(np.median([i["seconds"] for i in infos])),
+    }
+
+
 def _bars(report):
     """The issue's pass bars, evaluated on this run."""
     n_styles = report["n_styles"]
@@ -413,7 +539,8 @@ def _bars(report):
         "templates_equal_styles": report["n_templates"] == n_styles,
         "ari_at_least_0.9": report["ari"] >= 0.9,
         "recognition_at_least_0.9_each": all(t["recognition_rate"] >= 0.9 for t in report["templates"]),
-        "catch_rate_with_correction_at_least_0.8": report["catch_rate_with_correction_mean"] >= 0.8,
+        # a tolerance for the float mean: 88 catches of 110 rollouts is 0.8, summed as 0.7999999999999999
+        "catch_rate_with_correction_at_least_0.8": report["catch_rate_with_correction_mean"] >= 0.8 - 1e-9,
         "total_time_at_most_30_min": report["timings"]["total"] <= 1800,
     }
 
@@ -460,22 +587,32 @@ def summary_markdown(report, confusion_table) -> str:
         "",
         "## Templates",
         "",
-        "| template | members | mostly | recognised | DTW own / other | catch w/ corr. | catch w/o | "
-        "closest cm | corr. active s | mean mvt catches | diagnosis |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
+        "| template | members | mostly | recognised | DTW own / other | predicted | catch w/ corr. | catch w/o | "
+        "paper sampling w/ / w/o | closest cm | corr. active s | mean mvt catches | diagnosis |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for t in report["templates"]:
+        cond, paper = t.get("conditioning"), t["paper_sampling"]
+        predicted = f"{cond['predicted_catch_rate']:.2f}" if cond else "-"
         lines.append(
             f"| T{t['template']} | {t['members']} | {t['majority_style']} | {t['recognition_rate']:.2f} | "
-            f"{t['dtw_to_own_members_mean']:.1f} / {t['dtw_to_other_templates_mean']:.1f} | "
+            f"{t['dtw_to_own_members_mean']:.1f} / {t['dtw_to_other_templates_mean']:.1f} | {predicted} | "
             f"{t['catch_rate_with_correction']:.2f} | {t['catch_rate_without_correction']:.2f} | "
+            f"{paper['catch_rate_with_correction']:.2f} / {paper['catch_rate_without_correction']:.2f} | "
             f"{100 * t['closest_ball_cup_distance_median_m']:.1f} | "
             f"{t['correction_active_time_mean']:.2f} | {'yes' if t['mean_movement_caught_with_correction'] else 'no'}"
             f" | {t['diagnosis']} |")
+    generation = ("movements conditioned on a catch predicted by the ball's forward model (the template as the "
+                  "prior, see balero.conditioning; \"predicted\" is the share the search found)"
+                  if report.get("generation") == "catch-conditioned" else "movements sampled the paper's way")
     lines += [
         "",
-        f"Mean catch rate over templates: **{report['catch_rate_with_correction_mean']:.2f}** with the "
-        f"Jacobian-transpose correction, **{report['catch_rate_without_correction_mean']:.2f}** without. "
+        f"Executed: {generation}. Mean catch rate over templates: "
+        f"**{report['catch_rate_with_correction_mean']:.2f}** with the "
+        f"Jacobian-transpose correction, **{report['catch_rate_without_correction_mean']:.2f}** without; "
+        f"movements sampled the paper's way (h_1 and all noise drawn, executed open loop): "
+        f"{report['paper_sampling_catch_rate_with_correction_mean']:.2f} with, "
+        f"{report['paper_sampling_catch_rate_without_correction_mean']:.2f} without. "
         "\"closest cm\" is the median, over the rollouts with correction, of the closest the ball centre came to "
         "the cup's inner bottom centre (where a caught ball rests; the opening is 7.5 cm above it); the correction "
         "acts only while the ball is within 3 cm of the opening (\"corr. active s\").",

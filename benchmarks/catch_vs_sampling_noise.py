@@ -9,7 +9,9 @@ prints how many catch and the median closest distance of the ball centre to the 
 - without the observation noise eta^v (``sample(observation_noise=False)``);
 - only the initial-state noise (h_1 sampled, eta^h = 0);
 - only the state noise (h_1 at its mean, eta^h sampled);
-- both halved (standard deviations times 0.5).
+- both halved (standard deviations times 0.5);
+- catch-conditioned (``balero.conditioning``: the template's movements searched for a catch predicted by the
+  ball's forward model), the study's executed movements.
 
 Usage: python benchmarks/catch_vs_sampling_noise.py LIBRARY --templates 1 2 3 --n 6
 (LIBRARY: a saved library, e.g. the ``library/`` of ``balero run --out DIR``.)
@@ -19,6 +21,7 @@ import argparse
 
 import numpy as np
 
+from balero.conditioning import sample_catching
 from balero.library import TemplateLibrary
 from balero.sim import simulate_episode
 
@@ -27,17 +30,17 @@ LEAD_IN = 0.5  # s, as the study (StudyConfig.lead_in)
 
 def draw(model, k, n, rng, initial_scale, state_scale):
     """n movements of template k with the initial-state and state noise standard deviations scaled."""
-    var_H, _, var_1 = model._noise_covariances(k)
-    A, B, mu = model.post_.A[k], model.post_.B[k], model.hyper_.mu[k]
+    p = model.generative_parameters(k)
+    A, B, mu = p["A"], p["B"], p["mu"]
     T, H = int(model.n_timesteps_[k]), A.shape[0]
     out = []
     for _ in range(n):
-        h = model.post_.m1[k] + initial_scale * np.sqrt(var_1) * rng.standard_normal(H)
+        h = p["m1"] + initial_scale * np.sqrt(p["var_1"]) * rng.standard_normal(H)
         X = [B @ h]
         for t in range(1, T):
-            h = A @ h + mu[t] + state_scale * np.sqrt(var_H) * rng.standard_normal(H)
+            h = A @ h + mu[t] + state_scale * np.sqrt(p["var_H"]) * rng.standard_normal(H)
             X.append(B @ h)
-        out.append(np.asarray(X) * model.scale_ + model.mean_)
+        out.append(np.asarray(X) * p["scale"] + p["mean"])
     return out
 
 
@@ -59,6 +62,8 @@ def main():
             "h1 only": lambda rng: draw(model, k, args.n, rng, 1.0, 0.0),
             "eta^h only": lambda rng: draw(model, k, args.n, rng, 0.0, 1.0),
             "both halved": lambda rng: draw(model, k, args.n, rng, 0.5, 0.5),
+            "catch-conditioned": lambda rng: [m.movement for m in sample_catching(
+                model, k, args.n, random_state=rng, sample_rate=lib.sample_rate)],
         }
         cells = []
         for name, make in variants.items():

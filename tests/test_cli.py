@@ -54,3 +54,24 @@ def test_no_command_is_an_argument_error():
     with pytest.raises(SystemExit) as exit_info:
         main([])
     assert exit_info.value.code == 2
+
+
+def test_execute_a_catch_conditioned_movement(tmp_path, capsys):
+    import numpy as np
+
+    from balero.learn import BayesianLGSSMMixture
+    from balero.library import TemplateLibrary
+    from balero.sim import scripted_catch
+
+    sequences = []
+    for speed, back in [(3.7, 0.68), (3.8, 0.70), (3.9, 0.71), (3.8, 0.69), (3.75, 0.70)]:
+        t, q = scripted_catch(launch_speed=speed, return_time=back)
+        sequences.append(np.hstack([q, np.gradient(q, t, axis=0)]))
+    model = BayesianLGSSMMixture(n_components=1, hidden_dim=6, max_iter=30, random_state=0, verbose=0)
+    TemplateLibrary.from_fit(model.fit(sequences), sequences).save(tmp_path / "lib")
+    assert main(["execute", str(tmp_path / "lib"), "--template", "0", "--catch-conditioned",
+                 "--no-correction"]) == 0
+    out = capsys.readouterr().out
+    assert "a catch predicted" in out and "CAUGHT" in out
+    with pytest.raises(SystemExit):  # a mean movement cannot also be conditioned
+        main(["execute", str(tmp_path / "lib"), "--template", "0", "--catch-conditioned", "--mean"])

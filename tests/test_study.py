@@ -64,7 +64,18 @@ def test_report_has_every_promised_field(tiny_report):
         assert 0.0 <= t["closest_ball_cup_distance_median_m"] < 2.0
         if t["catch_rate_with_correction"] > 0.5:
             assert t["closest_ball_cup_distance_median_m"] < 0.03
-    assert "closest cm" in (out / "summary.md").read_text()
+        # the executed movements are catch-conditioned; the paper's plain samples are reported beside them
+        assert t["generation"] == "catch-conditioned"
+        assert t["paper_sampling"]["n_rollouts"] == 2
+        assert 0.0 <= t["paper_sampling"]["catch_rate_with_correction"] <= 1.0
+        cond = t["conditioning"]
+        assert 0.0 <= cond["predicted_catch_rate"] <= 1.0 and cond["forward_rollouts_median"] > 0
+        if cond["predicted_catch_rate"] < 1.0 and t["catch_rate_with_correction"] < 0.8:
+            assert "predicted to catch" in t["diagnosis"]
+    assert report["generation"] == "catch-conditioned"
+    assert 0.0 <= report["paper_sampling_catch_rate_with_correction_mean"] <= 1.0
+    summary = (out / "summary.md").read_text()
+    assert "closest cm" in summary and "paper sampling" in summary
     assert {"load", "learn", "generate", "execute", "report", "total"} <= set(report["timings"])
 
 
@@ -110,6 +121,17 @@ def test_diagnosis_names_the_cause():
     assert "members' average to 0.010 rad" in diagnose(noisy, _rollout(False), [], 0.3, Spread(0.12, 0.1, 0.01))
 
 
+def test_diagnosis_of_catch_conditioned_rollouts():
+    def info(predicted, miss=0.0):
+        return {"predicted_catch": predicted, "predicted_miss_distance": miss}
+
+    rollouts = [_rollout(True)] * 2 + [_rollout(False)] * 2
+    why = diagnose(rollouts, None, [], 0.5, conditioning=[info(True)] * 3 + [info(False, 0.05)])
+    assert "no movement predicted to catch for 1/4" in why and "5.0 cm" in why
+    assert "1 of 3 predicted catches missed in Drake" in why
+    assert diagnose(rollouts, None, [], 0.9, conditioning=[info(True)] * 4) == "meets the bar"
+
+
 def test_a_solver_failure_counts_as_a_miss_with_its_reason(monkeypatch):
     import balero.sim
     from balero.study import _rollout
@@ -130,8 +152,11 @@ def _rollout_ok():
 def test_a_study_can_execute_a_saved_library_without_learning(tiny_report, tmp_path):
     report, out = tiny_report
     config = StudyConfig(out=str(tmp_path), library=str(out / "library"), n_rollouts=1, n_member_replays=0,
-                         jobs=1, replays=False, progress=False)
+                         jobs=1, replays=False, progress=False, catch_conditioning=False)
     again = run_study(config, dataset=_tiny_dataset())
     assert again["n_templates"] == report["n_templates"] and again["ari"] == report["ari"]
     assert [t["member_indices"] for t in again["templates"]] == [t["member_indices"] for t in report["templates"]]
     assert again["lower_bound"] == report["lower_bound"]  # the same model, not a new fit
+    # without conditioning, the executed movements are the paper's samples and no search is reported
+    assert again["generation"] == "paper" and all(t["conditioning"] is None for t in again["templates"])
+    assert again["paper_sampling_catch_rate_with_correction_mean"] == again["catch_rate_with_correction_mean"]

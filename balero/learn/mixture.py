@@ -921,6 +921,29 @@ class BayesianLGSSMMixture:
         p = self.post_
         return var(p.a_H[k], p.b_H[k]), var(p.a_V[k], p.b_V[k]), var(p.a_1[k], p.b_1[k])
 
+    def generative_parameters(self, component):
+        """The generative LGSSM of one template as the paper samples from it (MATH.md §10), in standardised units.
+
+        Returns:
+            dict with ``A`` (H, H), ``B`` (V, H), ``mu`` (T_mu, H) (mu_t, zero rows where mu_mode="zero"),
+            ``m1`` (H,) the initial-state mean, the diagonal variances ``var_1`` (H,), ``var_H`` (H,), ``var_V``
+            (V,) (modes of their Gamma posteriors), and ``scale`` (V,), ``mean`` (V,): a standardised observation
+            v maps to recorded units as ``v * scale + mean``.
+
+        Raises:
+            ValueError: on a bad component.
+        """
+        self._check_fitted()
+        if isinstance(component, bool) or not isinstance(component, numbers.Integral) or \
+                not 0 <= component < self.n_templates_:
+            raise ValueError(f"component must be an int in [0, {self.n_templates_ - 1}], got {component!r}")
+        k = int(component)
+        var_H, var_V, var_1 = self._noise_covariances(k)
+        return {"A": self.post_.A[k], "B": self.post_.B[k], "mu": self.hyper_.mu[k], "m1": self.post_.m1[k],
+                "var_1": np.broadcast_to(var_1, self.post_.m1[k].shape).copy(),
+                "var_H": np.broadcast_to(var_H, self.post_.m1[k].shape).copy(),
+                "var_V": np.broadcast_to(var_V, self.mean_.shape).copy(), "scale": self.scale_, "mean": self.mean_}
+
     def sample(self, n_samples=1, component=None, n_timesteps=None, random_state=None, noise=True,
                observation_noise=None):
         """Generate trajectories from the templates (MATH.md §10), in the original units.

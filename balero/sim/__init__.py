@@ -35,6 +35,10 @@ Public names
         ``scripted_catch() -> (times, q)``  a joint trajectory that catches (what the tests use).
         ``write_html(meshcat, path)``       standalone HTML replay of a Meshcat recording.
         ``balero.sim.plots.plot_episode(result)``  heights, string length, tracking error, torque use over time.
+    Kinematics (``balero.sim.kinematics``)
+        ``cup_poses(q) -> (position, axis)``   the cup frame for joint angles of any leading shape (..., 7), batched
+                                            in numpy (the plant's chain, checked against it); for planners that
+                                            need millions of postures.
 
 Time step: 1 ms by default (``BaleroConfig.time_step``), deliberately. Demonstrations (balero.demos) and learned
 templates must meet the same world, so one default serves both, and at 1 ms it is the more faithful one: in a

@@ -1,0 +1,256 @@
+"""Template movements conditioned on a predicted catch: the template as a prior, an internal model as the judge.
+
+A template sampled the paper's way (MATH.md §10: h_1 and the noise drawn from their distributions) is an
+open-loop movement, and Balero forgives only centimetres: balero's templates sampled that way almost never
+catch (the study reports it). A person does not play open loop either; the presenter re-plans its catch with
+an internal forward model of the ball (``balero.demos.forward_model``). This module does the same with a
+template: it searches, among the template's own movements, for one that the internal model predicts to
+catch, staying close to the template's prior.
+
+How (a departure from the paper, which samples only):
+
+1. Draw the state noise eta^h_{2:T} and a start z_0 ~ N(0, I) of the whitened initial state,
+   h_1 = m_1 + sqrt(var_1) * z, exactly as the paper's sampling does.
+2. With the noise fixed, the movement is linear in z: X(z) = X_0 + sum_j z_j G_j (each G_j is the template's
+   response to a unit of the j-th initial-state direction), and so is the smoothing spline that
+   ``balero.sim.TemplateSource`` fits to it. Candidate movements therefore cost one small matrix product, the
+   arm's forward kinematics (``balero.sim.kinematics``) and the ball forward model, batched over a population.
+3. CMA-ES (the ``cma`` package) minimises ``forward-model cost + prior_weight * |z|^2 / 2`` over z: the
+   forward model's near-continuous miss distance (negative for a catch, lower when better centred) plus the
+   negative log prior of h_1 in metres per nat. It stops early once a well-centred catch is predicted, and
+   restarts from a fresh draw (new z_0 and noise) if no catch is predicted. Later attempts draw the state noise
+   at a smaller scale (``noise_scales``, default full, full, half): in a long pumping swing the drawn noise
+   alone can scatter the ball more than any initial state within the prior can make up for, and shrinking it
+   moves toward the noise's prior mode rather than away from the template.
+
+The observation noise eta^v is left out (the model's account of measurement noise, not of the movement), as for
+``observation_noise=False`` in ``BayesianLGSSMMixture.sample``. The result is a mode of
+p(h_1 | template, noise draw) p(catch predicted | movement): a movement the template finds plausible
+(``z_norm`` is reported; |z| of a prior draw is about sqrt(H)), not a new movement outside it. The Drake world
+still decides whether it catches.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import cma
+import numpy as np
+
+from balero.demos import forward_model
+from balero.sim.kinematics import cup_poses
+
+
+
+@dataclasses.dataclass(frozen=True)
+class ConditioningConfig:
+    """Settings of the catch-conditioned search.
+
+    Attributes:
+        popsize: CMA-ES population per generation. Default 32 (a batch of 32 costs ~1.4x one of 16).
+        max_generations: generations per attempt. Default 25.
+        noise_scales: one attempt per entry, each a fresh draw of z_0 and of the state noise at this scale of
+            its standard deviation, tried in turn until a catch is predicted. Default (1.0, 1.0, 0.5).
+        sigma0: CMA-ES initial step in whitened units. Default 0.5.
+        prior_weight: metres of forward-model cost per nat of prior, i.e. how strongly the search stays near
+            the template's typical initial states. Default 0.002 (|z| grows by about 1 over 20 cm of miss).
+        prediction_step: the forward model's integration step (s). Default 1e-3, the Drake world's step. At
+            2 ms the search is twice as fast, but on the study's library fewer of its predicted catches held
+            in Drake (21 of 27 against 24 of 28 at 1 ms, 3 draws per template).
+        max_tilt: a predicted catch with the cup tilted more than this at entry (rad) counts as a near miss,
+            since the forward model assumes an upright cup. Default 0.25.
+        state_noise: draw the state noise eta^h as the paper does (True), or propagate h_1 noise-free. Default
+            True.
+        geometry: the forward model's sizes; default those of balero.sim's world.
+    """
+
+    popsize: int = 32
+    max_generations: int = 25
+    noise_scales: tuple[float, ...] = (1.0, 1.0, 0.5)
+    sigma0: float = 0.5
+    prior_weight: float = 0.002
+    prediction_step: float = 1e-3
+    max_tilt: float = 0.25
+    state_noise: bool = True
+    geometry: forward_model.CupBallGeometry | None = None
+
+    def __post_init__(self):
+        for name in ("popsize", "max_generations"):
+            if int(getattr(self, name)) < 1:
+                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        scales = tuple(float(x) for x in np.atleast_1d(self.noise_scales))
+        if not scales or not all(0.0 <= x <= 1.0 for x in scales):
+            raise ValueError(f"noise_scales must be one or more values in [0, 1], got {self.noise_scales}")
+        object.__setattr__(self, "noise_scales", scales)
+        for name in ("sigma0", "max_tilt", "prediction_step"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
+        if not self.prior_weight >= 0:
+            raise ValueError(f"prior_weight must be >= 0, got {self.prior_weight}")
+
+
+@dataclasses.dataclass
+class ConditionedMovement:
+    """One catch-conditioned movement and how it was found.
+
+    Attributes:
+        movement: (T, V) joint angles and velocities in recorded units (rad, rad/s).
+        predicted_catch: whether the forward model predicts a catch (False: the best near miss found).
+        predicted_entry_time: seconds from the movement's start (NaN without a predicted catch).
+        predicted_miss_distance: forward-model miss distance (m), 0 for a predicted catch.
+        z_norm: |z| of the initial state found, in whitened prior units (a prior draw has about sqrt(H)).
+        z0_norm: |z_0| of the draw the search started from.
+        attempts: fresh draws used.
+        noise_scale: the state-noise scale of the draw that was kept.
+        rollouts: forward-model rollouts evaluated.
+    """
+
+    movement: np.ndarray
+    predicted_catch: bool
+    predicted_entry_time: float
+    predicted_miss_distance: float
+    z_norm: float
+    z0_norm: float
+    attempts: int
+    rollouts: int
+    noise_scale: float
+
+
+def _responses(params: dict, T: int, h1: np.ndarray, noise: np.ndarray | None, with_offsets: bool) -> np.ndarray:
+    """Standardised observations B h_t (T, V) of the recursion from ``h1`` with ``noise`` (T, H) or none."""
+    A, B, mu = params["A"], params["B"], params["mu"]
+    H = A.shape[0]
+    h = np.array(h1, dtype=float, copy=True).reshape(H, -1)
+    out = np.empty((T, B.shape[0], h.shape[1]))
+    for t in range(T):
+        if t > 0:
+            h = A @ h
+            if with_offsets:
+                if t < mu.shape[0]:
+                    h = h + mu[t][:, None]
+                if noise is not None:
+                    h = h + noise[t][:, None]
+        out[t] = B @ h
+    return out
+
+
+class CatchConditionedSampler:
+    """Searches a template's movements for ones predicted to catch (see the module docstring).
+
+    Args:
+        model: a fitted ``balero.learn.BayesianLGSSMMixture`` (or a ``TemplateLibrary``'s ``model``) whose
+            observations are balero's 7 joint angles then 7 velocities.
+        component: the template.
+        sample_rate: the template's frame rate (Hz). Default 200.
+        config: the search settings.
+    """
+
+    def __init__(self, model, component: int, *, sample_rate: float = 200.0,
+                 config: ConditioningConfig = ConditioningConfig()):
+        from balero.demos.generate import sim_geometry
+        from balero.sim import smooth_joint_trajectory
+
+        self._smooth = smooth_joint_trajectory
+        self.params = model.generative_parameters(component)
+        if self.params["B"].shape[0] != 14:
+            raise ValueError(f"catch conditioning needs 14 observations (7 angles, 7 velocities), the model has "
+                             f"{self.params['B'].shape[0]}")
+        if not sample_rate > 0:
+            raise ValueError(f"sample_rate must be > 0, got {sample_rate}")
+        self.config = config
+        self.geometry = config.geometry or sim_geometry()
+        self.sample_rate = float(sample_rate)
+        self.n_timesteps = int(model.n_timesteps_[component])
+        self.times = np.arange(self.n_timesteps) / self.sample_rate
+        p = self.params
+        H = p["A"].shape[0]
+        # Response of the movement (recorded units, without the mean) to each whitened initial-state direction.
+        G = _responses(p, self.n_timesteps, np.diag(np.sqrt(p["var_1"])), None, False)        # (T, V, H)
+        self.G = np.moveaxis(G, 2, 0) * p["scale"]                                                 # (H, T, V)
+        # The smoothing spline is linear in its data: smooth each direction once. Its angles are evaluated at
+        # the frame times; the cup path in between is interpolated linearly (for a cup accelerating at 50 m/s^2
+        # the error is a * dt^2 / 8 = 0.16 mm at 200 Hz), which saves the kinematics 5-10x.
+        self.QG = np.stack([self._smoothed_angles(g) for g in self.G])                            # (H, T, 7)
+        self.hidden_dim = H
+
+    def _smoothed_angles(self, X: np.ndarray) -> np.ndarray:
+        return self._smooth(self.times, X).vector_values(self.times).T
+
+    def _fine(self, values: np.ndarray, step: float) -> np.ndarray:
+        """(P, T, d) frame-time values linearly interpolated to a grid of ``step`` seconds (P, S, d)."""
+        u = np.arange(0.0, self.times[-1], step) * self.sample_rate
+        i = np.minimum(u.astype(int), self.n_timesteps - 2)
+        w = (u - i)[None, :, None]
+        return values[:, i] * (1.0 - w) + values[:, i + 1] * w
+
+    def _base(self, rng: np.random.Generator, noise_scale: float = 1.0) -> np.ndarray:
+        """X_0 (T, V): the template's movement from h_1 = m_1 with one draw of the state noise at ``noise_scale``
+        of its standard deviation (recorded units)."""
+        p = self.params
+        noise = None
+        if self.config.state_noise:
+            noise = noise_scale * np.sqrt(p["var_H"]) * rng.standard_normal((self.n_timesteps, self.hidden_dim))
+        return _responses(p, self.n_timesteps, p["m1"], noise, True)[:, :, 0] * p["scale"] + p["mean"]
+
+    def _evaluate(self, Q0: np.ndarray, Z: np.ndarray):
+        Q = Q0[None] + np.tensordot(Z, self.QG, axes=1)
+        position, axis = cup_poses(Q)
+        step = self.config.prediction_step
+        pred = forward_model.predict(self._fine(position, step), step, self.geometry)
+        cost = pred.cost()
+        frame = np.clip(np.rint(np.nan_to_num(pred.entry_time) * self.sample_rate).astype(int), 0, Q.shape[1] - 1)
+        tilt = np.arccos(np.clip(axis[np.arange(len(Z)), frame, 2], -1.0, 1.0))
+        tilted = pred.caught & (tilt > self.config.max_tilt)
+        caught = pred.caught & ~tilted
+        cost = np.where(tilted, 0.01 + tilt - self.config.max_tilt, cost)
+        cost = cost + self.config.prior_weight * 0.5 * np.sum(Z ** 2, axis=1)
+        return cost, caught, pred
+
+    def sample(self, random_state=None) -> ConditionedMovement:
+        """One catch-conditioned movement; all randomness flows from ``random_state`` (int, None or Generator)."""
+        rng = np.random.default_rng(random_state)
+        cfg = self.config
+        best = None
+        rollouts = 0
+        for attempt, noise_scale in enumerate(cfg.noise_scales, start=1):
+            X0 = self._base(rng, noise_scale)
+            Q0 = self._smoothed_angles(X0)
+            z0 = rng.standard_normal(self.hidden_dim)
+            es = cma.CMAEvolutionStrategy(z0, cfg.sigma0, {
+                "popsize": cfg.popsize, "maxiter": cfg.max_generations, "verbose": -9,
+                "seed": int(rng.integers(1, 2 ** 31 - 1))})
+            attempt_best = None
+            while not es.stop():
+                Z = np.asarray(es.ask())
+                cost, caught, pred = self._evaluate(Q0, Z)
+                rollouts += len(Z)
+                es.tell(list(Z), cost.tolist())
+                i = int(np.argmin(cost))
+                if attempt_best is None or cost[i] < attempt_best[0]:
+                    attempt_best = (float(cost[i]), Z[i].copy(), bool(caught[i]), float(pred.entry_time[i]),
+                                    float(pred.min_distance[i]), X0, z0)
+                # Stop once a catch is predicted well inside the clearance: more search buys nothing the
+                # Drake world can tell apart.
+                if attempt_best[2] and pred.entry_offset[i] <= 0.5 * pred.clearance:
+                    break
+            if best is None or (attempt_best[2], -attempt_best[0]) > (best[2], -best[0]):
+                best = attempt_best + (attempt, noise_scale)
+            if best[2]:
+                break
+        _, z, caught, entry, miss, X0, z0, attempts, noise_scale = best
+        movement = X0 + np.einsum("h,htv->tv", z, self.G)
+        return ConditionedMovement(movement=movement, predicted_catch=caught,
+                                   predicted_entry_time=entry if caught else float("nan"),
+                                   predicted_miss_distance=0.0 if caught else miss,
+                                   z_norm=float(np.linalg.norm(z)), z0_norm=float(np.linalg.norm(z0)),
+                                   attempts=attempts, rollouts=rollouts, noise_scale=noise_scale)
+
+
+def sample_catching(model, component: int, n_samples: int = 1, *, random_state=None, sample_rate: float = 200.0,
+                    config: ConditioningConfig = ConditioningConfig()) -> list[ConditionedMovement]:
+    """``n_samples`` catch-conditioned movements of one template (see :class:`CatchConditionedSampler`)."""
+    if isinstance(n_samples, bool) or int(n_samples) != n_samples or n_samples < 1:
+        raise ValueError(f"n_samples must be a positive integer, got {n_samples!r}")
+    sampler = CatchConditionedSampler(model, component, sample_rate=sample_rate, config=config)
+    seeds = np.random.SeedSequence(np.random.default_rng(random_state).integers(2 ** 63)).spawn(int(n_samples))
+    return [sampler.sample(np.random.default_rng(s)) for s in seeds]

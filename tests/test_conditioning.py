@@ -1,0 +1,113 @@
+"""Catch-conditioned sampling: the linear parametrisation is exactly the template's recursion, the search finds a
+catch the Drake world confirms, and bad input is refused."""
+
+import numpy as np
+import pytest
+
+from balero.conditioning import CatchConditionedSampler, ConditioningConfig, sample_catching
+
+
+@pytest.fixture(scope="module")
+def catch_model():
+    """A one-template model of scripted catches with varied launch speed and return time (H = 6)."""
+    from balero.learn import BayesianLGSSMMixture
+    from balero.sim import scripted_catch
+
+    sequences = []
+    for speed, back in [(3.7, 0.68), (3.8, 0.70), (3.9, 0.71), (3.8, 0.69), (3.75, 0.70)]:
+        t, q = scripted_catch(launch_speed=speed, return_time=back)
+        sequences.append(np.hstack([q, np.gradient(q, t, axis=0)]))
+    model = BayesianLGSSMMixture(n_components=1, hidden_dim=6, max_iter=30, random_state=0, verbose=0)
+    return model.fit(sequences)
+
+
+def _brute_force(params, T, z, noise):
+    """The paper's recursion written out: h_1 = m_1 + sqrt(var_1) z, h_t = A h_{t-1} + mu_t + noise_t, v = B h."""
+    h = params["m1"] + np.sqrt(params["var_1"]) * z
+    out = []
+    for t in range(T):
+        if t > 0:
+            h = params["A"] @ h + (params["mu"][t] if t < len(params["mu"]) else 0.0) + noise[t]
+        out.append(params["B"] @ h)
+    return np.array(out) * params["scale"] + params["mean"]
+
+
+def test_movement_is_linear_in_the_whitened_initial_state(catch_model):
+    sampler = CatchConditionedSampler(catch_model, 0)
+    p = sampler.params
+    rng = np.random.default_rng(3)
+    X0 = sampler._base(np.random.default_rng(5))
+    noise = np.sqrt(p["var_H"]) * np.random.default_rng(5).standard_normal((sampler.n_timesteps, sampler.hidden_dim))
+    z = rng.standard_normal(sampler.hidden_dim)
+    np.testing.assert_allclose(X0 + np.einsum("h,htv->tv", z, sampler.G),
+                               _brute_force(p, sampler.n_timesteps, z, noise), rtol=1e-9, atol=1e-9)
+    # ... and so is the smoothing spline the template source fits to it.
+    Q = sampler._smoothed_angles(X0) + np.tensordot(z, sampler.QG, axes=1)
+    np.testing.assert_allclose(Q, sampler._smoothed_angles(X0 + np.einsum("h,htv->tv", z, sampler.G)), atol=1e-9)
+
+
+def test_generative_parameters_reproduce_the_models_mean_movement(catch_model):
+    p = catch_model.generative_parameters(0)
+    T = int(catch_model.n_timesteps_[0])
+    mean, _ = catch_model.sample(1, component=0, noise=False)
+    np.testing.assert_allclose(_brute_force(p, T, np.zeros(p["m1"].size), np.zeros((T, p["m1"].size))), mean[0],
+                               atol=1e-10)
+    with pytest.raises(ValueError, match="component"):
+        catch_model.generative_parameters(1)
+
+
+def test_search_finds_a_catch_that_the_drake_world_confirms(catch_model):
+    from balero.sim import simulate_episode
+
+    (m,) = sample_catching(catch_model, 0, 1, random_state=0)
+    assert m.predicted_catch and np.isfinite(m.predicted_entry_time) and m.predicted_miss_distance == 0.0
+    assert m.rollouts > 0 and 1 <= m.attempts <= len(ConditioningConfig().noise_scales)
+    times = 0.5 + np.arange(len(m.movement)) / 200.0
+    assert simulate_episode((times, m.movement), correction=False).caught
+
+
+def test_without_the_search_this_templates_draws_miss(catch_model):
+    """What makes the previous test mean something: the draws the search starts from do not catch."""
+    sampler = CatchConditionedSampler(catch_model, 0)
+    caught = []
+    for seed in range(4):
+        rng = np.random.default_rng(seed)
+        X0 = sampler._base(rng)
+        _, c, _ = sampler._evaluate(sampler._smoothed_angles(X0), rng.standard_normal(sampler.hidden_dim)[None])
+        caught.append(bool(c[0]))
+    assert sum(caught) <= 1
+
+
+def test_the_same_seed_gives_the_same_movement(catch_model):
+    config = ConditioningConfig(max_generations=3, noise_scales=(1.0,), popsize=8)
+    a = sample_catching(catch_model, 0, 2, random_state=7, config=config)
+    b = sample_catching(catch_model, 0, 2, random_state=7, config=config)
+    for x, y in zip(a, b):
+        np.testing.assert_array_equal(x.movement, y.movement)
+    assert not np.array_equal(a[0].movement, a[1].movement)
+
+
+@pytest.mark.parametrize("field, value", [("popsize", 0), ("max_generations", 0), ("noise_scales", ()),
+                                          ("noise_scales", (1.0, 2.0)),
+                                          ("sigma0", 0.0), ("prior_weight", -1.0), ("prediction_step", 0.0)])
+def test_bad_settings_are_refused(field, value):
+    with pytest.raises(ValueError, match=field):
+        ConditioningConfig(**{field: value})
+
+
+def test_bad_requests_are_refused(catch_model):
+    with pytest.raises(ValueError, match="n_samples"):
+        sample_catching(catch_model, 0, 0)
+    with pytest.raises(ValueError, match="component"):
+        CatchConditionedSampler(catch_model, 3)
+    with pytest.raises(ValueError, match="sample_rate"):
+        CatchConditionedSampler(catch_model, 0, sample_rate=0.0)
+
+
+def test_a_zero_noise_scale_draws_the_noise_free_mean(catch_model):
+    sampler = CatchConditionedSampler(catch_model, 0)
+    mean, _ = catch_model.sample(1, component=0, noise=False)
+    np.testing.assert_allclose(sampler._base(np.random.default_rng(0), 0.0), mean[0], atol=1e-10)
+    (m,) = sample_catching(catch_model, 0, 1, random_state=0,
+                           config=ConditioningConfig(noise_scales=(0.0,), max_generations=2, popsize=8))
+    assert m.noise_scale == 0.0 and m.attempts == 1
