@@ -468,7 +468,8 @@ def run_study(config: StudyConfig, dataset=None) -> dict:
             "replay": os.path.relpath(replay_files[k], out) if replay_files else None,
         })
 
-    figures = _figures(out, dataset, library, demo_templates, executed, templates, agreement, plots)
+    figures = _figures(out, dataset, library, demo_templates, executed, templates, agreement, plots,
+                       generated_label="catch-conditioned" if config.catch_conditioning else "generated")
     timings["report"] = time.perf_counter() - t0
     timings["total"] = time.perf_counter() - t_start
 
@@ -545,7 +546,8 @@ def _bars(report):
     }
 
 
-def _figures(out, dataset, library, demo_templates, generated, templates, agreement, plots):
+def _figures(out, dataset, library, demo_templates, generated, templates, agreement, plots,
+             generated_label="generated"):
     fig_dir = out / "figures"
     files = {}
     titles = [f"T{t['template']}: {t['members']} demos, mostly {t['majority_style']}" for t in templates]
@@ -556,7 +558,8 @@ def _figures(out, dataset, library, demo_templates, generated, templates, agreem
         members = [dataset.sequences[n] for n in library.members[k][:12]]
         files[f"recorded_vs_generated_{k}"] = plots.plot_recorded_vs_generated(
             members, generated[k][:3], library.sample_rate, fig_dir / f"recorded_vs_generated_T{k}.png",
-            dim_names=library.obs_names, title=f"template {k}: member demonstrations (grey) vs generated (colour)")
+            dim_names=library.obs_names,
+            title=f"template {k}: member demonstrations (grey) vs {generated_label} (colour)")
     files["catch_rates"] = plots.plot_catch_rates([t["catch_rate_with_correction"] for t in templates],
                                                   [t["catch_rate_without_correction"] for t in templates],
                                                   fig_dir / "catch_rates.png")
