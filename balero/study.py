@@ -214,20 +214,29 @@ _SAMPLERS: dict = {}
 
 def _condition_task(task):
     """Worker: one catch-conditioned movement of template k of the library saved at ``library_dir``."""
-    from balero.conditioning import CatchConditionedSampler, ConditioningConfig
+    from balero.conditioning import CatchConditionedSampler
     from balero.library import TemplateLibrary
 
     library_dir, k, seed, options = task
-    key = (library_dir, k, tuple(sorted(options.items())))
+    key = (library_dir, k, repr(sorted(options.items())))  # repr: option values may be lists
     if key not in _SAMPLERS:
         library = TemplateLibrary.load(library_dir)
         _SAMPLERS[key] = CatchConditionedSampler(library.model, k, sample_rate=library.sample_rate,
-                                                 config=ConditioningConfig(**options))
+                                                 config=_conditioning_config(options))
     t0 = time.perf_counter()
     m = _SAMPLERS[key].sample(np.random.default_rng(seed))
     info = {name: getattr(m, name) for name in ("predicted_catch", "predicted_entry_time", "predicted_miss_distance",
                                                 "z_norm", "z0_norm", "attempts", "rollouts", "noise_scale")}
     return m.movement, {**info, "seconds": time.perf_counter() - t0}
+
+
+def _conditioning_config(options):
+    from balero.conditioning import ConditioningConfig
+
+    try:
+        return ConditioningConfig(**dict(options or {}))
+    except TypeError as err:
+        raise ValueError(f"bad conditioning options {options!r}: {err}") from None
 
 
 def condition_movements(library_dir, n_templates, n, seed, *, options=None, jobs=1, progress=True):
@@ -320,6 +329,8 @@ def run_study(config: StudyConfig, dataset=None) -> dict:
     from balero import plots
     from balero.evaluation import clustering_agreement, recognition_rate, resemblance, spread
 
+    if config.catch_conditioning:
+        _conditioning_config(config.conditioning)  # bad options fail now, not after the learning
     out = Path(config.out)
     out.mkdir(parents=True, exist_ok=True)
     timings = {}

@@ -160,3 +160,24 @@ def test_a_study_can_execute_a_saved_library_without_learning(tiny_report, tmp_p
     # without conditioning, the executed movements are the paper's samples and no search is reported
     assert again["generation"] == "paper" and all(t["conditioning"] is None for t in again["templates"])
     assert again["paper_sampling_catch_rate_with_correction_mean"] == again["catch_rate_with_correction_mean"]
+
+
+def test_bad_conditioning_options_are_refused_before_any_work(tmp_path):
+    for options, message in [({"popsize": 0}, "popsize"), ({"no_such_option": 1}, "no_such_option")]:
+        with pytest.raises(ValueError, match=message):
+            run_study(StudyConfig(out=str(tmp_path / "out"), conditioning=options, progress=False),
+                      dataset=_tiny_dataset())
+        assert not (tmp_path / "out").exists()
+
+
+def test_condition_movements_is_reproducible_and_accepts_list_options(tiny_report):
+    from balero.study import condition_movements
+
+    _, out = tiny_report
+    options = {"noise_scales": [1.0], "max_generations": 2, "popsize": 6}
+    a, infos = condition_movements(out / "library", 1, 2, seed=3, options=options, jobs=1, progress=False)
+    b, _ = condition_movements(out / "library", 1, 2, seed=3, options=options, jobs=1, progress=False)
+    assert len(a) == 1 and len(a[0]) == 2 and a[0][0].shape[1] == 14
+    np.testing.assert_array_equal(a[0][0], b[0][0])
+    assert not np.array_equal(a[0][0], a[0][1])
+    assert all(i["noise_scale"] == 1.0 and i["rollouts"] > 0 for i in infos[0])
