@@ -55,8 +55,9 @@ class ConditioningConfig:
         prior_weight: metres of forward-model cost per nat of prior, i.e. how strongly the search stays near
             the template's typical initial states. Default 0.002 (|z| grows by about 1 over 20 cm of miss).
         prediction_step: the forward model's integration step (s). Default 1e-3, the Drake world's step. At
-            2 ms the search is twice as fast, but on the study's library fewer of its predicted catches held
-            in Drake (21 of 27 against 24 of 28 at 1 ms, 3 draws per template).
+            2 ms the search is about twice as fast, but in a side run on a ``balero run --quick`` library (3
+            draws per template, population 16, 40 generations) fewer of its predicted catches held in Drake:
+            21 of 27, against 24 of 28 at 1 ms.
         max_tilt: a predicted catch with the cup tilted more than this at entry (rad) counts as a near miss,
             since the forward model assumes an upright cup. Default 0.25.
         state_noise: draw the state noise eta^h as the paper does (True), or propagate h_1 noise-free. Default
