@@ -173,15 +173,17 @@ class CatchConditionedSampler:
         # the error is a * dt^2 / 8 = 0.16 mm at 200 Hz), which saves the kinematics 5-10x.
         self.QG = np.stack([self._smoothed_angles(g) for g in self.G])                            # (H, T, 7)
         self.hidden_dim = H
+        # The interpolation grid of the prediction steps, computed once (it is the same for every candidate).
+        u = np.arange(0.0, self.times[-1], config.prediction_step) * self.sample_rate
+        self._grid_index = np.minimum(u.astype(int), self.n_timesteps - 2)
+        self._grid_weight = (u - self._grid_index)[None, :, None]
 
     def _smoothed_angles(self, X: np.ndarray) -> np.ndarray:
         return self._smooth(self.times, X).vector_values(self.times).T
 
-    def _fine(self, values: np.ndarray, step: float) -> np.ndarray:
-        """(P, T, d) frame-time values linearly interpolated to a grid of ``step`` seconds (P, S, d)."""
-        u = np.arange(0.0, self.times[-1], step) * self.sample_rate
-        i = np.minimum(u.astype(int), self.n_timesteps - 2)
-        w = (u - i)[None, :, None]
+    def _fine(self, values: np.ndarray) -> np.ndarray:
+        """(P, T, d) frame-time values linearly interpolated to the prediction steps (P, S, d)."""
+        i, w = self._grid_index, self._grid_weight
         return values[:, i] * (1.0 - w) + values[:, i + 1] * w
 
     def _base(self, rng: np.random.Generator, noise_scale: float = 1.0) -> np.ndarray:
@@ -196,8 +198,7 @@ class CatchConditionedSampler:
     def _evaluate(self, Q0: np.ndarray, Z: np.ndarray):
         Q = Q0[None] + np.tensordot(Z, self.QG, axes=1)
         position, axis = cup_poses(Q)
-        step = self.config.prediction_step
-        pred = forward_model.predict(self._fine(position, step), step, self.geometry)
+        pred = forward_model.predict(self._fine(position), self.config.prediction_step, self.geometry)
         cost = pred.cost()
         frame = np.clip(np.rint(np.nan_to_num(pred.entry_time) * self.sample_rate).astype(int), 0, Q.shape[1] - 1)
         tilt = np.arccos(np.clip(axis[np.arange(len(Z)), frame, 2], -1.0, 1.0))

@@ -209,7 +209,8 @@ def _parallel_map(fn, tasks, jobs, *, progress, desc, unit):
 
 
 # ----------------------------------------------------------------------------------- catch conditioning
-_SAMPLERS: dict = {}
+_WORKER_CACHE: dict = {}
+"""Per process: loaded libraries by directory, and samplers by (directory, template, options)."""
 
 
 def _condition_task(task):
@@ -219,12 +220,14 @@ def _condition_task(task):
 
     library_dir, k, seed, options = task
     key = (library_dir, k, repr(sorted(options.items())))  # repr: option values may be lists
-    if key not in _SAMPLERS:
-        library = TemplateLibrary.load(library_dir)
-        _SAMPLERS[key] = CatchConditionedSampler(library.model, k, sample_rate=library.sample_rate,
-                                                 config=_conditioning_config(options))
+    if key not in _WORKER_CACHE:
+        if library_dir not in _WORKER_CACHE:
+            _WORKER_CACHE[library_dir] = TemplateLibrary.load(library_dir)  # once per worker, not per template
+        library = _WORKER_CACHE[library_dir]
+        _WORKER_CACHE[key] = CatchConditionedSampler(library.model, k, sample_rate=library.sample_rate,
+                                                     config=_conditioning_config(options))
     t0 = time.perf_counter()
-    m = _SAMPLERS[key].sample(np.random.default_rng(seed))
+    m = _WORKER_CACHE[key].sample(np.random.default_rng(seed))
     info = {name: getattr(m, name) for name in ("predicted_catch", "predicted_entry_time", "predicted_miss_distance",
                                                 "z_norm", "z0_norm", "attempts", "rollouts", "noise_scale")}
     return m.movement, {**info, "seconds": time.perf_counter() - t0}
@@ -246,7 +249,7 @@ def condition_movements(library_dir, n_templates, n, seed, *, options=None, jobs
         (movements, infos): per template a list of ``n`` (T, 14) arrays and a list of ``n`` dicts (predicted
         catch, entry time, miss distance, |z|, attempts, rollouts, seconds).
     """
-    _SAMPLERS.clear()  # the in-process cache is keyed by path: a new library may sit at the same path
+    _WORKER_CACHE.clear()  # the in-process cache is keyed by path: a new library may sit at the same path
     seeds = np.random.SeedSequence([seed, 1]).spawn(n_templates)
     tasks = [(str(library_dir), k, int(s), dict(options or {}))
              for k in range(n_templates) for s in seeds[k].generate_state(n)]
@@ -255,6 +258,17 @@ def condition_movements(library_dir, n_templates, n, seed, *, options=None, jobs
     movements = [[results[k * n + i][0] for i in range(n)] for k in range(n_templates)]
     infos = [[results[k * n + i][1] for i in range(n)] for k in range(n_templates)]
     return movements, infos
+
+
+def _tracking_reason(track, caught, *, needs_catches=False):
+    """[the tracking reason] when failed rollouts track clearly worse than caught ones (or than 0.05 rad when
+    none caught, unless ``needs_catches``), else []."""
+    if not track.size or caught.all() or (needs_catches and not caught.any()):
+        return []
+    failed = np.nanmedian(track[~caught])
+    if failed > max(0.05, 2 * np.nanmedian(track[caught]) if caught.any() else 0.05):
+        return [f"tracking: failed rollouts track worse (median max error {failed:.3f} rad)"]
+    return []
 
 
 def diagnose(rollouts_with, mean_with, member_replays, catch_rate_with, spread=None, *, bar=0.8,
@@ -278,10 +292,7 @@ def diagnose(rollouts_with, mean_with, member_replays, catch_rate_with, spread=N
         if lost.any():
             reasons.append(f"{lost.sum()} of {predicted.sum()} predicted catches missed in Drake: the forward "
                            f"model (point ball, rigid string, commanded cup path) and the world disagree there")
-        if track.size and caught.any() and (~caught).any() and \
-                np.nanmedian(track[~caught]) > max(0.05, 2 * np.nanmedian(track[caught])):
-            reasons.append(f"tracking: failed rollouts track worse (median max error "
-                           f"{np.nanmedian(track[~caught]):.3f} rad)")
+        reasons += _tracking_reason(track, caught, needs_catches=True)
         return "; ".join(reasons) or "no single cause found"
     failures = sum(r.get("error") is not None for r in rollouts_with)
     if failures:
@@ -291,10 +302,7 @@ def diagnose(rollouts_with, mean_with, member_replays, catch_rate_with, spread=N
         reasons.append(f"{sum(not r['caught'] for r in member_replays)}/{len(member_replays)} replayed member "
                        "recordings miss too, so the recorded joint angles themselves are not precise enough "
                        "to catch open loop")
-    if track.size and np.nanmedian(track[~caught]) > max(0.05, 2 * np.nanmedian(track[caught])
-                                                          if caught.any() else 0.05):
-        reasons.append(f"tracking: failed rollouts track worse (median max error "
-                       f"{np.nanmedian(track[~caught]):.3f} rad)")
+    reasons += _tracking_reason(track, caught)
     if mean_with is not None and mean_with["caught"]:
         reasons.append("sampling noise: the noise-free mean movement catches, sampled ones scatter too much")
     elif mean_with is not None:
@@ -380,7 +388,8 @@ def run_study(config: StudyConfig, dataset=None) -> dict:
     recognition, resemblances, recognition_plain = [], [], []
     for k in range(n_templates):
         recognition.append(recognition_rate(library.model, np.stack(executed[k]), k))
-        recognition_plain.append(recognition_rate(library.model, np.stack(generated[k]), k))
+        recognition_plain.append(recognition_rate(library.model, np.stack(generated[k]), k)
+                                 if config.catch_conditioning else recognition[-1])
         resemblances.append(resemblance(executed[k], dataset.sequences, demo_templates, k, scale=scale))
     spreads = [spread(generated[k], means[k], [dataset.sequences[n] for n in library.members[k]])
                if library.members[k] else None for k in range(n_templates)]
