@@ -37,6 +37,7 @@ import dataclasses
 import cma
 import numpy as np
 
+from balero.cma_seeding import cma_options
 from balero.demos import forward_model
 from balero.sim.kinematics import cup_poses
 
@@ -195,22 +196,61 @@ class CatchConditionedSampler:
             noise = noise_scale * np.sqrt(p["var_H"]) * rng.standard_normal((self.n_timesteps, self.hidden_dim))
         return _responses(p, self.n_timesteps, p["m1"], noise, True)[:, :, 0] * p["scale"] + p["mean"]
 
-    def _evaluate(self, Q0: np.ndarray, Z: np.ndarray):
-        Q = Q0[None] + np.tensordot(Z, self.QG, axes=1)
+    def _evaluate(self, batches: list[tuple[np.ndarray, np.ndarray]]) -> list[tuple]:
+        """Scores candidate batches [(Q0 (T, 7), Z (P_i, H)), ...] of one or more searches in one forward-model run.
+
+        Every candidate is computed exactly as it would be alone (its own tensordot; the kinematics and the
+        forward model treat paths independently), so searching together changes no result, only the time: the
+        forward model's step costs about the same for 32 paths as for a few hundred.
+
+        Returns:
+            per batch, (cost (P_i,), predicted catch (P_i,), the forward model's Prediction of those paths).
+        """
+        Q = np.concatenate([Q0[None] + np.tensordot(Z, self.QG, axes=1) for Q0, Z in batches])
         position, axis = cup_poses(Q)
         pred = forward_model.predict(self._fine(position), self.config.prediction_step, self.geometry)
         cost = pred.cost()
         frame = np.clip(np.rint(np.nan_to_num(pred.entry_time) * self.sample_rate).astype(int), 0, Q.shape[1] - 1)
-        tilt = np.arccos(np.clip(axis[np.arange(len(Z)), frame, 2], -1.0, 1.0))
+        tilt = np.arccos(np.clip(axis[np.arange(len(Q)), frame, 2], -1.0, 1.0))
         tilted = pred.caught & (tilt > self.config.max_tilt)
         caught = pred.caught & ~tilted
         cost = np.where(tilted, 0.01 + tilt - self.config.max_tilt, cost)
-        cost = cost + self.config.prior_weight * 0.5 * np.sum(Z ** 2, axis=1)
-        return cost, caught, pred
+        Z_all = np.concatenate([Z for _, Z in batches])
+        cost = cost + self.config.prior_weight * 0.5 * np.sum(Z_all ** 2, axis=1)
+        out, start = [], 0
+        for _, Z in batches:
+            sl = slice(start, start + len(Z))
+            out.append((cost[sl], caught[sl], pred.select(sl)))
+            start = sl.stop
+        return out
 
     def sample(self, random_state=None) -> ConditionedMovement:
         """One catch-conditioned movement; all randomness flows from ``random_state`` (int, None or Generator)."""
-        rng = np.random.default_rng(random_state)
+        return self.sample_many([random_state])[0]
+
+    def sample_many(self, random_states) -> list[ConditionedMovement]:
+        """One catch-conditioned movement per entry of ``random_states``, the searches run side by side.
+
+        Each search draws only from its own generator and gets exactly the scores it would get alone, so
+        ``sample_many(seeds)[i]`` equals ``sample(seeds[i])``; the searches' candidates share each forward-model
+        run, which is where the time goes.
+        """
+        searches = [self._search(np.random.default_rng(s)) for s in random_states]
+        results: list = [None] * len(searches)
+        pending = {i: next(search) for i, search in enumerate(searches)}  # every search scores >= 1 batch
+        while pending:
+            order = list(pending)
+            for i, scored in zip(order, self._evaluate([pending[i] for i in order])):
+                try:
+                    pending[i] = searches[i].send(scored)
+                except StopIteration as done:
+                    results[i] = done.value
+                    del pending[i]
+        return results
+
+    def _search(self, rng: np.random.Generator):
+        """One search, as a coroutine: yields candidate batches (Q0, Z), is sent their scores (see
+        :meth:`_evaluate`), and returns the :class:`ConditionedMovement`."""
         cfg = self.config
         best = None
         rollouts = 0
@@ -218,13 +258,12 @@ class CatchConditionedSampler:
             X0 = self._base(rng, noise_scale)
             Q0 = self._smoothed_angles(X0)
             z0 = rng.standard_normal(self.hidden_dim)
-            es = cma.CMAEvolutionStrategy(z0, cfg.sigma0, {
-                "popsize": cfg.popsize, "maxiter": cfg.max_generations, "verbose": -9,
-                "seed": int(rng.integers(1, 2 ** 31 - 1))})
+            es = cma.CMAEvolutionStrategy(z0, cfg.sigma0, cma_options(
+                int(rng.integers(1, 2 ** 31 - 1)), popsize=cfg.popsize, maxiter=cfg.max_generations, verbose=-9))
             attempt_best = None
             while not es.stop():
                 Z = np.asarray(es.ask())
-                cost, caught, pred = self._evaluate(Q0, Z)
+                cost, caught, pred = yield Q0, Z
                 rollouts += len(Z)
                 es.tell(list(Z), cost.tolist())
                 i = int(np.argmin(cost))
@@ -255,4 +294,4 @@ def sample_catching(model, component: int, n_samples: int = 1, *, random_state=N
         raise ValueError(f"n_samples must be a positive integer, got {n_samples!r}")
     sampler = CatchConditionedSampler(model, component, sample_rate=sample_rate, config=config)
     seeds = np.random.SeedSequence(np.random.default_rng(random_state).integers(2 ** 63)).spawn(int(n_samples))
-    return [sampler.sample(np.random.default_rng(s)) for s in seeds]
+    return sampler.sample_many(seeds)

@@ -213,12 +213,18 @@ _WORKER_CACHE: dict = {}
 """Per process: loaded libraries by directory, and samplers by (directory, template, options)."""
 
 
+SEARCHES_TOGETHER = 5
+"""Catch-conditioned searches of one template run side by side in one worker task
+(``CatchConditionedSampler.sample_many``): they share the forward model's runs, whose cost per step hardly grows
+with the number of paths, and the results are those of searching one at a time."""
+
+
 def _condition_task(task):
-    """Worker: one catch-conditioned movement of template k of the library saved at ``library_dir``."""
+    """Worker: catch-conditioned movements of template k of the library saved at ``library_dir``, one per seed."""
     from balero.conditioning import CatchConditionedSampler
     from balero.library import TemplateLibrary
 
-    library_dir, k, seed, options = task
+    library_dir, k, seeds, options = task
     key = (library_dir, k, repr(sorted(options.items())))  # repr: option values may be lists
     if key not in _WORKER_CACHE:
         if library_dir not in _WORKER_CACHE:
@@ -227,10 +233,11 @@ def _condition_task(task):
         _WORKER_CACHE[key] = CatchConditionedSampler(library.model, k, sample_rate=library.sample_rate,
                                                      config=_conditioning_config(options))
     t0 = time.perf_counter()
-    m = _WORKER_CACHE[key].sample(np.random.default_rng(seed))
-    info = {name: getattr(m, name) for name in ("predicted_catch", "predicted_entry_time", "predicted_miss_distance",
-                                                "z_norm", "z0_norm", "attempts", "rollouts", "noise_scale")}
-    return m.movement, {**info, "seconds": time.perf_counter() - t0}
+    found = _WORKER_CACHE[key].sample_many([np.random.default_rng(s) for s in seeds])
+    seconds = (time.perf_counter() - t0) / len(seeds)  # searched together: the time is shared evenly
+    names = ("predicted_catch", "predicted_entry_time", "predicted_miss_distance", "z_norm", "z0_norm", "attempts",
+             "rollouts", "noise_scale")
+    return [(m.movement, {**{name: getattr(m, name) for name in names}, "seconds": seconds}) for m in found]
 
 
 def _conditioning_config(options):
@@ -247,16 +254,21 @@ def condition_movements(library_dir, n_templates, n, seed, *, options=None, jobs
 
     Returns:
         (movements, infos): per template a list of ``n`` (T, 14) arrays and a list of ``n`` dicts (predicted
-        catch, entry time, miss distance, |z|, attempts, rollouts, seconds).
+        catch, entry time, miss distance, |z|, attempts, rollouts, seconds: the wall time of the searches run
+        together, :data:`SEARCHES_TOGETHER` at a time, shared evenly among them).
     """
     _WORKER_CACHE.clear()  # the in-process cache is keyed by path: a new library may sit at the same path
     seeds = np.random.SeedSequence([seed, 1]).spawn(n_templates)
-    tasks = [(str(library_dir), k, int(s), dict(options or {}))
-             for k in range(n_templates) for s in seeds[k].generate_state(n)]
+    tasks = []
+    for k in range(n_templates):
+        template_seeds = [int(s) for s in seeds[k].generate_state(n)]
+        tasks += [(str(library_dir), k, template_seeds[i:i + SEARCHES_TOGETHER], dict(options or {}))
+                  for i in range(0, n, SEARCHES_TOGETHER)]
     results = _parallel_map(_condition_task, tasks, jobs, progress=progress, desc="conditioning on a catch",
-                            unit="movement")
-    movements = [[results[k * n + i][0] for i in range(n)] for k in range(n_templates)]
-    infos = [[results[k * n + i][1] for i in range(n)] for k in range(n_templates)]
+                            unit="batch")
+    flat = [found for batch in results for found in batch]  # tasks are in template order, n movements each
+    movements = [[flat[k * n + i][0] for i in range(n)] for k in range(n_templates)]
+    infos = [[flat[k * n + i][1] for i in range(n)] for k in range(n_templates)]
     return movements, infos
 
 

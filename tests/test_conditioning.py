@@ -73,7 +73,7 @@ def test_without_the_search_this_templates_draws_miss(catch_model):
     for seed in range(4):
         rng = np.random.default_rng(seed)
         X0 = sampler._base(rng)
-        _, c, _ = sampler._evaluate(sampler._smoothed_angles(X0), rng.standard_normal(sampler.hidden_dim)[None])
+        ((_, c, _),) = sampler._evaluate([(sampler._smoothed_angles(X0), rng.standard_normal(sampler.hidden_dim)[None])])
         caught.append(bool(c[0]))
     assert sum(caught) <= 1
 
@@ -85,6 +85,33 @@ def test_the_same_seed_gives_the_same_movement(catch_model):
     for x, y in zip(a, b):
         np.testing.assert_array_equal(x.movement, y.movement)
     assert not np.array_equal(a[0].movement, a[1].movement)
+
+
+def test_searches_side_by_side_equal_searches_alone(catch_model):
+    """sample_many shares the forward model's runs between searches; each must still get exactly its own result,
+    including searches that stop after different numbers of generations and attempts."""
+    config = ConditioningConfig(max_generations=4, noise_scales=(1.0, 0.5), popsize=8)
+    sampler = CatchConditionedSampler(catch_model, 0, config=config)
+    seeds = [3, 11, 12]
+    together = sampler.sample_many(seeds)
+    alone = [sampler.sample(s) for s in seeds]
+    assert len({m.rollouts for m in alone}) > 1  # the searches did not all run the same course
+    for a, b in zip(together, alone):
+        np.testing.assert_array_equal(a.movement, b.movement)
+        assert (a.rollouts, a.attempts, a.predicted_catch) == (b.rollouts, b.attempts, b.predicted_catch)
+
+
+def test_a_batch_scores_each_path_as_alone(catch_model):
+    sampler = CatchConditionedSampler(catch_model, 0)
+    rng = np.random.default_rng(5)
+    batches = [(sampler._smoothed_angles(sampler._base(rng)), rng.standard_normal((n, sampler.hidden_dim)))
+               for n in (3, 5)]
+    together = sampler._evaluate(batches)
+    for batch, (cost, caught, pred) in zip(batches, together):
+        ((cost1, caught1, pred1),) = sampler._evaluate([batch])
+        np.testing.assert_array_equal(cost, cost1)
+        np.testing.assert_array_equal(caught, caught1)
+        np.testing.assert_array_equal(pred.entry_time, pred1.entry_time)
 
 
 @pytest.mark.parametrize("field, value", [("popsize", 0), ("max_generations", 0), ("noise_scales", ()),

@@ -62,7 +62,7 @@ class Prediction:
         min_distance: (P,) m, smallest distance from the ball centre to a point just above the cup bottom while
             the ball comes down relative to the cup, ignoring collisions with the cup (0 where caught).
         hit_outside: (P,) bool, the ball met the outside of the cup before any entry (no catch after that).
-        release_time: (P,) s, first time the string went slack for > 50 ms (NaN if never).
+        release_time: (P,) s, first time the string went slack for > 50 ms while the ball flew (NaN if never).
         crossing_offset: (P,) m, smallest radial offset of the ball centre at a downward crossing of the rim
             plane before any hit (inf if none); a catch is a crossing inside the clearance.
         clearance: (m) radial offset allowed at entry.
@@ -81,6 +81,11 @@ class Prediction:
     clearance: float
     ball_path: np.ndarray | None = None
     hit_depth: np.ndarray | None = None
+
+    def select(self, index) -> "Prediction":
+        """The prediction of the paths ``index`` (a slice, integer or boolean array) only."""
+        return dataclasses.replace(self, **{f.name: getattr(self, f.name)[index] for f in dataclasses.fields(self)
+                                            if isinstance(getattr(self, f.name), np.ndarray)})
 
     def cost(self) -> np.ndarray:
         """A search objective (P,) in m, lower is better, nearly continuous across the catch boundary.
@@ -122,94 +127,140 @@ def predict(cup_positions: np.ndarray, dt: float, geometry: CupBallGeometry = Cu
         raise ValueError(f"cup_positions has shape {cup.shape}, expected (P, S, 3)")
     if not dt > 0:
         raise ValueError(f"dt must be > 0, got {dt}")
-    g = geometry
-    n_paths, n_steps, _ = cup.shape
-    anchor_offset = np.array([0.0, 0.0, -g.anchor_below_bottom])
-    target_offset = np.array([0.0, 0.0, g.ball_radius + 0.003])
-    cup_vel = np.gradient(cup, dt, axis=1)
+    ball, taut = _fly(cup, dt, geometry)
+    pred, entry_step = _score(ball, taut, cup, dt, geometry, start_time)
+    if trace:
+        for p in np.nonzero(pred.caught)[0]:
+            ball[entry_step[p] + 1:, p] = ball[entry_step[p], p]  # a caught ball is frozen at its entry point
+        pred.ball_path = ball.transpose(1, 0, 2).copy()
+    return pred
 
-    ball = cup[:, 0] + anchor_offset - np.array([0.0, 0.0, g.string_length])
+
+def _fly(cup: np.ndarray, dt: float, g: CupBallGeometry) -> tuple[np.ndarray, np.ndarray]:
+    """The ball's flight on the string for every path and step, ignoring the cup.
+
+    Only the dynamics are stepped here, all paths at once (a few NumPy calls a step, which is what a step
+    costs); whether and when the ball is caught or meets the cup is read off the whole flight afterwards
+    (:func:`_score`). A caught ball's flight is simply followed on: nothing after its entry is reported.
+
+    Returns:
+        (ball (S, P, 3): ball centre, m; taut (S, P): the string was taut in that step).
+    """
+    n_paths, n_steps, _ = cup.shape
+    # time-major copies, so that each step reads contiguous rows
+    anchors = np.ascontiguousarray((cup + np.array([0.0, 0.0, -g.anchor_below_bottom])).transpose(1, 0, 2))
+    cup_vel = np.ascontiguousarray(np.gradient(cup, dt, axis=1).transpose(1, 0, 2))
+    length = g.string_length
+    ball = anchors[0] - np.array([0.0, 0.0, length])
     vel = np.zeros((n_paths, 3))
-    alive = np.ones(n_paths, bool)           # still flying (not caught, not hit)
-    caught = np.zeros(n_paths, bool)
-    hit = np.zeros(n_paths, bool)
+    gvec = np.array([0.0, 0.0, -GRAVITY * dt])
+    balls = np.empty((n_steps, n_paths, 3))
+    taut_steps = np.zeros((n_steps, n_paths), bool)
+    balls[0] = ball
+    with np.errstate(invalid="ignore", divide="ignore"):  # a ball exactly at its anchor is never taut
+        for s in range(1, n_steps):
+            vel = vel + gvec
+            # Velocity-level constraint first (the string as it is now: no outward relative velocity when taut),
+            # then the position step, then the position-level projection against drift. Projecting positions
+            # only is first order in dt and let the taut swings drift by ~2 cm over 2 s at 1 ms; this scheme
+            # agrees with the Drake world to a few mm over the same swings.
+            d = ball - anchors[s - 1]
+            dist = _norm(d, axis=1)
+            taut = dist >= length - 1e-6
+            n = d / dist[:, None]
+            radial = np.einsum("ij,ij->i", vel - cup_vel[s], n)
+            vel = np.where(taut[:, None], vel - np.maximum(radial, 0.0)[:, None] * n, vel)
+            ball = ball + vel * dt
+            d = ball - anchors[s]
+            dist = _norm(d, axis=1)
+            over = dist > length
+            n = d / dist[:, None]
+            ball = np.where(over[:, None], anchors[s] + n * length, ball)
+            radial = np.einsum("ij,ij->i", vel - cup_vel[s], n)
+            vel = np.where(over[:, None], vel - np.maximum(radial, 0.0)[:, None] * n, vel)
+            taut_steps[s] = taut | over
+            balls[s] = ball
+    return balls, taut_steps
+
+
+def _norm(x: np.ndarray, axis: int) -> np.ndarray:
+    """Euclidean norm along ``axis``: ``np.linalg.norm``'s own formula, without its per-call checks."""
+    return np.sqrt(np.add.reduce(x * x, axis=axis))
+
+
+def _first(mask: np.ndarray) -> np.ndarray:
+    """Index of the first True along axis 0 of (S, P), S where there is none."""
+    return np.where(mask.any(axis=0), np.argmax(mask, axis=0), mask.shape[0])
+
+
+def _score(ball, taut, cup, dt, g: CupBallGeometry, start_time) -> tuple[Prediction, np.ndarray]:
+    """Catch, entry, hits, miss distance and release of each path from its whole flight (see :class:`Prediction`).
+
+    A catch is the first downward crossing of the rim plane inside the clearance, unless the ball met the cup's
+    outside at an earlier step; the ball counts as flying (``alive``) up to and including its entry step.
+
+    Returns:
+        (the prediction, the entry step of each path (meaningful where caught)).
+    """
+    n_steps, n_paths, _ = ball.shape
+    rel = ball - cup.transpose(1, 0, 2)
+    columns = np.arange(n_paths)
+    clearance = g.inner_radius - g.ball_radius - g.entry_margin
+    target_offset = np.array([0.0, 0.0, g.ball_radius + 0.003])
+    z = rel[..., 2]
+    rho = np.hypot(rel[..., 0], rel[..., 1])
+    # per step s >= 1 (row s - 1 below): the step from s - 1 to s
+    z_now, z_before, rho_now = z[1:], z[:-1], rho[1:]
+    wide = np.maximum(rho_now, rho[:-1])
+    crossing = (z_before >= g.depth) & (z_now < g.depth)
+    inside = crossing & (wide < clearance)
+    solid = (z_now < g.depth + g.ball_radius) & (z_now > -g.anchor_below_bottom - g.ball_radius) & \
+        (rho_now < g.outer_radius + g.ball_radius) & ((rho_now > g.inner_radius - g.ball_radius) |
+                                                      (z_now < g.ball_radius))
+    first_inside = _first(inside)
+    first_solid = _first(solid & ~inside)
+    # entry needs no contact before it (at the entry step itself the ball is inside, not touching)
+    caught = (first_inside < n_steps - 1) & (first_inside < first_solid)
+    entry_row = np.where(caught, first_inside, n_steps - 1)
     entry_time = np.full(n_paths, np.nan)
     entry_offset = np.full(n_paths, np.nan)
-    min_dist = np.full(n_paths, np.inf)
-    release_time = np.full(n_paths, np.nan)
-    slack_steps = np.zeros(n_paths, int)
-    clearance = g.inner_radius - g.ball_radius - g.entry_margin
-    gvec = np.array([0.0, 0.0, -GRAVITY * dt])
-    prev_rel = ball - cup[:, 0]
-    crossing_offset = np.full(n_paths, np.inf)
-    hit_depth = np.zeros(n_paths)
-    ball_path = None
-    if trace:
-        ball_path = np.empty((n_paths, n_steps, 3))
-        ball_path[:, 0] = ball
-
-    for s in range(1, n_steps):
-        vel[alive] += gvec
-        # Velocity-level constraint first (the string as it is now: no outward relative velocity when taut),
-        # then the position step, then the position-level projection against drift. Projecting positions
-        # only is first order in dt and let the taut swings drift by ~2 cm over 2 s at 1 ms; this scheme
-        # agrees with the Drake world to a few mm over the same swings.
-        d = ball - (cup[:, s - 1] + anchor_offset)
-        dist = np.linalg.norm(d, axis=1)
-        taut = alive & (dist >= g.string_length - 1e-6)
-        if taut.any():
-            n = d[taut] / dist[taut, None]
-            radial = np.einsum("ij,ij->i", vel[taut] - cup_vel[taut, s], n)
-            vel[taut] -= np.maximum(radial, 0.0)[:, None] * n
-        ball = np.where(alive[:, None], ball + vel * dt, ball)
-        anchor = cup[:, s] + anchor_offset
-        d = ball - anchor
-        dist = np.linalg.norm(d, axis=1)
-        over = alive & (dist > g.string_length)
-        if over.any():
-            n = d[over] / dist[over, None]
-            ball[over] = anchor[over] + n * g.string_length
-            radial = np.einsum("ij,ij->i", vel[over] - cup_vel[over, s], n)
-            vel[over] -= np.maximum(radial, 0.0)[:, None] * n
-        taut = taut | over
-        slack_steps = np.where(taut, 0, slack_steps + 1)
-        newly_released = np.isnan(release_time) & (slack_steps == int(0.05 / dt))
-        release_time[newly_released] = start_time + (s - int(0.05 / dt)) * dt
-
-        rel = ball - cup[:, s]
-        rho = np.hypot(rel[:, 0], rel[:, 1])
-        prho = np.hypot(prev_rel[:, 0], prev_rel[:, 1])
-        descending = alive & (rel[:, 2] < prev_rel[:, 2]) & (rel[:, 2] > 0.0)
-        min_dist = np.minimum(min_dist, np.where(descending, np.linalg.norm(rel - target_offset, axis=1), np.inf))
-        # Entry: the centre crosses the rim plane downwards, inside the clearance.
-        crossing = alive & (prev_rel[:, 2] >= g.depth) & (rel[:, 2] < g.depth)
-        enter = crossing & ~hit & (np.maximum(rho, prho) < clearance)
-        crossing_offset = np.where(crossing & ~hit, np.minimum(crossing_offset, np.maximum(rho, prho)),
-                                   crossing_offset)
-        # Outside contact: the ball overlaps the cup's solid (wall or bottom) without having entered.
-        overlap = alive & ~enter & (rel[:, 2] < g.depth + g.ball_radius) & \
-            (rel[:, 2] > -g.anchor_below_bottom - g.ball_radius) & \
-            (rho < g.outer_radius + g.ball_radius) & \
-            ((rho > g.inner_radius - g.ball_radius) | (rel[:, 2] < g.ball_radius))
-        caught |= enter
-        entry_time[enter] = start_time + s * dt
-        entry_offset[enter] = rho[enter]
-        # A hit ends the chance of a catch but the flight is followed on (ignoring the collision), so the
-        # miss distance stays a smooth objective for the search.
-        hit |= overlap
-        hit_depth = np.where(overlap, np.maximum(hit_depth, g.outer_radius + g.ball_radius - rho), hit_depth)
-        alive &= ~enter
-        prev_rel = rel
-        if trace:
-            ball_path[:, s] = ball
-        elif not alive.any():
-            break
+    entry_time[caught] = start_time + (entry_row[caught] + 1) * dt
+    entry_offset[caught] = rho_now[entry_row[caught], columns[caught]]
+    rows = np.arange(n_steps - 1)[:, None]
+    alive = rows <= np.where(caught, entry_row, n_steps)[None, :]  # still flying during that step
+    # A missed ball: every contact with the solid counts (a hit ends the chance of a catch, the flight goes on).
+    touch = solid & ~caught[None, :]
+    hit = touch.any(axis=0)
+    hit_depth = np.maximum(np.max(np.where(touch, g.outer_radius + g.ball_radius - rho_now, 0.0), axis=0,
+                                  initial=0.0), 0.0)
+    # crossings count until the first contact (the crossing at that step still does)
+    before_hit = rows <= first_solid[None, :]
+    crossed = crossing & alive & before_hit
+    crossing_offset = np.min(np.where(crossed, wide, np.inf), axis=0, initial=np.inf)
+    descending = (z_now < z_before) & (z_now > 0.0)
+    distance = _norm(rel[1:] - target_offset, axis=2)
+    min_dist = np.min(np.where(descending, distance, np.inf), axis=0, initial=np.inf)
     min_dist[caught] = 0.0
-    # A ball that never comes down above the cup bottom: its closest approach at any time, plus a step.
     never = ~np.isfinite(min_dist)
     if never.any():
-        min_dist[never] = 0.2 + np.linalg.norm(ball[never] - cup[never, -1] - target_offset, axis=1)
-    return Prediction(caught=caught, entry_time=entry_time, entry_offset=entry_offset,
-                      min_distance=min_dist, hit_outside=hit, release_time=release_time,
-                      crossing_offset=crossing_offset, clearance=clearance, ball_path=ball_path,
-                      hit_depth=hit_depth)
+        # A ball that never comes down above the cup bottom: its closest approach at any time, plus a step.
+        min_dist[never] = 0.2 + _norm(rel[-1, never] - target_offset, axis=1)
+    # after its entry a caught ball's string is of no interest: those steps neither release nor count as slack
+    release_time = _release_times(taut[1:] | ~alive, dt, start_time)
+    prediction = Prediction(caught=caught, entry_time=entry_time, entry_offset=entry_offset, min_distance=min_dist,
+                            hit_outside=hit, release_time=release_time, crossing_offset=crossing_offset,
+                            clearance=clearance, hit_depth=hit_depth)
+    return prediction, entry_row + 1
+
+
+def _release_times(taut: np.ndarray, dt: float, start_time: float) -> np.ndarray:
+    """First time (s) the string stayed slack for 50 ms, NaN if never; ``taut`` (S - 1, P) for steps 1..S-1."""
+    window = int(0.05 / dt)
+    steps = np.arange(1, taut.shape[0] + 1)[:, None]
+    last_taut = np.maximum.accumulate(np.where(taut, steps, 0), axis=0)  # step 0 counts as taut
+    slack = steps - last_taut
+    first = _first(slack == window)
+    out = np.full(taut.shape[1], np.nan)
+    ok = first < taut.shape[0]
+    out[ok] = start_time + (first[ok] + 1 - window) * dt
+    return out

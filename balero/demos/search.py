@@ -19,6 +19,7 @@ import dataclasses
 import cma
 import numpy as np
 
+from balero.cma_seeding import cma_options
 from balero.demos import forward_model, styles
 
 DT = 1e-3
@@ -147,8 +148,8 @@ def robust_cost(vectors: np.ndarray, rest: float, geometry: forward_model.CupBal
 def _cma(x0, sigma0, lo, hi, popsize, generations, seed, score, stop_below=None):
     """Bounded CMA-ES in the unit box; returns (best cost, best vector, evaluations, generations run)."""
     span = hi - lo
-    es = cma.CMAEvolutionStrategy(np.clip((x0 - lo) / span, 0, 1), sigma0, {
-        "popsize": popsize, "bounds": [0, 1], "seed": seed, "verbose": -9, "maxiter": generations})
+    es = cma.CMAEvolutionStrategy(np.clip((x0 - lo) / span, 0, 1), sigma0, cma_options(
+        seed, popsize=popsize, bounds=[0, 1], verbose=-9, maxiter=generations))
     best_cost, best_x, n_eval, gen = np.inf, np.asarray(x0, float), 0, 0
     for gen in range(1, generations + 1):
         xs = np.array(es.ask())

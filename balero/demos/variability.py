@@ -26,6 +26,7 @@ import cma
 import numpy as np
 from scipy.signal import butter, sosfiltfilt
 
+from balero.cma_seeding import cma_options
 from balero.demos import forward_model, search, styles
 
 
@@ -223,9 +224,8 @@ def replan_catch(intent: Intent, *, geometry: forward_model.CupBallGeometry = fo
     # The catch moves most; an earlier re-planned via-point (the last swing or jerk) moves half as much.
     scale = np.concatenate([np.array([2.0 * sigma, sigma, sigma, sigma]) * (1.0 if i == k - 1 else 0.5)
                             for i in range(k)])
-    es = cma.CMAEvolutionStrategy(np.zeros(4 * k), 1.0, {
-        "popsize": popsize, "seed": int(rng.integers(1, 2**31 - 1)), "verbose": -9,
-        "CMA_stds": scale, "maxiter": generations})
+    es = cma.CMAEvolutionStrategy(np.zeros(4 * k), 1.0, cma_options(
+        int(rng.integers(1, 2**31 - 1)), popsize=popsize, verbose=-9, CMA_stds=scale, maxiter=generations))
     gen = 0
     for gen in range(1, generations + 1):
         steps = np.array(es.ask())

@@ -7,6 +7,9 @@ import numpy as np
 from balero.learn.statistics import CovarianceSums, SequenceData
 
 INITIAL_HIDDEN_VARIANCE = 0.01  # MATH.md §9: Sigma_t = 0.01 I, Cov(h_t, h_{t-1}) = 0
+# Given labels start q(z^n) at this weight on the label, the rest spread evenly: nearly hard, so the first q(Theta)
+# is each labelled group's own fit, yet no component starts with exactly zero mass.
+LABEL_INIT_WEIGHT = 0.999
 
 
 def delay_embedding_moments(data: SequenceData, hidden_dim: int) -> tuple[np.ndarray, CovarianceSums]:
@@ -107,21 +110,26 @@ def kmeans_labels(X: np.ndarray, n_clusters: int, rng: np.random.Generator, n_it
 
 
 def initial_responsibilities(
-    data: SequenceData, n_components: int, method: str, rng: np.random.Generator
+    data: SequenceData, n_components: int, method, rng: np.random.Generator
 ) -> np.ndarray:
     """Initial q(z).
 
     Args:
         data: the training data.
         n_components: K.
-        method: ``"kmeans"`` (k-means++ on :func:`sequence_features`, softened to 0.9 one-hot + 0.1/K) or
-            ``"random"`` (a Dirichlet(1) draw per sequence).
+        method: ``"kmeans"`` (k-means++ on :func:`sequence_features`, softened to 0.9 one-hot + 0.1/K),
+            ``"random"`` (a Dirichlet(1) draw per sequence) or an (N,) integer array of labels < K in the order
+            of ``data`` (``LABEL_INIT_WEIGHT`` on the label, the rest spread evenly).
         rng: random generator.
 
     Returns:
         (N, K) responsibilities.
     """
     N = data.lengths.size
+    if isinstance(method, np.ndarray):
+        r = np.full((N, n_components), (1.0 - LABEL_INIT_WEIGHT) / n_components)
+        r[np.arange(N), method] += LABEL_INIT_WEIGHT
+        return r
     if method == "random":
         return rng.dirichlet(np.ones(n_components), size=N)
     labels = kmeans_labels(sequence_features(data), n_components, rng)

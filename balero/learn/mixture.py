@@ -60,10 +60,28 @@ def _as_float(name, value, minimum, strict=True):
     return x
 
 
+def _init_setting(value):
+    """``init_params`` validated: one of the method names, or (N,) integer labels as an int64 array."""
+    if isinstance(value, str):
+        if value not in ("mixed", "kmeans", "random"):
+            raise ValueError(f"init_params must be 'mixed', 'kmeans', 'random' or an array of labels, got {value!r}")
+        return value
+    try:
+        labels = np.asarray(value)
+    except Exception:  # noqa: BLE001 - anything numpy cannot read is a bad argument
+        labels = None
+    if labels is None or labels.ndim != 1 or labels.size == 0 or labels.dtype.kind not in "iub":
+        got = f"an array of shape {labels.shape} and dtype {labels.dtype}" if labels is not None else repr(value)
+        raise ValueError("init_params must be 'mixed', 'kmeans', 'random' or a 1-D array of integer labels (one "
+                         f"per sequence), got {got}")
+    if labels.dtype.kind == "b" or labels.min() < 0:
+        raise ValueError("init_params labels must be integers >= 0")
+    return labels.astype(np.int64)
+
+
 def _settings(est) -> dict:
     """Validated, picklable settings of one fit (shared by every restart)."""
-    if est.init_params not in ("mixed", "kmeans", "random"):
-        raise ValueError(f"init_params must be 'mixed', 'kmeans' or 'random', got {est.init_params!r}")
+    init_params = _init_setting(est.init_params)
     if est.assignment_update not in ("exact", "second_order"):
         raise ValueError(f"assignment_update must be 'exact' or 'second_order', got {est.assignment_update!r}")
     if est.mu_mode not in ("free", "bayes", "zero"):
@@ -78,7 +96,7 @@ def _settings(est) -> dict:
         hidden_dim=_as_int("hidden_dim", est.hidden_dim, 1),
         max_iter=_as_int("max_iter", est.max_iter, 1),
         tol=_as_float("tol", est.tol, 0.0, strict=False),
-        init_params=est.init_params,
+        init_params=init_params,
         assignment_update=est.assignment_update,
         priors=Priors(
             a_H=pairs["hidden_noise_prior"][0],
@@ -401,6 +419,14 @@ def _n_components_list(value) -> list[int]:
     return [_as_int("n_components", v, 1) for v in values]
 
 
+def _check_init_labels(labels: np.ndarray, n_sequences: int, Ks: list[int]) -> None:
+    if labels.size != n_sequences:
+        raise ValueError(f"init_params has {labels.size} labels, expected {n_sequences} (one per sequence)")
+    if labels.max() >= min(Ks):
+        raise ValueError(f"init_params labels go up to {labels.max()}, but n_components={min(Ks)} has only "
+                         f"{min(Ks)} components (labels must be < n_components)")
+
+
 def _seed_sequence(random_state) -> np.random.SeedSequence:
     if random_state is None:
         return np.random.SeedSequence()
@@ -432,7 +458,12 @@ class BayesianLGSSMMixture:
         init_params: ``"kmeans"`` (k-means++ on trajectory and lag-covariance features), ``"random"``
             (Dirichlet(1) responsibilities) or ``"mixed"`` (the ``n_init`` restarts of each ``n_components``
             alternate the two, k-means first). Default ``"mixed"``: k-means starts can leave a cluster split in
-            a local optimum that random starts avoid (and the bound then picks the right one).
+            a local optimum that random starts avoid (and the bound then picks the right one). Or an (N,) array of
+            integer labels < ``n_components``, one per sequence in the order given to ``fit`` (a previous
+            clustering, or known classes): every restart then starts from q(z^n) with weight 0.999 on its label
+            (``balero.learn.initialization.LABEL_INIT_WEIGHT``), and the bound decides from there; comparing its bound with free restarts
+            tells a search problem (the labels' fit has the higher bound) from a model one
+            (``benchmarks/bound_vs_labels.py``).
         assignment_update: ``"exact"`` (Poisson-binomial expectation: an exact coordinate ascent, the bound never
             decreases) or ``"second_order"`` (the paper's expansion). Default ``"exact"``.
         mu_mode: treatment of the hidden-noise means mu_{2:T} (MATH.md §12 risk): ``"zero"`` (mu_t = 0: the
@@ -636,12 +667,16 @@ class BayesianLGSSMMixture:
         standardisation = fit_standardisation(seqs)
         data, order = pack_sequences(seqs, standardisation)
         jobs = [K for K in Ks for _ in range(n_init)]
-        # "mixed": the restarts of each n_components alternate k-means and random starts (k-means first)
-        inits = [
-            ("kmeans" if i % 2 == 0 else "random") if settings["init_params"] == "mixed" else settings["init_params"]
-            for _ in Ks for i in range(n_init)
-        ]
-        job_settings = [dict(settings, init_params=init) for init in inits]
+        init = settings["init_params"]
+        if isinstance(init, np.ndarray):
+            _check_init_labels(init, N, Ks)
+            # every restart starts from the given assignments (in the packed order); they differ only by K0
+            inits, job_settings = ["labels"] * len(jobs), [dict(settings, init_params=init[order])] * len(jobs)
+        else:
+            # "mixed": the restarts of each n_components alternate k-means and random starts (k-means first)
+            inits = [("kmeans" if i % 2 == 0 else "random") if init == "mixed" else init
+                     for _ in Ks for i in range(n_init)]
+            job_settings = [dict(settings, init_params=name) for name in inits]
         children = _seed_sequence(self.random_state).spawn(len(jobs))
         seeds = [int(c.generate_state(1, np.uint64)[0]) for c in children]
         data_arrays = (data.v, data.lengths)

@@ -71,3 +71,45 @@ def test_batch_equals_single():
         one = fm.predict(cups[i:i + 1], DT)
         np.testing.assert_allclose(one.min_distance, batch.min_distance[i:i + 1])
         assert one.caught[0] == batch.caught[i]
+
+
+def _varied_paths(n_per_trial=6, n_trials=12, seed=0):
+    """Cup paths of shipped demonstrations at 1 kHz (catches), and copies shifted, scaled and retimed (misses,
+    hits, near catches): a mix of every outcome the forward model tells apart."""
+    from balero import demos
+
+    data = demos.load_default()
+    rng = np.random.default_rng(seed)
+    paths = []
+    for i in rng.choice(len(data.cup_paths), n_trials, replace=False):
+        cup = np.asarray(data.cup_paths[i], float)
+        t = np.arange(len(cup)) / data.sample_rate
+        fine = np.arange(0.0, t[-1], DT)
+        base = np.stack([np.interp(fine, t, cup[:, j]) for j in range(3)], axis=1)
+        paths.append(base)
+        for _ in range(n_per_trial - 1):
+            warp = np.clip(fine * rng.uniform(0.97, 1.03), 0, fine[-1])
+            x = np.stack([np.interp(warp, fine, base[:, j]) for j in range(3)], axis=1)
+            x = base[0] + (x - base[0]) * rng.uniform(0.95, 1.05, 3) + rng.normal(0, 0.01, 3) * np.minimum(fine, 1)[:, None]
+            paths.append(x)
+    n = min(len(p) for p in paths)
+    return np.stack([p[:n] for p in paths])
+
+
+def test_vectorised_flight_reproduces_the_step_by_step_model():
+    """The forward model steps only the dynamics and reads catches and contacts off the whole flight afterwards;
+    its first implementation decided them step by step (tests/demos/forward_model_reference.py). Nominals, the
+    shipped data and the study's movements were computed with that one, so the numbers must be the same."""
+    from forward_model_reference import reference_predict
+
+    paths = _varied_paths()
+    new = fm.predict(paths, DT, trace=True)
+    old = reference_predict(paths, DT, trace=True)
+    assert 0 < new.caught.sum() < len(paths) and new.hit_outside.any()  # the mix covers every outcome
+    for name in ("caught", "entry_time", "entry_offset", "min_distance", "hit_outside", "crossing_offset",
+                 "hit_depth", "ball_path"):
+        np.testing.assert_array_equal(getattr(new, name), getattr(old, name), err_msg=name)
+    # release: the same while the ball flies; after a catch the old loop went on counting slack steps
+    flying = ~old.caught | (old.release_time < old.entry_time)
+    np.testing.assert_array_equal(new.release_time[flying], old.release_time[flying])
+    assert np.all(np.isnan(new.release_time[~flying]))

@@ -259,6 +259,32 @@ def test_permuting_sequences_leaves_the_fit_unchanged(small_data):
     np.testing.assert_allclose(b.predict_proba(seqs), a.predict_proba(seqs), atol=1e-10)
 
 
+def test_label_start_follows_the_sequences_through_packing(small_data):
+    """Labels are given in the caller's order; the fit packs the sequences longest first. An arbitrary labelling,
+    fitted for one round, must give the same fit whatever the order the sequences and their labels come in (it
+    would not if the labels were applied in the packed order)."""
+    seqs, _ = small_data
+    labels = np.array([0, 1, 2, 0, 1, 2, 2, 1, 0, 0])
+    kw = dict(n_components=3, hidden_dim=3, max_iter=1, mu_refine_iter=0)
+    a = BayesianLGSSMMixture(init_params=labels, **kw).fit(seqs)
+    perm = np.random.default_rng(1).permutation(len(seqs))
+    b = BayesianLGSSMMixture(init_params=labels[perm], **kw).fit([seqs[i] for i in perm])
+    scale = abs(a.lower_bounds_[0])
+    np.testing.assert_allclose(b.lower_bounds_, a.lower_bounds_, rtol=0, atol=1e-11 * scale)
+    np.testing.assert_allclose(b.predict_proba(seqs), a.predict_proba(seqs), atol=1e-10)
+    shuffled = BayesianLGSSMMixture(init_params=labels[perm], **kw).fit(seqs)
+    assert abs(shuffled.lower_bound_ - a.lower_bound_) > 1e-3 * scale
+    assert a.restarts_[0]["init"] == "labels"
+
+
+def test_true_labels_start_keeps_the_true_clusters(small_data):
+    seqs, truth = small_data
+    m = BayesianLGSSMMixture(n_components=4, hidden_dim=3, max_iter=20, init_params=np.asarray(truth)).fit(seqs)
+    assert m.n_templates_ == 2
+    pred = m.predict(seqs)
+    assert len({(t, p) for t, p in zip(truth, pred)}) == 2  # one template per true cluster
+
+
 def test_probabilities_scores_and_relabelling(fitted, small_data):
     seqs, _ = small_data
     p = fitted.predict_proba(seqs)
