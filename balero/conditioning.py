@@ -59,6 +59,8 @@ class ConditioningConfig:
             2 ms the search is about twice as fast, but in a side run on a ``balero run --quick`` library (3
             draws per template, population 16, 40 generations) fewer of its predicted catches held in Drake:
             21 of 27, against 24 of 28 at 1 ms.
+        centring: the search stops once a catch is predicted with the ball entering within this fraction of the
+            clearance (cup inner radius - ball radius - entry margin) of the cup axis. Default 0.5.
         max_tilt: a predicted catch with the cup tilted more than this at entry (rad) counts as a near miss,
             since the forward model assumes an upright cup. Default 0.25.
         state_noise: draw the state noise eta^h as the paper does (True), or propagate h_1 noise-free. Default
@@ -72,6 +74,7 @@ class ConditioningConfig:
     sigma0: float = 0.5
     prior_weight: float = 0.002
     prediction_step: float = 1e-3
+    centring: float = 0.5
     max_tilt: float = 0.25
     state_noise: bool = True
     geometry: forward_model.CupBallGeometry | None = None
@@ -84,7 +87,7 @@ class ConditioningConfig:
         if not scales or not all(0.0 <= x <= 1.0 for x in scales):
             raise ValueError(f"noise_scales must be one or more values in [0, 1], got {self.noise_scales}")
         object.__setattr__(self, "noise_scales", scales)
-        for name in ("sigma0", "max_tilt", "prediction_step"):
+        for name in ("sigma0", "max_tilt", "prediction_step", "centring"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
         if not self.prior_weight >= 0:
@@ -272,7 +275,7 @@ class CatchConditionedSampler:
                                     float(pred.min_distance[i]), X0, z0)
                 # Stop once a catch is predicted well inside the clearance: more search buys nothing the
                 # Drake world can tell apart.
-                if attempt_best[2] and pred.entry_offset[i] <= 0.5 * pred.clearance:
+                if attempt_best[2] and pred.entry_offset[i] <= cfg.centring * pred.clearance:
                     break
             if best is None or (attempt_best[2], -attempt_best[0]) > (best[2], -best[0]):
                 best = attempt_best + (attempt, noise_scale)

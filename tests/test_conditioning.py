@@ -116,7 +116,8 @@ def test_a_batch_scores_each_path_as_alone(catch_model):
 
 @pytest.mark.parametrize("field, value", [("popsize", 0), ("max_generations", 0), ("noise_scales", ()),
                                           ("noise_scales", (1.0, 2.0)),
-                                          ("sigma0", 0.0), ("prior_weight", -1.0), ("prediction_step", 0.0)])
+                                          ("sigma0", 0.0), ("prior_weight", -1.0), ("prediction_step", 0.0),
+                                          ("centring", 0.0)])
 def test_bad_settings_are_refused(field, value):
     with pytest.raises(ValueError, match=field):
         ConditioningConfig(**{field: value})

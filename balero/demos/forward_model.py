@@ -231,8 +231,7 @@ def _score(ball, taut, cup, dt, g: CupBallGeometry, start_time) -> tuple[Predict
     # A missed ball: every contact with the solid counts (a hit ends the chance of a catch, the flight goes on).
     touch = solid & ~caught[None, :]
     hit = touch.any(axis=0)
-    hit_depth = np.maximum(np.max(np.where(touch, g.outer_radius + g.ball_radius - rho_now, 0.0), axis=0,
-                                  initial=0.0), 0.0)
+    hit_depth = np.max(np.where(touch, g.outer_radius + g.ball_radius - rho_now, 0.0), axis=0, initial=0.0)
     # crossings count until the first contact (the crossing at that step still does)
     before_hit = rows <= first_solid[None, :]
     crossed = crossing & alive & before_hit
