@@ -10,32 +10,10 @@ import numpy as np
 from balero.demos.forward_model import GRAVITY, CupBallGeometry, Prediction
 
 
-def reference_predict(cup_positions: np.ndarray, dt: float, geometry: CupBallGeometry = CupBallGeometry(),
-            start_time: float = 0.0, trace: bool = False) -> Prediction:
-    """Simulates the ball for a batch of cup paths.
-
-    Args:
-        cup_positions: (P, S, 3) world positions (m) of the cup's inner bottom centre, sampled every `dt`;
-            the ball starts hanging at rest below the first sample.
-        dt: sample period and integration step (s); 1e-3 or smaller for accuracy.
-        geometry: sizes.
-        start_time: time of sample 0 (s), only shifts the reported times.
-        trace: also return the ball's path in ``Prediction.ball_path`` (P, S, 3), m; a caught ball is frozen
-            at its entry point.
-
-    Returns:
-        The :class:`Prediction` for each path.
-
-    Raises:
-        ValueError: on a wrong shape or a non-positive dt.
-    """
-    cup = np.asarray(cup_positions, dtype=float)
-    if cup.ndim == 2:
-        cup = cup[None]
-    if cup.ndim != 3 or cup.shape[2] != 3:
-        raise ValueError(f"cup_positions has shape {cup.shape}, expected (P, S, 3)")
-    if not dt > 0:
-        raise ValueError(f"dt must be > 0, got {dt}")
+def reference_predict(cup, dt: float, geometry: CupBallGeometry = CupBallGeometry(), start_time: float = 0.0,
+                      trace: bool = False) -> Prediction:
+    """``forward_model.predict``'s arguments and result, computed step by step; cup is (P, S, 3) here."""
+    cup = np.asarray(cup, dtype=float)
     g = geometry
     n_paths, n_steps, _ = cup.shape
     anchor_offset = np.array([0.0, 0.0, -g.anchor_below_bottom])
