@@ -102,7 +102,8 @@ class ConditionedMovement:
         movement: (T, V) joint angles and velocities in recorded units (rad, rad/s).
         predicted_catch: whether the forward model predicts a catch (False: the best near miss found).
         predicted_entry_time: seconds from the movement's start (NaN without a predicted catch).
-        predicted_miss_distance: forward-model miss distance (m), 0 for a predicted catch.
+        predicted_miss_distance: forward-model miss distance (m), 0 for a predicted catch; NaN when the best
+            movement found puts the ball into a cup tilted beyond ``max_tilt`` (no distance measures that miss).
         z_norm: |z| of the initial state found, in whitened prior units (a prior draw has about sqrt(H)).
         z0_norm: |z_0| of the draw the search started from.
         attempts: fresh draws used.
@@ -271,8 +272,9 @@ class CatchConditionedSampler:
                 es.tell(list(Z), cost.tolist())
                 i = int(np.argmin(cost))
                 if attempt_best is None or cost[i] < attempt_best[0]:
+                    tilted = bool(pred.caught[i]) and not caught[i]  # entered, but the cup was tilted
                     attempt_best = (float(cost[i]), Z[i].copy(), bool(caught[i]), float(pred.entry_time[i]),
-                                    float(pred.min_distance[i]), X0, z0)
+                                    float("nan") if tilted else float(pred.min_distance[i]), X0, z0)
                 # Stop once a catch is predicted well inside the clearance: more search buys nothing the
                 # Drake world can tell apart.
                 if attempt_best[2] and pred.entry_offset[i] <= cfg.centring * pred.clearance:

@@ -296,10 +296,15 @@ def diagnose(rollouts_with, mean_with, member_replays, catch_rate_with, spread=N
     if conditioning is not None:
         predicted = np.array([i["predicted_catch"] for i in conditioning])
         if (~predicted).any():
-            near = np.median([i["predicted_miss_distance"] for i in conditioning if not i["predicted_catch"]])
+            misses = np.array([i["predicted_miss_distance"] for i in conditioning if not i["predicted_catch"]], float)
+            tilted = int(np.isnan(misses).sum())  # best found: the ball enters a tilted cup
+            near = f"median best near miss {100 * np.median(misses[~np.isnan(misses)]):.1f} cm" \
+                if tilted < misses.size else "no near miss measured"
+            if tilted:
+                near += f"; {tilted} into a cup tilted too far"
             reasons.append(f"the search found no movement predicted to catch for {(~predicted).sum()}/"
-                           f"{predicted.size} draws (median best near miss {100 * near:.1f} cm): the template "
-                           f"rarely reaches a catch near its typical initial states")
+                           f"{predicted.size} draws ({near}): the template rarely reaches a catch near its typical "
+                           f"initial states")
         lost = predicted & ~caught
         if lost.any():
             reasons.append(f"{lost.sum()} of {predicted.sum()} predicted catches missed in Drake: the forward "

@@ -139,3 +139,25 @@ def test_a_zero_noise_scale_draws_the_noise_free_mean(catch_model):
     (m,) = sample_catching(catch_model, 0, 1, random_state=0,
                            config=ConditioningConfig(noise_scales=(0.0,), max_generations=2, popsize=8))
     assert m.noise_scale == 0.0 and m.attempts == 1
+
+
+def test_an_entry_into_a_tilted_cup_is_no_catch_and_has_no_miss_distance(catch_model):
+    """The forward model assumes an upright cup: an entry with the cup tilted beyond max_tilt is no catch, and
+    its miss distance is NaN, not the forward model's 0 (nothing measures that miss). Here every candidate enters
+    a cup tilted too far, so the search must report exactly that."""
+    import dataclasses
+
+    config = ConditioningConfig(max_generations=2, noise_scales=(1.0,), popsize=8)
+    sampler = CatchConditionedSampler(catch_model, 0, config=config)
+    scored = sampler._evaluate
+
+    def all_tilted(batches):
+        out = []
+        for cost, _, pred in scored(batches):
+            entered = dataclasses.replace(pred, caught=np.ones_like(pred.caught), min_distance=0.0 * cost)
+            out.append((cost, np.zeros_like(pred.caught), entered))
+        return out
+
+    sampler._evaluate = all_tilted
+    m = sampler.sample(0)
+    assert not m.predicted_catch and np.isnan(m.predicted_miss_distance)

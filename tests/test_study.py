@@ -130,6 +130,11 @@ def test_diagnosis_of_catch_conditioned_rollouts():
     assert "no movement predicted to catch for 1/4" in why and "5.0 cm" in why
     assert "1 of 3 predicted catches missed in Drake" in why
     assert diagnose(rollouts, None, [], 0.9, conditioning=[info(True)] * 4) == "meets the bar"
+    tilted = diagnose(rollouts, None, [], 0.5, conditioning=[info(True)] * 2 + [info(False, 0.03),
+                                                                                  info(False, float("nan"))])
+    assert "median best near miss 3.0 cm; 1 into a cup tilted too far" in tilted
+    only_tilted = diagnose(rollouts, None, [], 0.5, conditioning=[info(True)] * 3 + [info(False, float("nan"))])
+    assert "no near miss measured; 1 into a cup tilted too far" in only_tilted
 
 
 def test_a_solver_failure_counts_as_a_miss_with_its_reason(monkeypatch):
