@@ -24,6 +24,13 @@ def _positive_int(text):
     return value
 
 
+def _non_negative_int(text):
+    value = int(text)
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be an integer >= 0, got {text}")
+    return value
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="balero",
@@ -63,6 +70,12 @@ def build_parser() -> argparse.ArgumentParser:
     learn.add_argument("--max-iter", type=_positive_int, default=300, help="VB iterations (default: %(default)s)")
     learn.add_argument("--jobs", type=_positive_int, default=2, help="parallel restarts (default: %(default)s)")
     learn.add_argument("--seed", type=int, default=0, help="seed (default: %(default)s)")
+    learn.add_argument("--merge-moves", type=_non_negative_int, default=0,
+                       help="merge candidates tried per round at the end of template selection; a merge is kept "
+                            "only if it raises the bound (default: %(default)s, off)")
+    learn.add_argument("--init-from-labels", action="store_true",
+                       help="start every restart from the dataset's labels instead of k-means and random starts; "
+                            "the bound decides from there (see benchmarks/bound_vs_labels.py)")
     learn.set_defaults(func=_cmd_learn)
 
     ex = sub.add_parser("execute", help="execute one template on the simulated arm",
@@ -129,9 +142,14 @@ def _cmd_learn(args) -> int:
     data = None if args.data == "default" else args.data
     if data is not None and not Path(data).exists():
         return _fail(f"no dataset at {data}")
+    dataset = load_dataset(data)
+    options = {"merge_moves": args.merge_moves}
+    if args.init_from_labels:
+        options["init_params"] = dataset.labels
     config = StudyConfig(data=data, hidden_dim=args.hidden_dim, n_components=tuple(args.components),
-                         n_init=args.n_init, max_iter=args.max_iter, seed=args.seed, jobs=args.jobs)
-    library = learn_library(load_dataset(data), config)
+                         n_init=args.n_init, max_iter=args.max_iter, seed=args.seed, jobs=args.jobs,
+                         learner_options=options)
+    library = learn_library(dataset, config)
     library.save(args.out)
     print(library.describe())
     print(f"saved to {args.out}")

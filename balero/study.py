@@ -102,7 +102,11 @@ def load_dataset(path=None):
 
 
 def learn_library(dataset, config: StudyConfig, *, verbose=1):
-    """Fit the mixture on the dataset's sequences (never its labels) and wrap it as a TemplateLibrary."""
+    """Fit the mixture on the dataset's sequences and wrap it as a TemplateLibrary.
+
+    The labels are never used unless ``config.learner_options`` passes them as ``init_params`` (``balero learn
+    --init-from-labels``); the study itself never does.
+    """
     from balero.learn import BayesianLGSSMMixture
     from balero.library import TemplateLibrary
 

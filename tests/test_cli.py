@@ -75,3 +75,28 @@ def test_execute_a_catch_conditioned_movement(tmp_path, capsys):
     assert "a catch predicted" in out and "CAUGHT" in out
     with pytest.raises(SystemExit):  # a mean movement cannot also be conditioned
         main(["execute", str(tmp_path / "lib"), "--template", "0", "--catch-conditioned", "--mean"])
+
+
+def test_learn_can_start_from_the_datasets_labels(tmp_path, capsys):
+    import numpy as np
+
+    from balero import demos
+    from balero.library import TemplateLibrary
+
+    data = demos.load_default()
+    pick = np.concatenate([np.nonzero(data.labels == style)[0][:3] for style in (0, 1)])
+    demos.save(data.subset(pick), tmp_path / "six.npz")
+    args = ["learn", str(tmp_path / "six.npz"), "--out", str(tmp_path / "lib"), "--hidden-dim", "3",
+            "--max-iter", "3", "--jobs", "1", "--init-from-labels"]
+    assert main(args + ["--components", "3"]) == 0
+    restarts = TemplateLibrary.load(tmp_path / "lib").info["restarts"]
+    assert [r["init"] for r in restarts] == ["labels"]
+    capsys.readouterr()
+    assert main(args + ["--components", "1", "--out", str(tmp_path / "lib1")]) == 2  # labels 0 and 1 need 2
+    assert "labels go up to 1, but n_components=1" in capsys.readouterr().err
+
+
+def test_merge_moves_must_not_be_negative(capsys):
+    with pytest.raises(SystemExit):
+        main(["learn", "default", "--out", "x", "--merge-moves", "-1"])
+    assert "must be an integer >= 0" in capsys.readouterr().err

@@ -55,6 +55,8 @@ def _jsonable(value):
         return {k: _jsonable(v) for k, v in value.items()}
     if isinstance(value, np.generic):
         return value.item()
+    if isinstance(value, np.ndarray):  # e.g. init_params given as labels
+        return value.tolist()
     return value
 
 

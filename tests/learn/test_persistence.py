@@ -37,6 +37,18 @@ def test_round_trip_reproduces_predictions_and_samples(tmp_path, model_and_data)
     assert loaded.get_params()["hidden_dim"] == 2
 
 
+def test_a_model_started_from_labels_round_trips(tmp_path, model_and_data):
+    _, seqs = model_and_data
+    labels = np.array([0, 0, 1, 1, 0, 1, 1, 0])
+    model = BayesianLGSSMMixture(n_components=2, hidden_dim=2, max_iter=5, init_params=labels).fit(seqs)
+    model.save(tmp_path / "m.npz")
+    loaded = BayesianLGSSMMixture.load(tmp_path / "m.npz")
+    assert list(loaded.get_params()["init_params"]) == labels.tolist()
+    np.testing.assert_array_equal(loaded.predict_proba(seqs), model.predict_proba(seqs))
+    refit = BayesianLGSSMMixture(**loaded.get_params()).fit(seqs)  # the loaded settings fit the same again
+    assert refit.lower_bounds_ == model.lower_bounds_
+
+
 def test_unfitted_model_cannot_be_saved(tmp_path):
     with pytest.raises(ValueError, match="not fitted"):
         BayesianLGSSMMixture().save(tmp_path / "x.npz")
