@@ -33,12 +33,12 @@ import dataclasses
 import hashlib
 import json
 import os
-import tempfile
 import zipfile
 from importlib import resources
 
 import numpy as np
 
+from balero.atomic import atomic_write
 from balero.demos.styles import STYLE_NAMES
 
 FORMAT_NAME = "balero.demos.dataset"
@@ -282,20 +282,9 @@ def save(data: Demonstrations, path: str | os.PathLike) -> None:
     trajectories as float64, so a replay is exact.
     """
     validate(data)
-    path = os.fspath(path)
-    directory = os.path.dirname(os.path.abspath(path))
-    os.makedirs(directory, exist_ok=True)
     arrays = _to_arrays(data)
-    fd, tmp = tempfile.mkstemp(dir=directory, suffix=".npz.tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            np.savez_compressed(f, **arrays)
-        os.chmod(tmp, 0o644)  # mkstemp makes it private; a dataset is meant to be shared
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    with atomic_write(path) as f:
+        np.savez_compressed(f, **arrays)
 
 
 def _split(flat: np.ndarray, lengths: np.ndarray) -> list:

@@ -18,11 +18,12 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
-import tempfile
 from importlib import resources
 
 import numpy as np
 from scipy.interpolate import CubicSpline
+
+from balero.atomic import atomic_write
 
 STYLE_NAMES: tuple[str, ...] = (
     "C1 sideways short jerk",
@@ -205,18 +206,8 @@ def save_nominals(nominals: dict[int, StyleParams], path: str, info: dict | None
            "style_names": list(STYLE_NAMES),
            "styles": {str(k): v.to_json() for k, v in sorted(nominals.items())},
            "info": info or {}}
-    directory = os.path.dirname(os.path.abspath(path))
-    os.makedirs(directory, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=directory, suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w") as f:
-            json.dump(doc, f, indent=1)
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    with atomic_write(path, "w") as f:
+        json.dump(doc, f, indent=1)
 
 
 def load_nominals(path: str | None = None) -> tuple[dict[int, StyleParams], dict]:

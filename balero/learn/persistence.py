@@ -21,10 +21,11 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-import tempfile
 import zipfile
 
 import numpy as np
+
+from balero.atomic import atomic_write
 
 from balero.learn.parameters import Hyperparameters, ParameterPosterior
 
@@ -89,20 +90,8 @@ def save_mixture(model, path) -> None:
         arrays={k: dict(shape=list(v.shape), dtype=str(v.dtype), sha256=_sha256(v)) for k, v in arrays.items()},
     )
     arrays["__metadata__"] = np.frombuffer(json.dumps(meta).encode("utf-8"), dtype=np.uint8)
-    path = os.fspath(path)
-    folder = os.path.dirname(os.path.abspath(path))
-    fd, tmp = tempfile.mkstemp(prefix=".tmp-", suffix=".npz", dir=folder)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            np.savez(fh, **arrays)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.chmod(tmp, 0o644)  # mkstemp makes it private; a library is meant to be shared
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    with atomic_write(path, fsync=True) as fh:
+        np.savez(fh, **arrays)
 
 
 def load_mixture(cls, path):

@@ -2,14 +2,13 @@
 
 from __future__ import annotations
 
-import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
 from pydrake.geometry import Cylinder, Meshcat, Rgba
 from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.multibody.plant import MultibodyPlant
+from balero.atomic import atomic_write
 from pydrake.systems.framework import Context, LeafSystem
 
 from balero.sim.config import ANCHOR_FRAME_NAME
@@ -78,10 +77,7 @@ def write_html(meshcat: Meshcat, path) -> Path:
         The path written.
     """
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".html.tmp")
-    with os.fdopen(fd, "w", encoding="utf-8") as f:
-        f.write(meshcat.StaticHtml())
-    os.chmod(tmp, 0o644)  # mkstemp makes it private; a replay is meant to be shared
-    os.replace(tmp, path)
+    html = meshcat.StaticHtml()
+    with atomic_write(path, "w", encoding="utf-8") as f:
+        f.write(html)
     return path
