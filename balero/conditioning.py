@@ -204,8 +204,8 @@ class CatchConditionedSampler:
         """Scores candidate batches [(Q0 (T, 7), Z (P_i, H)), ...] of one or more searches in one forward-model run.
 
         Every candidate is computed exactly as it would be alone (its own tensordot; the kinematics and the
-        forward model treat paths independently), so searching together changes no result, only the time: the
-        forward model's step costs about the same for 32 paths as for a few hundred.
+        forward model treat paths independently), so searching together changes no result, only the time: a
+        forward-model step for 160 paths costs about 2.3x one for 32 (``benchmarks/bench_forward_model.py``).
 
         Returns:
             per batch, (cost (P_i,), predicted catch (P_i,), the forward model's Prediction of those paths).

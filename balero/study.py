@@ -27,8 +27,9 @@ from multiprocessing import get_context
 from pathlib import Path
 
 import numpy as np
-from balero.atomic import atomic_write
 from tqdm.auto import tqdm
+
+from balero.atomic import atomic_write
 
 REPORT_FORMAT = "balero-report"
 REPORT_VERSION = 1
@@ -219,8 +220,9 @@ _WORKER_CACHE: dict = {}
 
 SEARCHES_TOGETHER = 5
 """Catch-conditioned searches of one template run side by side in one worker task
-(``CatchConditionedSampler.sample_many``): they share the forward model's runs, whose cost per step hardly grows
-with the number of paths, and the results are those of searching one at a time."""
+(``CatchConditionedSampler.sample_many``): they share the forward model's runs, whose cost per step grows far
+slower than the number of paths (``benchmarks/bench_forward_model.py``), and the results are those of searching
+one at a time."""
 
 
 def _condition_task(task):

@@ -127,12 +127,15 @@ def initial_responsibilities(
     """
     N = data.lengths.size
     if isinstance(method, np.ndarray):
-        r = np.full((N, n_components), (1.0 - LABEL_INIT_WEIGHT) / n_components)
-        r[np.arange(N), method] += LABEL_INIT_WEIGHT
-        return r
+        return _softened_one_hot(method, n_components, LABEL_INIT_WEIGHT, 1.0 - LABEL_INIT_WEIGHT)
     if method == "random":
         return rng.dirichlet(np.ones(n_components), size=N)
-    labels = kmeans_labels(sequence_features(data), n_components, rng)
-    r = np.full((N, n_components), 0.1 / n_components)
-    r[np.arange(N), labels] += 0.9
+    return _softened_one_hot(kmeans_labels(sequence_features(data), n_components, rng), n_components, 0.9, 0.1)
+
+
+def _softened_one_hot(labels: np.ndarray, n_components: int, weight: float, spread: float) -> np.ndarray:
+    """(N, K) responsibilities: ``weight`` on each sequence's label plus ``spread`` shared evenly over all K
+    (``weight + spread = 1``; both given, since ``1 - 0.9`` is not ``0.1`` in floating point)."""
+    r = np.full((labels.size, n_components), spread / n_components)
+    r[np.arange(labels.size), labels] += weight
     return r

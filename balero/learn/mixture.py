@@ -70,11 +70,11 @@ def _init_setting(value):
         labels = np.asarray(value)
     except Exception:  # noqa: BLE001 - anything numpy cannot read is a bad argument
         labels = None
-    if labels is None or labels.ndim != 1 or labels.size == 0 or labels.dtype.kind not in "iub":
+    if labels is None or labels.ndim != 1 or labels.size == 0 or labels.dtype.kind not in "iu":
         got = f"an array of shape {labels.shape} and dtype {labels.dtype}" if labels is not None else repr(value)
         raise ValueError("init_params must be 'mixed', 'kmeans', 'random' or a 1-D array of integer labels (one "
                          f"per sequence), got {got}")
-    if labels.dtype.kind == "b" or labels.min() < 0:
+    if labels.min() < 0:
         raise ValueError("init_params labels must be integers >= 0")
     return labels.astype(np.int64)
 
@@ -461,9 +461,9 @@ class BayesianLGSSMMixture:
             a local optimum that random starts avoid (and the bound then picks the right one). Or an (N,) array of
             integer labels < ``n_components``, one per sequence in the order given to ``fit`` (a previous
             clustering, or known classes): every restart then starts from q(z^n) with weight 0.999 on its label
-            (``balero.learn.initialization.LABEL_INIT_WEIGHT``), and the bound decides from there; comparing its bound with free restarts
-            tells a search problem (the labels' fit has the higher bound) from a model one
-            (``benchmarks/bound_vs_labels.py``).
+            (``balero.learn.initialization.LABEL_INIT_WEIGHT``), and the bound decides from there. Comparing its
+            bound with free restarts tells a search problem (the labels' fit has the higher bound) from a model
+            one (``benchmarks/bound_vs_labels.py``).
         assignment_update: ``"exact"`` (Poisson-binomial expectation: an exact coordinate ascent, the bound never
             decreases) or ``"second_order"`` (the paper's expansion). Default ``"exact"``.
         mu_mode: treatment of the hidden-noise means mu_{2:T} (MATH.md §12 risk): ``"zero"`` (mu_t = 0: the

@@ -26,7 +26,6 @@ import zipfile
 import numpy as np
 
 from balero.atomic import atomic_write
-
 from balero.learn.parameters import Hyperparameters, ParameterPosterior
 
 FORMAT_NAME = "balero.learn.BayesianLGSSMMixture"

@@ -8,9 +8,9 @@ import numpy as np
 from pydrake.geometry import Cylinder, Meshcat, Rgba
 from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.multibody.plant import MultibodyPlant
-from balero.atomic import atomic_write
 from pydrake.systems.framework import Context, LeafSystem
 
+from balero.atomic import atomic_write
 from balero.sim.config import ANCHOR_FRAME_NAME
 
 STRING_PATH = "/balero/string"
