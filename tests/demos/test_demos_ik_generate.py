@@ -73,3 +73,45 @@ def test_a_trial_slot_is_reproducible():
     if first is not None:
         np.testing.assert_array_equal(first.commanded[1], second.commanded[1])
         np.testing.assert_array_equal(first.recording.sequence, second.recording.sequence)
+
+
+def test_a_constant_posture_plan_follows_exactly_like_a_fixed_posture(solver):
+    t = np.arange(0.0, 0.6, ik.IK_STEP)
+    path = solver.default_cup_position + np.outer(np.sin(np.pi * t / 0.6), [0.0, 0.1, 0.15])
+    fixed = solver.follow(t, path, solver.q_default, solver.q_default)
+    planned = solver.follow(t, path, solver.q_default, np.tile(solver.q_default, (len(t), 1)))
+    np.testing.assert_array_equal(planned.q, fixed.q)
+    with pytest.raises(ValueError, match=r"posture has shape \(3, 7\)"):
+        solver.follow(t, path, solver.q_default, np.zeros((3, 7)))
+
+
+def test_posture_plan_passes_through_a_tilt_bounded_posture_at_each_via_point(solver):
+    params = styles.StyleParams(durations=[0.5, 0.4], offsets=[[0.0, -0.05, 0.7], [-0.1, -0.08, -0.05]])
+    start = solver.default_cup_position
+    q0 = solver.solve_start(start, solver.q_default)
+    hold = 0.5
+    knot_times, knot_offsets = params.knots()
+    plan = ik.posture_plan(solver, params, start, q0, knot_times + hold, hold)
+    np.testing.assert_allclose(plan[0], q0, atol=1e-12)  # still during the rest
+    np.testing.assert_allclose(plan[1], q0, atol=1e-12)
+    for q, offset in zip(plan[2:], knot_offsets[2:]):
+        p, R = solver.cup_pose(q)
+        np.testing.assert_allclose(p, start + offset, atol=2e-4)
+        assert R[2, 2] >= np.cos(ik.POSTURE_PLAN_TILT) - 1e-6
+    # Overhead the shoulder lifts the arm (flexion well past horizontal), not just the elbow and wrist.
+    assert plan[2][0] > np.radians(100) and plan[2][0] - q0[0] > 1.5
+
+
+def test_the_overhead_drop_needs_the_posture_plan(solver):
+    # A drop from 0.7 m over the start: with the posture fixed at the start the elbow and wrist raise the cup, the
+    # wrist runs into its limit and the forearm spins past its speed limit; with the posture plan the shoulder
+    # lifts the arm and every joint stays within its speed limit.
+    times = np.arange(0.0, 2.0, ik.IK_STEP)
+    params = styles.StyleParams(durations=[0.6, 0.5], offsets=[[-0.05, -0.05, 0.7], [-0.12, -0.1, -0.05]])
+    path = solver.default_cup_position + styles.sample_path(params, times - 0.1)
+    q0 = solver.solve_start(path[0], solver.q_default)
+    fixed = solver.follow(times, path, q0, q0)
+    planned = solver.follow(times, path, q0, ik.posture_plan(solver, params, path[0], q0, times, 0.1))
+    assert fixed.max_speed_ratio > 1.15
+    assert planned.max_speed_ratio < 1.0 and planned.position_error < 0.03 and planned.tilt_error < 0.15
+    assert np.ptp(planned.cup_position[:, 2]) > 0.78
