@@ -57,9 +57,6 @@ class GeneratorConfig:
         replan_popsize: its population, default 10.
         alternatives: predicted catches of one re-planning tried in the Drake world, best first, default 4.
         sim_config: the Drake world; default ``balero.sim.BaleroConfig()``.
-        raised_styles: the styles performed with the arm raised overhead (the drops): their posture follows the
-            via-points (:func:`balero.demos.ik.posture_plan`) and they re-plan in `raised_workspace`.
-        raised_workspace: the cup workspace of the raised styles.
     """
 
     variability: variability.VariabilityModel = variability.VariabilityModel()
@@ -70,12 +67,6 @@ class GeneratorConfig:
     replan_popsize: int = 10
     alternatives: int = 4
     sim_config: sim.BaleroConfig | None = None
-    raised_styles: tuple[int, ...] = search.RAISED_STYLES
-    raised_workspace: search.Workspace = search.RAISED_WORKSPACE
-
-    def workspace_for(self, label: int) -> search.Workspace:
-        """The cup workspace of style `label`'s re-planning."""
-        return self.raised_workspace if label in self.raised_styles else self.workspace
 
 
 CUT_RULE = (f"from {recording.PREROLL} s before the onset (first frame with an estimated joint speed > "
@@ -137,19 +128,8 @@ def _ik() -> ik.CupIK:
     return solver
 
 
-def plan_commanded(params: styles.StyleParams, intent: variability.Intent, model: variability.VariabilityModel,
-                   posture_planned: bool = False):
+def plan_commanded(params: styles.StyleParams, intent: variability.Intent, model: variability.VariabilityModel):
     """The joint trajectory of a planned trial.
-
-    Args:
-        params: the (re-planned) via-points.
-        intent: the trial's intent (start offset, relaxed posture, motor-noise seed).
-        model: the variability sizes (motor noise).
-        posture_planned: whether the arm's posture follows the via-points (:func:`balero.demos.ik.posture_plan`,
-            the overhead styles, see ``GeneratorConfig.raised_styles``) instead of staying near the start posture.
-
-    Raises:
-        RuntimeError: if no start posture (or, with `posture_planned`, no via-point posture) holds the cup.
 
     Returns:
         (JointTrajectory at ``COMMAND_PERIOD``, episode times (S,) of the 1 kHz cup path, world cup path (S, 3)).
@@ -163,10 +143,7 @@ def plan_commanded(params: styles.StyleParams, intent: variability.Intent, model
     # The null space is pulled to the start posture itself (already the upright posture nearest the trial's
     # relaxed one): pulling to the relaxed posture would move the arm during the initial hold, and that
     # motion starts the ball swinging before the movement does.
-    target = (ik.posture_plan(solver, params, solver.default_cup_position + intent.start_offset, q_start, times,
-                              HOLD_BEFORE)
-              if posture_planned else q_start)
-    return solver.follow(times, path, q_start, target, output_period=COMMAND_PERIOD), times, path
+    return solver.follow(times, path, q_start, q_start, output_period=COMMAND_PERIOD), times, path
 
 
 def perform_trial(label: int, nominal: styles.StyleParams, seed_seq: np.random.SeedSequence,
@@ -191,7 +168,7 @@ def perform_trial(label: int, nominal: styles.StyleParams, seed_seq: np.random.S
         counts.intents += 1
         intent = variability.sample_intent(nominal, rng, config.variability)
         params, rinfo = variability.replan_catch(
-            intent, geometry=config.geometry, workspace=config.workspace_for(label), model=config.variability,
+            intent, geometry=config.geometry, workspace=config.workspace, model=config.variability,
             n_replanned=replanned_count(label), popsize=config.replan_popsize,
             generations=config.replan_generations, rng=rng, n_alternatives=config.alternatives)
         counts.forward_rollouts += rinfo["rollouts"]
@@ -202,8 +179,7 @@ def perform_trial(label: int, nominal: styles.StyleParams, seed_seq: np.random.S
         caught, executed = False, False
         for params in rinfo["alternatives"]:
             try:
-                plan, _, _ = plan_commanded(params, intent, config.variability,
-                                            posture_planned=label in config.raised_styles)
+                plan, _, _ = plan_commanded(params, intent, config.variability)
             except RuntimeError:
                 continue
             catch_at = HOLD_BEFORE + params.rest + params.durations.sum()
@@ -394,8 +370,6 @@ def _assemble(trials: list[Trial], seed: int, config: GeneratorConfig, report: d
     info = {"generator": "balero.demos.generate", "seed": seed, "report": report,
             "config": {"variability": dataclasses.asdict(config.variability),
                        "workspace": dataclasses.asdict(config.workspace),
-                       "raised_styles": list(config.raised_styles),
-                       "raised_workspace": dataclasses.asdict(config.raised_workspace),
                        "geometry": dataclasses.asdict(config.geometry), "max_attempts": config.max_attempts,
                        "replan_generations": config.replan_generations,
                        "replan_popsize": config.replan_popsize},

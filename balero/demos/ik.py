@@ -95,13 +95,8 @@ class CupIK:
         """Where the default posture holds the cup (m, world), shape (3,)."""
         return self.cup_pose(self.q_default)[0]
 
-    def solve_start(self, cup_position: np.ndarray, posture: np.ndarray, max_tilt: float = 1e-4) -> np.ndarray:
+    def solve_start(self, cup_position: np.ndarray, posture: np.ndarray) -> np.ndarray:
         """The posture (7,) that holds the cup upright at `cup_position`, nearest to `posture`.
-
-        Args:
-            cup_position: (3,) world position of the cup frame (m).
-            posture: (7,) the posture the solution should be nearest to (rad).
-            max_tilt: largest angle allowed between the cup axis and the vertical (rad), default 1e-4 (upright).
 
         Raises:
             RuntimeError: if InverseKinematics finds no solution.
@@ -110,15 +105,13 @@ class CupIK:
         q = ik.q()
         ik.AddPositionConstraint(self.cup, np.zeros(3), self.world, np.asarray(cup_position) - 1e-4,
                                  np.asarray(cup_position) + 1e-4)
-        ik.AddAngleBetweenVectorsConstraint(self.cup, [0.0, 0.0, 1.0], self.world, [0.0, 0.0, 1.0], 0.0,
-                                           float(max_tilt))
+        ik.AddAngleBetweenVectorsConstraint(self.cup, [0.0, 0.0, 1.0], self.world, [0.0, 0.0, 1.0], 0.0, 1e-4)
         prog = ik.get_mutable_prog()
         prog.AddQuadraticErrorCost(np.eye(7), np.asarray(posture, dtype=float), q)
         prog.SetInitialGuess(q, np.clip(posture, self.lower, self.upper))
         result = Solve(prog)
         if not result.is_success():
-            what = "upright" if max_tilt <= 1e-4 else f"(tilt <= {max_tilt:.2f} rad)"
-            raise RuntimeError(f"InverseKinematics found no {what} posture at {np.round(cup_position, 3)}")
+            raise RuntimeError(f"InverseKinematics found no upright start posture at {np.round(cup_position, 3)}")
         return result.GetSolution(q)
 
     def follow(self, times: np.ndarray, cup_positions: np.ndarray, q_start: np.ndarray,
@@ -129,9 +122,7 @@ class CupIK:
             times: (S,) sample times of the path (s), uniformly spaced by ``IK_STEP``.
             cup_positions: (S, 3) world positions of the cup frame (m).
             q_start: (7,) posture at times[0], holding the cup at cup_positions[0].
-            posture: relaxed posture pulled towards in the null space (rad): (7,), or (S, 7), one per sample,
-                for a posture that changes along the path (:func:`posture_plan`); its rate of change is then
-                fed forward in the null space too.
+            posture: (7,) relaxed posture pulled towards in the null space (rad).
             output_period: sampling of the returned trajectory (s), default 5 ms (200 Hz).
 
         Returns:
@@ -144,10 +135,6 @@ class CupIK:
         plant, ctx = self.plant, self.context
         q = np.asarray(q_start, dtype=float).copy()
         posture = np.asarray(posture, dtype=float)
-        if posture.shape not in ((7,), (len(times), 7)):
-            raise ValueError(f"posture has shape {posture.shape}, expected (7,) or ({len(times)}, 7)")
-        moving = posture.ndim == 2
-        posture_rate = np.gradient(posture, dt, axis=0) if moving else None
         stride = max(int(round(output_period / dt)), 1)
         n_out = (len(times) - 1) // stride + 1
         q_out = np.empty((n_out, 7))
@@ -183,10 +170,7 @@ class CupIK:
             # Null space: relaxed posture plus a repulsion from joint limits (within 15% of the range).
             u = (q - self.lower) / span
             repel = np.where(u < 0.15, (0.15 - u), 0.0) - np.where(u > 0.85, (u - 0.85), 0.0)
-            if moving:
-                null_dot = posture_rate[s] + self.posture_gain * (posture[s] - q) + 20.0 * repel * span
-            else:
-                null_dot = self.posture_gain * (posture - q) + 20.0 * repel * span
+            null_dot = self.posture_gain * (posture - q) + 20.0 * repel * span
             active = np.ones(7, bool)
             for _ in range(3):
                 # Joints at a limit and pushed outward are taken out of the solve (clamping), so the others
@@ -211,43 +195,3 @@ class CupIK:
                                tilt_error=tilt_err, tilt=tilt_out,
                                max_speed_ratio=float(np.max(speed / np.asarray(sim.VELOCITY_LIMITS))),
                                limit_margin=margin if np.isfinite(margin) else 0.0)
-
-
-POSTURE_PLAN_TILT = 0.3
-"""Largest cup tilt from the vertical (rad) of the via-point postures of :func:`posture_plan`."""
-
-
-def posture_plan(solver: CupIK, params, start_cup_position: np.ndarray, q_start: np.ndarray, times: np.ndarray,
-                 hold: float, max_tilt: float = POSTURE_PLAN_TILT) -> np.ndarray:
-    """A posture that moves with the cup: one posture per via-point, splined in time like the cup path.
-
-    With one fixed relaxed posture in the null space, the differential IK raises the cup over the head with the
-    elbow and the wrist (the joints that move least for it), runs the wrist into its limit and then spins the
-    forearm past its speed limit. A person raising a cup overhead lifts the whole arm at the shoulder. So each
-    via-point gets its own posture, solved with InverseKinematics nearest to the start posture (the cup within
-    `max_tilt` of upright), and the null space follows a clamped cubic spline through them, timed like the cup
-    path (:func:`balero.demos.styles.cup_path`).
-
-    Args:
-        solver: the inverse-kinematics solver.
-        params: the trial's ``StyleParams``.
-        start_cup_position: (3,) world position of the cup at the start (m); via-points are offsets from it.
-        q_start: (7,) start posture (rad).
-        times: (S,) episode times (s) at which the plan is wanted.
-        hold: episode time at which the movement's time 0 is (s).
-        max_tilt: tilt allowed at the via-points (rad), default ``POSTURE_PLAN_TILT``.
-
-    Returns:
-        (S, 7) postures (rad).
-
-    Raises:
-        RuntimeError: if no posture holds the cup at some via-point.
-    """
-    from scipy.interpolate import CubicSpline
-
-    knot_times, knot_offsets = params.knots()
-    postures = [np.asarray(q_start, dtype=float)]
-    for offset in knot_offsets[2:]:
-        postures.append(solver.solve_start(np.asarray(start_cup_position) + offset, q_start, max_tilt=max_tilt))
-    spline = CubicSpline(knot_times[1:] + hold, np.array(postures), axis=0, bc_type="clamped")
-    return spline(np.clip(times, knot_times[1] + hold, knot_times[-1] + hold))

@@ -32,8 +32,10 @@ class Workspace:
 
     The defaults fit balero.sim's arm (upper arm 0.28 m, forearm 0.26 m, cup 5 cm off the hand) at its default
     posture: its straight-arm reach to the cup frame is 0.51-0.61 m depending on the direction, and above about
-    0.45 m over the start (0.15 m over the shoulder) it can no longer hold the cup upright within its joint
-    limits (both measured with :class:`balero.demos.ik.CupIK`).
+    0.45 m over the start (0.15 m over the shoulder) the presenter's inverse kinematics, whose null space stays
+    at the start posture, can no longer hold the cup upright within the joint limits (both measured with
+    :class:`balero.demos.ik.CupIK`; with the shoulder lifting the arm the cup could go higher, but the drops'
+    joint speeds then exceed their limits, see ``data/README.md``).
 
     Attributes:
         shoulder: (3,) shoulder centre relative to the cup's start position (m).
@@ -41,12 +43,6 @@ class Workspace:
         max_reach: largest shoulder-to-cup distance (m).
         max_height: highest cup offset above the start (m).
         max_acceleration: soft cap on the cup's acceleration (m/s^2).
-        min_height: lowest cup offset below the start (m), default -1 (no floor inside the reach shell).
-        max_speed: soft cap on the cup's speed (m/s), default 100 (none): a proxy for the joints' speed limits,
-            which the forward-model searches do not see.
-        overhead_height: above this offset over the start (m) the cup is overhead, default 100 (never) ...
-        overhead_min_forward: ... and must then be at least this far forward of the start (m): over the head, or
-            behind it, the wrist cannot hold the cup near upright.
     """
 
     shoulder: tuple[float, float, float] = (-0.35, -0.12, 0.30)
@@ -54,59 +50,22 @@ class Workspace:
     max_reach: float = 0.53
     max_height: float = 0.45
     max_acceleration: float = 40.0
-    min_height: float = -1.0
-    max_speed: float = 100.0
-    overhead_height: float = 100.0
-    overhead_min_forward: float = -1.0
 
     def violation(self, paths: np.ndarray) -> np.ndarray:
         """Largest workspace violation (m) per path; `paths` is (P, S, 3) offsets."""
         r = np.linalg.norm(paths - np.asarray(self.shoulder), axis=-1)
         over = np.maximum(np.maximum(r - self.max_reach, self.min_reach - r), paths[..., 2] - self.max_height)
-        over = np.maximum(over, self.min_height - paths[..., 2])
-        overhead = paths[..., 2] > self.overhead_height
-        over = np.maximum(over, np.where(overhead, self.overhead_min_forward - paths[..., 0], 0.0))
         return np.maximum(over, 0.0).max(axis=-1)
-
-    def penalty(self, paths: np.ndarray, dt: float) -> np.ndarray:
-        """The search penalty per path (same units as the forward model's cost, m) for leaving the workspace or
-        exceeding its acceleration and speed caps; `paths` is (P, S, 3) offsets sampled every `dt` s."""
-        accel = np.abs(np.diff(paths, 2, axis=1) / dt**2).max(axis=(1, 2))
-        penalty = 0.001 * np.maximum(accel - self.max_acceleration, 0) + 2.0 * self.violation(paths)
-        if self.max_speed < 100.0:
-            speed = np.linalg.norm(np.diff(paths, axis=1), axis=-1).max(axis=1) / dt
-            penalty = penalty + 0.1 * np.maximum(speed - self.max_speed, 0.0)
-        return penalty
 
     def project(self, params: styles.StyleParams) -> styles.StyleParams:
         """Moves every via-point of `params` into the workspace (a nominal mapped onto the arm's reach)."""
         shoulder = np.asarray(self.shoulder)
         offsets = params.offsets.copy()
-        offsets[:, 2] = np.clip(offsets[:, 2], self.min_height + 0.02, self.max_height - 0.02)
-        overhead = offsets[:, 2] > self.overhead_height
-        offsets[overhead, 0] = np.maximum(offsets[overhead, 0], self.overhead_min_forward + 0.02)
+        offsets[:, 2] = np.minimum(offsets[:, 2], self.max_height - 0.02)
         rel = offsets - shoulder
         r = np.linalg.norm(rel, axis=1, keepdims=True)
         rel *= np.clip(r, self.min_reach + 0.02, self.max_reach - 0.02) / r
         return styles.StyleParams(durations=params.durations, offsets=shoulder + rel, rest=params.rest)
-
-
-RAISED_STYLES: tuple[int, ...] = (3, 4)
-"""The styles performed with the arm raised overhead (the drops, C4 and C5): their posture follows the via-points
-(:func:`balero.demos.ik.posture_plan`) and they use :data:`RAISED_WORKSPACE`."""
-
-RAISED_WORKSPACE = Workspace(max_height=0.78, min_height=-0.08, max_speed=3.0, overhead_height=0.45,
-                             overhead_min_forward=-0.15)
-"""The cup workspace of the raised styles. With the shoulder lifting the arm (a posture plan), the arm holds the cup
-within 0.3 rad of upright up to ~0.8 m over the start (measured with :class:`balero.demos.ik.CupIK`), so the drops
-can start there if the cup is in front of the face (at least 0.15 m forward of the start's -0.35 m to the
-shoulder: nearer the head, or behind it, the wrist cannot keep it near upright); below ~0.1 m under the start the wrist and forearm leave their speed limits on the way down, and
-a cup faster than ~3 m/s over that height takes the shoulder past its 12 rad/s."""
-
-
-def workspace_for(label: int, default: Workspace = Workspace()) -> Workspace:
-    """The workspace of style `label`: :data:`RAISED_WORKSPACE` for the raised styles, else `default`."""
-    return RAISED_WORKSPACE if label in RAISED_STYLES else default
 
 
 def style_bounds(label: int, nominal: styles.StyleParams) -> tuple[np.ndarray, np.ndarray]:
@@ -180,7 +139,9 @@ def robust_cost(vectors: np.ndarray, rest: float, geometry: forward_model.CupBal
     pred = forward_model.predict(paths, DT, geometry)
     cost = pred.cost().reshape(len(variants), n_cand)
     caught = pred.caught.reshape(len(variants), n_cand)
-    penalty = workspace.penalty(paths, DT).reshape(len(variants), n_cand)
+    accel = np.abs(np.diff(paths, 2, axis=1) / DT**2).max(axis=(1, 2)).reshape(len(variants), n_cand)
+    reach = workspace.violation(paths).reshape(len(variants), n_cand)
+    penalty = 0.001 * np.maximum(accel - workspace.max_acceleration, 0) + 2.0 * reach
     total = (cost + penalty).mean(axis=0)
     rate = caught[1:].mean(axis=0) if perturb is not None else caught[0].astype(float)
     return total, rate
@@ -283,25 +244,22 @@ def search_nominal(label: int, start: styles.StyleParams, *,
 
 def _search_style(args):
     label, generations, seed, workspace, drake_generations = args
-    workspace = workspace_for(label, workspace)
     start = workspace.project(styles.appendix_a_nominal(label))
     from balero.demos import generate
 
     nominal, info = search_nominal(label, start, workspace=workspace, generations=generations,
                                    geometry=generate.sim_geometry(),
                                    random_state=np.random.SeedSequence([seed, label]))
-    info["drake_before_refinement"] = check_in_drake(nominal, label)
+    info["drake_before_refinement"] = check_in_drake(nominal)
     if drake_generations > 0:
         nominal, info["drake_refinement"] = refine_in_drake(label, nominal, generations=drake_generations,
                                                             random_state=np.random.SeedSequence([seed, label, 1]))
-    info["drake"] = check_in_drake(nominal, label)
+    info["drake"] = check_in_drake(nominal)
     return label, nominal, info
 
 
-def check_in_drake(nominal: styles.StyleParams, label: int | None = None) -> dict:
+def check_in_drake(nominal: styles.StyleParams) -> dict:
     """Executes a nominal (no variability, no noise) in the Drake world without correction.
-
-    `label` (optional) is the nominal's style: a raised style's posture follows its via-points, as its trials' do.
 
     Returns:
         ``{"ik_feasible", "caught", "min_ball_cup_distance"}``.
@@ -312,20 +270,16 @@ def check_in_drake(nominal: styles.StyleParams, label: int | None = None) -> dic
     quiet = variability.VariabilityModel(motor_noise=0.0)
     intent = variability.Intent(params=nominal, start_offset=np.zeros(3), posture_offset=np.zeros(7),
                                 noise_seed=0, tempo=1.0, gains=np.ones(3))
-    try:
-        plan, _, _ = generate.plan_commanded(nominal, intent, quiet, posture_planned=label in RAISED_STYLES)
-    except RuntimeError:
-        return {"ik_feasible": False, "caught": False, "min_ball_cup_distance": 1.0}
+    plan, _, _ = generate.plan_commanded(nominal, intent, quiet)
     result = sim.simulate_episode((plan.times, plan.q), correction=False)
     return {"ik_feasible": bool(plan.feasible()), "caught": bool(result.caught),
             "min_ball_cup_distance": float(result.min_ball_cup_distance)}
 
 
-def drake_cost(params: styles.StyleParams, copies: list[styles.StyleParams],
-               label: int | None = None) -> tuple[float, float]:
-    """Scores a nominal of style `label` in the Drake world: the mean over it and its perturbed ``copies`` of -1 per
-    catch, else the closest ball-cup distance (m, >= 0). Returns (cost, catch rate)."""
-    outcomes = [check_in_drake(p, label) for p in [params, *copies]]
+def drake_cost(params: styles.StyleParams, copies: list[styles.StyleParams]) -> tuple[float, float]:
+    """Scores a nominal in the Drake world: the mean over it and its perturbed ``copies`` of -1 per catch, else
+    the closest ball-cup distance (m, >= 0). Returns (cost, catch rate)."""
+    outcomes = [check_in_drake(p) for p in [params, *copies]]
     scores = [-1.0 if o["caught"] and o["ik_feasible"] else o["min_ball_cup_distance"] + (0 if o["ik_feasible"]
                                                                                           else 1.0)
               for o in outcomes]
@@ -365,7 +319,7 @@ def refine_in_drake(label: int, start: styles.StyleParams, *, generations: int =
         scale, shift = _perturbations(rng, n_perturb, n_via, timing_cv, scatter)
         cand = np.vstack([vecs, best_x])
         costs = np.array([drake_cost(styles.StyleParams.from_vector(v, rest=start.rest),
-                                     copies_of(v, scale, shift), label)[0] for v in cand])
+                                     copies_of(v, scale, shift))[0] for v in cand])
         episodes += len(cand) * (n_perturb + 1)
         i = int(np.argmin(costs))
         return costs[:-1], costs[i], cand[i], len(cand)
@@ -374,7 +328,7 @@ def refine_in_drake(label: int, start: styles.StyleParams, *, generations: int =
     _, best_x, _, gens = _cma(x0, sigma0, lo, hi, popsize, generations, int(rng.integers(1, 2**31 - 1)), score)
     nominal = styles.StyleParams.from_vector(best_x, rest=start.rest)
     check = np.random.default_rng(12345)
-    cost, rate = drake_cost(nominal, copies_of(best_x, *_perturbations(check, 4, n_via, timing_cv, scatter)), label)
+    cost, rate = drake_cost(nominal, copies_of(best_x, *_perturbations(check, 4, n_via, timing_cv, scatter)))
     return nominal, {"drake_cost": cost, "drake_catch_rate": rate, "episodes": episodes + 5,
                      "generations": gens, "improved": bool(not np.allclose(best_x, x0))}
 

@@ -186,7 +186,9 @@ def replan_catch(intent: Intent, *, geometry: forward_model.CupBallGeometry = fo
         if execution_error is not None:
             paths = paths + execution_error(times)[None]
         pred = forward_model.predict(paths, search.DT, geometry)
-        return pred.cost() + workspace.penalty(paths, search.DT), pred
+        accel = np.abs(np.diff(paths, 2, axis=1) / search.DT**2).max(axis=(1, 2))
+        penalty = 0.001 * np.maximum(accel - workspace.max_acceleration, 0) + 2.0 * workspace.violation(paths)
+        return pred.cost() + penalty, pred
 
     def to_params(free_vector):
         v = base.copy()

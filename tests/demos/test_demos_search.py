@@ -16,30 +16,6 @@ def test_c3_box_keeps_the_loop_sideways_and_c9_level():
     np.testing.assert_allclose(hi9[z] - lo9[z], 0.06)
 
 
-def test_raised_workspace_has_a_floor_and_a_higher_ceiling():
-    ws = search.RAISED_WORKSPACE
-    assert search.workspace_for(3) is ws and search.workspace_for(4) is ws
-    assert search.workspace_for(0) == search.Workspace()
-    assert ws.max_height > search.Workspace().max_height + 0.25
-    inside = np.array([[[-0.1, -0.05, 0.4], [-0.1, -0.05, 0.0]]])
-    below = np.array([[[-0.1, -0.05, 0.4], [-0.1, -0.05, ws.min_height - 0.05]]])
-    np.testing.assert_allclose(ws.violation(inside), 0.0)
-    np.testing.assert_allclose(ws.violation(below), 0.05)
-    assert search.Workspace().violation(below)[0] == 0.0  # the default workspace has no floor
-    # Projection moves via-points above the ceiling or below the floor inside, and leaves the others.
-    params = styles.StyleParams(durations=[0.4, 0.4, 0.3],
-                                offsets=[[-0.2, -0.05, 0.95], [-0.1, -0.05, -0.3], [-0.1, -0.05, 0.2]])
-    projected = ws.project(params).offsets
-    assert ws.violation(params.offsets[None])[0] > 0.15
-    np.testing.assert_allclose(ws.violation(projected[None]), 0.0)
-    np.testing.assert_allclose(projected[2], params.offsets[2])  # already inside: left alone
-    assert ws.max_height - 0.05 < projected[0, 2] <= ws.max_height - 0.02
-    assert projected[0, 0] >= ws.overhead_min_forward  # overhead the cup must be in front of the face
-    np.testing.assert_allclose(projected[1, 2], ws.min_height + 0.02)
-    behind = np.array([[[ws.overhead_min_forward - 0.03, -0.05, ws.overhead_height + 0.05]]])
-    np.testing.assert_allclose(ws.violation(behind), 0.03)
-
-
 def test_drake_cost_rewards_a_catch_and_measures_a_miss():
     nominals, _ = styles.load_nominals()
     cost, rate = search.drake_cost(nominals[0], [])

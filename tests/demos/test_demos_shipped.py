@@ -58,7 +58,8 @@ def test_styles_are_physically_distinct(data):
     drops, others = (3, 4), (0, 1, 2, 5, 6, 7, 8)
     swings = (0, 1, 2, 7, 8)
     # The drops have the largest vertical range and by far the fastest down-stroke. (Their range is ~0.55 m,
-    # not the paper's > 1.2 m: balero.sim's arm cannot hold the cup upright higher; see the demos README.)
+    # not the paper's > 1.2 m, which no movement of balero.sim's arm reaches; see the demos README and
+    # benchmarks/drop_envelope.py.)
     assert min(ranges[k][2] for k in drops) > max(ranges[k][2] for k in others)
     assert max(down[k] for k in drops) < min(down[k] for k in swings)  # (negative: downward speeds)
     for k in (0, 1, 2):  # the sideways jerk, pumping and loop move mostly in y
