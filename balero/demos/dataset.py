@@ -105,12 +105,43 @@ class Demonstrations:
         """Episode times (T_n,) in s of trial n's frames."""
         return self.metadata["window_start"][n] + np.arange(len(self.sequences[n])) / self.sample_rate
 
+    def style_statistics(self) -> list[dict]:
+        """Per style, the medians over its trials of what tells the styles apart physically.
+
+        Returns:
+            One dict per style, in label order: ``trials``, ``seconds`` (trial length, s), ``cup_range`` ((3,)
+            x, y, z range of the cup path, m), ``peak_speed`` (largest cup speed, m/s) and ``down_stroke``
+            (the fastest downward cup speed, m/s, negative). The medians are NaN for a style with no trials.
+        """
+        out = []
+        for k in range(self.n_styles):
+            idx = np.flatnonzero(self.labels == k)
+            paths = [np.asarray(self.cup_paths[i], dtype=float) for i in idx]
+            velocities = [np.gradient(p, 1.0 / self.sample_rate, axis=0) for p in paths if len(p) > 1]
+
+            def median(values, shape=()):
+                return np.median(values, axis=0) if len(values) else np.full(shape, np.nan)
+
+            out.append({"trials": int(idx.size),
+                        "seconds": float(median([len(self.sequences[i]) / self.sample_rate for i in idx])),
+                        "cup_range": median([np.ptp(p, axis=0) for p in paths], (3,)),
+                        "peak_speed": float(median([np.linalg.norm(v, axis=1).max() for v in velocities])),
+                        "down_stroke": float(median([v[:, 2].min() for v in velocities]))})
+        return out
+
     def describe(self) -> str:
-        """A short human-readable summary."""
+        """A short human-readable summary: sizes, then one row of physical medians per style."""
+        seconds = np.array([len(s) for s in self.sequences]) / self.sample_rate
         lines = [f"{len(self)} Balero demonstrations at {self.sample_rate:g} Hz, "
-                 f"{sorted(set(len(s) for s in self.sequences))} frames each"]
-        for k, name in enumerate(self.style_names):
-            lines.append(f"  {k}: {name:<30s} {self.counts()[k]:3d} trials")
+                 f"{seconds.min():.2f}-{seconds.max():.2f} s long (median {np.median(seconds):.2f} s)",
+                 f"  {'style':<33s} {'trials':>6s} {'length':>7s} {'cup range x / y / z':>20s} "
+                 f"{'peak speed':>11s} {'down-stroke':>12s}",
+                 f"  {'':<33s} {'':>6s} {'(s)':>7s} {'(m)':>20s} {'(m/s)':>11s} {'(m/s)':>12s}"]
+        for k, (name, st) in enumerate(zip(self.style_names, self.style_statistics())):
+            x, y, z = st["cup_range"]
+            lines.append(f"  {k}: {name:<30s} {st['trials']:6d} {st['seconds']:7.2f} "
+                         f"{x:6.2f} / {y:4.2f} / {z:4.2f} {st['peak_speed']:11.2f} {st['down_stroke']:12.2f}")
+        lines.append("  (medians over each style's trials)")
         return "\n".join(lines)
 
 

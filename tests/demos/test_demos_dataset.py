@@ -118,3 +118,29 @@ def test_replace_style_keeps_the_order_of_the_other_trials():
     np.testing.assert_array_equal(fewer.labels, [0, 2, 3, 5, 6])
     with pytest.raises(ValueError, match="must all be of style 2"):
         dataset.replace_style(data, 2, _tiny(n=2))
+
+
+def test_style_statistics_are_the_medians_of_the_cup_paths():
+    # Three trials of style 0 fall straight down at 1, 2 and 4 m/s for 1 s; style 1 moves sideways at 0.5 m/s;
+    # the other styles have no trials.
+    t = np.arange(201) / 200.0
+    falls = [np.stack([0 * t, 0 * t, -v * t], axis=1) for v in (1.0, 2.0, 4.0)]
+    side = [np.stack([0 * t, 0.5 * t, 0 * t], axis=1)]
+    paths = falls + side
+    data = dataset.Demonstrations(
+        sequences=[np.zeros((len(p), 14)) for p in paths], labels=[0, 0, 0, 1], style_names=styles.STYLE_NAMES,
+        sample_rate=200.0, cup_paths=paths, ball_paths=paths,
+        commanded=[(np.linspace(0, 1, 11), np.zeros((11, 7))) for _ in paths],
+        metadata={"window_start": np.zeros(4), "catch_time": np.ones(4), "onset_time": np.zeros(4),
+                  "seed": np.arange(4)})
+    stats = data.style_statistics()
+    assert [s["trials"] for s in stats] == [3, 1] + [0] * 7
+    np.testing.assert_allclose(stats[0]["cup_range"], [0.0, 0.0, 2.0])
+    np.testing.assert_allclose([stats[0]["peak_speed"], stats[0]["down_stroke"]], [2.0, -2.0])
+    np.testing.assert_allclose(stats[0]["seconds"], 201 / 200.0)
+    np.testing.assert_allclose(stats[1]["cup_range"], [0.0, 0.5, 0.0])
+    np.testing.assert_allclose([stats[1]["peak_speed"], stats[1]["down_stroke"]], [0.5, 0.0], atol=1e-12)
+    assert np.isnan(stats[2]["peak_speed"]) and np.all(np.isnan(stats[2]["cup_range"]))
+    text = data.describe()
+    assert "4 Balero demonstrations at 200 Hz, 1.00-1.00 s long" in text
+    assert "0: C1 sideways short jerk" in text and "-2.00" in text
