@@ -6,7 +6,10 @@ Fits the study's learner (H = 35, ``mu_mode="zero"`` template selection) twice o
 - from the labels themselves (``init_params=labels``: q(z^n) starts at 0.999 on the true style).
 
 and prints, for each fit, the bound that selects restarts (``selection_bound_``), the number of templates and the
-agreement with the labels. The learner never sees the labels otherwise. Reading it:
+agreement with the labels. The learner never sees the labels otherwise. It then splits each bound into its terms
+(``bound_terms_``): the data fit (expected log-likelihood under q(Theta)), the parameters' KL from their priors
+(summed over templates) and the assignment terms, so a partition's advantage can be read as better fit, cheaper
+parameters, or both. Reading it:
 
 - the labels' fit has the highest bound and keeps the labels: the bound prefers the true partition, and a
   shortfall of the study is a search problem (more or better restarts would close it);
@@ -36,8 +39,11 @@ def fit(sequences, labels, args, init, seed):
         warnings.simplefilter("ignore", ConvergenceWarning)
         model.fit(sequences)
     agreement = clustering_agreement(labels, model.responsibilities_.argmax(axis=1))
+    terms = model.bound_terms_
     return dict(bound=model.selection_bound_, templates=model.n_templates_, ari=agreement.ari, nmi=agreement.nmi,
-                seconds=time.perf_counter() - start)
+                seconds=time.perf_counter() - start, fit=terms["data_fit"], kl=sum(terms["parameter_kl"]),
+                kl_per_template=sum(terms["parameter_kl"]) / model.n_templates_,
+                assignments=terms["assignment_prior"] + terms["assignment_entropy"])
 
 
 def main():
@@ -62,6 +68,13 @@ def main():
         results.append((name, res))
         print(f"{name:<20} {res['bound']:>14.1f} {res['templates']:>9d} {res['ari']:>6.3f} {res['nmi']:>6.3f} "
               f"{res['seconds']:>6.0f}", flush=True)
+    print(f"\nthe bounds' terms (mu_refine_iter = 0, so the selection bound is the final one):\n"
+          f"{'start':<20} {'data fit':>12} {'param KL':>10} {'KL/template':>11} {'z terms':>8} {'fit - labels':>12} "
+          f"{'KL - labels':>11}")
+    for name, res in results:
+        print(f"{name:<20} {res['fit']:>12.1f} {res['kl']:>10.1f} {res['kl_per_template']:>11.1f} "
+              f"{res['assignments']:>8.1f} {res['fit'] - results[0][1]['fit']:>+12.1f} "
+              f"{res['kl'] - results[0][1]['kl']:>+11.1f}")
     label_fit = results[0][1]
     best_name, best = max(results[1:], key=lambda x: x[1]["bound"])
     print(f"best free restart: {best_name}, bound {best['bound']:.1f}, ARI {best['ari']:.3f}; the labels' fit: bound "

@@ -182,6 +182,21 @@ def _bound(L, r, post, hyper, gamma, K0, priors) -> float:
     return float(np.sum(r * L) + assignments.expected_log_dirichlet(r, gamma, K0) + np.sum(entr(r)) - np.sum(kl))
 
 
+def _bound_terms(L, r, post, hyper, gamma, K0, priors) -> dict:
+    """The terms of :func:`_bound`, to tell what a partition's F is made of (``BayesianLGSSMMixture.bound_terms_``).
+
+    ``data_fit`` is sum_nk q(z^n = k) L_nk: the expected log-likelihood under q(Theta), its parameter-uncertainty
+    offsets (MATH.md §4) included; ``parameter_kl`` is KL(q(Theta_k) || p(Theta_k)) per component.
+    """
+    kl = np.atleast_1d(parameters.kl_parameters(post, hyper, priors))
+    data_fit = float(np.sum(r * L))
+    assignment_prior = float(assignments.expected_log_dirichlet(r, gamma, K0))
+    assignment_entropy = float(np.sum(entr(r)))
+    return dict(total=data_fit + assignment_prior + assignment_entropy - float(np.sum(kl)), data_fit=data_fit,
+                parameter_kl=[float(x) for x in kl], assignment_prior=assignment_prior,
+                assignment_entropy=assignment_entropy)
+
+
 def _initial_state(data: SequenceData, settings: dict, K: int, rng: np.random.Generator) -> dict:
     H = settings["hidden_dim"]
     T = data.v.shape[0]
@@ -309,7 +324,7 @@ def _run(data: SequenceData, settings: dict, state: dict, max_iter: int, progres
         r=r, post=post, hyper=hyper, gamma=gamma, K0=K0, components=components, L=L, lower_bound=bounds[-1],
         lower_bounds=bounds, n_iter=n_iter, converged=converged, decreases=decreases, prune_iterations=prune_marks,
         phase_switches=switches, selection_bound=bounds[switches[0] - 1] if switches else bounds[-1],
-        merges=merges, merge_trials=merge_trials,
+        merges=merges, merge_trials=merge_trials, bound_terms=_bound_terms(L, r, post, hyper, gamma, K0, priors),
     )
 
 
@@ -537,6 +552,12 @@ class BayesianLGSSMMixture:
             bound may move by their residual mass there, MATH.md §8).
         phase_switches_: indices into lower_bounds_ of the bound re-evaluated when mu_t is unfrozen
             (``mu_refine_iter``); lower_bounds_ is non-decreasing within each phase.
+        bound_terms_: what the final bound ``lower_bound_`` is made of, a dict: ``data_fit`` (sum over sequences
+            and templates of q(z) times the expected log-likelihood under q(Theta), whose parameter-uncertainty
+            offsets are included), ``parameter_kl`` (per template, KL of q(Theta_k) from its prior),
+            ``assignment_prior`` (E log p(z) under the Dirichlet), ``assignment_entropy`` (of q(z)) and ``total``
+            = data_fit + assignment_prior + assignment_entropy - sum(parameter_kl). ``benchmarks/bound_vs_labels.py``
+            compares partitions by these terms. None for a model saved before it existed.
         merges_: the merge moves kept for the kept restart (``merge_moves``), each a dict with the merged
             components (``kept``, ``absorbed``, indices of the initial components), ``bound_before``,
             ``bound_unmerged`` (the incumbent given the same rounds), ``bound_after``, the VB ``rounds`` it took
@@ -815,6 +836,9 @@ class BayesianLGSSMMixture:
         self.prune_iterations_ = list(res["prune_iterations"])
         self.phase_switches_ = list(res.get("phase_switches", []))
         self.merges_ = [dict(m) for m in res.get("merges", [])]
+        terms = res.get("bound_terms")
+        self.bound_terms_ = None if terms is None else {
+            **terms, "parameter_kl": [terms["parameter_kl"][k] for k in relabel]}
         self.mu_refined_ = bool(self.phase_switches_) or self.mu_mode == "free" or bool(getattr(self, "mu_refined_", False))
         self.mean_, self.scale_ = standardisation.mean, standardisation.scale
         labels = np.argmax(self.responsibilities_, axis=1)

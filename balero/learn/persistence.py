@@ -84,7 +84,8 @@ def save_mixture(model, path) -> None:
         params=_jsonable(model.get_params()),
         fitted={k: _jsonable(getattr(model, k)) for k in _FITTED_SCALARS}
         | dict(
-            restarts_=_jsonable(getattr(model, "restarts_", [])), bound_decreases_=_jsonable(model.bound_decreases_)
+            restarts_=_jsonable(getattr(model, "restarts_", [])), bound_decreases_=_jsonable(model.bound_decreases_),
+            bound_terms_=_jsonable(getattr(model, "bound_terms_", None)),
         ),
         arrays={k: dict(shape=list(v.shape), dtype=str(v.dtype), sha256=_sha256(v)) for k, v in arrays.items()},
     )
@@ -141,6 +142,7 @@ def load_mixture(cls, path):
         model.hyper_ = Hyperparameters(**{f: arrays[f"hyper.{f}"] for f in Hyperparameters._fields})
         for name in _TOP_ARRAYS:
             setattr(model, name, arrays[name])
+        model.bound_terms_ = None  # files written before bound_terms_ existed lack it
         for name, value in meta["fitted"].items():
             setattr(model, name, value)
     except (KeyError, TypeError) as err:

@@ -238,6 +238,26 @@ def test_mu_update_is_a_stationary_point(small_data, mu_mode):
                 assert abs(vals[0] - vals[1]) / (2 * eps) < 1e-6 * scale, (field, k, t, i)
 
 
+@pytest.mark.parametrize("refine", [0, 10])
+def test_bound_terms_add_up_to_the_bound_and_match_a_recomputation(small_data, refine):
+    seqs, _ = small_data
+    model = BayesianLGSSMMixture(n_components=3, hidden_dim=3, max_iter=30, mu_refine_iter=refine, random_state=2)
+    model.fit(seqs)
+    terms = model.bound_terms_
+    assert len(terms["parameter_kl"]) == model.n_templates_ and min(terms["parameter_kl"]) > 0
+    total = terms["data_fit"] + terms["assignment_prior"] + terms["assignment_entropy"] - sum(terms["parameter_kl"])
+    np.testing.assert_allclose([terms["total"], total], model.lower_bound_, rtol=1e-12)
+    # Brute force from the fitted attributes: the data fit from L_nk of the training sequences, the KL per template
+    # from the fitted posteriors (in the fitted templates' order).
+    L = model._loglik(seqs)
+    np.testing.assert_allclose(terms["data_fit"], np.sum(model.responsibilities_ * L), rtol=1e-9)
+    priors = mx._settings(model)["priors"]
+    if refine:
+        priors = priors._replace(mu_mode="free")
+    np.testing.assert_allclose(terms["parameter_kl"], par.kl_parameters(model.post_, model.hyper_, priors),
+                               rtol=1e-12)
+
+
 def test_fit_predict_equals_fit_then_predict_and_seed_reproduces(small_data):
     seqs, _ = small_data
     kw = dict(n_components=3, hidden_dim=3, max_iter=30, random_state=11)

@@ -34,6 +34,7 @@ def test_round_trip_reproduces_predictions_and_samples(tmp_path, model_and_data)
     assert loaded.n_templates_ == model.n_templates_
     assert loaded.lower_bounds_ == model.lower_bounds_
     assert loaded.restarts_ == model.restarts_
+    assert loaded.bound_terms_ == model.bound_terms_ and loaded.bound_terms_["total"] == model.lower_bound_
     assert loaded.get_params()["hidden_dim"] == 2
 
 
@@ -110,3 +111,19 @@ def test_wrong_version_and_foreign_files_are_refused(tmp_path, model_and_data):
     with pytest.raises(FileNotFoundError):
         BayesianLGSSMMixture.load(tmp_path / "missing.npz")
     assert zipfile.is_zipfile(path)
+
+
+def test_a_file_written_before_bound_terms_existed_still_loads(tmp_path, model_and_data):
+    model, seqs = model_and_data
+    path = tmp_path / "m.npz"
+    model.save(path)
+    with np.load(path) as npz:
+        arrays = {k: npz[k] for k in npz.files}
+    meta = json.loads(arrays["__metadata__"].tobytes())
+    del meta["fitted"]["bound_terms_"]
+    arrays["__metadata__"] = np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8)
+    with open(path, "wb") as fh:
+        np.savez(fh, **arrays)
+    loaded = BayesianLGSSMMixture.load(path)
+    assert loaded.bound_terms_ is None
+    np.testing.assert_array_equal(loaded.predict_proba(seqs), model.predict_proba(seqs))
