@@ -18,6 +18,17 @@ def model_and_data():
     return model, seqs
 
 
+def _edit_metadata(path, edit):
+    """Rewrites a saved model's metadata with ``edit(meta)`` (in place), leaving its arrays as they are."""
+    with np.load(path) as npz:
+        arrays = {k: npz[k] for k in npz.files}
+    meta = json.loads(arrays["__metadata__"].tobytes())
+    edit(meta)
+    arrays["__metadata__"] = np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8)
+    with open(path, "wb") as fh:
+        np.savez(fh, **arrays)
+
+
 def test_round_trip_reproduces_predictions_and_samples(tmp_path, model_and_data):
     model, seqs = model_and_data
     path = tmp_path / "model.npz"
@@ -91,13 +102,7 @@ def test_wrong_version_and_foreign_files_are_refused(tmp_path, model_and_data):
     model, _ = model_and_data
     path = tmp_path / "m.npz"
     model.save(path)
-    with np.load(path) as npz:
-        arrays = {k: npz[k] for k in npz.files}
-    meta = json.loads(arrays["__metadata__"].tobytes())
-    meta["version"] = persistence.FORMAT_VERSION + 1
-    arrays["__metadata__"] = np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8)
-    with open(path, "wb") as fh:
-        np.savez(fh, **arrays)
+    _edit_metadata(path, lambda meta: meta.update(version=persistence.FORMAT_VERSION + 1))
     with pytest.raises(ValueError, match="format version"):
         BayesianLGSSMMixture.load(path)
     other = tmp_path / "other.npz"
@@ -117,13 +122,7 @@ def test_a_file_written_before_bound_terms_existed_still_loads(tmp_path, model_a
     model, seqs = model_and_data
     path = tmp_path / "m.npz"
     model.save(path)
-    with np.load(path) as npz:
-        arrays = {k: npz[k] for k in npz.files}
-    meta = json.loads(arrays["__metadata__"].tobytes())
-    del meta["fitted"]["bound_terms_"]
-    arrays["__metadata__"] = np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8)
-    with open(path, "wb") as fh:
-        np.savez(fh, **arrays)
+    _edit_metadata(path, lambda meta: meta["fitted"].pop("bound_terms_"))
     loaded = BayesianLGSSMMixture.load(path)
     assert loaded.bound_terms_ is None
     np.testing.assert_array_equal(loaded.predict_proba(seqs), model.predict_proba(seqs))
