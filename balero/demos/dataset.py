@@ -113,15 +113,14 @@ class Demonstrations:
             x, y, z range of the cup path, m), ``peak_speed`` (largest cup speed, m/s) and ``down_stroke``
             (the fastest downward cup speed, m/s, negative). The medians are NaN for a style with no trials.
         """
+        def median(values, shape=()):
+            return np.median(values, axis=0) if len(values) else np.full(shape, np.nan)
+
         out = []
         for k in range(self.n_styles):
             idx = np.flatnonzero(self.labels == k)
             paths = [np.asarray(self.cup_paths[i], dtype=float) for i in idx]
             velocities = [np.gradient(p, 1.0 / self.sample_rate, axis=0) for p in paths if len(p) > 1]
-
-            def median(values, shape=()):
-                return np.median(values, axis=0) if len(values) else np.full(shape, np.nan)
-
             out.append({"trials": int(idx.size),
                         "seconds": float(median([len(self.sequences[i]) / self.sample_rate for i in idx])),
                         "cup_range": median([np.ptp(p, axis=0) for p in paths], (3,)),

@@ -178,12 +178,11 @@ def _e_step(
 
 def _bound(L, r, post, hyper, gamma, K0, priors) -> float:
     """F of MATH.md §7 with q(h) optimal (L from the filter form)."""
-    kl = parameters.kl_parameters(post, hyper, priors)
-    return float(np.sum(r * L) + assignments.expected_log_dirichlet(r, gamma, K0) + np.sum(entr(r)) - np.sum(kl))
+    return _bound_terms(L, r, post, hyper, gamma, K0, priors)["total"]
 
 
 def _bound_terms(L, r, post, hyper, gamma, K0, priors) -> dict:
-    """The terms of :func:`_bound`, to tell what a partition's F is made of (``BayesianLGSSMMixture.bound_terms_``).
+    """The terms of F (:func:`_bound`), to tell what a partition's F is made of (``BayesianLGSSMMixture.bound_terms_``).
 
     ``data_fit`` is sum_nk q(z^n = k) L_nk: the expected log-likelihood under q(Theta), its parameter-uncertainty
     offsets (MATH.md §4) included; ``parameter_kl`` is KL(q(Theta_k) || p(Theta_k)) per component.

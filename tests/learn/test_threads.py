@@ -27,7 +27,8 @@ def test_every_item_runs_once_with_its_threads_scratch_space():
 
 
 def test_blas_is_held_to_one_thread_while_our_threads_run():
-    threadpoolctl = pytest.importorskip("threadpoolctl")
+    import threadpoolctl  # always installed: scikit-learn, a dependency of balero, requires it
+
     inside = []
     threads.run_interleaved(
         lambda i, _: inside.append(max(p["num_threads"] for p in threadpoolctl.threadpool_info()
