@@ -1,6 +1,7 @@
 """Is a clustering short of the labels because of the search or because of the model? (a study side run)
 
-Fits the study's learner (H = 35, ``mu_mode="zero"`` template selection) twice over on a labelled dataset:
+Fits the study's learner (H = 35, ``mu_mode="zero"`` template selection; ``--mu-mode free`` fits the paper's own
+model, with mu_t as free type-II ML estimates, instead) twice over on a labelled dataset:
 
 - from free restarts, as ``balero run`` does (k-means and random starts, one per seed), and
 - from the labels themselves (``init_params=labels``: q(z^n) starts at 0.999 on the true style).
@@ -17,6 +18,7 @@ parameters, or both. Reading it:
   bound itself prefers another partition, and no search will recover the labels with this model.
 
 Usage: python benchmarks/bound_vs_labels.py [--data FILE.npz] [--seeds 0 1 2 3] [--max-iter 150]
+       [--n-components 20] [--hidden-dim 35] [--mu-mode zero|free|bayes]
 """
 
 import argparse
@@ -33,7 +35,8 @@ from balero.learn.mixture import ConvergenceWarning
 
 def fit(sequences, labels, args, init, seed):
     model = BayesianLGSSMMixture(n_components=args.n_components, hidden_dim=args.hidden_dim, max_iter=args.max_iter,
-                                 tol=1e-6, init_params=init, mu_refine_iter=0, random_state=seed)
+                                 tol=1e-6, init_params=init, mu_mode=args.mu_mode, mu_refine_iter=0,
+                                 random_state=seed)
     start = time.perf_counter()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", ConvergenceWarning)
@@ -53,11 +56,13 @@ def main():
     parser.add_argument("--max-iter", type=int, default=150, help="VB rounds per fit (the study: 150)")
     parser.add_argument("--n-components", type=int, default=20, help="K0 of every fit (the labels' fit too)")
     parser.add_argument("--hidden-dim", type=int, default=35)
+    parser.add_argument("--mu-mode", choices=("zero", "free", "bayes"), default="zero",
+                        help="the template-selection model (the study: zero; the paper: free)")
     args = parser.parse_args()
     data = demos.load_default() if args.data is None else demos.load(args.data)
     labels = np.asarray(data.labels)
     print(f"{len(data.sequences)} sequences, {np.unique(labels).size} labels; K0 = {args.n_components}, "
-          f"H = {args.hidden_dim}, {args.max_iter} rounds per fit")
+          f"H = {args.hidden_dim}, mu_mode = {args.mu_mode}, {args.max_iter} rounds per fit")
     rows = [("labels", "labels", None)] + [
         (f"seed {s} ({'kmeans' if i % 2 == 0 else 'random'})", "kmeans" if i % 2 == 0 else "random", s)
         for i, s in enumerate(args.seeds)]

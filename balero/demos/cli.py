@@ -94,9 +94,7 @@ def _search(args) -> int:
             old, old_info = styles.load_nominals(out)
         except ValueError:
             old, old_info = styles.load_nominals()
-        old.update(nominals)
-        old_info.setdefault("scores", {}).update(info["scores"])
-        nominals, info = old, {**old_info, "source": info["source"]}
+        nominals, info = search.merge_searched(old, old_info, nominals, info)
     styles.save_nominals(nominals, out, info)
     print(json.dumps(info["scores"], indent=1))
     print(f"wrote {out}")

@@ -376,3 +376,24 @@ def search_all(labels, *, generations: int = 60, seed: int = 0, jobs: int = 1, p
                        f"seed {seed}"),
             "scores": {str(k): v[1] for k, v in sorted(out.items())}}
     return {k: v[0] for k, v in out.items()}, info
+
+
+def merge_searched(old: dict, old_info: dict, new: dict, new_info: dict) -> tuple[dict, dict]:
+    """Puts the nominals of a partial search (some styles) into a full set, keeping each style's provenance.
+
+    The merged ``info["source"]`` stays that of the styles not searched again, and ``info["sources"]`` names,
+    per searched style label, the search that made it (a later search of the same style replaces it), so a
+    partial run never claims the other styles were made its way.
+
+    Args:
+        old, old_info: the full set and its info (``load_nominals``).
+        new, new_info: the searched styles and their info (``search_all``).
+
+    Returns:
+        (label -> StyleParams, info).
+    """
+    nominals = {**old, **new}
+    info = {**old_info}
+    info["scores"] = {**old_info.get("scores", {}), **new_info.get("scores", {})}
+    info["sources"] = {**old_info.get("sources", {}), **{str(k): new_info["source"] for k in sorted(new)}}
+    return nominals, info

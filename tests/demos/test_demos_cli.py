@@ -36,3 +36,21 @@ def test_figures_are_drawn(tmp_path):
     assert len(fig.axes) == 14
     with pytest.raises(ValueError, match="need 2"):
         figures.plot_trials(small.subset([0]), label=int(small.labels[0]))
+
+
+def test_a_partial_nominal_search_keeps_the_other_styles_and_their_provenance(tmp_path, monkeypatch, capsys):
+    from balero.demos import search, styles
+
+    shipped, shipped_info = styles.load_nominals()
+    searched = styles.appendix_a_nominal(2)
+    fake_info = {"source": "a partial search, seed 7", "scores": {"2": {"cost": 0.5}}}
+    monkeypatch.setattr(search, "search_all", lambda labels, **kw: ({2: searched}, fake_info))
+    out = tmp_path / "nominals.json"
+    for _ in range(2):  # into the shipped set (no file yet), then into the file it wrote
+        assert cli.main(["--search-nominals", "--styles", "2", "--out", str(out), "--no-progress"]) == 0
+        nominals, info = styles.load_nominals(str(out))
+        assert nominals[2].to_json() == searched.to_json()
+        assert all(nominals[k].to_json() == shipped[k].to_json() for k in shipped if k != 2)
+        assert info["source"] == shipped_info["source"]  # the other eight were not made by this search
+        assert info["sources"] == {"2": "a partial search, seed 7"}
+        assert info["scores"]["2"] == {"cost": 0.5} and info["scores"]["0"] == shipped_info["scores"]["0"]
