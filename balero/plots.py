@@ -107,24 +107,31 @@ def plot_catch_rates(with_correction, without_correction, path, *, labels=None):
     return _save(fig, path)
 
 
-def plot_lower_bound(lower_bounds, path, *, restarts=None):
-    """The variational lower bound over iterations of the best run (and the final bound of every restart)."""
+def plot_lower_bound(lower_bounds, path, *, restarts=None, phase_switches=None):
+    """The variational lower bound over iterations of the best run (and the selection bound of every restart).
+
+    ``phase_switches`` (indices into ``lower_bounds``) mark where the free-mu_t refinement starts; restarts are
+    compared by the bound just before it (``selection_bound``), which is what the right panel shows.
+    """
     fig, axes = plt.subplots(1, 2 if restarts else 1, figsize=(10 if restarts else 5.5, 3.2), squeeze=False)
     ax = axes[0, 0]
     lb = np.asarray(lower_bounds, float)
     ax.plot(np.arange(1, len(lb) + 1), lb)
+    for i in phase_switches or []:
+        ax.axvline(i + 1, color="0.6", ls="--", lw=0.8)
+        ax.annotate("mu_t refined", (i + 1, lb[i]), fontsize=7, ha="right", va="bottom")
     ax.set_xlabel("iteration")
     ax.set_ylabel("lower bound F [nats]")
     ax.set_title("best run")
     if restarts:
         ax = axes[0, 1]
         ks = [r["n_components"] for r in restarts]
-        fs = [r["lower_bound"] for r in restarts]
+        fs = [r.get("selection_bound", r["lower_bound"]) for r in restarts]
         ax.scatter(ks, fs, c=[r["n_templates"] for r in restarts], cmap="viridis")
-        for r in restarts:
-            ax.annotate(str(r["n_templates"]), (r["n_components"], r["lower_bound"]), fontsize=7)
+        for k, f, r in zip(ks, fs, restarts):
+            ax.annotate(str(r["n_templates"]), (k, f), fontsize=7)
         ax.set_xlabel("initial components K")
-        ax.set_ylabel("final F")
+        ax.set_ylabel("F at the end of template selection")
         ax.set_title("restarts (label: templates found)")
     return _save(fig, path)
 

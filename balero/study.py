@@ -607,7 +607,8 @@ def _figures(out, dataset, library, demo_templates, generated, templates, agreem
                                                   [t["catch_rate_without_correction"] for t in templates],
                                                   fig_dir / "catch_rates.png")
     files["lower_bound"] = plots.plot_lower_bound(library.model.lower_bounds_, fig_dir / "lower_bound.png",
-                                                  restarts=library.info.get("restarts") or None)
+                                                  restarts=library.info.get("restarts") or None,
+                                                  phase_switches=list(getattr(library.model, "phase_switches_", [])))
     files["confusion"] = plots.plot_confusion(agreement.confusion, fig_dir / "confusion.png",
                                               style_names=list(dataset.style_names))
     return files
@@ -669,12 +670,31 @@ def summary_markdown(report, confusion_table) -> str:
         "",
         *[f"- {name}: {'PASS' if ok else 'FAIL'}" for name, ok in report["bars"].items()],
         "",
+        *_restarts_table(report.get("restarts") or []),
         "## Where the time went",
         "",
         *[f"- {stage}: {seconds:.1f} s" for stage, seconds in report["timings"].items()],
         "",
     ]
     return "\n".join(lines)
+
+
+def _restarts_table(restarts) -> list[str]:
+    """The learner's restarts, the kept one (highest selection bound) in bold; [] when there are none."""
+    if not restarts:
+        return []
+    kept = max(range(len(restarts)), key=lambda i: restarts[i]["selection_bound"])
+    lines = ["## Restarts", "",
+             "Kept: the highest bound at the end of template selection; only the kept restart is then refined with "
+             "free mu_t (the final bound).", "",
+             "| K0 | start | templates | selection bound | final bound | rounds | s |", "|---|---|---|---|---|---|---|"]
+    for i, r in enumerate(restarts):
+        mark = "**" if i == kept else ""
+        seconds = f"{r['seconds']:.0f}" if r.get("seconds") is not None else "-"
+        final = f"{r['lower_bound']:.1f}" if r.get("refined", True) else "- (not refined)"
+        lines.append(f"| {mark}{r['n_components']}{mark} | {r.get('init', '-')} | {r['n_templates']} | "
+                     f"{mark}{r['selection_bound']:.1f}{mark} | {final} | {r['n_iter']} | {seconds} |")
+    return lines + [""]
 
 
 def _plain_config(config):

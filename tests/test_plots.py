@@ -22,7 +22,8 @@ def test_all_figures_render(tmp_path):
         plots.plot_catch_rates([0.9, 0.5], [0.6, 0.1], tmp_path / "catch.png"),
         plots.plot_lower_bound(np.cumsum(rng.random(30)), tmp_path / "lb.png",
                                restarts=[{"n_components": 20, "lower_bound": 1.0, "n_templates": 3},
-                                         {"n_components": 30, "lower_bound": 2.0, "n_templates": 4}]),
+                                         {"n_components": 30, "lower_bound": 2.0, "selection_bound": 1.5,
+                                          "n_templates": 4}], phase_switches=[20]),
         plots.plot_confusion(np.array([[3, 0], [1, 4]]), tmp_path / "conf.png", style_names=["s0", "s1"]),
     ]
     for f in files:

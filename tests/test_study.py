@@ -84,6 +84,9 @@ def test_outputs_are_written(tiny_report):
     assert (out / "library" / "library.json").exists()
     summary = (out / "summary.md").read_text()
     assert summary.count("\n| T") == report["n_templates"]
+    restart_rows = [line for line in summary.splitlines() if line.startswith("| ") and line.endswith(" |")
+                    and line.split("|")[1].strip().strip("*") in {"3", "4"}]
+    assert len(restart_rows) == 2 and sum("**" in row for row in restart_rows) == 1
     for rel in report["figures"].values():
         assert (out / rel).stat().st_size > 5_000
     for t in report["templates"]:
@@ -186,3 +189,19 @@ def test_condition_movements_is_reproducible_and_accepts_list_options(tiny_repor
     np.testing.assert_array_equal(a[0][0], b[0][0])
     assert not np.array_equal(a[0][0], a[0][1])
     assert all(i["noise_scale"] == 1.0 and i["rollouts"] > 0 for i in infos[0])
+
+
+def test_the_summary_marks_the_kept_restart_and_its_time():
+    from balero.study import _restarts_table
+
+    restarts = [dict(n_components=20, init="kmeans", n_templates=11, selection_bound=5.0, lower_bound=9.0, n_iter=200,
+                     seconds=413.2),
+                dict(n_components=50, init="kmeans", n_templates=19, selection_bound=4.0, lower_bound=10.0, n_iter=200),
+                dict(n_components=30, init="random", n_templates=4, selection_bound=3.0, lower_bound=3.0, n_iter=150,
+                     seconds=200.0, refined=False)]
+    table = _restarts_table(restarts)
+    rows = table[table.index("|---|---|---|---|---|---|---|") + 1:-1]
+    assert rows[0].startswith("| **20** | kmeans | 11 | **5.0** | 9.0 | 200 | 413 |")  # the selection bound decides
+    assert rows[1] == "| 50 | kmeans | 19 | 4.0 | 10.0 | 200 | - |"  # a library saved before restarts were timed
+    assert rows[2] == "| 30 | random | 4 | 3.0 | - (not refined) | 150 | 200 |"
+    assert _restarts_table([]) == []

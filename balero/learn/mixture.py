@@ -9,8 +9,9 @@ from __future__ import annotations
 import logging
 import numbers
 import os
+import time
 import warnings
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from multiprocessing import get_context
 
 import numpy as np
@@ -79,6 +80,12 @@ def _init_setting(value):
     return labels.astype(np.int64)
 
 
+def _choice(name, value, allowed):
+    if not isinstance(value, str) or value not in allowed:
+        raise ValueError(f"{name} must be one of {', '.join(repr(a) for a in allowed)}, got {value!r}")
+    return value
+
+
 def _settings(est) -> dict:
     """Validated, picklable settings of one fit (shared by every restart)."""
     init_params = _init_setting(est.init_params)
@@ -117,6 +124,7 @@ def _settings(est) -> dict:
         learn_concentration=bool(est.learn_concentration),
         learn_ard=bool(est.learn_ard),
         n_threads=FIT_THREADS,
+        refine_restarts=_choice("refine_restarts", est.refine_restarts, ("kept", "all")),
         component_batch_size=_as_int("component_batch_size", est.component_batch_size, 1),
         merge_moves=_as_int("merge_moves", est.merge_moves, 0),
         merge_iter=_as_int("merge_iter", est.merge_iter, 1),
@@ -403,6 +411,7 @@ def _merge_moves(data: SequenceData, settings: dict, incumbent: dict) -> tuple[d
 def _restart(args) -> dict:
     """One restart: initialise from ``seed`` and iterate (module-level so that worker processes can run it)."""
     data_arrays, settings, K, seed, show = args
+    start = time.perf_counter()
     data = make_sequence_data(*data_arrays)
     rng = np.random.default_rng(seed)
     state = _initial_state(data, settings, K, rng)
@@ -417,7 +426,38 @@ def _restart(args) -> dict:
         if progress is not None:
             progress.close()
     out["seed"] = seed
+    out["seconds"] = time.perf_counter() - start
     return out
+
+
+def _refine(data: SequenceData, settings: dict, res: dict, progress=None) -> dict:
+    """The free-mu_t phase of :func:`_run` for a restart that ran only its template selection.
+
+    Restarts are compared by the bound at the end of template selection, so the refinement matters only for the
+    kept one: ``fit`` runs the restarts with ``mu_refine_iter=0`` and refines the kept one here. The state goes on
+    from ``res`` (one E-step is redone, in this process, to rebuild the smoothed means), and the histories are
+    joined as if one :func:`_run` had done both phases: ``res``'s last bound is re-evaluated first and dropped,
+    later indices move by ``res``'s length. Equal to the single run up to rounding.
+    """
+    start = time.perf_counter()
+    state = dict(r=res["r"], post=res["post"], hyper=res["hyper"], gamma=res["gamma"], K0=res["K0"],
+                 components=res["components"], n_iter=res["n_iter"])
+    out = _run(data, dict(settings, merge_moves=0), state, 0, progress)
+    shift = len(res["lower_bounds"]) - 1
+    return dict(
+        out,
+        lower_bounds=res["lower_bounds"] + out["lower_bounds"][1:],
+        n_iter=res["n_iter"] + out["n_iter"],
+        converged=res["converged"],
+        decreases=res["decreases"] + [dict(d, iteration=d["iteration"] + shift) for d in out["decreases"]],
+        prune_iterations=res["prune_iterations"] + [i + shift for i in out["prune_iterations"]],
+        phase_switches=[i + shift for i in out["phase_switches"]],
+        selection_bound=res["selection_bound"],
+        merges=res["merges"],
+        merge_trials=res["merge_trials"],
+        seed=res["seed"],
+        seconds=res["seconds"] + time.perf_counter() - start,
+    )
 
 
 def _n_components_list(value) -> list[int]:
@@ -494,6 +534,10 @@ class BayesianLGSSMMixture:
             model), so that noise-free template means follow their members' mean trajectory; 0 keeps the
             ``mu_mode`` model. The surplus components are pruned by then, so this cannot split clusters. Default
             50.
+        refine_restarts: ``"kept"`` (default) refines only the restart kept, after the restarts, since they are
+            compared by ``selection_bound_`` before the refinement (this saves the other restarts'
+            ``mu_refine_iter`` rounds; the result equals refining all of them, up to rounding); ``"all"`` refines
+            every restart, so that ``restarts_`` shows each one's bound after refinement too.
         hidden_noise_prior: (shape, rate) of the Gamma prior on each hidden-noise precision. Default (1e-3, 1e-3).
         obs_noise_prior: (shape, rate) for the observation-noise precisions. Default (1e-3, 1e-3).
         initial_noise_prior: (shape, rate) for the initial-state precisions. Default (1.0, 1.0).
@@ -532,9 +576,11 @@ class BayesianLGSSMMixture:
             E-step, its number of update rounds and whether it met ``tol``.
         active_components_: (n_templates_,) indices, among the kept restart's K0 initial components, of the
             survivors.
-        restarts_: list of dicts (n_components, seed, lower_bound, selection_bound, n_templates, n_iter,
-            converged), one per restart. The kept restart has the highest ``selection_bound``, the bound at the end
-            of the ``mu_mode`` phase (equal to ``lower_bound`` when there is no ``mu_refine_iter`` phase).
+        restarts_: list of dicts (n_components, init, seed, lower_bound, selection_bound, n_templates, n_iter,
+            converged, merges, merge_trials, seconds: its wall time, refined: whether it had the free-mu_t
+            refinement), one per restart, in the order of ``n_components`` (with ``n_jobs`` > 1 the largest K0
+            runs first). The kept restart has the highest ``selection_bound``, the bound at the end of the
+            ``mu_mode`` phase (equal to ``lower_bound`` for a restart not refined).
         selection_bound_: that bound for the kept restart.
         responsibilities_: (N, n_templates_) q(z) of the training sequences.
         A_, B_: (n_templates_, H, H), (n_templates_, V, H) posterior means of A and B (standardised units).
@@ -581,6 +627,7 @@ class BayesianLGSSMMixture:
         learn_mu_precision=True,
         mu_burn_in=20,
         mu_refine_iter=50,
+        refine_restarts="kept",
         hidden_noise_prior=(1e-3, 1e-3),
         obs_noise_prior=(1e-3, 1e-3),
         initial_noise_prior=(1.0, 1.0),
@@ -611,6 +658,7 @@ class BayesianLGSSMMixture:
         self.learn_mu_precision = learn_mu_precision
         self.mu_burn_in = mu_burn_in
         self.mu_refine_iter = mu_refine_iter
+        self.refine_restarts = refine_restarts
         self.hidden_noise_prior = hidden_noise_prior
         self.obs_noise_prior = obs_noise_prior
         self.initial_noise_prior = initial_noise_prior
@@ -697,6 +745,12 @@ class BayesianLGSSMMixture:
             inits = [("kmeans" if i % 2 == 0 else "random") if init == "mixed" else init
                      for _ in Ks for i in range(n_init)]
             job_settings = [dict(settings, init_params=name) for name in inits]
+        # Only the kept restart needs the free-mu_t refinement (restarts are compared before it), so with several
+        # restarts it runs once, after the choice.
+        refine_kept = (len(jobs) > 1 and settings["mu_refine_iter"] > 0 and settings["priors"].mu_mode != "free"
+                       and settings["refine_restarts"] == "kept")
+        if refine_kept:
+            job_settings = [dict(st, mu_refine_iter=0) for st in job_settings]
         children = _seed_sequence(self.random_state).spawn(len(jobs))
         seeds = [int(c.generate_state(1, np.uint64)[0]) for c in children]
         data_arrays = (data.v, data.lengths)
@@ -709,6 +763,21 @@ class BayesianLGSSMMixture:
         else:
             job_settings = [dict(st, n_threads=1) for st in job_settings]  # the workers share the cores
             results = self._parallel(data_arrays, job_settings, jobs, seeds, workers)
+        # Restarts are compared by the bound of the mu_mode phase: the free-mu refinement favours restarts with more
+        # templates (each gains from its own mean trajectory), the very MATH.md §12 risk the mu_mode avoids.
+        best = int(np.argmax([res["selection_bound"] for res in results]))
+        if refine_kept:
+            progress = None
+            if self.verbose > 0:
+                from tqdm.auto import tqdm
+
+                progress = tqdm(total=settings["mu_refine_iter"] + 2, desc="refining mu_t", leave=False)
+            try:
+                results[best] = _refine(data, dict(job_settings[best], mu_refine_iter=settings["mu_refine_iter"],
+                                                   n_threads=settings["n_threads"]), results[best], progress)
+            finally:
+                if progress is not None:
+                    progress.close()
         self.restarts_ = [
             dict(
                 n_components=K,
@@ -721,12 +790,11 @@ class BayesianLGSSMMixture:
                 converged=res["converged"],
                 merges=len(res.get("merges", [])),
                 merge_trials=int(res.get("merge_trials", 0)),
+                seconds=float(res["seconds"]),
+                refined=bool(res["phase_switches"]),
             )
             for K, init, res in zip(jobs, inits, results)
         ]
-        # Restarts are compared by the bound of the mu_mode phase: the free-mu refinement favours restarts with more
-        # templates (each gains from its own mean trajectory), the very MATH.md §12 risk the mu_mode avoids.
-        best = int(np.argmax([res["selection_bound"] for res in results]))
         for res in results:
             if not res["converged"]:
                 warnings.warn(
@@ -747,19 +815,23 @@ class BayesianLGSSMMixture:
         os.environ.update({k: threads for k in saved})
         try:
             with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn")) as pool:
-                futures = [
-                    pool.submit(_restart, (data_arrays, st, K, seed, False))
-                    for st, K, seed in zip(job_settings, jobs, seeds)
-                ]
-                results = []
+                # Largest K0 first: a restart's cost grows with its components, and starting the long ones first
+                # keeps a worker from being left alone with one at the end (longest-processing-time scheduling).
+                # Each restart depends only on its settings and seed, so the order changes no result.
+                longest_first = sorted(range(len(jobs)), key=lambda i: -jobs[i])
+                futures = {
+                    pool.submit(_restart, (data_arrays, job_settings[i], jobs[i], seeds[i], False)): i
+                    for i in longest_first
+                }
+                results = [None] * len(jobs)
                 bar = None
                 if self.verbose > 0:
                     from tqdm.auto import tqdm
 
                     bar = tqdm(total=len(futures), desc="restarts")
-                for fut in futures:
+                for fut in as_completed(futures):
                     res = fut.result()
-                    results.append(res)
+                    results[futures[fut]] = res
                     if bar is not None:
                         bar.update(1)
                         bar.set_postfix(bound=f"{res['lower_bound']:.6g}", templates=res["r"].shape[1])

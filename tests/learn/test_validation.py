@@ -127,18 +127,47 @@ def test_restarts_are_recorded_and_independent_of_n_jobs(seqs):
     assert [r["init"] for r in a.restarts_] == ["kmeans", "random", "kmeans", "random"]
     assert set(a.restarts_[0]) == {
         "n_components", "init", "seed", "lower_bound", "selection_bound", "n_templates", "n_iter", "converged",
-        "merges", "merge_trials",
+        "merges", "merge_trials", "seconds", "refined",
     }
+    assert all(r["seconds"] > 0 for r in a.restarts_ + b.restarts_)
     assert len({r["seed"] for r in a.restarts_}) == 4
     best = max(a.restarts_, key=lambda r: r["selection_bound"])
     assert a.lower_bound_ == best["lower_bound"] and a.selection_bound_ == best["selection_bound"]
     # same seeds, same restarts (bounds to rounding: worker processes may run BLAS with another thread count)
     for ra, rb in zip(a.restarts_, b.restarts_, strict=True):
-        assert {k: v for k, v in ra.items() if k != "lower_bound"} == {
-            k: v for k, v in rb.items() if k != "lower_bound"
+        assert {k: v for k, v in ra.items() if k not in ("lower_bound", "seconds")} == {
+            k: v for k, v in rb.items() if k not in ("lower_bound", "seconds")
         }
         assert ra["lower_bound"] == pytest.approx(rb["lower_bound"], rel=1e-10)
     np.testing.assert_allclose(a.predict_proba(seqs), b.predict_proba(seqs), atol=1e-8)
     # a Generator random_state works too, and the same int seed reproduces
     c = _fit(seqs, **(kw | dict(random_state=np.random.default_rng(0))))
     assert len(c.restarts_) == 4
+
+
+def test_only_the_kept_restart_is_refined_and_it_equals_refining_all(seqs):
+    import warnings
+
+    kw = dict(n_components=[2, 3], n_init=2, max_iter=6, mu_refine_iter=4, random_state=7)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        kept = _fit(seqs, **kw)
+        every = _fit(seqs, **kw, refine_restarts="all")
+        parallel = _fit(seqs, **kw, n_jobs=2)
+    best = int(np.argmax([r["selection_bound"] for r in kept.restarts_]))
+    assert [r["refined"] for r in kept.restarts_] == [i == best for i in range(4)]
+    assert all(r["refined"] for r in every.restarts_)
+    for i, (a, b) in enumerate(zip(kept.restarts_, every.restarts_, strict=True)):
+        assert a["selection_bound"] == pytest.approx(b["selection_bound"], rel=1e-12)
+        if i != best:  # not refined: its final bound is its selection bound
+            assert a["lower_bound"] == a["selection_bound"] and a["n_iter"] < b["n_iter"]
+    # the kept model is the one refining all restarts gives, with the same history, to rounding
+    for model in (every, parallel):
+        assert kept.phase_switches_ == model.phase_switches_ and kept.n_iter_ == model.n_iter_
+        assert kept.prune_iterations_ == model.prune_iterations_ and kept.converged_ == model.converged_
+        np.testing.assert_allclose(kept.lower_bounds_, model.lower_bounds_, rtol=1e-10)
+        np.testing.assert_allclose(kept.responsibilities_, model.responsibilities_, atol=1e-8)
+        np.testing.assert_allclose(kept.mu_, model.mu_, rtol=1e-6, atol=1e-9)
+    assert kept.phase_switches_ and kept.selection_bound_ == kept.lower_bounds_[kept.phase_switches_[0] - 1]
+    with pytest.raises(ValueError, match="refine_restarts must be one of 'kept', 'all', got 'best'"):
+        _fit(seqs, refine_restarts="best")
