@@ -771,10 +771,11 @@ class BayesianLGSSMMixture:
             if self.verbose > 0:
                 from tqdm.auto import tqdm
 
-                progress = tqdm(total=settings["mu_refine_iter"] + 2, desc="refining mu_t", leave=False)
+                # one bound re-evaluated, then one per round
+                progress = tqdm(total=settings["mu_refine_iter"] + 1, desc="refining mu_t", leave=False)
             try:
-                results[best] = _refine(data, dict(job_settings[best], mu_refine_iter=settings["mu_refine_iter"],
-                                                   n_threads=settings["n_threads"]), results[best], progress)
+                # the shared settings: the restart's own differ only in how it started and its thread count
+                results[best] = _refine(data, settings, results[best], progress)
             finally:
                 if progress is not None:
                     progress.close()
