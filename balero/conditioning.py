@@ -1,6 +1,6 @@
 """Template movements conditioned on a predicted catch: the template as a prior, an internal model as the judge.
 
-A template sampled the paper's way (MATH.md §10: h_1 and the noise drawn from their distributions) is an
+A template sampled the paper's way (docs/math.md §10: h_1 and the noise drawn from their distributions) is an
 open-loop movement, and Balero forgives only centimetres: balero's templates sampled that way almost never
 catch (the study reports it). A person does not play open loop either; the presenter re-plans its catch with
 an internal forward model of the ball (``balero.demos.forward_model``). This module does the same with a

@@ -1,6 +1,6 @@
 """Which part of a template's sampling noise makes its generated movements miss? (a study side run)
 
-For each chosen template of a learned library, draws movements with the noise sources of MATH.md §10 switched on
+For each chosen template of a learned library, draws movements with the noise sources of docs/math.md §10 switched on
 and off, executes each on the arm with the Jacobian-transpose correction (after the study's 0.5 s hold), and
 prints how many catch and the median closest distance of the ball centre to the cup's inner bottom centre
 (where a caught ball rests; the opening is 7.5 cm above it):

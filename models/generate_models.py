@@ -11,7 +11,7 @@ Frames and conventions (also listed in ``balero.sim``'s module docstring):
     Cup frame C (body "cup"): origin at the inner bottom centre of the cup, +z along the cup axis out of the
     opening. At the default posture the hand's +x axis, and so the cup axis, points up.
 
-Sizes, masses and inertias are a 75 kg man's (de Leva 1996, ``shared/notes/balero_task.md`` §5); limits are clinical
+Sizes, masses and inertias are a 75 kg man's (de Leva 1996, ``docs/physics.md`` §2); limits are clinical
 ranges of motion less a margin; torque limits are isometric peaks of a healthy adult man.
 """
 

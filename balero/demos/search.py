@@ -338,7 +338,7 @@ def search_all(labels, *, generations: int = 60, seed: int = 0, jobs: int = 1, p
                drake_generations: int = 8) -> tuple[dict[int, styles.StyleParams], dict]:
     """Searches the nominals of several styles (in parallel over styles), refining each in Drake.
 
-    Each style starts from the notes' Appendix A nominal projected into the arm's workspace
+    Each style starts from the Appendix A nominal (docs/physics.md §4) projected into the arm's workspace
     (:meth:`Workspace.project`); see :func:`search_nominal` for the forward-model stages and
     :func:`refine_in_drake` for the last, in the Drake world (``drake_generations`` generations; 0 skips it).
 

@@ -3,7 +3,7 @@
 A style is a short list of via-points of the cup (offsets from the cup's start position, in metres, world
 axes: x forward, y sideways away from the body, z up) with cumulative times (in s). The path is a clamped
 cubic spline through them (C2, zero velocity at both ends), as in the probe that found the nominals
-(``shared/notes/balero_task.md`` §3 and Appendix A):
+(``docs/physics.md`` §4):
 
 * knot 0 and knot 1 are the initial rest at the origin (``t = 0`` and ``t = rest``);
 * knots 2 .. n-2 are the free via-points of the style (the last of them is the catch);
@@ -139,7 +139,7 @@ def sample_path(params: StyleParams, times: np.ndarray) -> np.ndarray:
     return spline(t)
 
 
-# Appendix A of shared/notes/balero_task.md: reach-limited nominals found in the MuJoCo probe. Only the free
+# docs/physics.md §4: reach-limited nominals found in the MuJoCo probe. Only the free
 # via-points are kept here; rest and settle knots are rebuilt by StyleParams.knots().
 _APPENDIX_A = {
     0: ([0.25, 0.398, 0.602], [[-0.019, 0.223, 0.2], [-0.001, 0.078, -0.1]]),
@@ -156,7 +156,7 @@ _APPENDIX_A = {
 
 
 def appendix_a_nominal(label: int) -> StyleParams:
-    """The probe's nominal for style `label` (0..8), as published in the notes' Appendix A."""
+    """The probe's nominal for style `label` (0..8), as listed in docs/physics.md §4."""
     _check_label(label)
     times, offsets = _APPENDIX_A[label]
     times = np.asarray(times)

@@ -1,6 +1,6 @@
 """The human side of a demonstration: how one performance of a style differs from its nominal.
 
-Following ``shared/notes/balero_task.md`` §4.2, a trial's *intent* is drawn around the style's nominal:
+Following ``docs/physics.md`` §5, a trial's *intent* is drawn around the style's nominal:
 
 * tempo: a global time scale ~ N(1, ``tempo_cv``^2) times a log-normal per-segment jitter (σ ``segment_jitter``);
   the rest before the movement varies by ``rest_cv``;
@@ -11,7 +11,7 @@ Following ``shared/notes/balero_task.md`` §4.2, a trial's *intent* is drawn aro
   N(0, ``posture_sd``^2) rad);
 * signal-dependent motor noise (Harris & Wolpert 1998): cup velocity noise with SD ``motor_noise`` times the
   planned speed, low-pass filtered at ``motor_noise_cutoff`` Hz and integrated. (Velocity-level rather than the
-  notes' acceleration-level noise: integrated twice, acceleration noise leaves a velocity drift after the
+  acceleration-level noise: integrated twice, acceleration noise leaves a velocity drift after the
   movement; velocity noise leaves only a small final offset, like a person's.)
 
 The *catch* is then re-planned (:func:`replan_catch`): seeing the ball, the presenter moves the catching
@@ -32,7 +32,7 @@ from balero.demos import forward_model, search, styles
 
 @dataclasses.dataclass(frozen=True)
 class VariabilityModel:
-    """Sizes of the human variability (defaults from the notes' §4.2)."""
+    """Sizes of the human variability (defaults: docs/physics.md §5)."""
 
     tempo_cv: float = 0.05
     segment_jitter: float = 0.04

@@ -1,6 +1,6 @@
 """balero.learn: a library of motion templates from unlabelled time series (numpy + scipy only, no Drake).
 
-The estimator :class:`BayesianLGSSMMixture` ([CKP08] §2, derived in MATH.md) clusters sequences by their
+The estimator :class:`BayesianLGSSMMixture` ([CKP08] §2, derived in docs/math.md) clusters sequences by their
 dynamics with a variational-Bayes Dirichlet mixture of Bayesian LGSSMs and keeps a generative model per cluster.
 Inference kernels are pure functions in their own modules:
 

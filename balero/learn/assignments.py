@@ -1,7 +1,7 @@
-"""q(z) under the collapsed symmetric Dirichlet prior, and its concentration gamma (MATH.md §5, §6, §7).
+"""q(z) under the collapsed symmetric Dirichlet prior, and its concentration gamma (docs/math.md §5, §6, §7).
 
 Notation: ``r`` is (N, K) with ``r[n, k] = q(z^n = k)``; ``g = gamma / K0`` with ``K0`` the initial number of
-components (MATH.md §8: pruning keeps ``g``); ``N_k = sum_n z^n_k`` is Poisson-binomial under q.
+components (docs/math.md §8: pruning keeps ``g``); ``N_k = sum_n z^n_k`` is Poisson-binomial under q.
 """
 
 from __future__ import annotations
@@ -11,7 +11,7 @@ from typing import NamedTuple
 import numpy as np
 from scipy.special import digamma, gammaln, logsumexp
 
-GAMMA_BOUNDS = (1e-4, 1e4)  # MATH.md §6 [choice]
+GAMMA_BOUNDS = (1e-4, 1e4)  # docs/math.md §6 [choice]
 
 
 class AssignmentUpdate(NamedTuple):
@@ -46,7 +46,7 @@ def poisson_binomial_pmf(r: np.ndarray) -> np.ndarray:
 
 
 def expected_log_dirichlet(r: np.ndarray, gamma: float, n_components_init: int) -> float:
-    """Exact <log p(z | gamma)> under q(z) (MATH.md §7), the collapsed Dirichlet term of the bound.
+    """Exact <log p(z | gamma)> under q(z) (docs/math.md §7), the collapsed Dirichlet term of the bound.
 
     Args:
         r: (N, K) responsibilities of the live components.
@@ -67,7 +67,7 @@ def expected_log_dirichlet(r: np.ndarray, gamma: float, n_components_init: int) 
 def update_responsibilities(
     loglik: np.ndarray, r: np.ndarray, gamma: float, n_components_init: int, method: str = "exact"
 ) -> AssignmentUpdate:
-    """One sequential sweep of coordinate updates q(z^n), n = 0..N-1 (MATH.md §5).
+    """One sequential sweep of coordinate updates q(z^n), n = 0..N-1 (docs/math.md §5).
 
     log r[n, k] = L[n, k] + <log(N_k^{-n} + g)> + const, the expectation over the other sequences' current q(z).
 
@@ -133,7 +133,7 @@ def update_responsibilities(
 def update_concentration(
     r: np.ndarray, gamma: float, n_components_init: int, n_iter: int = 50, rtol: float = 1e-12
 ) -> float:
-    """Minka's fixed point for gamma with exact Poisson-binomial expectations, clamped (MATH.md §6).
+    """Minka's fixed point for gamma with exact Poisson-binomial expectations, clamped (docs/math.md §6).
 
     Args:
         r: (N, K) responsibilities of the live components.

@@ -1,4 +1,4 @@
-"""Initial hidden moments and responsibilities of a restart (MATH.md §9, Initialisation [choice])."""
+"""Initial hidden moments and responsibilities of a restart (docs/math.md §9, Initialisation [choice])."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ import numpy as np
 
 from balero.learn.statistics import CovarianceSums, SequenceData
 
-INITIAL_HIDDEN_VARIANCE = 0.01  # MATH.md §9: Sigma_t = 0.01 I, Cov(h_t, h_{t-1}) = 0
+INITIAL_HIDDEN_VARIANCE = 0.01  # docs/math.md §9: Sigma_t = 0.01 I, Cov(h_t, h_{t-1}) = 0
 # Given labels start q(z^n) at this weight on the label, the rest spread evenly: nearly hard, so the first q(Theta)
 # is each labelled group's own fit, yet no component starts with exactly zero mass.
 LABEL_INIT_WEIGHT = 0.999

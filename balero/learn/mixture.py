@@ -1,4 +1,4 @@
-"""The estimator: a variational-Bayes Dirichlet mixture of Bayesian LGSSMs ([CKP08] §2, MATH.md).
+"""The estimator: a variational-Bayes Dirichlet mixture of Bayesian LGSSMs ([CKP08] §2, docs/math.md).
 
 Notation: N sequences, K components (K0 at the start of a restart), T the longest length, H hidden, V observed;
 ``r`` (N, K) is q(z^n = k); ``L`` (N, K) the per-sequence, per-component bounds L_nk.
@@ -28,8 +28,8 @@ from balero.learn.threads import run_interleaved
 
 logger = logging.getLogger(__name__)
 
-DEAD_COMPONENT_MASS = 1e-6  # MATH.md §8: drop k when sum_n r_nk < this
-MONOTONE_RTOL = 1e-9  # MATH.md §7: rounding allowance when checking that F does not decrease
+DEAD_COMPONENT_MASS = 1e-6  # docs/math.md §8: drop k when sum_n r_nk < this
+MONOTONE_RTOL = 1e-9  # docs/math.md §7: rounding allowance when checking that F does not decrease
 # Threads of the E-step and of the statistics in a sequential fit (OpenBLAS held to one thread meanwhile,
 # balero.learn.threads). The statistics' per-component GEMMs split well over the 2 cores (0.41 s against 0.69 s in
 # one thread at K=50, benchmarks/bench_learn.py); the E-step's mean pass is limited by memory traffic and gains
@@ -148,7 +148,7 @@ def _e_step(
     workspace=None,
     n_threads=1,
 ):
-    """q(h | z = k) for all components (MATH.md §4, §9), batched over components and sequences.
+    """q(h | z = k) for all components (docs/math.md §4, §9), batched over components and sequences.
 
     Component batches can run in ``n_threads`` threads (numpy releases the GIL in its GEMMs); fit() uses
     :data:`FIT_THREADS` for sequential restarts and one thread per worker process with ``n_jobs``. Results do not
@@ -185,7 +185,7 @@ def _e_step(
 
 
 def _bound(L, r, post, hyper, gamma, K0, priors) -> float:
-    """F of MATH.md §7 with q(h) optimal (L from the filter form)."""
+    """F of docs/math.md §7 with q(h) optimal (L from the filter form)."""
     return _bound_terms(L, r, post, hyper, gamma, K0, priors)["total"]
 
 
@@ -193,7 +193,7 @@ def _bound_terms(L, r, post, hyper, gamma, K0, priors) -> dict:
     """The terms of F (:func:`_bound`), to tell what a partition's F is made of (``BayesianLGSSMMixture.bound_terms_``).
 
     ``data_fit`` is sum_nk q(z^n = k) L_nk: the expected log-likelihood under q(Theta), its parameter-uncertainty
-    offsets (MATH.md §4) included; ``parameter_kl`` is KL(q(Theta_k) || p(Theta_k)) per component.
+    offsets (docs/math.md §4) included; ``parameter_kl`` is KL(q(Theta_k) || p(Theta_k)) per component.
     """
     kl = np.atleast_1d(parameters.kl_parameters(post, hyper, priors))
     data_fit = float(np.sum(r * L))
@@ -218,7 +218,7 @@ def _initial_state(data: SequenceData, settings: dict, K: int, rng: np.random.Ge
 
 
 def _run(data: SequenceData, settings: dict, state: dict, max_iter: int, progress=None) -> dict:
-    """VB iterations from ``state`` (MATH.md §2 outer iteration); returns the final state and its history.
+    """VB iterations from ``state`` (docs/math.md §2 outer iteration); returns the final state and its history.
 
     Two phases: up to ``max_iter`` rounds with the chosen ``mu_mode`` (which selects the templates), then, unless
     that mode is already ``"free"``, up to ``mu_refine_iter`` rounds with mu_t as free type-II ML estimates (the
@@ -301,10 +301,10 @@ def _run(data: SequenceData, settings: dict, state: dict, max_iter: int, progres
             bounds.append(F)
         n_iter += 1
         rounds += 1
-        # MATH.md §5: sequential q(z) sweep
+        # docs/math.md §5: sequential q(z) sweep
         r = assignments.update_responsibilities(L, r, gamma, K0, settings["assignment_update"]).r
         after_z = _bound(L, r, post, hyper, gamma, K0, priors)
-        # MATH.md §8: prune dead components
+        # docs/math.md §8: prune dead components
         keep = np.nonzero(r.sum(axis=0) >= DEAD_COMPONENT_MASS)[0]
         if keep.size < K:
             prune_marks.append(len(bounds) - 1)
@@ -315,7 +315,7 @@ def _run(data: SequenceData, settings: dict, state: dict, max_iter: int, progres
             sums = CovarianceSums(*(x[:, keep] for x in sums))
             post, hyper = parameters.take(post, keep), parameters.take(hyper, keep)
             components = components[keep]
-        # MATH.md §3 then §6: q(Theta), ARD, omega, mu, gamma
+        # docs/math.md §3 then §6: q(Theta), ARD, omega, mu, gamma
         stats = sufficient_statistics(r, m_all, data, sums, workspace=workspace, n_threads=n_threads)
         post = parameters.update_parameters(stats, hyper, priors)
         if settings["learn_ard"]:
@@ -362,7 +362,7 @@ def _merge_candidates(L: np.ndarray, r: np.ndarray, n: int) -> list[tuple[int, i
 
 
 def _merge_moves(data: SequenceData, settings: dict, incumbent: dict) -> tuple[dict, list, int]:
-    """Merge moves at the end of the template-selection phase (a departure from MATH.md, see the class docstring).
+    """Merge moves at the end of the template-selection phase (docs/math.md §14; see the class docstring).
 
     VB ascends F locally, and a true cluster can end up split over two components that no single update
     joins (seen on the shipped demonstrations: one style alone is best fitted by one template, yet restarts from
@@ -499,7 +499,7 @@ class BayesianLGSSMMixture:
 
     Each component (a motion template) is the LGSSM h_1 ~ N(mu_1, Sigma), h_t = A h_{t-1} + N(mu_t, Sigma_H),
     v_t = B h_t + N(0, Sigma_V) with ARD priors on A and B; components are mixed under a collapsed symmetric
-    Dirichlet and surplus ones die during fitting ([CKP08] §2; MATH.md). Observations are standardised per
+    Dirichlet and surplus ones die during fitting ([CKP08] §2; docs/math.md). Observations are standardised per
     dimension; everything returned (``sample``) is in the original units.
 
     Args:
@@ -520,7 +520,7 @@ class BayesianLGSSMMixture:
             one (``benchmarks/bound_vs_labels.py``).
         assignment_update: ``"exact"`` (Poisson-binomial expectation: an exact coordinate ascent, the bound never
             decreases) or ``"second_order"`` (the paper's expansion). Default ``"exact"``.
-        mu_mode: treatment of the hidden-noise means mu_{2:T} (MATH.md §12 risk): ``"zero"`` (mu_t = 0: the
+        mu_mode: treatment of the hidden-noise means mu_{2:T} (docs/math.md §12 risk): ``"zero"`` (mu_t = 0: the
             templates are autonomous LGSSMs started at mu_1), ``"free"`` (the paper's unpenalised type-II ML point
             estimates) or ``"bayes"`` (Gaussian prior N(0, I/lambda) and a Gaussian q(mu), so that each mu_t pays
             its Occam factor; see :mod:`balero.learn.parameters`). Default ``"zero"``, the only mode that found
@@ -548,14 +548,14 @@ class BayesianLGSSMMixture:
         learn_ard: type-II ML for the ARD precisions alpha, beta. Default True.
         component_batch_size: components smoothed together (memory ~ batch * T * N * H * 8 bytes a buffer).
             Default 8.
-        merge_moves: merge moves at the end of the template-selection phase (not in MATH.md; the model and its
+        merge_moves: merge moves at the end of the template-selection phase (docs/math.md §14; the model and its
             bound are unchanged): each round tries this many candidate pairs of templates, most promising first,
             merging one into the other and re-estimating for up to ``merge_iter`` rounds; a merge is kept only if
             it raises F, then a new round starts. VB otherwise keeps a true cluster split over two components when
-            no single update joins them (MATH.md §12 lists the related risk). 0 (the default) disables them: on the
+            no single update joins them (docs/math.md §12: a related risk). 0 (the default) disables them: on the
             shipped demonstrations they merge distinct styles too (from 11 templates to 2, each merge raising F
             against the unmerged fit given the same rounds), so the bound of ``mu_mode="zero"`` templates does
-            not prefer the styles there; see the README.
+            not prefer the styles there; see docs/bound-analysis.md.
         merge_iter: VB rounds given to each merge candidate. Default 20.
         merge_tol: relative tolerance for merging the backward covariance passes of different lengths (0: never
             merge, fully exact). Default 1e-13.
@@ -594,7 +594,7 @@ class BayesianLGSSMMixture:
         bound_decreases_: list of dicts (iteration, decrease, step) for any decrease of the bound (pruning
             steps excepted).
         prune_iterations_: indices i into lower_bounds_ after which an update round dropped dead components (the
-            bound may move by their residual mass there, MATH.md §8).
+            bound may move by their residual mass there, docs/math.md §8).
         phase_switches_: indices into lower_bounds_ of the bound re-evaluated when mu_t is unfrozen
             (``mu_refine_iter``); lower_bounds_ is non-decreasing within each phase.
         bound_terms_: what the final bound ``lower_bound_`` is made of, a dict: ``data_fit`` (sum over sequences
@@ -764,7 +764,7 @@ class BayesianLGSSMMixture:
             job_settings = [dict(st, n_threads=1) for st in job_settings]  # the workers share the cores
             results = self._parallel(data_arrays, job_settings, jobs, seeds, workers)
         # Restarts are compared by the bound of the mu_mode phase: the free-mu refinement favours restarts with more
-        # templates (each gains from its own mean trajectory), the very MATH.md §12 risk the mu_mode avoids.
+        # templates (each gains from its own mean trajectory), the very docs/math.md §12 risk the mu_mode avoids.
         best = int(np.argmax([res["selection_bound"] for res in results]))
         if refine_kept:
             progress = None
@@ -1044,7 +1044,7 @@ class BayesianLGSSMMixture:
     # -- generation ----------------------------------------------------------------------------------------------
 
     def _noise_covariances(self, k):
-        """Diagonal noise variances from the modes of the Gamma posteriors (MATH.md §10), mean if shape <= 1."""
+        """Diagonal noise variances from the modes of the Gamma posteriors (docs/math.md §10), mean if shape <= 1."""
 
         def var(a, b):
             return np.where(a > 1.0, b / np.maximum(a - 1.0, 1e-300), b / a)
@@ -1053,7 +1053,7 @@ class BayesianLGSSMMixture:
         return var(p.a_H[k], p.b_H[k]), var(p.a_V[k], p.b_V[k]), var(p.a_1[k], p.b_1[k])
 
     def generative_parameters(self, component):
-        """The generative LGSSM of one template as the paper samples from it (MATH.md §10), in standardised units.
+        """The generative LGSSM of one template as the paper samples from it (docs/math.md §10), in standardised units.
 
         Returns:
             dict with ``A`` (H, H), ``B`` (V, H), ``mu`` (T_mu, H) (mu_t, zero rows where mu_mode="zero"),
@@ -1077,7 +1077,7 @@ class BayesianLGSSMMixture:
 
     def sample(self, n_samples=1, component=None, n_timesteps=None, random_state=None, noise=True,
                observation_noise=None):
-        """Generate trajectories from the templates (MATH.md §10), in the original units.
+        """Generate trajectories from the templates (docs/math.md §10), in the original units.
 
         Args:
             n_samples: number of trajectories.

@@ -1,9 +1,9 @@
-"""q(Theta^k), its KL to the prior, and the type-II ML hyperparameter updates (MATH.md §3, §4, §6, §7).
+"""q(Theta^k), its KL to the prior, and the type-II ML hyperparameter updates (docs/math.md §3, §4, §6, §7).
 
 Everything is vectorised over a batch of ``K`` components. Notation: ``H`` hidden, ``V`` observed, ``T`` the
 longest training length; row ``i`` of A has its own G_i = W_A + diag(alpha_i); B has one G_B = W_B + diag(beta).
 
-Departure from MATH.md (a documented [choice] of balero, for the MATH.md §12 risk): besides the paper's
+A departure from the paper (docs/math.md §6.1, for the docs/math.md §12 risk): besides the paper's
 unpenalised type-II ML point estimates of mu_t (``mu_mode="free"``) and mu_t = 0 (``mu_mode="zero"``), the
 hidden-noise means can be treated as random variables (``mu_mode="bayes"``): prior mu_{t,i} ~ N(0, 1/lambda_k),
 mean-field factor q(mu_{t,i}) = N(mbar_{t,i}, s_{t,i}), lambda_k by type-II ML. Then (all exact coordinate
@@ -16,7 +16,7 @@ ascents of the bound):
   lambda <- (T-1) H / sum (mbar^2 + s) converged far too slowly when mu is not needed (lambda -> infinity).
 
 Unlike the point estimate, each mu_t now costs its Occam factor, so a component does not gain by fitting the mean
-trajectory of a handful of sequences (the cluster-splitting risk of MATH.md §12). It fixed the splitting on plain
+trajectory of a handful of sequences (the cluster-splitting risk of docs/math.md §12). It fixed the splitting on plain
 LGSSM clusters, but on Balero-like data (mean trajectories, H=35) it merged distinct styles, so the estimator's
 default is ``mu_mode="zero"`` (see :class:`~balero.learn.BayesianLGSSMMixture`).
 """
@@ -30,12 +30,12 @@ from scipy.special import digamma, gammaln
 
 from balero.learn.smoother import AugmentedLGSSM
 
-ARD_CAP = 1e12  # MATH.md §8
-PRUNED_PRECISION = 1e6  # MATH.md §8: a hidden column/element counts as pruned above this
+ARD_CAP = 1e12  # docs/math.md §8
+PRUNED_PRECISION = 1e6  # docs/math.md §8: a hidden column/element counts as pruned above this
 
 
 class Priors(NamedTuple):
-    """Fixed prior parameters (MATH.md §1 defaults) and the mu_t treatment.
+    """Fixed prior parameters (docs/math.md §1 defaults) and the mu_t treatment.
 
     Attributes:
         a_H, b_H: Gamma shape and rate of the hidden-noise precisions.
@@ -76,7 +76,7 @@ class Hyperparameters(NamedTuple):
 
 
 class SufficientStatistics(NamedTuple):
-    """r-weighted statistics of q(h) per component (MATH.md §3), kept raw so that mu can change afterwards.
+    """r-weighted statistics of q(h) per component (docs/math.md §3), kept raw so that mu can change afterwards.
 
     Attributes:
         R: (K,) sum_n r_nk.
@@ -110,7 +110,7 @@ class SufficientStatistics(NamedTuple):
 
 
 class ParameterPosterior(NamedTuple):
-    """q(Theta^k) for a batch of components: Normal-Gamma factors (MATH.md §2, §3).
+    """q(Theta^k) for a batch of components: Normal-Gamma factors (docs/math.md §2, §3).
 
     Attributes:
         A: (K, H, H) posterior mean of A (rows a_i).
@@ -159,7 +159,7 @@ def _chol_inv_logdet(X):
 
 
 def transition_statistics(stats: SufficientStatistics, mu: np.ndarray, mu_var: np.ndarray):
-    """W_A, C_A and d_A of MATH.md §3 for the given mu (and q(mu) variances, zero for point estimates).
+    """W_A, C_A and d_A of docs/math.md §3 for the given mu (and q(mu) variances, zero for point estimates).
 
     Returns:
         (W_A (K, H, H), C_A (K, H, H), d_A (K, H)).
@@ -176,7 +176,7 @@ def transition_statistics(stats: SufficientStatistics, mu: np.ndarray, mu_var: n
 
 
 def update_parameters(stats: SufficientStatistics, hyper: Hyperparameters, priors: Priors) -> ParameterPosterior:
-    """Exact conjugate update of q(Theta^k) (MATH.md §3); with ``mu_mode="bayes"`` d_A uses <mu^2>.
+    """Exact conjugate update of q(Theta^k) (docs/math.md §3); with ``mu_mode="bayes"`` d_A uses <mu^2>.
 
     Args:
         stats: r-weighted statistics.
@@ -193,7 +193,7 @@ def update_parameters(stats: SufficientStatistics, hyper: Hyperparameters, prior
     G = 0.5 * (G + np.swapaxes(G, -1, -2))
     A_cov, A_logdet = _chol_inv_logdet(G)
     A = np.einsum("kijl,kil->kij", A_cov, C_A)
-    # Schur complements, >= 0 exactly; clip rounding (MATH.md §3 safeguard)
+    # Schur complements, >= 0 exactly; clip rounding (docs/math.md §3 safeguard)
     resid_A = np.maximum(d_A - np.einsum("kij,kij->ki", C_A, A), 0.0)
     a_H = priors.a_H + 0.5 * stats.n_A[:, None] + np.zeros((K, H))
     b_H = priors.b_H + 0.5 * resid_A
@@ -230,7 +230,7 @@ def update_parameters(stats: SufficientStatistics, hyper: Hyperparameters, prior
 
 
 def expected_model(post: ParameterPosterior, hyper: Hyperparameters) -> AugmentedLGSSM:
-    """The augmented LGSSM of MATH.md §4 for q(Theta).
+    """The augmented LGSSM of docs/math.md §4 for q(Theta).
 
     Means of A, B and mu_1, expected precisions, S_A = sum_i G_i^-1 and S_B = V G_B^-1.
     """
@@ -251,7 +251,7 @@ def expected_model(post: ParameterPosterior, hyper: Hyperparameters) -> Augmente
 
 
 def bound_offsets(post: ParameterPosterior) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The deltas of MATH.md §4 (information form, no 2 pi terms): L_nk = log Z + d1 + (T_n - 1) dA + T_n dB.
+    """The deltas of docs/math.md §4 (information form, no 2 pi terms): L_nk = log Z + d1 + (T_n - 1) dA + T_n dB.
 
     Returns:
         (delta_1, delta_A, delta_B), each (K,).
@@ -265,12 +265,12 @@ def bound_offsets(post: ParameterPosterior) -> tuple[np.ndarray, np.ndarray, np.
 
 
 def kl_gamma(a, b, a0, b0):
-    """KL(Gam(a, b) || Gam(a0, b0)), shape/rate (MATH.md §7)."""
+    """KL(Gam(a, b) || Gam(a0, b0)), shape/rate (docs/math.md §7)."""
     return (a - a0) * digamma(a) - gammaln(a) + gammaln(a0) + a0 * (np.log(b) - np.log(b0)) + a * (b0 - b) / b
 
 
 def kl_parameters(post: ParameterPosterior, hyper: Hyperparameters, priors: Priors) -> np.ndarray:
-    """KL(q(Theta^k) || p(Theta^k | hyper)) per component (MATH.md §7), plus KL(q(mu) || p(mu)) if ``"bayes"``.
+    """KL(q(Theta^k) || p(Theta^k | hyper)) per component (docs/math.md §7), plus KL(q(mu) || p(mu)) if ``"bayes"``.
 
     Returns:
         (K,) non-negative apart from the mu-prior term.
@@ -320,7 +320,7 @@ def mu_variance_offsets(post: ParameterPosterior, hyper: Hyperparameters) -> np.
 
 
 def update_ard(post: ParameterPosterior, hyper: Hyperparameters) -> Hyperparameters:
-    """ARD precisions of A's elements and B's columns (MATH.md §6), capped at ``ARD_CAP``."""
+    """ARD precisions of A's elements and B's columns (docs/math.md §6), capped at ``ARD_CAP``."""
     V = post.B.shape[1]
     rho_H = post.a_H / post.b_H
     rho_V = post.a_V / post.b_V
@@ -331,7 +331,7 @@ def update_ard(post: ParameterPosterior, hyper: Hyperparameters) -> Hyperparamet
 
 
 def update_omega(post: ParameterPosterior, hyper: Hyperparameters) -> Hyperparameters:
-    """omega <- H / sum_i (1/kappa + <rho^1_i> m1_i^2) (MATH.md §6)."""
+    """omega <- H / sum_i (1/kappa + <rho^1_i> m1_i^2) (docs/math.md §6)."""
     H = post.m1.shape[1]
     rho_1 = post.a_1 / post.b_1
     omega = H / np.sum(1.0 / post.kappa[:, None] + rho_1 * post.m1**2, axis=1)
@@ -341,10 +341,10 @@ def update_omega(post: ParameterPosterior, hyper: Hyperparameters) -> Hyperparam
 def update_mu(
     stats: SufficientStatistics, post: ParameterPosterior, hyper: Hyperparameters, priors: Priors
 ) -> Hyperparameters:
-    """Update mu_{2:T} (MATH.md §6; module docstring for ``"bayes"``).
+    """Update mu_{2:T} (docs/math.md §6; module docstring for ``"bayes"``).
 
     ``"free"``: mu_t <- sum r (m_t - A m_{t-1}) / sum r; where no weight reaches t mu_t is kept, F does not depend
-    on it (MATH.md §6 guard). ``"bayes"``: q(mu), then lambda. ``"zero"``: unchanged.
+    on it (docs/math.md §6 guard). ``"bayes"``: q(mu), then lambda. ``"zero"``: unchanged.
     """
     if priors.mu_mode == "zero":
         return hyper
@@ -391,7 +391,7 @@ def _best_mu_precision(a: np.ndarray, c: np.ndarray, lam_old: float) -> float:
 def initial_hyperparameters(
     K: int, T: int, H: int, priors: Priors | None = None, mu_precision: float = 1.0
 ) -> Hyperparameters:
-    """MATH.md §1 starting values: alpha = beta = omega = 1, mu = 0; with ``"bayes"``, q(mu) = p(mu)."""
+    """docs/math.md §1 starting values: alpha = beta = omega = 1, mu = 0; with ``"bayes"``, q(mu) = p(mu)."""
     var = np.zeros((K, T, H))
     if priors is not None and priors.mu_mode == "bayes":
         var[:, 1:] = 1.0 / mu_precision
@@ -406,7 +406,7 @@ def initial_hyperparameters(
 
 
 def pruned_hidden_dimensions(hyper: Hyperparameters) -> list[np.ndarray]:
-    """Hidden dimensions j whose column of B and whose off-diagonal A_ij (i != j) are all pruned (MATH.md §8)."""
+    """Hidden dimensions j whose column of B and whose off-diagonal A_ij (i != j) are all pruned (docs/math.md §8)."""
     K, H = hyper.beta.shape
     out = []
     off = ~np.eye(H, dtype=bool)

@@ -1,10 +1,10 @@
-"""Kalman filter and RTS smoother for the augmented LGSSM of the VB learner (MATH.md §4, §9).
+"""Kalman filter and RTS smoother for the augmented LGSSM of the VB learner (docs/math.md §4, §9).
 
-Notation (MATH.md): ``K`` components in a batch, ``N`` sequences, ``T`` time steps (sequences are padded to the
+Notation (docs/math.md): ``K`` components in a batch, ``N`` sequences, ``T`` time steps (sequences are padded to the
 longest), ``H`` hidden dimensions, ``V`` observed dimensions. Time is 0-based in code: a sequence of length ``L``
 occupies indices ``0..L-1``.
 
-For one component the density whose normaliser and posterior these kernels compute is (MATH.md §4)::
+For one component the density whose normaliser and posterior these kernels compute is (docs/math.md §4)::
 
     p~(v, h) = N(h_0; m1, diag(P1)^-1)  prod_{t>=1} N(h_t; A h_{t-1} + mu_t, diag(Q)^-1)
                prod_t N(v_t; B h_t, diag(R)^-1)
@@ -13,7 +13,7 @@ For one component the density whose normaliser and posterior these kernels compu
 The two mean-field corrections are *unnormalised* (no 2*pi terms), so ``log Z = log int p~(v, h) dh`` is the
 information-form filter's log-likelihood and the VB bound ``L_nk`` is ``log Z`` plus the scalar deltas of §4.
 
-Design (MATH.md §9): every covariance (``P_{t|t-1}``, ``F_t``, ``J_t``, smoothed ``Sigma_t``, cross-covariances,
+Design (docs/math.md §9): every covariance (``P_{t|t-1}``, ``F_t``, ``J_t``, smoothed ``Sigma_t``, cross-covariances,
 log-determinants, entropies) is independent of the data, so :func:`shared_covariances` computes it once per
 component; :func:`smoothed_means` then runs the linear mean recursions for all sequences of all components of a
 batch, one ``(K, N, .) @ (K, ., H)`` product per time step and pass. Sequences of different lengths share the forward pass; each distinct
@@ -22,7 +22,7 @@ longest one as soon as they agree to ``merge_tol`` (the backward recursion contr
 tens of steps); before merging every branch is exact.
 
 :func:`kalman_smoother_reference` is the straightforward per-sequence implementation (covariance form, Joseph
-update, the augmented observation written literally, MATH.md §4 variant (a)); the tests and the benchmark compare
+update, the augmented observation written literally, docs/math.md §4 variant (a)); the tests and the benchmark compare
 the batched kernels against it.
 """
 
@@ -37,7 +37,7 @@ STEADY_CHUNK = 16  # time steps per chunk of the steady-state mean pass
 
 
 class AugmentedLGSSM(NamedTuple):
-    """The augmented LGSSM of MATH.md §4 for a batch of ``K`` components (see the module docstring).
+    """The augmented LGSSM of docs/math.md §4 for a batch of ``K`` components (see the module docstring).
 
     Attributes:
         A: (K, H, H) transition matrices (posterior means of A).
@@ -210,12 +210,12 @@ def shared_covariances(
 ) -> SharedCovariances:
     """Forward (information form) and backward (RTS) covariance recursions, once per component.
 
-    MATH.md §4 (c): Lambda_t = P_{t|t-1}^-1 + B'RB + S_B + [t < L-1] S_A, F_t = Lambda_t^-1,
+    docs/math.md §4 (c): Lambda_t = P_{t|t-1}^-1 + B'RB + S_B + [t < L-1] S_A, F_t = Lambda_t^-1,
     P_{t+1|t} = A F_t A' + Q^-1. Backward: Sigma_t = F_t - J_t A F_t + J_t Sigma_{t+1} J_t',
     Cov(h_{t+1}, h_t) = Sigma_{t+1} J_t'. Entropy via log|F_t^-1 + A'QA| = log|P_{t+1|t}| + sum log Q + log|Lambda_t|
     (matrix determinant lemma), which avoids forming F_t - J_t P J_t'.
 
-    Riccati steady state (MATH.md §9, optional speed-up): the forward recursion does not depend on the data and
+    Riccati steady state (docs/math.md §9, optional speed-up): the forward recursion does not depend on the data and
     converges geometrically; once F_t and P_{t|t-1}^-1 change by less than ``steady_tol`` (relative max-abs) in
     one step, they are held constant, and so is the backward recursion once it has converged in that region.
     At the default 1e-13 the result equals the full recursion to rounding; 0 disables it.
@@ -268,7 +268,7 @@ def shared_covariances(
     def end_step(t, g, Pi, logdet_P, cum_l, cum_e):
         F_end[g], logdet_lam_end = _spd_inverse_logdet(Pi + M_end)
         loglik_const[g] = cum_l + obs_const - 0.5 * (logdet_P + logdet_lam_end)
-        # MATH.md §4: H[q(h)] = L H/2 (1 + log 2pi) + 1/2 log|Sigma_{L-1}| - 1/2 sum_{t<L-1} log|F_t^-1 + A'QA|
+        # docs/math.md §4: H[q(h)] = L H/2 (1 + log 2pi) + 1/2 log|Sigma_{L-1}| - 1/2 sum_{t<L-1} log|F_t^-1 + A'QA|
         entropy[g] = 0.5 * (t + 1) * H * (1.0 + LOG_2PI) - 0.5 * logdet_lam_end - 0.5 * cum_e
 
     for t in range(T):
@@ -334,7 +334,7 @@ def shared_covariances(
 
 
 def _backward_covariances(A, F, F_end, J, ulen, t_steady, merge_tol, steady_tol, return_marginals):
-    """Backward covariance passes for every distinct length (MATH.md §9, variable lengths).
+    """Backward covariance passes for every distinct length (docs/math.md §9, variable lengths).
 
     Steady region (t >= t_steady): the recursion has constant coefficients and every length ending there starts
     from the same F_end, so each is a time shift of one sequence S_j = Sigma_{end-j} (S_0 = F_end,
@@ -472,7 +472,7 @@ def smoothed_means(
     """Filtered and smoothed means and log Z for all sequences of all components in a batch.
 
     Sequences are processed sorted by length, longest first, so the sequences still running at step t are a
-    prefix. Both recursions run on the information vector eta_t = P_t^-1 p_t + B'R v_t (MATH.md §4 (c)), so
+    prefix. Both recursions run on the information vector eta_t = P_t^-1 p_t + B'R v_t (docs/math.md §4 (c)), so
     that each time step is one GEMM per component with the constant terms folded in through a column of ones
     (row-vector form, one row per sequence)::
 
@@ -640,7 +640,7 @@ def smoothed_means(
 
 
 def kalman_smoother_reference(model: AugmentedLGSSM, v: np.ndarray, k: int = 0) -> ReferencePosterior:
-    """Straightforward per-sequence smoother for one component (MATH.md §4 variant (a)).
+    """Straightforward per-sequence smoother for one component (docs/math.md §4 variant (a)).
 
     Covariance-form Kalman filter on the literally augmented observation [v_t; 0_H; 0_H] with emission
     [B; U_A; U_B] (U'U = S, Cholesky) and noise blkdiag(R^-1, I, I), Joseph update, then a standard RTS smoother.

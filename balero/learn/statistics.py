@@ -1,4 +1,4 @@
-"""r-weighted sufficient statistics of q(h) for the q(Theta) update (MATH.md §3, §9).
+"""r-weighted sufficient statistics of q(h) for the q(Theta) update (docs/math.md §3, §9).
 
 The means part of each component is a sum over all (t, n) pairs of products of r-weighted means, restricted to
 the sequences with r_nk > 0 (after a few iterations almost every r_nk underflows to exactly 0, so this costs
@@ -144,7 +144,7 @@ def sufficient_statistics(
     workspace: dict | None = None,
     n_threads: int = 1,
 ) -> SufficientStatistics:
-    """Statistics of MATH.md §3 for every component.
+    """Statistics of docs/math.md §3 for every component.
 
     Args:
         r: (N, K) responsibilities.

@@ -75,7 +75,7 @@ def AddBaleroScene(builder: DiagramBuilder, config: BaleroConfig | None = None) 
     The string is a "telescoping unilateral string": a UniversalJoint at the anchor gives its direction, a
     PrismaticJoint with position limits [0, L] its length (SAP enforces the upper limit one-sidedly, so the string
     is inextensible when taut, slack otherwise, and never pushes), a light bead rides on it, and the free ball is
-    pinned to the bead with a ball constraint so it can spin and roll. See ``shared/notes/drake_world_probe.md`` §1
+    pinned to the bead with a ball constraint so it can spin and roll. See ``docs/physics.md`` §6
     for why chains of links are worse (they act as a rod in compression).
 
     Contact is point contact between the ball and the cup only (a bottom cylinder plus 16 wall boxes, 1 cm thick,

@@ -1,6 +1,6 @@
 """The mean pass as it was before the information-form rewrite (filter form, frozen for the tests).
 
-It runs p_t, f_t and the RTS step of MATH.md §4 (c) literally and gets log Z from the filter's
+It runs p_t, f_t and the RTS step of docs/math.md §4 (c) literally and gets log Z from the filter's
 1/2 (eta_t' F_t eta_t - p_t' P_t^-1 p_t) terms; :func:`balero.learn.smoother.smoothed_means` must agree with it.
 """
 
@@ -81,7 +81,7 @@ def filter_form_smoothed_means(
         na, ne = n_alive[t], n_alive[t + 1]  # alive at t; continuing after t: [0, ne)
         pt = p[:, :na]
         p_store[:, t, :na] = pt
-        # MATH.md §4 (c): eta_t = P^-1 p_t + B'R v_t, f_t = F_t eta_t (row-vector form)
+        # docs/math.md §4 (c): eta_t = P^-1 p_t + B'R v_t, f_t = F_t eta_t (row-vector form)
         p_pinv = pt @ shared.P_inv[t]
         eta = p_pinv + vt[t, :na] @ BRt
         f = eta @ shared.F[t]

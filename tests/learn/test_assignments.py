@@ -15,7 +15,7 @@ from balero.learn.assignments import (
 
 
 def _log_p_z(z, K, gamma, K0):
-    """log p(z | gamma) of the collapsed symmetric Dirichlet (MATH.md §1) for one assignment vector."""
+    """log p(z | gamma) of the collapsed symmetric Dirichlet (docs/math.md §1) for one assignment vector."""
     counts = np.bincount(z, minlength=K)
     g = gamma / K0
     return gammaln(gamma) - gammaln(len(z) + gamma) + np.sum(gammaln(counts + g) - gammaln(g))

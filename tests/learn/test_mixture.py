@@ -105,7 +105,7 @@ def _state(seqs, K=3, H=3, mu_mode="bayes", n_iter=6, seed=0):
 
 
 def test_explicit_bound_matches_filter_form(small_data):
-    """L_nk from the filter + deltas equals MATH.md §7's explicit expectation computed from dense moments."""
+    """L_nk from the filter + deltas equals docs/math.md §7's explicit expectation computed from dense moments."""
     seqs, _ = small_data
     data, settings, res = _state(seqs)
     post, hyper = res["post"], res["hyper"]

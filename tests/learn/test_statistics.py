@@ -1,4 +1,4 @@
-"""The blocked-GEMM sufficient statistics against plain loops over sequences and time steps (MATH.md §3)."""
+"""The blocked-GEMM sufficient statistics against plain loops over sequences and time steps (docs/math.md §3)."""
 
 import numpy as np
 import pytest
@@ -8,7 +8,7 @@ from balero.learn.statistics import CovarianceSums, make_sequence_data, sufficie
 
 
 def _brute_force(r, m, data, cov):
-    """MATH.md §3 written as loops: sum_n r_nk sum_t of each expectation (means part + covariance sums)."""
+    """docs/math.md §3 written as loops: sum_n r_nk sum_t of each expectation (means part + covariance sums)."""
     N, K = r.shape
     T, _, V = data.v.shape
     H = m.shape[-1]
