@@ -190,6 +190,12 @@ def _cmd_execute(args) -> int:
             f"max tracking error {result.max_tracking_error:.3f} rad, correction active "
             f"{result.correction_active_time:.2f} s")
     if args.record:
+        from balero.sim.meshcat_tools import replay_caption, set_caption
+
+        how = "noise-free mean" if args.mean else "catch-conditioned sample" if args.catch_conditioned else \
+            f"sampled (seed {args.seed})"
+        set_caption(args.record, replay_caption(result, template=args.template,
+                                                generation=how + (", correction off" if args.no_correction else "")))
         print(f"replay saved to {args.record}")
     return 0
 

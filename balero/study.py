@@ -152,13 +152,21 @@ _RESULT_FIELDS = ("duration", "caught", "catch_time", "min_ball_cup_distance", "
 
 
 def _rollout(task):
-    """Worker: one episode of a 14-dim joint trajectory. Returns the result fields as plain values."""
+    """Worker: one episode of a 14-dim joint trajectory. Returns the result fields as plain values.
+
+    ``task`` is ``(times, x, correction, seed, record)``, optionally followed by the keyword arguments of
+    ``balero.sim.meshcat_tools.replay_caption`` (template, generation) for the caption of the replay at ``record``.
+    """
     from balero.sim import simulate_episode
 
-    times, x, correction, seed, record = task
+    times, x, correction, seed, record, *caption = task
     try:
         result = simulate_episode((times, x), correction=correction, seed=seed, record=record,
                                   meshcat=_worker_meshcat() if record else None)
+        if record and caption:
+            from balero.sim.meshcat_tools import replay_caption, set_caption
+
+            set_caption(record, replay_caption(result, **caption[0]))
     except RuntimeError as err:
         # A generated movement can be violent enough for the contact solver to fail (e.g. SAP's "factorization
         # not ready"): that movement did not catch; keep the reason instead of losing the whole study.
@@ -186,7 +194,8 @@ def _worker_meshcat():
 
 
 def execute(tasks, jobs, *, progress=True, desc="executing"):
-    """Run rollout tasks ``(times, x, correction, seed, record)`` in ``jobs`` processes; results in order."""
+    """Run rollout tasks ``(times, x, correction, seed, record[, caption])`` (see ``_rollout``) in ``jobs``
+    processes; results in order."""
     return _parallel_map(_rollout, tasks, jobs, progress=progress, desc=desc, unit="episode")
 
 
@@ -452,8 +461,9 @@ def run_study(config: StudyConfig, dataset=None) -> dict:
     if config.replays:
         # One executed movement per template (the first catch-conditioned one, or the noise-free mean).
         shown = [executed[k][0] if config.catch_conditioning else means[k] for k in range(n_templates)]
-        replay_tasks = [(times_of(shown[k]), shown[k], True, 0, str(out / "replays" / f"template_{k}.html"))
-                        for k in range(n_templates)]
+        generation = "catch-conditioned sample" if config.catch_conditioning else "noise-free mean"
+        replay_tasks = [(times_of(shown[k]), shown[k], True, 0, str(out / "replays" / f"template_{k}.html"),
+                         {"template": k, "generation": generation}) for k in range(n_templates)]
         (out / "replays").mkdir(exist_ok=True)
         execute(replay_tasks, config.jobs, progress=config.progress, desc="meshcat replays")
         replay_files = [t[4] for t in replay_tasks]

@@ -91,7 +91,10 @@ def test_outputs_are_written(tiny_report):
         assert (out / rel).stat().st_size > 5_000
     for t in report["templates"]:
         replay = out / t["replay"]
-        assert replay.stat().st_size > 100_000 and "animation" in replay.read_text().lower()
+        page = replay.read_text()
+        assert replay.stat().st_size > 100_000 and "animation" in page.lower()
+        # captioned with what it shows (the outcome in the caption is the replayed episode's own)
+        assert f"template {t['template']}, catch-conditioned sample: " in page and "correction active" in page
 
 
 def test_a_saved_library_reproduces_the_study_labels(tiny_report):

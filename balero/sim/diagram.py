@@ -16,7 +16,7 @@ from pydrake.trajectories import PiecewisePolynomial
 from balero.sim.catch_detector import CatchDetector
 from balero.sim.config import TORQUE_LIMITS, BaleroConfig
 from balero.sim.correction import JacobianTransposeCorrection
-from balero.sim.meshcat_tools import StringVisualizer
+from balero.sim.meshcat_tools import StringVisualizer, frame_scene
 from balero.sim.scene import AddBaleroScene, BaleroScene, MakeControlPlant
 from balero.sim.template_source import TemplateSource
 
@@ -181,6 +181,7 @@ def MakeBaleroDiagram(config: BaleroConfig | None = None, template=None, *, corr
         visualizer = MeshcatVisualizer.AddToBuilder(builder, scene.scene_graph, meshcat,
                                                     MeshcatVisualizerParams(prefix="balero/scene"))
         visualizer.set_name("meshcat_visualizer")
+        frame_scene(meshcat)  # live: open on the arm, cup, string and ball, not Meshcat's far default view
         strings = builder.AddNamedSystem("string_visualizer", StringVisualizer(meshcat, control_plant))
         builder.Connect(arm_state, strings.get_input_port(0))
         builder.Connect(ball_position.get_output_port(), strings.get_input_port(1))

@@ -34,7 +34,7 @@ from balero.sim.config import (
     BaleroConfig,
 )
 from balero.sim.diagram import BaleroDiagram, MakeBaleroDiagram
-from balero.sim.meshcat_tools import write_html
+from balero.sim.meshcat_tools import replay_caption, set_caption, write_html
 from balero.sim.scene import SetBaleroInitialState
 from balero.sim.template_source import TemplateSource, sample_template, smooth_joint_trajectory
 
@@ -198,8 +198,11 @@ class EpisodeRunner:
             visualizer.PublishRecording()
             if not isinstance(record, bool):
                 html_path = str(write_html(parts.meshcat, record))
-        return self._summarise(context.get_time(), t_ref_end, stop_reason, cpu_time, wall_time,
-                               record is not None and record is not False, html_path)
+        result = self._summarise(context.get_time(), t_ref_end, stop_reason, cpu_time, wall_time,
+                                 record is not None and record is not False, html_path)
+        if html_path is not None:
+            set_caption(html_path, replay_caption(result))  # the outcome is known only now
+        return result
 
     def _ball_cannot_enter(self) -> bool:
         plant, pc = self.parts.scene.plant, self._plant_context

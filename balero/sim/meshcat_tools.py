@@ -1,7 +1,9 @@
-"""Meshcat helpers: the string drawn between the anchor and the ball, and standalone HTML replays."""
+"""Meshcat helpers: the string drawn between the anchor and the ball, the camera framing the scene, and
+standalone HTML replays with a caption."""
 
 from __future__ import annotations
 
+import html as _html
 from pathlib import Path
 
 import numpy as np
@@ -15,6 +17,15 @@ from balero.sim.config import ANCHOR_FRAME_NAME
 
 STRING_PATH = "/balero/string"
 """Meshcat path of the drawn string."""
+
+CAMERA_TARGET = np.array([0.25, 0.05, 1.12])
+"""Where the camera looks (m, world): between the shoulder (0, 0, 1.4) and the hanging ball (z 0.69 m at rest);
+in a catch the cup moves within x 0.35-0.47 m, z 1.10-1.44 m and the ball rises to about z 1.5 m."""
+CAMERA_POSITION = np.array([0.95, 1.05, 1.4])
+"""Where the camera sits (m, world): on the arm's side of the torso (+y; from -y the torso hides the arm),
+ahead of it, 1.25 m from the target, so that Meshcat's 75-degree view (1.9 m high there) holds the torso, the
+arm, the cup, the string and the ball with room for the swing, which is seen at about 45 degrees rather than
+edge-on."""
 
 
 def _segment_pose(p_WA: np.ndarray, p_WB: np.ndarray) -> tuple[RigidTransform, float]:
@@ -66,18 +77,89 @@ class StringVisualizer(LeafSystem):
                                   time_in_recording=t)
 
 
-def write_html(meshcat: Meshcat, path) -> Path:
+def frame_scene(meshcat: Meshcat) -> None:
+    """Points Meshcat's camera at the arm, cup, string and ball (``CAMERA_POSITION`` -> ``CAMERA_TARGET``).
+
+    Meshcat's default camera sits far off and shows the arm as a speck; a saved replay keeps the camera pose
+    set here (``StaticHtml`` embeds it). The viewer can still orbit and zoom.
+    """
+    meshcat.SetCameraPose(CAMERA_POSITION, CAMERA_TARGET)
+
+
+_CAPTION_BEGIN = "<!-- balero-caption -->"
+_CAPTION_END = "<!-- /balero-caption -->"
+_HOW_TO_PLAY = ("The replay plays once on opening. Play it again with the Replay button, or under Open Controls "
+                "&gt; Animations &gt; default (play, pause, reset, time). Drag to orbit, scroll to zoom.")
+
+
+def replay_caption(result, *, template=None, generation=None) -> str:
+    """A one-line caption of an episode for its replay page.
+
+    Args:
+        result: the episode's ``EpisodeResult`` (or any object with ``caught``, ``catch_time`` and
+            ``correction_active_time``).
+        template: the template index the movement came from, if any.
+        generation: how the movement was made, e.g. "catch-conditioned sample", "sampled", "noise-free mean".
+
+    Returns:
+        e.g. "template 3, catch-conditioned sample: CAUGHT at 1.76 s; correction active 0.13 s".
+    """
+    what = ", ".join(part for part in (None if template is None else f"template {int(template)}", generation) if part)
+    outcome = f"CAUGHT at {result.catch_time:.2f} s" if result.caught else "missed"
+    return f"{what + ': ' if what else ''}{outcome}; correction active {result.correction_active_time:.2f} s"
+
+
+def _caption_block(caption: str | None) -> str:
+    text = f'<div style="font-weight:bold">{_html.escape(caption)}</div>' if caption else ""
+    # viewer.animator is meshcat's Animator: reset() rewinds to t = 0, play() starts the clock.
+    return (f'{_CAPTION_BEGIN}<div id="balero-caption" style="position:fixed;left:12px;top:12px;max-width:46vw;'
+            f'padding:8px 12px;background:rgba(255,255,255,0.85);border-radius:6px;font:14px sans-serif;'
+            f'color:#111;z-index:10">{text}<div style="margin-top:4px">{_HOW_TO_PLAY}</div>'
+            f'<button onclick="viewer.animator.reset(); viewer.animator.play();" style="margin-top:6px">Replay'
+            f'</button></div>{_CAPTION_END}')
+
+
+def with_caption(page: str, caption: str | None) -> str:
+    """The replay page ``page`` with its caption overlay set to ``caption`` (replacing any earlier one).
+
+    Raises:
+        ValueError: if ``page`` has no ``</body>`` to put the overlay before (not a Meshcat page).
+    """
+    start, end = page.find(_CAPTION_BEGIN), page.find(_CAPTION_END)
+    if start >= 0 and end > start:
+        return page[:start] + _caption_block(caption) + page[end + len(_CAPTION_END):]
+    body_end = page.rfind("</body>")
+    if body_end < 0:
+        raise ValueError("not a Meshcat replay page: no </body>")
+    return page[:body_end] + _caption_block(caption) + "\n" + page[body_end:]
+
+
+def write_html(meshcat: Meshcat, path, caption: str | None = None) -> Path:
     """Writes Meshcat's scene, with its published recording, as one standalone HTML file (atomically).
+
+    The page opens with the camera on the scene (``frame_scene``), plays the recording once, and carries an
+    overlay with ``caption`` (if given), how to replay, and a Replay button.
 
     Args:
         meshcat: the Meshcat (after ``MeshcatVisualizer.PublishRecording()``).
         path: the file to write.
+        caption: a line about the episode (``replay_caption``); None for none.
 
     Returns:
         The path written.
     """
     path = Path(path)
-    html = meshcat.StaticHtml()
+    frame_scene(meshcat)
+    page = with_caption(meshcat.StaticHtml(), caption)
     with atomic_write(path, "w", encoding="utf-8") as f:
-        f.write(html)
+        f.write(page)
+    return path
+
+
+def set_caption(path, caption: str | None) -> Path:
+    """Replaces the caption of the replay page at ``path`` (written by ``write_html``), atomically."""
+    path = Path(path)
+    page = with_caption(path.read_text(encoding="utf-8"), caption)
+    with atomic_write(path, "w", encoding="utf-8") as f:
+        f.write(page)
     return path
