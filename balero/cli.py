@@ -31,6 +31,36 @@ def _non_negative_int(text):
     return value
 
 
+def _positive_float(text):
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a positive number, got {text}") from None
+    if not value > 0 or value == float("inf"):
+        raise argparse.ArgumentTypeError(f"must be a positive number, got {text}")
+    return value
+
+
+def _add_recording_options(parser) -> None:
+    """Options for plain recording files (balero.recordings; docs/formats.md)."""
+    group = parser.add_argument_group("plain recordings (a folder of CSV files, a long-form CSV/Parquet file, "
+                                      "an .npz of arrays; see docs/formats.md)")
+    group.add_argument("--columns", nargs="+", metavar="NAME",
+                       help="data columns to use, in this order (space- or comma-separated); default all but "
+                            "time, label and trial")
+    group.add_argument("--sample-rate", type=_positive_float, metavar="HZ",
+                       help="rate of files without a time column (default 200); with one, the rate to resample to "
+                            "(default 1 / median time step)")
+    group.add_argument("--estimate-velocities", action="store_true",
+                       help="append Savitzky-Golay velocities of every column (55 ms window, as the presenter's "
+                            "recording)")
+
+
+def _recording_options(args) -> dict:
+    columns = None if args.columns is None else [c for part in args.columns for c in part.split(",") if c]
+    return {"columns": columns, "sample_rate": args.sample_rate, "estimate_velocities": args.estimate_velocities}
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="balero",
@@ -44,7 +74,8 @@ def build_parser() -> argparse.ArgumentParser:
                          description="Learn the template library from the demonstrations, report how it agrees "
                                      "with the presenter's styles, execute generated movements of every template "
                                      "with and without the Jacobian-transpose correction, and write a report.")
-    run.add_argument("--data", help="dataset file (balero.demos format); default: the shipped 124 demonstrations")
+    run.add_argument("--data", help="dataset file (balero.demos format) or plain recordings with the arm's 14 "
+                                    "columns (docs/formats.md); default: the shipped 124 demonstrations")
     run.add_argument("--out", default="balero-out", help="output directory (default: %(default)s)")
     run.add_argument("--quick", action="store_true", help="a first look in a few minutes (one restart, "
                                                           "fewer iterations and rollouts)")
@@ -56,12 +87,15 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--paper-sampling", action="store_true",
                      help="execute only movements sampled the paper's way, not conditioned on a predicted catch "
                           "(see balero.conditioning)")
+    _add_recording_options(run)
     run.set_defaults(func=_cmd_run)
 
     learn = sub.add_parser("learn", help="learn a template library from a dataset",
                            description="Fit the VB Dirichlet mixture of Bayesian LGSSMs to a dataset's sequences "
                                        "and save the library.")
-    learn.add_argument("data", help="dataset file (balero.demos format), or 'default' for the shipped one")
+    learn.add_argument("data", help="dataset file (balero.demos format), plain recordings (a folder of CSV files, a "
+                                    "long-form CSV/Parquet file, an .npz of arrays), or 'default' for the shipped "
+                                    "dataset")
     learn.add_argument("--out", required=True, help="library directory to write")
     learn.add_argument("--hidden-dim", type=_positive_int, default=35, help="H (default: %(default)s)")
     learn.add_argument("--components", type=_positive_int, nargs="+", default=[20, 30, 40, 50],
@@ -76,6 +110,7 @@ def build_parser() -> argparse.ArgumentParser:
     learn.add_argument("--init-from-labels", action="store_true",
                        help="start every restart from the dataset's labels instead of k-means and random starts; "
                             "the bound decides from there (see benchmarks/bound_vs_labels.py)")
+    _add_recording_options(learn)
     learn.set_defaults(func=_cmd_learn)
 
     ex = sub.add_parser("execute", help="execute one template on the simulated arm",
@@ -123,7 +158,7 @@ def _cmd_run(args) -> int:
 
     overrides = {"data": args.data, "out": args.out, "jobs": args.jobs, "seed": args.seed,
                  "replays": not args.no_replays, "library": args.library,
-                 "catch_conditioning": not args.paper_sampling}
+                 "catch_conditioning": not args.paper_sampling, "recordings": _recording_options(args)}
     if args.rollouts:
         overrides["n_rollouts"] = args.rollouts
     config = StudyConfig.quick(**overrides) if args.quick else StudyConfig(**overrides)
@@ -142,9 +177,11 @@ def _cmd_learn(args) -> int:
     data = None if args.data == "default" else args.data
     if data is not None and not Path(data).exists():
         return _fail(f"no dataset at {data}")
-    dataset = load_dataset(data)
+    dataset = load_dataset(data, **_recording_options(args))
     options = {"merge_moves": args.merge_moves}
     if args.init_from_labels:
+        if getattr(dataset, "labels", None) is None:
+            return _fail(f"--init-from-labels: {data} has no labels (a 'label' column)")
         options["init_params"] = dataset.labels
     config = StudyConfig(data=data, hidden_dim=args.hidden_dim, n_components=tuple(args.components),
                          n_init=args.n_init, max_iter=args.max_iter, seed=args.seed, jobs=args.jobs,
@@ -164,6 +201,11 @@ def _cmd_execute(args) -> int:
 
     library = TemplateLibrary.load(args.library)
     library.template(args.template)  # validates the index with a clear message
+    from balero.recordings import missing_arm_columns
+
+    problem = missing_arm_columns(library.obs_names)
+    if problem:
+        return _fail(f"{args.library} cannot be executed on the arm: {problem}")
     if args.catch_conditioned:
         from balero.conditioning import sample_catching
 

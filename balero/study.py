@@ -64,6 +64,8 @@ class StudyConfig:
         jobs: worker processes for restarts and rollouts.
         replays: write one Meshcat HTML replay per template.
         learner_options: extra keyword arguments for BayesianLGSSMMixture.
+        recordings: for plain recording files at ``data``, the keyword arguments of
+            ``balero.recordings.load_recordings`` (columns, sample_rate, estimate_velocities).
         progress: show progress bars.
     """
 
@@ -84,6 +86,7 @@ class StudyConfig:
     library: str | None = None
     replays: bool = True
     learner_options: dict = field(default_factory=dict)
+    recordings: dict = field(default_factory=dict)
     progress: bool = True
 
     @classmethod
@@ -95,11 +98,17 @@ class StudyConfig:
 
 
 # ------------------------------------------------------------------------------------------------ stages
-def load_dataset(path=None):
-    """The demonstrations: ``balero.demos.load(path)``, or the shipped default when ``path`` is None."""
+def load_dataset(path=None, **recording_options):
+    """The demonstrations: the shipped default when ``path`` is None, else balero's dataset file or plain
+    recordings at ``path`` (``balero.recordings.load_training_data``, with ``recording_options``)."""
     from balero import demos
+    from balero.recordings import load_training_data
 
-    return demos.load_default() if path is None else demos.load(path)
+    if path is None:
+        if any(v not in (None, False) for v in recording_options.values()):
+            raise ValueError("the shipped dataset is balero's own file: the plain-recording options apply to --data")
+        return demos.load_default()
+    return load_training_data(path, **recording_options)
 
 
 def learn_library(dataset, config: StudyConfig, *, verbose=1):
@@ -130,7 +139,9 @@ def learn_library(dataset, config: StudyConfig, *, verbose=1):
         "n_components": list(config.n_components),
         "restarts": _restarts(model),
     }
-    return TemplateLibrary.from_fit(model, dataset.sequences, sample_rate=dataset.sample_rate, info=info)
+    names = getattr(dataset, "columns", None)  # plain recordings name their columns; balero's dataset is the arm's
+    return TemplateLibrary.from_fit(model, dataset.sequences, sample_rate=dataset.sample_rate, info=info,
+                                    **({"obs_names": tuple(names)} if names is not None else {}))
 
 
 def _restarts(model):
