@@ -165,7 +165,8 @@ def _cmd_run(args) -> int:
     if args.data is not None and not Path(args.data).exists():
         return _fail(f"no dataset at {args.data}")
     report = run_study(config)
-    print(f"{report['n_templates']} templates, ARI {report['ari']:.3f}, NMI {report['nmi']:.3f}, catch rate "
+    agreement = f"ARI {report['ari']:.3f}, NMI {report['nmi']:.3f}" if report["ari"] is not None else "no labels"
+    print(f"{report['n_templates']} templates, {agreement}, catch rate "
           f"{report['catch_rate_with_correction_mean']:.2f} with / {report['catch_rate_without_correction_mean']:.2f}"
           f" without correction; {Path(args.out) / 'summary.md'}")
     return 0

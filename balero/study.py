@@ -111,6 +111,48 @@ def load_dataset(path=None, **recording_options):
     return load_training_data(path, **recording_options)
 
 
+@dataclass
+class StudyData:
+    """Plain recordings as the study uses them (``study_data``): what ``balero.demos.Demonstrations`` gives it.
+
+    Attributes:
+        sequences: N arrays (T_i, 14): the arm's 7 angles (rad) then 7 velocities (rad/s).
+        labels: (N,) int labels, or None: then the study reports no agreement (ARI, NMI, confusion).
+        style_names: the label names ([] without labels).
+        sample_rate: (Hz).
+        cup_paths: N arrays (T_i, 3): the cup's path (m, world) by the arm's forward kinematics of the angles.
+    """
+
+    sequences: list
+    labels: np.ndarray | None
+    style_names: list
+    sample_rate: float
+    cup_paths: list
+
+
+def study_data(dataset):
+    """The dataset as the study needs it: balero's dataset as it is; plain recordings when they hold the arm's
+    14 columns in its order (the study executes every template on the arm), with cup paths computed from the
+    angles.
+
+    Raises:
+        ValueError: plain recordings without the arm's columns, saying what is missing.
+    """
+    from balero.recordings import Recordings, missing_arm_columns
+
+    if not isinstance(dataset, Recordings):
+        return dataset
+    problem = missing_arm_columns(dataset.columns)
+    if problem:
+        raise ValueError(f"the study executes templates on balero's arm: {problem}. Pick and order them with "
+                         "--columns (and --estimate-velocities when the files hold only the 7 angles); "
+                         "`balero learn` learns from any columns")
+    from balero.sim.kinematics import cup_poses
+
+    return StudyData(sequences=dataset.sequences, labels=dataset.labels, style_names=list(dataset.label_names),
+                     sample_rate=dataset.sample_rate, cup_paths=[cup_poses(s[:, :7])[0] for s in dataset.sequences])
+
+
 def learn_library(dataset, config: StudyConfig, *, verbose=1):
     """Fit the mixture on the dataset's sequences and wrap it as a TemplateLibrary.
 
@@ -375,7 +417,9 @@ def run_study(config: StudyConfig, dataset=None) -> dict:
     Args:
         config: the settings.
         dataset: the demonstrations, any object with ``sequences``, ``labels``, ``style_names``, ``sample_rate``
-            and ``cup_paths`` (as ``balero.demos.load`` returns); default: loaded from ``config.data``.
+            and ``cup_paths`` (as ``balero.demos.load`` returns), or plain ``balero.recordings.Recordings`` with
+            the arm's 14 columns; default: loaded from ``config.data`` (with ``config.recordings``). Labels may be
+            None: the report then has no agreement figures (``ari``, ``nmi``, ``purity``, ``confusion`` None).
     """
     from balero import plots
     from balero.evaluation import clustering_agreement, recognition_rate, resemblance, spread
@@ -389,10 +433,13 @@ def run_study(config: StudyConfig, dataset=None) -> dict:
     log = _Log(config.progress)
 
     if dataset is None:
-        dataset = load_dataset(config.data)
+        dataset = load_dataset(config.data, **config.recordings)
+    dataset = study_data(dataset)
+    has_labels = dataset.labels is not None
     timings["load"] = time.perf_counter() - t0
-    log(f"loaded {len(dataset.sequences)} demonstrations ({len(dataset.style_names)} presenter styles, "
-        f"{dataset.sample_rate:g} Hz)")
+    log(f"loaded {len(dataset.sequences)} demonstrations ("
+        + (f"{len(dataset.style_names)} presenter styles" if has_labels else "no labels: no agreement scores")
+        + f", {dataset.sample_rate:g} Hz)")
 
     t0 = time.perf_counter()
     if config.library is not None:
@@ -408,10 +455,10 @@ def run_study(config: StudyConfig, dataset=None) -> dict:
     n_templates = library.n_templates
     log(f"learned {n_templates} templates in {timings['learn']:.0f} s")
 
-    labels = np.asarray(dataset.labels)
     demo_templates = library.model.predict(dataset.sequences)
-    agreement = clustering_agreement(labels, demo_templates)
-    log(f"agreement with the presenter's styles: ARI {agreement.ari:.3f}, NMI {agreement.nmi:.3f}")
+    agreement = clustering_agreement(np.asarray(dataset.labels), demo_templates) if has_labels else None
+    if agreement is not None:
+        log(f"agreement with the presenter's styles: ARI {agreement.ari:.3f}, NMI {agreement.nmi:.3f}")
 
     t0 = time.perf_counter()
     rng_seeds = np.random.SeedSequence(config.seed).spawn(n_templates)
@@ -491,7 +538,7 @@ def run_study(config: StudyConfig, dataset=None) -> dict:
         rate_with, rate_without = _rate(with_c), _rate(without_c)
         paper_with, paper_without = (pick("paper", True), pick("paper", False)) if config.catch_conditioning \
             else (with_c, without_c)
-        style = int(agreement.style_of_template[k]) if k < agreement.style_of_template.size else -1
+        style = int(agreement.style_of_template[k]) if agreement and k < agreement.style_of_template.size else -1
         templates.append({
             "template": k,
             "members": len(library.members[k]),
@@ -546,11 +593,11 @@ def run_study(config: StudyConfig, dataset=None) -> dict:
         "data": {"source": str(config.data or "shipped default"), "n_sequences": len(dataset.sequences),
                  "style_names": list(dataset.style_names), "sample_rate": float(dataset.sample_rate)},
         "n_templates": n_templates,
-        "n_styles": agreement.n_styles,
-        "ari": agreement.ari,
-        "nmi": agreement.nmi,
-        "purity": agreement.purity,
-        "confusion": agreement.confusion.tolist(),
+        "n_styles": agreement.n_styles if agreement else None,
+        "ari": agreement.ari if agreement else None,
+        "nmi": agreement.nmi if agreement else None,
+        "purity": agreement.purity if agreement else None,
+        "confusion": agreement.confusion.tolist() if agreement else None,
         "lower_bound": float(library.model.lower_bound_),
         "restarts": library.info.get("restarts", []),
         "templates": templates,
@@ -567,7 +614,8 @@ def run_study(config: StudyConfig, dataset=None) -> dict:
     }
     report["bars"] = _bars(report)
     _write_text(out / "report.json", json.dumps(report, indent=2))
-    _write_text(out / "summary.md", summary_markdown(report, agreement.table(dataset.style_names)))
+    _write_text(out / "summary.md", summary_markdown(report, agreement.table(dataset.style_names) if agreement
+                                                      else None))
     log(f"catch rate with correction {report['catch_rate_with_correction_mean']:.2f}, without "
         f"{report['catch_rate_without_correction_mean']:.2f}; report in {out}")
     return report
@@ -598,11 +646,11 @@ def _conditioning_summary(infos, rollouts_with):
 
 
 def _bars(report):
-    """The issue's pass bars, evaluated on this run."""
-    n_styles = report["n_styles"]
+    """The issue's pass bars, evaluated on this run (those about the styles only when there are labels)."""
+    labelled = report["n_styles"] is not None
     return {
-        "templates_equal_styles": report["n_templates"] == n_styles,
-        "ari_at_least_0.9": report["ari"] >= 0.9,
+        **({"templates_equal_styles": report["n_templates"] == report["n_styles"],
+            "ari_at_least_0.9": report["ari"] >= 0.9} if labelled else {}),
         "recognition_at_least_0.9_each": all(t["recognition_rate"] >= 0.9 for t in report["templates"]),
         # a tolerance for the float mean: 88 catches of 110 rollouts is 0.8, summed as 0.7999999999999999
         "catch_rate_with_correction_at_least_0.8": report["catch_rate_with_correction_mean"] >= 0.8 - 1e-9,
@@ -614,7 +662,8 @@ def _figures(out, dataset, library, demo_templates, generated, templates, agreem
              generated_label="generated"):
     fig_dir = out / "figures"
     files = {}
-    titles = [f"T{t['template']}: {t['members']} demos, mostly {t['majority_style']}" for t in templates]
+    titles = [f"T{t['template']}: {t['members']} demos" + (f", mostly {t['majority_style']}" if t["majority_style"]
+                                                            else "") for t in templates]
     files["cup_paths"] = plots.plot_template_cup_paths(dataset.cup_paths, demo_templates,
                                                        fig_dir / "template_cup_paths.png", titles=titles)
     for t in templates:
@@ -630,29 +679,29 @@ def _figures(out, dataset, library, demo_templates, generated, templates, agreem
     files["lower_bound"] = plots.plot_lower_bound(library.model.lower_bounds_, fig_dir / "lower_bound.png",
                                                   restarts=library.info.get("restarts") or None,
                                                   phase_switches=list(getattr(library.model, "phase_switches_", [])))
-    files["confusion"] = plots.plot_confusion(agreement.confusion, fig_dir / "confusion.png",
-                                              style_names=list(dataset.style_names))
+    if agreement is not None:
+        files["confusion"] = plots.plot_confusion(agreement.confusion, fig_dir / "confusion.png",
+                                                  style_names=list(dataset.style_names))
     return files
 
 
 def summary_markdown(report, confusion_table) -> str:
-    """The human-readable summary (``summary.md``)."""
+    """The human-readable summary (``summary.md``); ``confusion_table`` None when the data have no labels."""
+    labelled = report["ari"] is not None
     lines = [
         "# balero study",
         "",
         f"Data: {report['data']['source']}, {report['data']['n_sequences']} demonstrations, "
-        f"{report['n_styles']} presenter styles (labels used only for scoring).",
+        + (f"{report['n_styles']} presenter styles (labels used only for scoring)." if labelled else
+           "no labels (no agreement scores)."),
         "",
-        f"**{report['n_templates']} templates** found (best lower bound {report['lower_bound']:.1f}); "
-        f"agreement with the styles: ARI **{report['ari']:.3f}**, NMI **{report['nmi']:.3f}**, "
-        f"purity {report['purity']:.3f}.",
+        f"**{report['n_templates']} templates** found (best lower bound {report['lower_bound']:.1f})"
+        + (f"; agreement with the styles: ARI **{report['ari']:.3f}**, NMI **{report['nmi']:.3f}**, "
+           f"purity {report['purity']:.3f}." if labelled else "."),
         "",
         "![cup paths](figures/template_cup_paths.png)",
         "",
-        "## Styles (rows) vs templates (columns)",
-        "",
-        confusion_table,
-        "",
+        *(["## Styles (rows) vs templates (columns)", "", confusion_table, ""] if confusion_table is not None else []),
         "## Templates",
         "",
         "| template | members | mostly | recognised | DTW own / other | predicted | catch w/ corr. | catch w/o | "
@@ -663,7 +712,7 @@ def summary_markdown(report, confusion_table) -> str:
         cond, paper = t.get("conditioning"), t["paper_sampling"]
         predicted = f"{cond['predicted_catch_rate']:.2f}" if cond else "-"
         lines.append(
-            f"| T{t['template']} | {t['members']} | {t['majority_style']} | {t['recognition_rate']:.2f} | "
+            f"| T{t['template']} | {t['members']} | {t['majority_style'] or '-'} | {t['recognition_rate']:.2f} | "
             f"{t['dtw_to_own_members_mean']:.1f} / {t['dtw_to_other_templates_mean']:.1f} | {predicted} | "
             f"{t['catch_rate_with_correction']:.2f} | {t['catch_rate_without_correction']:.2f} | "
             f"{paper['catch_rate_with_correction']:.2f} / {paper['catch_rate_without_correction']:.2f} | "
