@@ -29,7 +29,7 @@ def test_notebook_runs_top_to_bottom(path, tmp_path, monkeypatch):
     produced = {p.name for p in tmp_path.rglob("*")}
     expected = {"01": {"my-library", "recorded_vs_generated.png"},
                 "02": {"template_replay.html", "template_correction_on.html"},
-                "03": set()}[path.name[:2]]
+                "03": {"my-recordings", "my-csv-library"}}[path.name[:2]]
     assert expected <= produced, expected - produced
     for html in tmp_path.glob("*.html"):
         assert os.path.getsize(html) > 100_000 and "<html" in html.read_text()[:2000].lower()
