@@ -9,12 +9,21 @@ import numpy as np
 from balero.learn.statistics import SequenceData, make_sequence_data
 
 
+MAX_ABS_VALUE = 1e150
+"""Largest |value| accepted, in recorded units and once standardised. Its square (1e300), and a sum of up to 1e8
+such squares, stay finite in float64, so the sufficient statistics and the bound cannot overflow to inf/NaN."""
+
+MAX_SAMPLE_VALUES = 200_000_000
+"""Largest n_samples * n_timesteps * obs_dim that ``sample`` may allocate (1.6 GB of float64)."""
+
+
 class Standardisation(NamedTuple):
     """Per-dimension affine map: standardised = (v - mean) / scale.
 
     Attributes:
         mean: (V,) mean over all time steps of all sequences.
-        scale: (V,) standard deviation; 1 for a constant (zero-variance) dimension, so it maps to 0, not NaN.
+        scale: (V,) standard deviation; 1 for a constant dimension (a standard deviation below 1e-12 of that
+            dimension's own largest |value|), so it maps to 0, not NaN.
     """
 
     mean: np.ndarray
@@ -67,16 +76,50 @@ def validate_sequences(sequences, obs_dim: int | None = None, min_length: int = 
         if not np.all(np.isfinite(arr)):
             bad = np.argwhere(~np.isfinite(arr))[0]
             raise ValueError(f"sequence {i} contains NaN or inf (first at time step {bad[0]}, column {bad[1]})")
+        _check_magnitude(arr, i, "")
         out.append(arr)
     return out
 
 
+def _check_magnitude(arr: np.ndarray, index: int, what: str) -> None:
+    """Refuse values whose squares would overflow float64 (see ``MAX_ABS_VALUE``), naming sequence and column."""
+    big = ~(np.abs(arr) <= MAX_ABS_VALUE)
+    if big.any():
+        t, c = np.argwhere(big)[0]
+        raise ValueError(f"sequence {index} has a value too large for the learner{what}: {arr[t, c]:.3g} at time "
+                         f"step {t}, column {c} (|values| must be <= {MAX_ABS_VALUE:.0e}, so that their squares "
+                         "stay finite); rescale the data, e.g. give it in other units")
+
+
+def check_sample_request(n_samples: int, n_timesteps: int, obs_dim: int) -> None:
+    """Refuse a ``sample`` call whose output, (n_samples, n_timesteps, obs_dim) float64, exceeds MAX_SAMPLE_VALUES.
+
+    Raises:
+        ValueError: naming the sizes asked for.
+    """
+    size = int(n_samples) * int(n_timesteps) * int(obs_dim)
+    if size > MAX_SAMPLE_VALUES:
+        raise ValueError(f"n_samples={n_samples} x n_timesteps={n_timesteps} x obs_dim={obs_dim} = {size:.3g} values "
+                         f"asked for; at most {MAX_SAMPLE_VALUES:.0e} per call (draw in smaller batches)")
+
+
 def fit_standardisation(sequences: list[np.ndarray]) -> Standardisation:
-    """Per-dimension mean and standard deviation over all time steps of all sequences."""
+    """Per-dimension mean and standard deviation over all time steps of all sequences.
+
+    Whether a dimension is constant is decided per dimension, relative to its own magnitude: one column of large
+    offsets (timestamps in microseconds, mean 1e15) must not switch off the scaling of the others.
+
+    Args:
+        sequences: validated (n_timesteps_i, V) arrays (``validate_sequences``).
+
+    Returns:
+        The Standardisation, mean and scale of shape (V,).
+    """
     stacked = np.concatenate(sequences, axis=0)
     mean = stacked.mean(axis=0)
     scale = stacked.std(axis=0)
-    scale = np.where(scale > 1e-12 * max(1.0, float(np.max(np.abs(mean)))), scale, 1.0)
+    magnitude = np.abs(stacked).max(axis=0)
+    scale = np.where(scale > 1e-12 * magnitude, scale, 1.0)  # also 1.0 for an all-zero column (0 > 0 is False)
     return Standardisation(mean=mean, scale=scale)
 
 
@@ -94,5 +137,8 @@ def pack_sequences(sequences: list[np.ndarray], standardisation: Standardisation
     T, N, V = int(lengths.max()), len(sequences), sequences[0].shape[1]
     v = np.zeros((T, N, V))
     for j, i in enumerate(order):
-        v[: lengths[i], j] = (sequences[i] - standardisation.mean) / standardisation.scale
+        with np.errstate(over="ignore"):  # an overflow becomes inf, refused just below
+            z = (sequences[i] - standardisation.mean) / standardisation.scale
+        _check_magnitude(z, int(i), " once standardised with the fitted mean and scale")
+        v[: lengths[i], j] = z
     return make_sequence_data(v, lengths[order]), order

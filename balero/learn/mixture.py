@@ -18,7 +18,13 @@ import numpy as np
 from scipy.special import entr, logsumexp
 
 from balero.learn import assignments, parameters
-from balero.learn.data import Standardisation, fit_standardisation, pack_sequences, validate_sequences
+from balero.learn.data import (
+    Standardisation,
+    check_sample_request,
+    fit_standardisation,
+    pack_sequences,
+    validate_sequences,
+)
 from balero.learn.initialization import delay_embedding_moments, initial_responsibilities
 from balero.learn.parameters import Priors
 from balero.learn.smoother import _buffer as smoother_buffer
@@ -1100,6 +1106,7 @@ class BayesianLGSSMMixture:
         """
         self._check_fitted()
         n_samples = _as_int("n_samples", n_samples, 1)
+        check_sample_request(n_samples, 1, self.mean_.size)
         rng = np.random.default_rng(random_state)
         add_observation_noise = bool(noise) if observation_noise is None else bool(noise) and bool(observation_noise)
         if component is None:
@@ -1119,6 +1126,7 @@ class BayesianLGSSMMixture:
             T = int(lengths[0])
         else:
             T = _as_int("n_timesteps", n_timesteps, 1)
+        check_sample_request(n_samples, T, self.mean_.size)
         T_mu = self.hyper_.mu.shape[1]
         if T > T_mu:
             warnings.warn(
