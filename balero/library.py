@@ -13,15 +13,25 @@ On-disk format (``FORMAT_VERSION`` 1) is a directory::
       model.npz      the estimator in balero.learn's own versioned format
 
 The directory is written next to its final place and renamed over it, so an interrupted save never leaves a
-half-written library behind, and an existing library is only replaced once the new one is complete.
+half-written library behind, and an existing library is only replaced once the new one is complete: at every
+instant the path holds the complete old or the complete new library (see ``_replace_dir``). A path that exists and
+is not a balero library (no ``library.json`` with the format tag) is never replaced: ``save`` refuses it.
+
+``load`` and ``from_fit`` check the metadata against the model: ``sample_rate`` > 0 and finite, ``obs_names`` as
+many strings as the model has observed dimensions, ``members`` a list (one per template, or empty) of lists of
+distinct non-negative sequence indices.
 
 This module never imports pydrake: a library can be inspected on a machine without Drake.
 """
 
 from __future__ import annotations
 
+import ctypes
 import datetime
+import errno
 import json
+import math
+import numbers
 import os
 import shutil
 import tempfile
@@ -31,6 +41,7 @@ from pathlib import Path
 import numpy as np
 
 from balero.learn import BayesianLGSSMMixture
+from balero.paths import check_writable_folder
 
 FORMAT_NAME = "balero-library"
 FORMAT_VERSION = 1
@@ -103,13 +114,18 @@ class TemplateLibrary:
         if sequences is not None:
             labels = model.predict(sequences)
             members = [np.flatnonzero(labels == k).tolist() for k in range(model.n_templates_)]
-        return cls(model=model, sample_rate=float(sample_rate), obs_names=tuple(obs_names), members=members,
-                   info=dict(info or {}))
+        sample_rate, obs_names, members = _checked_metadata(model, sample_rate, obs_names, members, "from_fit")
+        return cls(model=model, sample_rate=sample_rate, obs_names=obs_names, members=members, info=dict(info or {}))
 
     # ------------------------------------------------------------------------------------------------ disk
     def save(self, path) -> Path:
-        """Write the library directory atomically (see the module docstring). Returns the path."""
-        path = Path(path)
+        """Write the library directory atomically (see the module docstring). Returns the path.
+
+        Raises:
+            ValueError: ``path`` exists and is not a balero library, or its folder cannot be written (checked
+                before anything is written; see :func:`check_save_target`).
+        """
+        path = check_save_target(path)
         path.parent.mkdir(parents=True, exist_ok=True)
         tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.tmp-", dir=path.parent))
         try:
@@ -161,11 +177,16 @@ class TemplateLibrary:
             if key not in meta:
                 raise ValueError(f"{meta_file} is corrupt: missing {key!r}")
         model = BayesianLGSSMMixture.load(path / _MODEL_FILE)
-        if int(model.n_templates_) != int(meta["n_templates"]):
-            raise ValueError(f"{path} is inconsistent: library.json says {meta['n_templates']} templates, the "
+        n_templates = meta["n_templates"]
+        if not _is_int(n_templates) or int(model.n_templates_) != n_templates:
+            raise ValueError(f"{path} is inconsistent: library.json says {n_templates!r} templates, the "
                              f"model has {model.n_templates_}")
-        return cls(model=model, sample_rate=float(meta["sample_rate"]), obs_names=tuple(meta["obs_names"]),
-                   members=[list(m) for m in meta["members"]], info=meta.get("info", {}))
+        info = meta.get("info", {})
+        if not isinstance(info, dict):
+            raise ValueError(f"{meta_file} is corrupt: 'info' must be a JSON object, got {type(info).__name__}")
+        sample_rate, obs_names, members = _checked_metadata(model, meta["sample_rate"], meta["obs_names"],
+                                                            meta["members"], str(meta_file))
+        return cls(model=model, sample_rate=sample_rate, obs_names=obs_names, members=members, info=info)
 
     # ------------------------------------------------------------------------------------------- describe
     def describe(self) -> str:
@@ -192,6 +213,75 @@ class TemplateLibrary:
         return "\n".join(lines)
 
 
+def is_library(path) -> bool:
+    """Whether ``path`` is a directory whose ``library.json`` carries balero's library format tag (any version)."""
+    try:
+        meta = json.loads((Path(path) / _META_FILE).read_text())
+    except (OSError, ValueError):  # missing, unreadable, not UTF-8 or not JSON (all ValueError subclasses)
+        return False
+    return isinstance(meta, dict) and meta.get("format") == FORMAT_NAME
+
+
+def check_save_target(path) -> Path:
+    """Check, before any work, that :meth:`TemplateLibrary.save` may write ``path``.
+
+    Args:
+        path: the library directory to write.
+
+    Returns:
+        ``path`` as a Path.
+
+    Raises:
+        ValueError: ``path`` exists and is not a balero library (balero never replaces what it did not write), or
+            its folder cannot be written.
+    """
+    path = Path(path)
+    if os.path.lexists(path) and not is_library(path):
+        kind = "folder" if path.is_dir() else "file"
+        raise ValueError(f"refusing to save a library at {path}: it is an existing {kind} that is not a balero "
+                         f"library (no {_META_FILE} with format {FORMAT_NAME!r}); choose a new path or remove it "
+                         "yourself")
+    check_writable_folder(path.parent)
+    return path
+
+
+def _is_int(value) -> bool:
+    return isinstance(value, numbers.Integral) and not isinstance(value, bool)
+
+
+def _checked_metadata(model, sample_rate, obs_names, members, where: str):
+    """Validate a library's metadata against its model; returns (sample_rate, obs_names, members) normalised.
+
+    Raises:
+        ValueError: naming ``where`` (the file or the call), the field, what it must be and what it is.
+    """
+    if isinstance(sample_rate, bool) or not isinstance(sample_rate, numbers.Real) or \
+            not (math.isfinite(sample_rate) and sample_rate > 0):
+        raise ValueError(f"{where}: sample_rate must be a finite number > 0 (Hz), got {sample_rate!r}")
+    obs_dim = int(np.asarray(model.mean_).size)
+    if isinstance(obs_names, (str, bytes)) or not isinstance(obs_names, (list, tuple)) or \
+            not all(isinstance(n, str) for n in obs_names):
+        raise ValueError(f"{where}: obs_names must be a list of {obs_dim} strings, got {obs_names!r:.200}")
+    if len(obs_names) != obs_dim:
+        raise ValueError(f"{where}: obs_names has {len(obs_names)} names, but the model has obs_dim {obs_dim}")
+    n_templates = int(model.n_templates_)
+    if not isinstance(members, list) or not all(isinstance(m, list) for m in members):
+        raise ValueError(f"{where}: members must be a list of lists of sequence indices, got {members!r:.200}")
+    if len(members) not in (0, n_templates):
+        raise ValueError(f"{where}: members has {len(members)} lists, expected one per template ({n_templates}) "
+                         "or none")
+    seen = set()
+    for k, m in enumerate(members):
+        for n in m:
+            if not _is_int(n) or n < 0:
+                raise ValueError(f"{where}: members of template {k} must be sequence indices (integers >= 0), "
+                                 f"got {n!r}")
+            if n in seen:
+                raise ValueError(f"{where}: sequence {n} is listed more than once (each is a member of one template)")
+            seen.add(n)
+    return float(sample_rate), tuple(obs_names), [[int(n) for n in m] for m in members]
+
+
 def _spectral_radii(model) -> np.ndarray:
     radius = getattr(model, "spectral_radius_", None)
     if radius is None:
@@ -200,15 +290,48 @@ def _spectral_radii(model) -> np.ndarray:
 
 
 def _replace_dir(src: Path, dst: Path) -> None:
-    """Move the complete directory ``src`` to ``dst``, replacing an existing ``dst`` only at the very end."""
-    if dst.exists():
-        old = Path(tempfile.mkdtemp(prefix=f".{dst.name}.old-", dir=dst.parent))
-        os.rmdir(old)
-        os.replace(dst, old)
+    """Move the complete directory ``src`` to ``dst``, replacing an existing ``dst`` only at the very end.
+
+    An existing ``dst`` is swapped with ``src`` in one atomic step where the system can (Linux ``renameat2`` with
+    ``RENAME_EXCHANGE``), so the path holds the old or the new directory at every instant. Elsewhere the old one is
+    moved aside and moved back if the second rename fails or is interrupted (any exception, Ctrl-C included).
+    """
+    if not os.path.lexists(dst):
         os.replace(src, dst)
-        shutil.rmtree(old, ignore_errors=True)
-    else:
+        return
+    if _exchange(src, dst):
+        shutil.rmtree(src, ignore_errors=True)  # src now holds the old library
+        return
+    old = Path(tempfile.mkdtemp(prefix=f".{dst.name}.old-", dir=dst.parent))
+    os.rmdir(old)
+    os.replace(dst, old)
+    try:
         os.replace(src, dst)
+    except BaseException:
+        os.replace(old, dst)
+        raise
+    shutil.rmtree(old, ignore_errors=True)
+
+
+_AT_FDCWD = -100
+_RENAME_EXCHANGE = 2
+try:
+    _renameat2 = ctypes.CDLL(None, use_errno=True).renameat2  # glibc >= 2.28
+    _renameat2.argtypes = (ctypes.c_int, ctypes.c_char_p, ctypes.c_int, ctypes.c_char_p, ctypes.c_uint)
+except (AttributeError, OSError, TypeError):  # macOS, musl, Windows: the fallback of _replace_dir
+    _renameat2 = None
+
+
+def _exchange(a: Path, b: Path) -> bool:
+    """Atomically swap the paths ``a`` and ``b``; False (nothing done) where the system or file system cannot."""
+    if _renameat2 is None:
+        return False
+    if _renameat2(_AT_FDCWD, os.fsencode(a), _AT_FDCWD, os.fsencode(b), _RENAME_EXCHANGE) == 0:
+        return True
+    err = ctypes.get_errno()
+    if err in (errno.EINVAL, errno.ENOSYS, errno.ENOTSUP, errno.EOPNOTSUPP, errno.EXDEV):
+        return False
+    raise OSError(err, os.strerror(err), str(b))
 
 
 def to_jsonable(obj):

@@ -1,0 +1,68 @@
+"""Checks made before long work that will write a path: can balero write there, and may it replace what is there.
+
+balero never deletes what it did not write: a library is only saved over a path that is free or holds a balero
+library, and ``balero run`` only writes into a folder that is empty or a balero output (``OUTPUT_MARKER``).
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from pathlib import Path
+
+OUTPUT_MARKER = ".balero-output"
+"""File that ``balero run`` (``balero.study.run_study``) leaves in its output folder to recognise it later."""
+
+
+def check_writable_folder(folder) -> Path:
+    """Make sure entries can be created in ``folder`` (which may not exist yet).
+
+    The nearest existing ancestor must be a folder in which a directory can be created: this is probed by
+    creating and removing one (``os.access`` is wrong for root and on some network file systems).
+
+    Args:
+        folder: the folder a file or directory will be written into.
+
+    Returns:
+        ``folder`` as a Path.
+
+    Raises:
+        ValueError: naming the folder and why it cannot be written.
+    """
+    folder = Path(folder)
+    existing = folder.absolute()
+    while not os.path.lexists(existing):
+        existing = existing.parent
+    if not existing.is_dir():
+        raise ValueError(f"cannot write under {folder}: {existing} is not a folder")
+    try:
+        probe = tempfile.mkdtemp(prefix=".balero-write-probe-", dir=existing)
+    except OSError as err:
+        raise ValueError(f"cannot write under {folder}: {err.strerror or err} ({existing})") from None
+    os.rmdir(probe)
+    return folder
+
+
+def check_output_folder(out) -> Path:
+    """Refuse an output folder of ``balero run`` that holds anything but an earlier balero output.
+
+    Args:
+        out: the output folder; it may not exist yet.
+
+    Returns:
+        ``out`` as a Path.
+
+    Raises:
+        ValueError: ``out`` is a file, a non-empty folder without ``OUTPUT_MARKER``, or cannot be written.
+    """
+    out = Path(out)
+    if os.path.lexists(out):
+        if not out.is_dir():
+            raise ValueError(f"--out {out} exists and is not a folder; balero run writes a folder of results")
+        if any(out.iterdir()) and not (out / OUTPUT_MARKER).is_file():
+            raise ValueError(f"refusing to write into {out}: it is a non-empty folder that is not a balero output "
+                             f"(no {OUTPUT_MARKER} file); choose a new or empty folder")
+        check_writable_folder(out)
+    else:
+        check_writable_folder(out.parent)
+    return out
