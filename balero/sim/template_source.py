@@ -6,7 +6,9 @@ acceleration. Instead ``smooth_joint_trajectory`` fits, per joint, one least-squ
 every ``knot_spacing`` seconds (default 25 ms, i.e. a ~20 Hz bandwidth, well above human arm motion) to the angles
 and, when they are given, to the velocities at the same time (velocity residuals weighted by
 ``position_noise / velocity_noise``). The velocity reference is the fitted spline's derivative, so it is exactly
-consistent with the position reference. The fit is then resampled at the input times into a C^2 cubic
+consistent with the position reference. The least-squares problem is banded (a quintic B-spline basis function
+overlaps 5 neighbours), so it is solved through its banded normal equations: memory linear in the number of samples
+and knots, never a dense (knots x knots) matrix. The fit is then resampled at the input times into a C^2 cubic
 ``PiecewisePolynomial``, whose value and (precomputed) derivative trajectories ``TemplateSource`` evaluates in C++
 (fast, and its derivatives are exact).
 
@@ -20,10 +22,15 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+import scipy.linalg
+import scipy.sparse
+import scipy.sparse.linalg
 from pydrake.common.value import Value
 from pydrake.systems.framework import AbstractParameterIndex, Context, LeafSystem
 from pydrake.trajectories import PiecewisePolynomial, Trajectory
 from scipy.interpolate import BSpline
+
+from balero.sim import reference_checks
 
 DEFAULT_KNOT_SPACING = 0.025
 """Knot spacing of the smoothing spline (s)."""
@@ -48,6 +55,10 @@ def _validate_samples(times, samples) -> tuple[np.ndarray, np.ndarray]:
         raise ValueError("times must be strictly increasing")
     if not (np.all(np.isfinite(times)) and np.all(np.isfinite(samples))):
         raise ValueError("times and joint samples must be finite")
+    reference_checks.check_times(times)
+    reference_checks.check_angles(times, samples[:, :7])
+    if samples.shape[1] == 14:
+        reference_checks.check_velocities(times, samples[:, 7:], "reference velocity samples")
     return times, samples
 
 
@@ -82,20 +93,62 @@ def smooth_joint_trajectory(times, samples, *, knot_spacing: float = DEFAULT_KNO
                                                                         np.zeros((7, 1)))
     interior = np.linspace(t0, t1, n_intervals + 1)[1:-1]
     knots = np.concatenate([[t0] * (degree + 1), interior, [t1] * (degree + 1)])
-    n_coef = len(knots) - degree - 1
-    basis = BSpline(knots, np.eye(n_coef), degree, extrapolate=False)
-    B = np.nan_to_num(basis(times))  # (T, n_coef)
-    rows, rhs = [B / position_noise], [q / position_noise]
+    rows, rhs = [_design_matrix(times, knots, degree) / position_noise], [q / position_noise]
     if samples.shape[1] == 14:
-        dB = np.nan_to_num(basis.derivative()(times))
-        rows.append(dB / velocity_noise)
+        rows.append(_design_matrix(times, knots, degree, derivative=True) / velocity_noise)
         rhs.append(samples[:, 7:] / velocity_noise)
-    coef, *_ = np.linalg.lstsq(np.vstack(rows), np.vstack(rhs), rcond=None)  # (n_coef, 7)
+    coef = _banded_least_squares(scipy.sparse.vstack(rows).tocsr(), np.vstack(rhs), degree)  # (n_coef, 7)
     fit = BSpline(knots, coef, degree)
     q_fit = fit(times)
     v_fit = fit.derivative()(times)
     return PiecewisePolynomial.CubicWithContinuousSecondDerivatives(
         times, q_fit.T, v_fit[0].reshape(7, 1), v_fit[-1].reshape(7, 1))
+
+
+def _design_matrix(times, knots, degree, derivative=False) -> scipy.sparse.csr_matrix:
+    """The B-spline basis (or its derivative) at ``times``, sparse (T, n_coef), ``degree + 1`` nonzeros a row.
+
+    The derivative uses d/dt B_j,k = k / (t_j+k - t_j) B_j,k-1 - k / (t_j+k+1 - t_j+1) B_j+1,k-1, the degree k-1
+    basis on the knots without their first and last entry.
+    """
+    if not derivative:
+        return BSpline.design_matrix(times, knots, degree).tocsr()
+    lower = BSpline.design_matrix(times, knots[1:-1], degree - 1)  # (T, n_coef - 1)
+    n_coef = len(knots) - degree - 1
+    w = degree / (knots[degree + 1:degree + n_coef] - knots[1:n_coef])  # (n_coef - 1,), knots distinct here
+    D = scipy.sparse.diags([-w, w], [0, 1], shape=(n_coef - 1, n_coef))
+    return (lower @ D).tocsr()
+
+
+def _banded_least_squares(A: scipy.sparse.csr_matrix, b: np.ndarray, bandwidth: int) -> np.ndarray:
+    """The least-squares solution of A x = b for a matrix whose normal matrix A^T A has the given bandwidth.
+
+    Solved by a banded Cholesky factorisation of the normal equations (memory O(n_coef * bandwidth)). Where A is
+    rank deficient or nearly so (too few samples for the knots), the minimum-norm solution instead, by sparse LSQR,
+    which is what a dense ``lstsq`` returns there.
+
+    Args:
+        A: (rows, n) sparse. b: (rows, m). bandwidth: the number of superdiagonals of A^T A.
+
+    Returns:
+        x of shape (n, m).
+    """
+    N = (A.T @ A).todia()
+    n = N.shape[0]
+    ab = np.zeros((bandwidth + 1, n))  # upper banded form for cholesky_banded: ab[u - d, d:] = diag(N, d)
+    for offset, data in zip(N.offsets, N.data):
+        if 0 <= offset <= bandwidth:
+            ab[bandwidth - offset, offset:] = data[offset:]
+    rhs = np.asarray(A.T @ b)
+    try:
+        factor = scipy.linalg.cholesky_banded(ab, lower=False)
+        diag = factor[-1]
+        if diag.min() > 1e-6 * diag.max():  # condition of A below ~1e6: the normal equations keep ~4 digits less
+            return scipy.linalg.cho_solve_banded((factor, False), rhs)
+    except np.linalg.LinAlgError:
+        pass
+    return np.column_stack([scipy.sparse.linalg.lsqr(A, b[:, j], atol=1e-14, btol=1e-14, iter_lim=50 * n)[0]
+                            for j in range(b.shape[1])])
 
 
 def sample_template(template, *, random_state, sample_rate: float = 200.0, noise: bool = True,
@@ -130,6 +183,7 @@ def _unpack_template(template) -> tuple[Any, int]:
 
 
 def _validate_trajectory(trajectory) -> Trajectory:
+    """Checks the type, shape and time span of a trajectory (its values are checked in ``_Reference.of``)."""
     if not isinstance(trajectory, Trajectory):
         raise ValueError("trajectory must be a pydrake Trajectory (e.g. a PiecewisePolynomial) of the 7 angles, got "
                          f"{type(trajectory).__name__}")
@@ -169,6 +223,7 @@ class _Reference:
         # (shiftRight, setPolynomialMatrixBlock, ...), which must not change a context behind its caches.
         trajectory = _validate_trajectory(trajectory).Clone()
         velocity = trajectory.MakeDerivative(1)
+        reference_checks.check_trajectory(trajectory, velocity)
         t0, t1 = float(trajectory.start_time()), float(trajectory.end_time())
         before = np.concatenate([trajectory.value(t0)[:, 0], np.zeros(7)])
         after = np.concatenate([trajectory.value(t1)[:, 0], np.zeros(7)])
