@@ -8,6 +8,11 @@ Sub-commands:
     demos     generate demonstrations with the simulated presenter (see ``balero demos --help``)
 
 Heavy modules (Drake, the learner) are imported inside the commands, so ``--help`` answers at once.
+
+Errors. A user error (bad input, a file that is missing, corrupt or cannot be written: ``ValueError``,
+``OSError``) prints one line, ``balero: error: ...``, and exits with 2; anything else is an internal error: one
+line that says so, exit status 1. ``--debug`` shows the traceback of either. Output paths are checked before any
+long work (``balero.paths``).
 """
 
 from __future__ import annotations
@@ -37,6 +42,7 @@ def build_parser() -> argparse.ArgumentParser:
         description="Motion template libraries from demonstrations (Chiappa, Kober & Peters, NIPS 2008), "
                     "executed on a simulated 7-DoF arm playing ball-in-a-cup in Drake.",
     )
+    parser.add_argument("--debug", action="store_true", help="show the traceback of an error")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
 
@@ -110,6 +116,9 @@ def build_parser() -> argparse.ArgumentParser:
         demos.set_defaults(func=demos_cli.run)
     else:
         demos.set_defaults(func=lambda args: _fail("the presenter (balero.demos) is not available"))
+    for command in (run, learn, ex, show, demos):  # --debug also after the sub-command; SUPPRESS keeps the top one
+        command.add_argument("--debug", action="store_true", default=argparse.SUPPRESS,
+                             help="show the traceback of an error")
     return parser
 
 
@@ -119,7 +128,10 @@ def _fail(message) -> int:
 
 
 def _cmd_run(args) -> int:
+    from balero.paths import check_output_folder
     from balero.study import StudyConfig, run_study
+
+    check_output_folder(args.out)  # before the learning: never write into someone else's folder
 
     overrides = {"data": args.data, "out": args.out, "jobs": args.jobs, "seed": args.seed,
                  "replays": not args.no_replays, "library": args.library,
@@ -137,7 +149,10 @@ def _cmd_run(args) -> int:
 
 
 def _cmd_learn(args) -> int:
+    from balero.library import check_save_target
     from balero.study import StudyConfig, learn_library, load_dataset
+
+    check_save_target(args.out)  # before the fit: a path we may not replace, or cannot write, loses no compute
 
     data = None if args.data == "default" else args.data
     if data is not None and not Path(data).exists():
@@ -164,6 +179,10 @@ def _cmd_execute(args) -> int:
 
     library = TemplateLibrary.load(args.library)
     library.template(args.template)  # validates the index with a clear message
+    if args.record:
+        from balero.paths import check_writable_folder
+
+        check_writable_folder(Path(args.record).absolute().parent)
     if args.catch_conditioned:
         from balero.conditioning import sample_catching
 
@@ -201,15 +220,35 @@ def _cmd_show(args) -> int:
     return 0
 
 
+def _user_message(err: BaseException) -> str:
+    """One line for a user error; an OSError names its file."""
+    if isinstance(err, OSError) and err.strerror:
+        text = err.strerror + (f": {err.filename}" if err.filename else "")
+    else:
+        text = str(err) or type(err).__name__
+    return " ".join(text.split())
+
+
 def main(argv=None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    debug = getattr(args, "debug", False)
     try:
         return int(args.func(args) or 0)
-    except (ValueError, FileNotFoundError) as err:
-        return _fail(err)
     except KeyboardInterrupt:
+        if debug:
+            raise
         return _fail("interrupted")
+    except (ValueError, OSError) as err:  # bad input, or a file missing, corrupt or not writable
+        if debug:
+            raise
+        return _fail(_user_message(err))
+    except Exception as err:  # noqa: BLE001 (anything else is balero's fault: say so, in one line)
+        if debug:
+            raise
+        print(f"balero: internal error: {type(err).__name__}: {_user_message(err)} (this is a bug in balero; run "
+              "again with --debug for the traceback)", file=sys.stderr)
+        return 1
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -122,6 +122,16 @@ class ConditionedMovement:
     noise_scale: float
 
 
+def _limit_excess(Q: np.ndarray) -> np.ndarray:
+    """(P,) largest excursion (rad) of angle paths Q (P, T, 7) beyond what ``balero.sim`` accepts of a reference."""
+    from balero.sim.config import POSITION_LOWER_LIMITS, POSITION_UPPER_LIMITS
+    from balero.sim.reference_checks import LIMIT_MARGIN
+
+    below = (POSITION_LOWER_LIMITS - LIMIT_MARGIN) - Q
+    above = Q - (POSITION_UPPER_LIMITS + LIMIT_MARGIN)
+    return np.maximum(np.maximum(below, above).max(axis=(1, 2)), 0.0)
+
+
 def _responses(params: dict, T: int, h1: np.ndarray, noise: np.ndarray | None, with_offsets: bool) -> np.ndarray:
     """Standardised observations B h_t (T, V) of the recursion from ``h1`` with ``noise`` (T, H) or none."""
     A, B, mu = params["A"], params["B"], params["mu"]
@@ -219,6 +229,10 @@ class CatchConditionedSampler:
         tilted = pred.caught & (tilt > self.config.max_tilt)
         caught = pred.caught & ~tilted
         cost = np.where(tilted, 0.01 + tilt - self.config.max_tilt, cost)
+        # A movement past the joint limits would be refused by simulate_episode: never a catch, and steered back.
+        excess = _limit_excess(Q)
+        caught &= excess == 0.0
+        cost = np.where(excess > 0.0, np.maximum(cost, 0.0) + 1.0 + excess, cost)
         Z_all = np.concatenate([Z for _, Z in batches])
         cost = cost + self.config.prior_weight * 0.5 * np.sum(Z_all ** 2, axis=1)
         out, start = [], 0

@@ -43,6 +43,13 @@ def check_writable_folder(folder) -> Path:
     return folder
 
 
+def _is_balero_output(out: Path) -> bool:
+    """The marker, or (outputs written before the marker existed) a balero library in ``out/library``."""
+    from balero.library import is_library
+
+    return (out / OUTPUT_MARKER).is_file() or is_library(out / "library")
+
+
 def check_output_folder(out) -> Path:
     """Refuse an output folder of ``balero run`` that holds anything but an earlier balero output.
 
@@ -53,13 +60,14 @@ def check_output_folder(out) -> Path:
         ``out`` as a Path.
 
     Raises:
-        ValueError: ``out`` is a file, a non-empty folder without ``OUTPUT_MARKER``, or cannot be written.
+        ValueError: ``out`` is a file, a non-empty folder that is not a balero output (neither ``OUTPUT_MARKER``
+            nor a library in ``out/library``), or cannot be written.
     """
     out = Path(out)
     if os.path.lexists(out):
         if not out.is_dir():
             raise ValueError(f"--out {out} exists and is not a folder; balero run writes a folder of results")
-        if any(out.iterdir()) and not (out / OUTPUT_MARKER).is_file():
+        if any(out.iterdir()) and not _is_balero_output(out):
             raise ValueError(f"refusing to write into {out}: it is a non-empty folder that is not a balero output "
                              f"(no {OUTPUT_MARKER} file); choose a new or empty folder")
         check_writable_folder(out)

@@ -154,14 +154,16 @@ _RESULT_FIELDS = ("duration", "caught", "catch_time", "min_ball_cup_distance", "
 def _rollout(task):
     """Worker: one episode of a 14-dim joint trajectory. Returns the result fields as plain values."""
     from balero.sim import simulate_episode
+    from balero.sim.reference_checks import ImplausibleReferenceError
 
     times, x, correction, seed, record = task
     try:
         result = simulate_episode((times, x), correction=correction, seed=seed, record=record,
                                   meshcat=_worker_meshcat() if record else None)
-    except RuntimeError as err:
+    except (RuntimeError, ImplausibleReferenceError) as err:
         # A generated movement can be violent enough for the contact solver to fail (e.g. SAP's "factorization
-        # not ready"): that movement did not catch; keep the reason instead of losing the whole study.
+        # not ready"), or be refused at the door (past a joint limit): that movement did not catch; keep the
+        # reason instead of losing the whole study.
         return {**_FAILED_EPISODE, "error": str(err).splitlines()[0][:200]}
     from balero.library import to_jsonable
 
@@ -362,8 +364,11 @@ def run_study(config: StudyConfig, dataset=None) -> dict:
 
     if config.catch_conditioning:
         _conditioning_config(config.conditioning)  # bad options fail now, not after the learning
-    out = Path(config.out)
+    from balero.paths import OUTPUT_MARKER, check_output_folder
+
+    out = check_output_folder(config.out)  # never write into a folder of someone else's files
     out.mkdir(parents=True, exist_ok=True)
+    (out / OUTPUT_MARKER).write_text("written by balero run; balero may replace what is in this folder\n")
     timings = {}
     t_start = t0 = time.perf_counter()
     log = _Log(config.progress)

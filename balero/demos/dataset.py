@@ -337,6 +337,7 @@ def load(path: str | os.PathLike) -> Demonstrations:
     path = os.fspath(path)
     if not os.path.exists(path):
         raise FileNotFoundError(f"no dataset at {path!r}")
+    _check_is_npz(path)
     try:
         with np.load(path, allow_pickle=False) as f:
             arrays = {k: f[k] for k in f.files}
@@ -363,6 +364,27 @@ def load(path: str | os.PathLike) -> Demonstrations:
                               commanded=commanded, metadata=metadata, info=json.loads(str(arrays["info"])))
     except (KeyError, ValueError) as err:
         raise ValueError(f"{path!r} is an inconsistent balero dataset: {err}") from err
+
+
+def _check_is_npz(path: str) -> None:
+    """Refuse, by its first bytes, a file that is not a zip archive (.npz) before numpy guesses at it (a text file
+    would get numpy's misleading hint about ``allow_pickle``)."""
+    if os.path.isdir(path):
+        raise ValueError(f"{path!r} is a folder, not a balero dataset (a .npz file written by balero.demos.save)")
+    with open(path, "rb") as fh:
+        head = fh.read(512)
+    if head.startswith(b"PK\x03\x04"):
+        return
+    if not head:
+        kind = "an empty file"
+    elif head.startswith(b"\x93NUMPY"):
+        kind = "a single .npy array"
+    elif all(32 <= b < 127 or b in (9, 10, 13) for b in head):
+        kind = "a text file (CSV?)"
+    else:
+        kind = "a file of another format"
+    raise ValueError(f"{path!r} is not a balero dataset: it is {kind}, and balero reads the .npz files that "
+                     "balero.demos.save writes (`balero demos` makes one)")
 
 
 def default_path() -> str:

@@ -36,7 +36,12 @@ from balero.sim.config import (
 from balero.sim.diagram import BaleroDiagram, MakeBaleroDiagram
 from balero.sim.meshcat_tools import write_html
 from balero.sim.scene import SetBaleroInitialState
-from balero.sim.template_source import TemplateSource, sample_template, smooth_joint_trajectory
+from balero.sim.template_source import (
+    TemplateSource,
+    check_reference_samples,
+    sample_template,
+    smooth_joint_trajectory,
+)
 
 GRAVITY = 9.81
 """Gravity (m/s^2), for the energy bound of the "ball_below" stop."""
@@ -125,9 +130,9 @@ def _reference_trajectory(reference, seed) -> PiecewisePolynomial:
     if isinstance(reference, TemplateSource):
         return reference.trajectory
     if isinstance(reference, tuple) and len(reference) == 2 and hasattr(reference[0], "sample"):
-        return smooth_joint_trajectory(*sample_template(reference, random_state=seed))
+        return smooth_joint_trajectory(*check_reference_samples(*sample_template(reference, random_state=seed)))
     if isinstance(reference, tuple) and len(reference) == 2:
-        return smooth_joint_trajectory(*reference)
+        return smooth_joint_trajectory(*check_reference_samples(*reference))
     raise ValueError("reference must be (times, q) with q of shape (T, 7) or (T, 14), a PiecewisePolynomial of 7 "
                      f"angles, a TemplateSource, or a learned (model, component) pair; got {type(reference).__name__}")
 

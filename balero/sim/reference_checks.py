@@ -2,7 +2,7 @@
 
 A reference the arm cannot follow otherwise fails deep inside Drake, with a message about the mass matrix or the
 contact solver that blames the wrong thing, or asks for unbounded memory (times in milliseconds). These checks
-refuse it first with a ``ValueError`` that names the joint, the value and the bound.
+refuse it first with an ``ImplausibleReferenceError`` (a ``ValueError``) that names the joint, the value and the bound.
 
 The bounds:
     * angles within the arm model's joint limits (``balero.sim.config.POSITION_LOWER_LIMITS`` /
@@ -19,6 +19,10 @@ from __future__ import annotations
 import numpy as np
 
 from balero.sim.config import JOINT_NAMES, POSITION_LOWER_LIMITS, POSITION_UPPER_LIMITS, VELOCITY_LIMITS
+
+class ImplausibleReferenceError(ValueError):
+    """A well-formed reference that the arm cannot be asked to follow (limits, speeds, times)."""
+
 
 LIMIT_MARGIN = 0.1
 """How far (rad) a reference may pass a joint limit of the arm model."""
@@ -45,17 +49,20 @@ def check_times(times: np.ndarray) -> None:
     if t1 - t0 > MAX_TIME or t1 > MAX_TIME:
         hint = (" Are the times in milliseconds? Give them in seconds (times / 1000)."
                 if (t1 - t0) / 1000 <= MAX_TIME else " Give the times in seconds from the episode's start.")
-        raise ValueError(f"reference times run from {t0:g} to {t1:g} s; a reference must end by, and span at most, "
-                         f"{MAX_TIME:g} s (an episode lasts a few seconds).{hint}")
+        raise ImplausibleReferenceError(
+            f"reference times run from {t0:g} to {t1:g} s; a reference must end by, and span at most, "
+            f"{MAX_TIME:g} s (an episode lasts a few seconds).{hint}")
     gaps = np.diff(times)
     i = int(np.argmin(gaps))
     if gaps[i] < MIN_SPACING:
-        raise ValueError(f"reference samples {i} and {i + 1} are {gaps[i]:.3g} s apart (at t = {times[i]:g} s); "
-                         f"samples must be at least {MIN_SPACING:g} s apart")
+        raise ImplausibleReferenceError(
+            f"reference samples {i} and {i + 1} are {gaps[i]:.3g} s apart (at t = {times[i]:g} s); "
+            f"samples must be at least {MIN_SPACING:g} s apart")
     i = int(np.argmax(gaps))
     if gaps[i] > MAX_SPACING:
-        raise ValueError(f"reference samples {i} and {i + 1} are {gaps[i]:.3g} s apart (at t = {times[i]:g} s); "
-                         f"samples must be at most {MAX_SPACING:g} s apart")
+        raise ImplausibleReferenceError(
+            f"reference samples {i} and {i + 1} are {gaps[i]:.3g} s apart (at t = {times[i]:g} s); "
+            f"samples must be at most {MAX_SPACING:g} s apart")
 
 
 def check_angles(times: np.ndarray, q: np.ndarray, what: str = "reference") -> None:
@@ -72,9 +79,10 @@ def check_angles(times: np.ndarray, q: np.ndarray, what: str = "reference") -> N
                                  (POSITION_UPPER_LIMITS, "upper", q > POSITION_UPPER_LIMITS + LIMIT_MARGIN)):
         if beyond.any():
             t, j = np.argwhere(beyond)[0]
-            raise ValueError(f"{what}: joint {JOINT_NAMES[j]} (angle column {j}) is {q[t, j]:.4g} rad at "
-                             f"t = {times[t]:g} s, beyond its {side} limit {limits[j]:.4f} rad (by more than the "
-                             f"{LIMIT_MARGIN:g} rad allowed; limits from the arm model, balero.sim.config)")
+            raise ImplausibleReferenceError(
+                f"{what}: joint {JOINT_NAMES[j]} (angle column {j}) is {q[t, j]:.4g} rad at "
+                f"t = {times[t]:g} s, beyond its {side} limit {limits[j]:.4f} rad (by more than the "
+                f"{LIMIT_MARGIN:g} rad allowed; limits from the arm model, balero.sim.config)")
 
 
 def check_velocities(times: np.ndarray, v: np.ndarray, what: str = "reference") -> None:
@@ -91,9 +99,10 @@ def check_velocities(times: np.ndarray, v: np.ndarray, what: str = "reference") 
     bad = ~(np.abs(v) <= bound)
     if bad.any():
         t, j = np.argwhere(bad)[0]
-        raise ValueError(f"{what}: joint {JOINT_NAMES[j]} moves at {v[t, j]:.4g} rad/s at t = {times[t]:g} s; "
-                         f"the bound is {bound[j]:g} rad/s ({SPEED_FACTOR:g} x its speed limit "
-                         f"{VELOCITY_LIMITS[j]:g} rad/s)")
+        raise ImplausibleReferenceError(
+            f"{what}: joint {JOINT_NAMES[j]} moves at {v[t, j]:.4g} rad/s at t = {times[t]:g} s; "
+            f"the bound is {bound[j]:g} rad/s ({SPEED_FACTOR:g} x its speed limit "
+            f"{VELOCITY_LIMITS[j]:g} rad/s)")
 
 
 def check_trajectory(trajectory, velocity) -> None:

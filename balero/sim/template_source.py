@@ -56,6 +56,25 @@ def _validate_samples(times, samples) -> tuple[np.ndarray, np.ndarray]:
     if not (np.all(np.isfinite(times)) and np.all(np.isfinite(samples))):
         raise ValueError("times and joint samples must be finite")
     reference_checks.check_times(times)
+    return times, samples
+
+
+def check_reference_samples(times, samples) -> tuple[np.ndarray, np.ndarray]:
+    """Checks samples that are to be executed: their form, then the arm's joint limits and speeds.
+
+    ``smooth_joint_trajectory`` itself checks the form only: it is also applied, as a linear map, to directions
+    that are no movement (``balero.conditioning``).
+
+    Args:
+        times: (T,) s. samples: (T, 7) angles (rad) or (T, 14) angles then velocities (rad/s).
+
+    Returns:
+        (times, samples) as float arrays.
+
+    Raises:
+        ValueError: see ``balero.sim.reference_checks``.
+    """
+    times, samples = _validate_samples(times, samples)
     reference_checks.check_angles(times, samples[:, :7])
     if samples.shape[1] == 14:
         reference_checks.check_velocities(times, samples[:, 7:], "reference velocity samples")
@@ -315,7 +334,7 @@ class TemplateSource(LeafSystem):
         if template is not None:
             samples = sample_template(template, random_state=random_state, sample_rate=sample_rate, noise=noise)
         if samples is not None:
-            times, X = samples
+            times, X = check_reference_samples(*samples)
             trajectory = smooth_joint_trajectory(times, X, **(smoothing or {}))
             self.samples = (np.asarray(times, dtype=float), np.asarray(X, dtype=float))
         else:
