@@ -34,6 +34,7 @@ import hashlib
 import json
 import os
 import zipfile
+import zlib
 from importlib import resources
 
 import numpy as np
@@ -341,7 +342,8 @@ def load(path: str | os.PathLike) -> Demonstrations:
     try:
         with np.load(path, allow_pickle=False) as f:
             arrays = {k: f[k] for k in f.files}
-    except (zipfile.BadZipFile, OSError, EOFError, ValueError, KeyError) as err:
+    except (zipfile.BadZipFile, zlib.error, NotImplementedError, OSError, EOFError, ValueError, KeyError) as err:
+        # (zlib.error: a damaged compressed member; NotImplementedError: a damaged compression-method field)
         raise ValueError(f"{path!r} is not a readable balero dataset (truncated or damaged?): {err}") from err
     if str(arrays.get("format", "")) != FORMAT_NAME:
         raise ValueError(f"{path!r} is not a balero demonstrations dataset (format {arrays.get('format')!r})")

@@ -22,6 +22,7 @@ import hashlib
 import json
 import os
 import zipfile
+import zlib
 
 import numpy as np
 
@@ -130,7 +131,8 @@ def load_mixture(cls, path):
                 if list(arr.shape) != info["shape"] or _sha256(arr) != info["sha256"]:
                     raise ValueError(f"{path}: array {name!r} does not match its checksum (corrupt file)")
                 arrays[name] = arr
-    except (zipfile.BadZipFile, EOFError, OSError, KeyError, UnicodeDecodeError, json.JSONDecodeError) as err:
+    except (zipfile.BadZipFile, zlib.error, NotImplementedError, EOFError, OSError, KeyError, UnicodeDecodeError,
+            json.JSONDecodeError) as err:
         raise ValueError(f"{path} is not a readable balero model file (corrupt or truncated): {err}") from None
     except ValueError as err:
         if str(err).startswith(path):
