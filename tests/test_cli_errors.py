@@ -152,7 +152,7 @@ def test_an_os_error_is_one_line_naming_the_file(saved_library, capsys, monkeypa
 def test_a_dataset_that_is_not_npz_is_named_as_such(tmp_path, capsys, no_fit, content, kind):
     (tmp_path / "data.csv").write_bytes(content)
     assert main(["learn", str(tmp_path / "data.csv"), "--out", str(tmp_path / "lib")]) == 2
-    err = _one_line_error(capsys, "is not a balero dataset", kind)
+    err = _one_line_error(capsys, "is not a readable balero dataset", kind)
     assert "pickle" not in err
 
 

@@ -385,7 +385,7 @@ def _check_is_npz(path: str) -> None:
         kind = "a text file (CSV?)"
     else:
         kind = "a file of another format"
-    raise ValueError(f"{path!r} is not a balero dataset: it is {kind}, and balero reads the .npz files that "
+    raise ValueError(f"{path!r} is not a readable balero dataset: it is {kind}, and balero reads the .npz files that "
                      "balero.demos.save writes (`balero demos` makes one)")
 
 
