@@ -262,7 +262,8 @@ def check_in_drake(nominal: styles.StyleParams) -> dict:
     """Executes a nominal (no variability, no noise) in the Drake world without correction.
 
     Returns:
-        ``{"ik_feasible", "caught", "min_ball_cup_distance"}``.
+        ``{"ik_feasible", "caught", "min_ball_cup_distance"}``; a plan that ``simulate_episode`` refuses (past the
+        joint limits, too fast) is infeasible, not caught, at a distance of 10 m (finite, for CMA-ES).
     """
     from balero import sim
     from balero.demos import generate, variability
@@ -270,8 +271,13 @@ def check_in_drake(nominal: styles.StyleParams) -> dict:
     quiet = variability.VariabilityModel(motor_noise=0.0)
     intent = variability.Intent(params=nominal, start_offset=np.zeros(3), posture_offset=np.zeros(7),
                                 noise_seed=0, tempo=1.0, gains=np.ones(3))
+    from balero.sim.reference_checks import ImplausibleReferenceError
+
     plan, _, _ = generate.plan_commanded(nominal, intent, quiet)
-    result = sim.simulate_episode((plan.times, plan.q), correction=False)
+    try:
+        result = sim.simulate_episode((plan.times, plan.q), correction=False)
+    except ImplausibleReferenceError:  # past the joint limits or too fast for the arm: not executable, a miss
+        return {"ik_feasible": False, "caught": False, "min_ball_cup_distance": 10.0}
     return {"ik_feasible": bool(plan.feasible()), "caught": bool(result.caught),
             "min_ball_cup_distance": float(result.min_ball_cup_distance)}
 

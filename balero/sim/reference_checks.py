@@ -7,7 +7,8 @@ refuse it first with an ``ImplausibleReferenceError`` (a ``ValueError``) that na
 The bounds:
     * angles within the arm model's joint limits (``balero.sim.config.POSITION_LOWER_LIMITS`` /
       ``POSITION_UPPER_LIMITS``, read from ``models/``) widened by ``LIMIT_MARGIN`` (0.1 rad), for the noise of
-      recordings and of sampled templates (the shipped demonstrations pass their limits by up to 0.02 rad);
+      recordings and of sampled templates (the shipped demonstrations pass their limits by up to 0.02 rad); a
+      trajectory (given, or smoothed from samples) by ``TRAJECTORY_LIMIT_MARGIN`` (0.25 rad);
     * velocities finite and within ``SPEED_FACTOR`` (4) times the joint's speed limit (``VELOCITY_LIMITS``): faster
       than any human movement, slow enough for the plant;
     * times in seconds: ending by, and spanning at most, ``MAX_TIME`` (60 s; an episode lasts a few seconds),
@@ -28,6 +29,10 @@ LIMIT_MARGIN = 0.1
 """How far (rad) a reference may pass a joint limit of the arm model."""
 SPEED_FACTOR = 4.0
 """A reference's joint speed may reach this multiple of the joint's speed limit (``VELOCITY_LIMITS``)."""
+TRAJECTORY_LIMIT_MARGIN = 0.25
+"""How far (rad) a reference *trajectory* may pass a joint limit: wider than ``LIMIT_MARGIN``, since the smoothing
+spline may overshoot samples that passed their check (a fast presenter plan near the wrist limit overshoots it by
+0.11 rad); still far below the 0.5 rad past a limit at which Drake's solver fails."""
 MAX_TIME = 60.0
 """Latest end, and longest span, of a reference (s)."""
 MIN_SPACING = 1e-4
@@ -65,24 +70,25 @@ def check_times(times: np.ndarray) -> None:
             f"samples must be at most {MAX_SPACING:g} s apart")
 
 
-def check_angles(times: np.ndarray, q: np.ndarray, what: str = "reference") -> None:
-    """Refuse angles beyond the arm's joint limits plus ``LIMIT_MARGIN``.
+def check_angles(times: np.ndarray, q: np.ndarray, what: str = "reference", margin: float = LIMIT_MARGIN) -> None:
+    """Refuse angles beyond the arm's joint limits plus ``margin``.
 
     Args:
         times: (T,) s. q: (T, 7) rad, finite.
         what: how the message names the reference.
+        margin: how far past a limit is accepted (rad). Default ``LIMIT_MARGIN``.
 
     Raises:
         ValueError: naming the joint, the value, the time and the limit.
     """
-    for limits, side, beyond in ((POSITION_LOWER_LIMITS, "lower", q < POSITION_LOWER_LIMITS - LIMIT_MARGIN),
-                                 (POSITION_UPPER_LIMITS, "upper", q > POSITION_UPPER_LIMITS + LIMIT_MARGIN)):
+    for limits, side, beyond in ((POSITION_LOWER_LIMITS, "lower", q < POSITION_LOWER_LIMITS - margin),
+                                 (POSITION_UPPER_LIMITS, "upper", q > POSITION_UPPER_LIMITS + margin)):
         if beyond.any():
             t, j = np.argwhere(beyond)[0]
             raise ImplausibleReferenceError(
                 f"{what}: joint {JOINT_NAMES[j]} (angle column {j}) is {q[t, j]:.4g} rad at "
                 f"t = {times[t]:g} s, beyond its {side} limit {limits[j]:.4f} rad (by more than the "
-                f"{LIMIT_MARGIN:g} rad allowed; limits from the arm model, balero.sim.config)")
+                f"{margin:g} rad allowed; limits from the arm model, balero.sim.config)")
 
 
 def check_velocities(times: np.ndarray, v: np.ndarray, what: str = "reference") -> None:
@@ -125,5 +131,5 @@ def check_trajectory(trajectory, velocity) -> None:
     q = np.asarray(trajectory.vector_values(times)).T  # (n, 7)
     if not np.all(np.isfinite(q)):
         raise ValueError("reference trajectory has non-finite angles")
-    check_angles(times, q, "reference trajectory")
+    check_angles(times, q, "reference trajectory", TRAJECTORY_LIMIT_MARGIN)
     check_velocities(times, np.asarray(velocity.vector_values(times)).T, "reference trajectory")
