@@ -1,0 +1,161 @@
+"""Automatic choice of templates, side by side with peers: balero without K against peers told K.
+
+For each data set the script prints, per method, the number of clusters found against the true number, ARI, NMI
+and seconds. The data sets:
+
+- ``demos``: balero's shipped demonstrations (124 trials, 14-D, 9 presenter styles).
+- ``basic_motions``: sktime's BasicMotions (80 recordings of a wrist-worn accelerometer and gyroscope, 6-D, 100
+  frames, 4 activities: standing, walking, running, badminton). Real human movement recorded by others.
+- ``gunpoint``: sktime's GunPoint (200 recordings of an actor's hand x-position, 1-D, 150 frames, 2 movements:
+  drawing a replica gun from a holster and pointing, or pointing without it). Real human movement.
+- ``japanese_vowels``: sktime's JapaneseVowels (640 utterances, 12-D LPC cepstra, 7-29 frames, 9 speakers). Not a
+  movement: it is here as a numerical stress test (hundreds of sequences of a few frames).
+
+All four ship inside the sktime wheel (no download). The peers:
+
+- ``kmeans(K)``: k-means told the true K on each sequence resampled to 100 frames, standardised per column,
+  flattened (3 seeds, the median ARI reported).
+- ``dtw-kmeans(K)``: tslearn's DTW k-means told the true K (on sequences resampled to 50 frames, for speed).
+- ``var1-kmeans(K)``: k-means told K on each sequence's least-squares VAR(1) coefficients (a dynamics peer).
+- ``bgm``: scikit-learn's BayesianGaussianMixture on 20 PCA components of the resampled features, 30 components,
+  not told K.
+- ``balero``: ``BayesianLGSSMMixture`` not told K, with the settings given on the command line (defaults: the
+  estimator's own, ``--hidden-dim``, ``--components``, ``--max-iter``).
+
+Run (needs the ``bench`` extra: ``pip install -e ".[bench]"``)::
+
+    python benchmarks/bench_clustering.py                       # every data set
+    python benchmarks/bench_clustering.py --datasets gunpoint basic_motions --hidden-dim 6
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+import traceback
+
+import numpy as np
+from sklearn.cluster import KMeans
+from sklearn.decomposition import PCA
+from sklearn.metrics import adjusted_rand_score, normalized_mutual_info_score
+from sklearn.mixture import BayesianGaussianMixture
+
+
+def _sktime(name):
+    from sktime import datasets
+
+    loader = {"basic_motions": datasets.load_basic_motions, "gunpoint": datasets.load_gunpoint,
+              "japanese_vowels": datasets.load_japanese_vowels}[name]
+    X, y = loader(return_type="nested_univ")
+    seqs = [np.stack([np.asarray(X.iloc[i, j], dtype=float) for j in range(X.shape[1])], axis=1)
+            for i in range(len(X))]
+    _, labels = np.unique(np.asarray(y), return_inverse=True)
+    return seqs, labels
+
+
+def load(name):
+    """(list of (T_i, D) arrays, (N,) integer labels) of a data set."""
+    if name == "demos":
+        from balero import demos
+
+        data = demos.load_default()
+        return list(data.sequences), np.asarray(data.labels)
+    return _sktime(name)
+
+
+def resampled(seqs, n_frames):
+    """(N, n_frames * D) features: each sequence resampled to ``n_frames``, standardised per column."""
+    stacked = np.concatenate(seqs)
+    mean, scale = stacked.mean(0), np.where(stacked.std(0) > 0, stacked.std(0), 1.0)
+    out = []
+    for s in seqs:
+        s = (s - mean) / scale
+        u = np.linspace(0, len(s) - 1, n_frames)
+        out.append(np.stack([np.interp(u, np.arange(len(s)), s[:, j]) for j in range(s.shape[1])], 1))
+    return np.stack(out)
+
+
+def score(labels, pred):
+    return len(np.unique(pred)), adjusted_rand_score(labels, pred), normalized_mutual_info_score(labels, pred)
+
+
+def peer_kmeans(seqs, K):
+    F = resampled(seqs, 100).reshape(len(seqs), -1)
+    return [KMeans(K, n_init=10, random_state=s).fit_predict(F) for s in range(3)]
+
+
+def peer_dtw(seqs, K):
+    from tslearn.clustering import TimeSeriesKMeans
+
+    F = resampled(seqs, 50)
+    return [TimeSeriesKMeans(K, metric="dtw", n_init=2, max_iter=20, random_state=0).fit_predict(F)]
+
+
+def peer_bgm(seqs, K):
+    F = resampled(seqs, 100).reshape(len(seqs), -1)
+    Z = PCA(min(20, len(seqs) - 1, F.shape[1]), random_state=0).fit_transform(F)
+    return [BayesianGaussianMixture(n_components=30, max_iter=1000, random_state=s).fit_predict(Z) for s in range(3)]
+
+
+def balero_fit(seqs, K, args):
+    from balero.learn import BayesianLGSSMMixture
+
+    kw = {"random_state": 0, "n_jobs": args.jobs}
+    if args.hidden_dim:
+        kw["hidden_dim"] = args.hidden_dim
+    if args.components:
+        kw["n_components"] = args.components if len(args.components) > 1 else args.components[0]
+    if args.max_iter:
+        kw["max_iter"] = args.max_iter
+    model = BayesianLGSSMMixture(**kw).fit(seqs)
+    return [model.predict(seqs)]
+
+
+def peer_var1(seqs, K):
+    """k-means told K on each sequence's VAR(1) fit (v_t = A v_{t-1} + c, least squares), standardised."""
+    stacked = np.concatenate(seqs)
+    mean, scale = stacked.mean(0), np.where(stacked.std(0) > 0, stacked.std(0), 1.0)
+    feats = []
+    for s in seqs:
+        s = (s - mean) / scale
+        X = np.hstack([s[:-1], np.ones((len(s) - 1, 1))])
+        coef, *_ = np.linalg.lstsq(X, s[1:], rcond=None)
+        feats.append(coef.ravel())
+    F = np.array(feats)
+    F = (F - F.mean(0)) / np.where(F.std(0) > 0, F.std(0), 1.0)
+    return [KMeans(K, n_init=10, random_state=s).fit_predict(F) for s in range(3)]
+
+
+METHODS = {"kmeans(K)": peer_kmeans, "dtw-kmeans(K)": peer_dtw, "var1-kmeans(K)": peer_var1, "bgm": peer_bgm}
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--datasets", nargs="+", default=["demos", "basic_motions", "gunpoint", "japanese_vowels"])
+    parser.add_argument("--methods", nargs="+", default=list(METHODS) + ["balero"])
+    parser.add_argument("--hidden-dim", type=int, default=None)
+    parser.add_argument("--components", type=int, nargs="+", default=None)
+    parser.add_argument("--max-iter", type=int, default=None)
+    parser.add_argument("--jobs", type=int, default=2)
+    args = parser.parse_args(argv)
+    print(f"{'data set':16s} {'method':14s} {'K found':>8s} {'K true':>6s} {'ARI':>6s} {'NMI':>6s} {'s':>7s}")
+    for name in args.datasets:
+        seqs, labels = load(name)
+        K = int(labels.max()) + 1
+        for method in args.methods:
+            fn = balero_fit if method == "balero" else METHODS[method]
+            t0 = time.perf_counter()
+            try:
+                preds = fn(seqs, K, args) if method == "balero" else fn(seqs, K)
+            except Exception as err:  # a crash is a result here: print it and go on
+                print(f"{name:16s} {method:14s} CRASHED: {type(err).__name__}: {err}")
+                traceback.print_exc(limit=3)
+                continue
+            seconds = (time.perf_counter() - t0) / len(preds)
+            scores = sorted((score(labels, p) for p in preds), key=lambda s: s[1])
+            k_found, ari, nmi = scores[len(scores) // 2]
+            print(f"{name:16s} {method:14s} {k_found:8d} {K:6d} {ari:6.3f} {nmi:6.3f} {seconds:7.1f}", flush=True)
+
+
+if __name__ == "__main__":
+    main()
