@@ -74,3 +74,25 @@ def check_output_folder(out) -> Path:
     else:
         check_writable_folder(out.parent)
     return out
+
+
+def not_a_zip_archive(path) -> str | None:
+    """What a file that should be a zip archive (.npz) is instead, by its first bytes; None when it is one.
+
+    Used before ``np.load`` guesses at a file: a text file would get numpy's misleading hint about ``allow_pickle``.
+
+    Returns:
+        None for a zip archive, else "an empty file", "a single .npy array", "a text file (CSV?)" or "a file of
+        another format".
+    """
+    with open(path, "rb") as fh:
+        head = fh.read(512)
+    if head.startswith(b"PK\x03\x04"):
+        return None
+    if not head:
+        return "an empty file"
+    if head.startswith(b"\x93NUMPY"):
+        return "a single .npy array"
+    if all(32 <= b < 127 or b in (9, 10, 13) for b in head):
+        return "a text file (CSV?)"
+    return "a file of another format"

@@ -311,6 +311,12 @@ def _check_same_columns(trials, columns):
 def _read_npz(file: Path, columns) -> list[_Trial]:
     import zipfile
 
+    from balero.paths import not_a_zip_archive
+
+    kind = not_a_zip_archive(file)
+    if kind is not None:
+        raise ValueError(f"{file}: not a readable .npz file: it is {kind}, not an .npz archive of arrays (nor "
+                         "balero's dataset file that `balero demos` writes)")
     try:
         with np.load(file, allow_pickle=False) as z:
             arrays = {k: z[k] for k in z.files}

@@ -150,9 +150,18 @@ def test_an_os_error_is_one_line_naming_the_file(saved_library, capsys, monkeypa
     (b"\x00\x01\x02garbage", "another format"),
 ])
 def test_a_dataset_that_is_not_npz_is_named_as_such(tmp_path, capsys, no_fit, content, kind):
-    (tmp_path / "data.csv").write_bytes(content)
+    # A file named .npz that is not a zip archive (.csv is read as a
+    # long-form recording since plain files are accepted: the next test).
+    (tmp_path / "data.npz").write_bytes(content)
+    assert main(["learn", str(tmp_path / "data.npz"), "--out", str(tmp_path / "lib")]) == 2
+    err = _one_line_error(capsys, "not a readable .npz file", kind)
+    assert "pickle" not in err
+
+
+def test_a_csv_without_a_trial_column_says_what_is_missing(tmp_path, capsys, no_fit):
+    (tmp_path / "data.csv").write_bytes(b"time,q_sfe,q_saa\n0.0,0.1,0.2\n0.005,0.11,0.21\n")
     assert main(["learn", str(tmp_path / "data.csv"), "--out", str(tmp_path / "lib")]) == 2
-    err = _one_line_error(capsys, "is not a readable balero dataset", kind)
+    err = _one_line_error(capsys, "no 'trial' column")
     assert "pickle" not in err
 
 

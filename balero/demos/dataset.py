@@ -373,18 +373,11 @@ def _check_is_npz(path: str) -> None:
     would get numpy's misleading hint about ``allow_pickle``)."""
     if os.path.isdir(path):
         raise ValueError(f"{path!r} is a folder, not a balero dataset (a .npz file written by balero.demos.save)")
-    with open(path, "rb") as fh:
-        head = fh.read(512)
-    if head.startswith(b"PK\x03\x04"):
+    from balero.paths import not_a_zip_archive
+
+    kind = not_a_zip_archive(path)
+    if kind is None:
         return
-    if not head:
-        kind = "an empty file"
-    elif head.startswith(b"\x93NUMPY"):
-        kind = "a single .npy array"
-    elif all(32 <= b < 127 or b in (9, 10, 13) for b in head):
-        kind = "a text file (CSV?)"
-    else:
-        kind = "a file of another format"
     raise ValueError(f"{path!r} is not a readable balero dataset: it is {kind}, and balero reads the .npz files that "
                      "balero.demos.save writes (`balero demos` makes one)")
 
