@@ -26,7 +26,8 @@ import numpy as np
 import scipy.optimize  # noqa: F401  (its one-off import, ~0.2 s, would otherwise land in the first q(Theta) timing)
 
 from balero.learn import BayesianLGSSMMixture, assignments, parameters
-from balero.learn import mixture as mx
+from balero.learn import engine
+from balero.learn.settings import fit_settings
 from balero.learn.data import fit_standardisation, pack_sequences
 from balero.learn.smoother import kalman_smoother_reference, shared_covariances, smoothed_means
 from balero.learn.statistics import sufficient_statistics
@@ -110,18 +111,18 @@ def main():
     if args.min_T is not None:
         seqs = [x[: int(L)] for x, L in zip(seqs, rng.integers(args.min_T, T + 1, size=N))]
     est = BayesianLGSSMMixture(n_components=K, hidden_dim=H, component_batch_size=args.batch)
-    settings = mx._settings(est)
+    settings = fit_settings(est)
     data, _ = pack_sequences(seqs, fit_standardisation(seqs))
     t0 = time.perf_counter()
-    state = mx._initial_state(data, settings, K, np.random.default_rng(1))
+    state = engine.initial_restart(data, settings, K, np.random.default_rng(1))
     print(f"initialisation (delay-embedding PCA, k-means++, first q(Theta)): {time.perf_counter() - t0:.2f} s")
-    post, hyper, r = state["post"], state["hyper"], state["r"]
+    post, hyper, r = state.post, state.hyper, state.r
 
-    tols = (settings["merge_tol"], settings["steady_state_tol"])
+    tols = (settings.merge_tol, settings.steady_state_tol)
     workspace = {}  # as in a fit: scratch memory reused by every iteration
     m_all = np.empty((K, T, N, H))
     t = time.perf_counter()
-    mx._e_step(data, post, hyper, args.batch, tols, m_all, workspace=workspace)
+    engine.e_step(data, post, hyper, args.batch, tols, m_all, workspace=workspace)
     print(f"first E-step of a fit (page faults on fresh memory included): {time.perf_counter() - t:.2f} s")
 
     # --- one E-step, split into the covariance and the mean passes
@@ -139,20 +140,20 @@ def main():
         t_mean += time.perf_counter() - t
 
     # --- one full VB iteration with all K alive (E-step, bound, q(z), statistics, q(Theta), hyperparameters),
-    # threaded as fit() does it (mx.FIT_THREADS), and the E-step and statistics once more in one thread
-    threads = mx.FIT_THREADS if K * T * N * H >= mx.THREAD_MIN_WORK else 1
+    # threaded as fit() does it (engine.FIT_THREADS), and the E-step and statistics once more in one thread
+    threads = engine.FIT_THREADS if K * T * N * H >= engine.THREAD_MIN_WORK else 1
     t = time.perf_counter()
-    mx._e_step(data, post, hyper, args.batch, tols, m_all, workspace=workspace, n_threads=1)
+    engine.e_step(data, post, hyper, args.batch, tols, m_all, workspace=workspace, n_threads=1)
     t_e1 = time.perf_counter() - t
     timings = {}
     t = time.perf_counter()
-    L, sums = mx._e_step(data, post, hyper, args.batch, tols, m_all, workspace=workspace, n_threads=threads)
+    L, sums = engine.e_step(data, post, hyper, args.batch, tols, m_all, workspace=workspace, n_threads=threads)
     timings["E-step (smoother, all components)"] = time.perf_counter() - t
     t = time.perf_counter()
-    F = mx._bound(L, r, post, hyper, state["gamma"], K, settings["priors"])
+    F = engine.lower_bound(L, r, post, hyper, state.gamma, K, settings.priors)
     timings["bound"] = time.perf_counter() - t
     t = time.perf_counter()
-    r_new = assignments.update_responsibilities(L, r, state["gamma"], K, "exact").r
+    r_new = assignments.update_responsibilities(L, r, state.gamma, K, "exact").r
     timings["q(z) exact sweep"] = time.perf_counter() - t
     t = time.perf_counter()
     # the initial soft r: all r_nk > 0
@@ -165,10 +166,10 @@ def main():
     sufficient_statistics(r, m_all, data, sums, workspace=workspace, n_threads=1)
     t_stats1 = time.perf_counter() - t
     t = time.perf_counter()
-    post2 = parameters.update_parameters(stats, hyper, settings["priors"])
+    post2 = parameters.update_parameters(stats, hyper, settings.priors)
     hyper2 = parameters.update_ard(post2, hyper)
-    hyper2 = parameters.update_mu(stats, post2, hyper2, settings["priors"])
-    assignments.update_concentration(r_new, state["gamma"], K)
+    hyper2 = parameters.update_mu(stats, post2, hyper2, settings.priors)
+    assignments.update_concentration(r_new, state.gamma, K)
     timings["q(Theta) + hyperparameters"] = time.perf_counter() - t
     total = sum(timings.values())
     ts = float(np.mean(steady))

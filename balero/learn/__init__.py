@@ -1,9 +1,14 @@
-"""balero.learn: a library of motion templates from unlabelled time series (numpy + scipy only, no Drake).
+"""balero.learn: a library of motion templates from unlabelled time series (numpy, scipy, sklearn's estimator base; no Drake).
 
 The estimator :class:`BayesianLGSSMMixture` ([CKP08] §2, derived in docs/math.md) clusters sequences by their
 dynamics with a variational-Bayes Dirichlet mixture of Bayesian LGSSMs and keeps a generative model per cluster.
-Inference kernels are pure functions in their own modules:
+The estimator (:mod:`balero.learn.mixture`) holds no arithmetic; it validates its arguments
+(:mod:`balero.learn.settings`), runs restarts and keeps one. Everything else is pure functions in their own
+modules:
 
+- :mod:`balero.learn.engine`: one restart: the E-step, the bound F, the outer VB iteration (:class:`RestartState`).
+- :mod:`balero.learn.merges`: merge moves at the end of template selection; :mod:`balero.learn.pool`: restarts in
+  worker processes.
 - :mod:`balero.learn.smoother`: augmented Kalman filter / RTS smoother (shared covariances, batched means).
 - :mod:`balero.learn.assignments`: q(z) (exact Poisson-binomial or second order) and the concentration.
 - :mod:`balero.learn.parameters`: q(Theta), its KL, ARD / mu / omega updates.

@@ -8,7 +8,7 @@ import pytest
 from learn_helpers import lgssm_clusters
 
 from balero.learn import BayesianLGSSMMixture
-from balero.learn import mixture as mx
+from balero.learn.merges import merge_candidates
 
 
 @pytest.fixture(scope="module")
@@ -60,7 +60,7 @@ def test_candidates_put_the_split_pair_first():
     # components 0 and 2 explain each other's members almost as well as their own; 1 is far from both
     r = np.array([[1, 0, 0], [1, 0, 0], [0, 1, 0], [0, 1, 0], [0, 0, 1], [0, 0, 1]], float)
     L = np.array([[0, -50, -1], [0, -50, -2], [-40, 0, -45], [-40, 0, -45], [-3, -60, 0], [-2, -60, 0]], float)
-    pairs = mx._merge_candidates(L, r, 3)
+    pairs = merge_candidates(L, r, 3)
     assert {pairs[0][0], pairs[0][1]} == {0, 2}
     assert len({frozenset(p) for p in pairs}) == 3  # each unordered pair once
 

@@ -9,9 +9,11 @@ from learn_helpers import lgssm_clusters
 from scipy.special import digamma
 
 from balero.learn import BayesianLGSSMMixture
+from balero.learn import engine
 from balero.learn import mixture as mx
 from balero.learn import parameters as par
 from balero.learn.data import fit_standardisation, pack_sequences
+from balero.learn.settings import fit_settings
 from balero.learn.smoother import LOG_2PI, shared_covariances
 
 
@@ -97,10 +99,10 @@ def test_second_order_mode_records_every_decrease(small_data):
 def _state(seqs, K=3, H=3, mu_mode="bayes", n_iter=6, seed=0):
     # "bayes" exercises every term of the bound (q(mu) variances included)
     est = BayesianLGSSMMixture(n_components=K, hidden_dim=H, mu_mode=mu_mode)
-    settings = mx._settings(est)
+    settings = fit_settings(est)
     data, _ = pack_sequences(seqs, fit_standardisation(seqs))
-    state = mx._initial_state(data, settings, K, np.random.default_rng(seed))
-    res = mx._run(data, settings, state, n_iter)
+    state = engine.initial_restart(data, settings, K, np.random.default_rng(seed))
+    res = engine.run_restart(data, settings, state, n_iter)
     return data, settings, res
 
 
@@ -108,11 +110,11 @@ def test_explicit_bound_matches_filter_form(small_data):
     """L_nk from the filter + deltas equals docs/math.md §7's explicit expectation computed from dense moments."""
     seqs, _ = small_data
     data, settings, res = _state(seqs)
-    post, hyper = res["post"], res["hyper"]
+    post, hyper = res.post, res.hyper
     K, H = post.m1.shape
     T, N, V = data.v.shape
     m_all = np.empty((K, T, N, H))
-    L, _ = mx._e_step(data, post, hyper, 2, (0.0, 0.0), m_all)
+    L, _ = engine.e_step(data, post, hyper, 2, (0.0, 0.0), m_all)
     model = par.expected_model(post, hyper)
     shared = shared_covariances(model, data.unique_lengths, merge_tol=0.0, return_marginals=True)
     eL = lambda a, b: digamma(a) - np.log(b)  # noqa: E731  <log rho>
@@ -162,15 +164,15 @@ def test_hyperparameter_updates_are_stationary_points(small_data, name):
     """With q fixed, F depends on alpha, beta, omega, lambda only through -KL: d(-KL)/d(log x) = 0 after the update."""
     seqs, _ = small_data
     data, settings, res = _state(seqs)
-    post, hyper, priors = res["post"], res["hyper"], settings["priors"]
+    post, hyper, priors = res.post, res.hyper, settings.priors
     hyper = par.update_ard(post, hyper)
     hyper = par.update_omega(post, hyper)
     # lambda: refresh q(mu) and lambda with the statistics of the final responsibilities
     m_all = np.empty((post.m1.shape[0],) + data.v.shape[:2] + (post.m1.shape[1],))
-    _, sums = mx._e_step(data, post, hyper, 4, (0.0, 0.0), m_all)
+    _, sums = engine.e_step(data, post, hyper, 4, (0.0, 0.0), m_all)
     from balero.learn.statistics import sufficient_statistics
 
-    stats = sufficient_statistics(res["r"], m_all, data, sums)
+    stats = sufficient_statistics(res.r, m_all, data, sums)
     hyper = par.update_mu(stats, post, hyper, priors)
     x = getattr(hyper, name)
     capped = x >= par.ARD_CAP * (1 - 1e-12)
@@ -194,11 +196,11 @@ def test_mu_update_is_a_stationary_point(small_data, mu_mode):
     """The mu-dependent part of F, computed from the raw smoothed means, has zero gradient after update_mu."""
     seqs, _ = small_data
     data, settings, res = _state(seqs, mu_mode=mu_mode)
-    post, hyper, priors, r = res["post"], res["hyper"], settings["priors"], res["r"]
+    post, hyper, priors, r = res.post, res.hyper, settings.priors, res.r
     K, H = post.m1.shape
     T, N, _ = data.v.shape
     m_all = np.empty((K, T, N, H))
-    _, sums = mx._e_step(data, post, hyper, 4, (0.0, 0.0), m_all)
+    _, sums = engine.e_step(data, post, hyper, 4, (0.0, 0.0), m_all)
     from balero.learn.statistics import sufficient_statistics
 
     stats = sufficient_statistics(r, m_all, data, sums)
@@ -251,7 +253,7 @@ def test_bound_terms_add_up_to_the_bound_and_match_a_recomputation(small_data, r
     # from the fitted posteriors (in the fitted templates' order).
     L = model._loglik(seqs)
     np.testing.assert_allclose(terms["data_fit"], np.sum(model.responsibilities_ * L), rtol=1e-9)
-    priors = mx._settings(model)["priors"]
+    priors = fit_settings(model).priors
     if refine:
         priors = priors._replace(mu_mode="free")
     np.testing.assert_allclose(terms["parameter_kl"], par.kl_parameters(model.post_, model.hyper_, priors),
@@ -365,12 +367,12 @@ def test_threads_do_not_change_results(small_data, monkeypatch):
 
     seqs, _ = small_data
     data, settings, res = _state(seqs, K=5)
-    post, hyper, r = res["post"], res["hyper"], res["r"]
+    post, hyper, r = res.post, res.hyper, res.r
     K, H = post.m1.shape
     T, N, _ = data.v.shape
     m1, m2 = np.empty((K, T, N, H)), np.empty((K, T, N, H))
-    L1, sums1 = mx._e_step(data, post, hyper, 2, (1e-13, 1e-13), m1, workspace={})
-    L2, sums2 = mx._e_step(data, post, hyper, 2, (1e-13, 1e-13), m2, workspace={}, n_threads=2)
+    L1, sums1 = engine.e_step(data, post, hyper, 2, (1e-13, 1e-13), m1, workspace={})
+    L2, sums2 = engine.e_step(data, post, hyper, 2, (1e-13, 1e-13), m2, workspace={}, n_threads=2)
     np.testing.assert_array_equal(L1, L2)
     np.testing.assert_array_equal(m1, m2)
     for a, b in zip(sums1, sums2):
@@ -380,8 +382,38 @@ def test_threads_do_not_change_results(small_data, monkeypatch):
     for name in s1._fields:
         np.testing.assert_array_equal(getattr(s1, name), getattr(s2, name), err_msg=name)
     # and a whole fit, with the threshold lowered so that the threads are used
-    monkeypatch.setattr(mx, "THREAD_MIN_WORK", 0)
+    monkeypatch.setattr(engine, "THREAD_MIN_WORK", 0)
     threaded = BayesianLGSSMMixture(n_components=3, hidden_dim=3, max_iter=5, random_state=0).fit(seqs)
-    monkeypatch.setattr(mx, "FIT_THREADS", 1)
+    monkeypatch.setattr(engine, "FIT_THREADS", 1)
     single = BayesianLGSSMMixture(n_components=3, hidden_dim=3, max_iter=5, random_state=0).fit(seqs)
     assert threaded.lower_bounds_ == single.lower_bounds_
+
+
+def test_sklearn_contract_comes_from_base_estimator(fitted):
+    from sklearn.base import clone
+    from sklearn.exceptions import NotFittedError
+
+    fresh = clone(fitted)
+    assert fresh.get_params() == fitted.get_params() and not hasattr(fresh, "post_")
+    assert fresh.set_params(max_iter=7) is fresh and fresh.max_iter == 7
+    with pytest.raises(ValueError, match="Invalid parameter"):
+        fresh.set_params(not_a_parameter=1)
+    assert repr(fresh) == "BayesianLGSSMMixture(hidden_dim=3, max_iter=7, n_components=3, random_state=0)"
+    with pytest.raises(NotFittedError, match="not fitted"):
+        fresh.predict([np.zeros((5, 3))])
+    with pytest.raises(NotFittedError):
+        fresh.A_  # noqa: B018 - a property
+    assert issubclass(NotFittedError, ValueError)
+
+
+def test_a_small_fit_reproduces_its_recorded_bounds(small_data):
+    """Final bounds recorded before the engine left mixture.py (equal there to the last digit on this machine's
+    OpenBLAS; the tolerance allows for another BLAS's rounding): a refactoring that changes the arithmetic fails."""
+    seqs, _ = small_data
+    plain = BayesianLGSSMMixture(n_components=3, hidden_dim=3, max_iter=40, random_state=0).fit(seqs)
+    merged = BayesianLGSSMMixture(n_components=6, hidden_dim=3, max_iter=1, merge_moves=3, merge_iter=5,
+                                  random_state=0, init_params="random", tol=0.0, concentration=50.0,
+                                  learn_concentration=False, mu_refine_iter=3).fit(seqs)
+    assert len(merged.merges_) == 1
+    np.testing.assert_allclose([plain.lower_bound_, merged.lower_bound_], [-62.953699314275525, -105.3839923420167],
+                               rtol=1e-9)

@@ -1,0 +1,145 @@
+"""The estimator's arguments checked and turned into the engine's :class:`~balero.learn.engine.Settings`.
+
+Every check raises ``ValueError`` with a message that names the argument; nothing here fits anything.
+"""
+
+from __future__ import annotations
+
+import numbers
+
+import numpy as np
+
+from balero.learn import engine
+from balero.learn.parameters import Priors
+
+
+def as_int(name: str, value, minimum: int) -> int:
+    """``value`` as an int >= ``minimum`` (bools refused)."""
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < minimum:
+        raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}")
+    return int(value)
+
+
+def as_float(name: str, value, minimum: float, strict: bool = True) -> float:
+    """``value`` as a finite float > ``minimum`` (>= with ``strict=False``)."""
+    try:
+        x = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be a number, got {value!r}") from None
+    if not np.isfinite(x) or (x <= minimum if strict else x < minimum):
+        raise ValueError(f"{name} must be a finite number {'>' if strict else '>='} {minimum}, got {value!r}")
+    return x
+
+
+def _init_setting(value):
+    """``init_params`` validated: one of the method names, or (N,) integer labels as an int64 array."""
+    if isinstance(value, str):
+        if value not in ("mixed", "kmeans", "random"):
+            raise ValueError(f"init_params must be 'mixed', 'kmeans', 'random' or an array of labels, got {value!r}")
+        return value
+    try:
+        labels = np.asarray(value)
+    except Exception:  # noqa: BLE001 - anything numpy cannot read is a bad argument
+        labels = None
+    if labels is None or labels.ndim != 1 or labels.size == 0 or labels.dtype.kind not in "iu":
+        got = f"an array of shape {labels.shape} and dtype {labels.dtype}" if labels is not None else repr(value)
+        raise ValueError("init_params must be 'mixed', 'kmeans', 'random' or a 1-D array of integer labels (one "
+                         f"per sequence), got {got}")
+    if labels.min() < 0:
+        raise ValueError("init_params labels must be integers >= 0")
+    return labels.astype(np.int64)
+
+
+def _choice(name, value, allowed):
+    if not isinstance(value, str) or value not in allowed:
+        raise ValueError(f"{name} must be one of {', '.join(repr(a) for a in allowed)}, got {value!r}")
+    return value
+
+
+def fit_settings(est) -> engine.Settings:
+    """The validated, picklable settings of one fit of ``est`` (a ``BayesianLGSSMMixture``), shared by every
+    restart; ``n_threads`` is :data:`balero.learn.engine.FIT_THREADS` (a fit with ``n_jobs`` > 1 lowers it to 1)."""
+    init_params = _init_setting(est.init_params)
+    if est.assignment_update not in ("exact", "second_order"):
+        raise ValueError(f"assignment_update must be 'exact' or 'second_order', got {est.assignment_update!r}")
+    if est.mu_mode not in ("free", "bayes", "zero"):
+        raise ValueError(f"mu_mode must be 'free', 'bayes' or 'zero', got {est.mu_mode!r}")
+    pairs = {}
+    for name in ("hidden_noise_prior", "obs_noise_prior", "initial_noise_prior"):
+        val = getattr(est, name)
+        if np.shape(val) != (2,):
+            raise ValueError(f"{name} must be a (shape, rate) pair, got {val!r}")
+        pairs[name] = tuple(as_float(f"{name}[{i}]", x, 0.0) for i, x in enumerate(val))
+    return engine.Settings(
+        hidden_dim=as_int("hidden_dim", est.hidden_dim, 1),
+        max_iter=as_int("max_iter", est.max_iter, 1),
+        tol=as_float("tol", est.tol, 0.0, strict=False),
+        init_params=init_params,
+        assignment_update=est.assignment_update,
+        priors=Priors(
+            a_H=pairs["hidden_noise_prior"][0],
+            b_H=pairs["hidden_noise_prior"][1],
+            a_V=pairs["obs_noise_prior"][0],
+            b_V=pairs["obs_noise_prior"][1],
+            a_1=pairs["initial_noise_prior"][0],
+            b_1=pairs["initial_noise_prior"][1],
+            mu_mode=est.mu_mode,
+            learn_mu_precision=bool(est.learn_mu_precision),
+        ),
+        mu_precision=as_float("mu_precision", est.mu_precision, 0.0),
+        mu_burn_in=as_int("mu_burn_in", est.mu_burn_in, 0),
+        mu_refine_iter=as_int("mu_refine_iter", est.mu_refine_iter, 0),
+        initial_mean_precision=as_float("initial_mean_precision", est.initial_mean_precision, 0.0),
+        learn_initial_mean_precision=bool(est.learn_initial_mean_precision),
+        concentration=as_float("concentration", est.concentration, 0.0),
+        learn_concentration=bool(est.learn_concentration),
+        learn_ard=bool(est.learn_ard),
+        n_threads=engine.FIT_THREADS,
+        refine_restarts=_choice("refine_restarts", est.refine_restarts, ("kept", "all")),
+        component_batch_size=as_int("component_batch_size", est.component_batch_size, 1),
+        merge_moves=as_int("merge_moves", est.merge_moves, 0),
+        merge_iter=as_int("merge_iter", est.merge_iter, 1),
+        merge_tol=as_float("merge_tol", est.merge_tol, 0.0, strict=False),
+        steady_state_tol=as_float("steady_state_tol", est.steady_state_tol, 0.0, strict=False),
+    )
+
+
+def n_components_list(value) -> list[int]:
+    """``n_components`` (an int or a sequence of ints >= 1) as a list."""
+    if isinstance(value, numbers.Integral) and not isinstance(value, bool):
+        values = [value]
+    else:
+        try:
+            values = list(value)
+        except TypeError:
+            raise ValueError(f"n_components must be an int or a sequence of ints, got {value!r}") from None
+        if not values:
+            raise ValueError("n_components is an empty sequence")
+    return [as_int("n_components", v, 1) for v in values]
+
+
+def check_init_labels(labels: np.ndarray, n_sequences: int, Ks: list[int]) -> None:
+    """Refuse starting labels that are not one per sequence or not below every ``n_components``."""
+    if labels.size != n_sequences:
+        raise ValueError(f"init_params has {labels.size} labels, expected {n_sequences} (one per sequence)")
+    if labels.max() >= min(Ks):
+        raise ValueError(f"init_params labels go up to {labels.max()}, but n_components={min(Ks)} has only "
+                         f"{min(Ks)} components (labels must be < n_components)")
+
+
+def component_index(value, n_templates: int) -> int:
+    """``value`` as a template index in 0..n_templates-1."""
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral) or not 0 <= value < n_templates:
+        raise ValueError(f"component must be an int in [0, {n_templates - 1}], got {value!r}")
+    return int(value)
+
+
+def seed_sequence(random_state) -> np.random.SeedSequence:
+    """The ``np.random.SeedSequence`` that every restart's seed is spawned from."""
+    if random_state is None:
+        return np.random.SeedSequence()
+    if isinstance(random_state, np.random.Generator):
+        return np.random.SeedSequence(int(random_state.integers(2**63)))
+    if isinstance(random_state, numbers.Integral) and not isinstance(random_state, bool) and random_state >= 0:
+        return np.random.SeedSequence(int(random_state))
+    raise ValueError(f"random_state must be None, a non-negative int or a numpy Generator, got {random_state!r}")
