@@ -163,8 +163,7 @@ def _fail(message) -> int:
 
 
 def _cmd_run(args) -> int:
-    from balero.paths import check_output_folder
-    from balero.study import StudyConfig, run_study
+    from balero.study import StudyConfig, check_output_folder, run_study
 
     check_output_folder(args.out)  # before the learning: never write into someone else's folder
 
@@ -232,7 +231,7 @@ def _cmd_execute(args) -> int:
         (found,) = sample_catching(library.model, args.template, 1, random_state=args.seed,
                                    sample_rate=library.sample_rate)
         print(f"template {args.template}: {'a catch predicted' if found.predicted_catch else 'no catch predicted'} "
-              f"after {found.rollouts} forward-model rollouts (|z| = {found.z_norm:.1f})")
+              f"after {found.rollouts} forward-model rollouts (|eps| = {found.eps_norm:.1f})")
         x = found.movement[None]
     else:
         x, _ = library.sample(1, component=args.template, random_state=np.random.default_rng(args.seed),

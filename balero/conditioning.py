@@ -3,22 +3,23 @@
 A template sampled the paper's way (docs/math.md §10: h_1 and the noise drawn from their distributions) is an
 open-loop movement, and Balero forgives only centimetres: balero's templates sampled that way almost never
 catch (the study reports it). A person does not play open loop either; the presenter re-plans its catch with
-an internal forward model of the ball (``balero.demos.forward_model``). This module does the same with a
+an internal forward model of the ball (``balero.ballistics``). This module does the same with a
 template: it searches, among the template's own movements, for one that the internal model predicts to
 catch, staying close to the template's prior.
 
 How (a departure from the paper, which samples only):
 
-1. Draw the state noise eta^h_{2:T} and a start z_0 ~ N(0, I) of the whitened initial state,
-   h_1 = m_1 + sqrt(var_1) * z, exactly as the paper's sampling does.
-2. With the noise fixed, the movement is linear in z: X(z) = X_0 + sum_j z_j G_j (each G_j is the template's
+1. Draw the state noise eta^h_{2:T} and a start eps_0 ~ N(0, I) of the whitened initial state eps,
+   h_1 = m_1 + sqrt(var_1) * eps, exactly as the paper's sampling does (``eps``, not ``z``: z is the paper's
+   template indicator).
+2. With the noise fixed, the movement is linear in eps: X(eps) = X_0 + sum_j eps_j G_j (each G_j is the template's
    response to a unit of the j-th initial-state direction), and so is the smoothing spline that
    ``balero.sim.TemplateSource`` fits to it. Candidate movements therefore cost one small matrix product, the
    arm's forward kinematics (``balero.sim.kinematics``) and the ball forward model, batched over a population.
-3. CMA-ES (the ``cma`` package) minimises ``forward-model cost + prior_weight * |z|^2 / 2`` over z: the
+3. CMA-ES (the ``cma`` package) minimises ``forward-model cost + prior_weight * |eps|^2 / 2`` over eps: the
    forward model's near-continuous miss distance (negative for a catch, lower when better centred) plus the
    negative log prior of h_1 in metres per nat. It stops early once a well-centred catch is predicted, and
-   restarts from a fresh draw (new z_0 and noise) if no catch is predicted. Later attempts draw the state noise
+   restarts from a fresh draw (new eps_0 and noise) if no catch is predicted. Later attempts draw the state noise
    at a smaller scale (``noise_scales``, default full, full, half): in a long pumping swing the drawn noise
    alone can scatter the ball more than any initial state within the prior can make up for, and shrinking it
    moves toward the noise's prior mode rather than away from the template.
@@ -26,7 +27,7 @@ How (a departure from the paper, which samples only):
 The observation noise eta^v is left out (the model's account of measurement noise, not of the movement), as for
 ``observation_noise=False`` in ``BayesianLGSSMMixture.sample``. The result is a mode of
 p(h_1 | template, noise draw) p(catch predicted | movement): a movement the template finds plausible
-(``z_norm`` is reported; |z| of a prior draw is about sqrt(H)), not a new movement outside it. The Drake world
+(``eps_norm`` is reported; |eps| of a prior draw is about sqrt(H)), not a new movement outside it. The Drake world
 still decides whether it catches.
 """
 
@@ -38,8 +39,11 @@ import cma
 import numpy as np
 
 from balero.cma_seeding import cma_options
-from balero.demos import forward_model
+from balero import ballistics
+from balero.arm import POSITION_LOWER_LIMITS, POSITION_UPPER_LIMITS
 from balero.sim.kinematics import cup_poses
+from balero.sim.reference_checks import LIMIT_MARGIN
+from balero.sim.template_source import smooth_joint_trajectory
 
 
 
@@ -50,11 +54,11 @@ class ConditioningConfig:
     Attributes:
         popsize: CMA-ES population per generation. Default 32 (a batch of 32 costs ~1.4x one of 16).
         max_generations: generations per attempt. Default 25.
-        noise_scales: one attempt per entry, each a fresh draw of z_0 and of the state noise at this scale of
+        noise_scales: one attempt per entry, each a fresh draw of eps_0 and of the state noise at this scale of
             its standard deviation, tried in turn until a catch is predicted. Default (1.0, 1.0, 0.5).
         sigma0: CMA-ES initial step in whitened units. Default 0.5.
         prior_weight: metres of forward-model cost per nat of prior, i.e. how strongly the search stays near
-            the template's typical initial states. Default 0.002 (|z| grows by about 1 over 20 cm of miss).
+            the template's typical initial states. Default 0.002 (|eps| grows by about 1 over 20 cm of miss).
         prediction_step: the forward model's integration step (s). Default 1e-3, the Drake world's step. At
             2 ms the search is about twice as fast, but in a side run on a ``balero run --quick`` library (3
             draws per template, population 16, 40 generations) fewer of its predicted catches held in Drake:
@@ -77,7 +81,7 @@ class ConditioningConfig:
     centring: float = 0.5
     max_tilt: float = 0.25
     state_noise: bool = True
-    geometry: forward_model.CupBallGeometry | None = None
+    geometry: ballistics.CupBallGeometry | None = None
 
     def __post_init__(self):
         for name in ("popsize", "max_generations"):
@@ -104,8 +108,8 @@ class ConditionedMovement:
         predicted_entry_time: seconds from the movement's start (NaN without a predicted catch).
         predicted_miss_distance: forward-model miss distance (m), 0 for a predicted catch; NaN when the best
             movement found puts the ball into a cup tilted beyond ``max_tilt`` (no distance measures that miss).
-        z_norm: |z| of the initial state found, in whitened prior units (a prior draw has about sqrt(H)).
-        z0_norm: |z_0| of the draw the search started from.
+        eps_norm: |eps| of the initial state found, in whitened prior units (a prior draw has about sqrt(H)).
+        eps0_norm: |eps_0| of the draw the search started from.
         attempts: fresh draws used.
         noise_scale: the state-noise scale of the draw that was kept.
         rollouts: forward-model rollouts evaluated.
@@ -115,8 +119,8 @@ class ConditionedMovement:
     predicted_catch: bool
     predicted_entry_time: float
     predicted_miss_distance: float
-    z_norm: float
-    z0_norm: float
+    eps_norm: float
+    eps0_norm: float
     attempts: int
     rollouts: int
     noise_scale: float
@@ -124,9 +128,6 @@ class ConditionedMovement:
 
 def _limit_excess(Q: np.ndarray) -> np.ndarray:
     """(P,) largest excursion (rad) of angle paths Q (P, T, 7) beyond what ``balero.sim`` accepts of a reference."""
-    from balero.sim.config import POSITION_LOWER_LIMITS, POSITION_UPPER_LIMITS
-    from balero.sim.reference_checks import LIMIT_MARGIN
-
     below = (POSITION_LOWER_LIMITS - LIMIT_MARGIN) - Q
     above = Q - (POSITION_UPPER_LIMITS + LIMIT_MARGIN)
     return np.maximum(np.maximum(below, above).max(axis=(1, 2)), 0.0)
@@ -163,9 +164,6 @@ class CatchConditionedSampler:
 
     def __init__(self, model, component: int, *, sample_rate: float = 200.0,
                  config: ConditioningConfig = ConditioningConfig()):
-        from balero.demos.generate import sim_geometry
-        from balero.sim import smooth_joint_trajectory
-
         self._smooth = smooth_joint_trajectory
         self.params = model.generative_parameters(component)
         if self.params["B"].shape[0] != 14:
@@ -174,7 +172,7 @@ class CatchConditionedSampler:
         if not sample_rate > 0:
             raise ValueError(f"sample_rate must be > 0, got {sample_rate}")
         self.config = config
-        self.geometry = config.geometry or sim_geometry()
+        self.geometry = config.geometry or ballistics.SIM_GEOMETRY
         self.sample_rate = float(sample_rate)
         self.n_timesteps = int(model.n_timesteps_[component])
         self.times = np.arange(self.n_timesteps) / self.sample_rate
@@ -211,18 +209,18 @@ class CatchConditionedSampler:
         return _responses(p, self.n_timesteps, p["m1"], noise, True)[:, :, 0] * p["scale"] + p["mean"]
 
     def _evaluate(self, batches: list[tuple[np.ndarray, np.ndarray]]) -> list[tuple]:
-        """Scores candidate batches [(Q0 (T, 7), Z (P_i, H)), ...] of one or more searches in one forward-model run.
+        """Scores candidate batches [(Q0 (T, 7), E (P_i, H)), ...] of one or more searches in one forward-model run.
 
         Every candidate is computed exactly as it would be alone (its own tensordot; the kinematics and the
         forward model treat paths independently), so searching together changes no result, only the time: a
-        forward-model step for 160 paths costs about 2.3x one for 32 (``benchmarks/bench_forward_model.py``).
+        forward-model step for 160 paths costs about 2.3x one for 32 (``benchmarks/bench_ballistics.py``).
 
         Returns:
             per batch, (cost (P_i,), predicted catch (P_i,), the forward model's Prediction of those paths).
         """
-        Q = np.concatenate([Q0[None] + np.tensordot(Z, self.QG, axes=1) for Q0, Z in batches])
+        Q = np.concatenate([Q0[None] + np.tensordot(E, self.QG, axes=1) for Q0, E in batches])
         position, axis = cup_poses(Q)
-        pred = forward_model.predict(self._fine(position), self.config.prediction_step, self.geometry)
+        pred = ballistics.predict(self._fine(position), self.config.prediction_step, self.geometry)
         cost = pred.cost()
         frame = np.clip(np.rint(np.nan_to_num(pred.entry_time) * self.sample_rate).astype(int), 0, Q.shape[1] - 1)
         tilt = np.arccos(np.clip(axis[np.arange(len(Q)), frame, 2], -1.0, 1.0))
@@ -233,11 +231,11 @@ class CatchConditionedSampler:
         excess = _limit_excess(Q)
         caught &= excess == 0.0
         cost = np.where(excess > 0.0, np.maximum(cost, 0.0) + 1.0 + excess, cost)
-        Z_all = np.concatenate([Z for _, Z in batches])
-        cost = cost + self.config.prior_weight * 0.5 * np.sum(Z_all ** 2, axis=1)
+        E_all = np.concatenate([E for _, E in batches])
+        cost = cost + self.config.prior_weight * 0.5 * np.sum(E_all ** 2, axis=1)
         out, start = [], 0
-        for _, Z in batches:
-            sl = slice(start, start + len(Z))
+        for _, E in batches:
+            sl = slice(start, start + len(E))
             out.append((cost[sl], caught[sl], pred.select(sl)))
             start = sl.stop
         return out
@@ -267,7 +265,7 @@ class CatchConditionedSampler:
         return results
 
     def _search(self, rng: np.random.Generator):
-        """One search, as a coroutine: yields candidate batches (Q0, Z), is sent their scores (see
+        """One search, as a coroutine: yields candidate batches (Q0, E), is sent their scores (see
         :meth:`_evaluate`), and returns the :class:`ConditionedMovement`."""
         cfg = self.config
         best = None
@@ -275,20 +273,20 @@ class CatchConditionedSampler:
         for attempt, noise_scale in enumerate(cfg.noise_scales, start=1):
             X0 = self._base(rng, noise_scale)
             Q0 = self._smoothed_angles(X0)
-            z0 = rng.standard_normal(self.hidden_dim)
-            es = cma.CMAEvolutionStrategy(z0, cfg.sigma0, cma_options(
+            eps0 = rng.standard_normal(self.hidden_dim)
+            es = cma.CMAEvolutionStrategy(eps0, cfg.sigma0, cma_options(
                 int(rng.integers(1, 2 ** 31 - 1)), popsize=cfg.popsize, maxiter=cfg.max_generations, verbose=-9))
             attempt_best = None
             while not es.stop():
-                Z = np.asarray(es.ask())
-                cost, caught, pred = yield Q0, Z
-                rollouts += len(Z)
-                es.tell(list(Z), cost.tolist())
+                E = np.asarray(es.ask())
+                cost, caught, pred = yield Q0, E
+                rollouts += len(E)
+                es.tell(list(E), cost.tolist())
                 i = int(np.argmin(cost))
                 if attempt_best is None or cost[i] < attempt_best[0]:
                     tilted = bool(pred.caught[i]) and not caught[i]  # entered, but the cup was tilted
-                    attempt_best = (float(cost[i]), Z[i].copy(), bool(caught[i]), float(pred.entry_time[i]),
-                                    float("nan") if tilted else float(pred.min_distance[i]), X0, z0)
+                    attempt_best = (float(cost[i]), E[i].copy(), bool(caught[i]), float(pred.entry_time[i]),
+                                    float("nan") if tilted else float(pred.min_distance[i]), X0, eps0)
                 # Stop once a catch is predicted well inside the clearance: more search buys nothing the
                 # Drake world can tell apart.
                 if attempt_best[2] and pred.entry_offset[i] <= cfg.centring * pred.clearance:
@@ -297,12 +295,12 @@ class CatchConditionedSampler:
                 best = attempt_best + (attempt, noise_scale)
             if best[2]:
                 break
-        _, z, caught, entry, miss, X0, z0, attempts, noise_scale = best
-        movement = X0 + np.einsum("h,htv->tv", z, self.G)
+        _, eps, caught, entry, miss, X0, eps0, attempts, noise_scale = best
+        movement = X0 + np.einsum("h,htv->tv", eps, self.G)
         return ConditionedMovement(movement=movement, predicted_catch=caught,
                                    predicted_entry_time=entry if caught else float("nan"),
                                    predicted_miss_distance=0.0 if caught else miss,
-                                   z_norm=float(np.linalg.norm(z)), z0_norm=float(np.linalg.norm(z0)),
+                                   eps_norm=float(np.linalg.norm(eps)), eps0_norm=float(np.linalg.norm(eps0)),
                                    attempts=attempts, rollouts=rollouts, noise_scale=noise_scale)
 
 

@@ -40,6 +40,7 @@ from pathlib import Path
 
 import numpy as np
 
+from balero import arm
 from balero.learn import BayesianLGSSMMixture
 from balero.paths import check_writable_folder
 
@@ -48,12 +49,10 @@ FORMAT_VERSION = 1
 _META_FILE = "library.json"
 _MODEL_FILE = "model.npz"
 
-JOINT_NAMES = ("sfe", "saa", "hr", "eb", "wr", "wfe", "waa")
-"""The 7 joints in SARCOS/human (SL) order, as balero.sim names them: shoulder flexion-extension, shoulder
-abduction-adduction, humeral rotation, elbow flexion, wrist pronation-supination, wrist flexion-extension, wrist
-radial-ulnar deviation. (Repeated here so that a library can be read without importing Drake.)"""
+JOINT_NAMES = arm.JOINT_NAMES
+"""The 7 joints in SARCOS/human (SL) order (:data:`balero.arm.JOINT_NAMES`, Drake-free)."""
 
-OBS_NAMES = tuple(f"q_{j}" for j in JOINT_NAMES) + tuple(f"v_{j}" for j in JOINT_NAMES)
+OBS_NAMES = arm.OBS_NAMES
 """Default names of the 14 observed dimensions: 7 joint angles (rad) then 7 joint velocities (rad/s)."""
 
 

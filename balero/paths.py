@@ -1,7 +1,8 @@
 """Checks made before long work that will write a path: can balero write there, and may it replace what is there.
 
 balero never deletes what it did not write: a library is only saved over a path that is free or holds a balero
-library, and ``balero run`` only writes into a folder that is empty or a balero output (``OUTPUT_MARKER``).
+library (``balero.library.check_save_target``), and ``balero run`` only writes into a folder that is empty or a
+balero output (``balero.study.check_output_folder``); both build on :func:`check_writable_folder`.
 """
 
 from __future__ import annotations
@@ -9,9 +10,6 @@ from __future__ import annotations
 import os
 import tempfile
 from pathlib import Path
-
-OUTPUT_MARKER = ".balero-output"
-"""File that ``balero run`` (``balero.study.run_study``) leaves in its output folder to recognise it later."""
 
 
 def check_writable_folder(folder) -> Path:
@@ -41,39 +39,6 @@ def check_writable_folder(folder) -> Path:
         raise ValueError(f"cannot write under {folder}: {err.strerror or err} ({existing})") from None
     os.rmdir(probe)
     return folder
-
-
-def _is_balero_output(out: Path) -> bool:
-    """The marker, or (outputs written before the marker existed) a balero library in ``out/library``."""
-    from balero.library import is_library
-
-    return (out / OUTPUT_MARKER).is_file() or is_library(out / "library")
-
-
-def check_output_folder(out) -> Path:
-    """Refuse an output folder of ``balero run`` that holds anything but an earlier balero output.
-
-    Args:
-        out: the output folder; it may not exist yet.
-
-    Returns:
-        ``out`` as a Path.
-
-    Raises:
-        ValueError: ``out`` is a file, a non-empty folder that is not a balero output (neither ``OUTPUT_MARKER``
-            nor a library in ``out/library``), or cannot be written.
-    """
-    out = Path(out)
-    if os.path.lexists(out):
-        if not out.is_dir():
-            raise ValueError(f"--out {out} exists and is not a folder; balero run writes a folder of results")
-        if any(out.iterdir()) and not _is_balero_output(out):
-            raise ValueError(f"refusing to write into {out}: it is a non-empty folder that is not a balero output "
-                             f"(no {OUTPUT_MARKER} file); choose a new or empty folder")
-        check_writable_folder(out)
-    else:
-        check_writable_folder(out.parent)
-    return out
 
 
 def not_a_zip_archive(path) -> str | None:

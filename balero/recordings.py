@@ -36,6 +36,8 @@ from pathlib import Path
 
 import numpy as np
 
+from balero.arm import OBS_NAMES
+
 DEFAULT_SAMPLE_RATE = 200.0
 """Rate (Hz) of recordings without a ``time`` column, unless told otherwise."""
 UNIFORM_TOLERANCE = 0.01
@@ -502,10 +504,8 @@ def missing_arm_columns(columns) -> str | None:
     """None when ``columns`` are balero's arm's 14 in its order, else a sentence saying what is missing.
 
     The arm executes 7 joint angles (rad) then 7 joint velocities (rad/s), SARCOS order:
-    ``balero.library.OBS_NAMES``.
+    ``balero.arm.OBS_NAMES``.
     """
-    from balero.library import OBS_NAMES
-
     columns = tuple(columns)
     if columns == OBS_NAMES:
         return None

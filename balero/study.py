@@ -4,7 +4,8 @@
 
 1. **load** the demonstrations (the shipped default dataset unless told otherwise);
 2. **learn** the library: restarts over seeds and initial component counts (the paper's 20..50), H = 35,
-   in parallel over restarts, keeping the best lower bound; the learner never sees the style labels;
+   in parallel over restarts, keeping the one with the highest bound at the end of template selection
+   (``selection_bound``, docs/math.md §9.6); the learner never sees the style labels;
 3. **agreement** of the library's partition with the presenter's style labels (ARI, NMI, confusion table);
 4. **generation**: per template, movements sampled the paper's way, and (by default) movements conditioned on
    a catch predicted by the ball's forward model (``balero.conditioning``); recognition by the library, DTW
@@ -30,9 +31,47 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from balero.atomic import atomic_write
+from balero.library import is_library
+from balero.paths import check_writable_folder
 
 REPORT_FORMAT = "balero-report"
 REPORT_VERSION = 1
+
+
+OUTPUT_MARKER = ".balero-output"
+"""The file ``balero run`` leaves in its output folder, so that a later run may write there again."""
+
+
+def _is_balero_output(out: Path) -> bool:
+    """The marker, or (outputs written before the marker existed) a balero library in ``out/library``."""
+    return (out / OUTPUT_MARKER).is_file() or is_library(out / "library")
+
+
+def check_output_folder(out) -> Path:
+    """Refuse an output folder of ``balero run`` that holds anything but an earlier balero output.
+
+    Args:
+        out: the output folder; it may not exist yet.
+
+    Returns:
+        ``out`` as a Path.
+
+    Raises:
+        ValueError: ``out`` is a file, a non-empty folder that is not a balero output (neither ``OUTPUT_MARKER``
+            nor a library in ``out/library``), or cannot be written.
+    """
+    out = Path(out)
+    if os.path.lexists(out):
+        if not out.is_dir():
+            raise ValueError(f"--out {out} exists and is not a folder; balero run writes a folder of results")
+        if any(out.iterdir()) and not _is_balero_output(out):
+            raise ValueError(f"refusing to write into {out}: it is a non-empty folder that is not a balero output "
+                             f"(no {OUTPUT_MARKER} file); choose a new or empty folder")
+        check_writable_folder(out)
+    else:
+        check_writable_folder(out.parent)
+    return out
+
 
 
 @dataclass
@@ -305,7 +344,7 @@ def _condition_task(task):
     t0 = time.perf_counter()
     found = _WORKER_CACHE[key].sample_many([np.random.default_rng(s) for s in seeds])
     seconds = (time.perf_counter() - t0) / len(seeds)  # searched together: the time is shared evenly
-    names = ("predicted_catch", "predicted_entry_time", "predicted_miss_distance", "z_norm", "z0_norm", "attempts",
+    names = ("predicted_catch", "predicted_entry_time", "predicted_miss_distance", "eps_norm", "eps0_norm", "attempts",
              "rollouts", "noise_scale")
     return [(m.movement, {**{name: getattr(m, name) for name in names}, "seconds": seconds}) for m in found]
 
@@ -324,7 +363,7 @@ def condition_movements(library_dir, n_templates, n, seed, *, options=None, jobs
 
     Returns:
         (movements, infos): per template a list of ``n`` (T, 14) arrays and a list of ``n`` dicts (predicted
-        catch, entry time, miss distance, |z|, attempts, rollouts, seconds: the wall time of the searches run
+        catch, entry time, miss distance, |eps|, attempts, rollouts, seconds: the wall time of the searches run
         together, :data:`SEARCHES_TOGETHER` at a time, shared evenly among them).
     """
     _WORKER_CACHE.clear()  # the in-process cache is keyed by path: a new library may sit at the same path
@@ -428,8 +467,6 @@ def run_study(config: StudyConfig, dataset=None) -> dict:
 
     if config.catch_conditioning:
         _conditioning_config(config.conditioning)  # bad options fail now, not after the learning
-    from balero.paths import OUTPUT_MARKER, check_output_folder
-
     out = check_output_folder(config.out)  # never write into a folder of someone else's files
     out.mkdir(parents=True, exist_ok=True)
     (out / OUTPUT_MARKER).write_text("written by balero run; balero may replace what is in this folder\n")
@@ -642,8 +679,8 @@ def _conditioning_summary(infos, rollouts_with):
     return {
         "predicted_catch_rate": float(predicted.mean()),
         "caught_when_predicted": float(caught[predicted].mean()) if predicted.any() else float("nan"),
-        "z_norm_median": float(np.median([i["z_norm"] for i in infos])),
-        "z0_norm_median": float(np.median([i["z0_norm"] for i in infos])),
+        "eps_norm_median": float(np.median([i["eps_norm"] for i in infos])),
+        "eps0_norm_median": float(np.median([i["eps0_norm"] for i in infos])),
         "forward_rollouts_median": float(np.median([i["rollouts"] for i in infos])),
         "reduced_noise_share": float(np.mean([i["noise_scale"] < 1.0 for i in infos])),
         "seconds_median": float(np.median([i["seconds"] for i in infos])),
@@ -700,7 +737,7 @@ def summary_markdown(report, confusion_table) -> str:
         + (f"{report['n_styles']} presenter styles (labels used only for scoring)." if labelled else
            "no labels (no agreement scores)."),
         "",
-        f"**{report['n_templates']} templates** found (best lower bound {report['lower_bound']:.1f})"
+        f"**{report['n_templates']} templates** found (the lower bound of the kept restart {report['lower_bound']:.1f})"
         + (f"; agreement with the styles: ARI **{report['ari']:.3f}**, NMI **{report['nmi']:.3f}**, "
            f"purity {report['purity']:.3f}." if labelled else "."),
         "",

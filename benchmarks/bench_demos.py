@@ -30,10 +30,11 @@ def main() -> None:
     args = parser.parse_args()
 
     from balero import sim
-    from balero.demos import forward_model, generate, styles, variability
+    from balero import ballistics as forward_model
+    from balero.demos import generate, styles, variability
 
     nominals, _ = styles.load_nominals()
-    geometry = generate.sim_geometry()
+    geometry = forward_model.SIM_GEOMETRY
     nominal = nominals[0]
     t = np.arange(0.0, nominal.duration + 0.8, 1e-3)
     paths = np.stack([styles.sample_path(nominal, t)] * 10)

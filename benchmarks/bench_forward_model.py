@@ -1,6 +1,6 @@
 """The ball forward model: vectorised flight vs the step-by-step reference, side by side.
 
-``balero.demos.forward_model.predict`` steps only the string-and-ball dynamics and reads catches, contacts and
+``balero.ballistics.predict`` steps only the string-and-ball dynamics and reads catches, contacts and
 miss distances off the whole flight afterwards. Its first implementation decided them inside the step loop; it
 is kept as the tests' oracle (``tests/demos/forward_model_reference.py``). This prints, for batches of P cup
 paths of shipped demonstrations (re-timed and shifted copies, as in the tests), the time per integration step
@@ -17,7 +17,7 @@ import time
 
 import numpy as np
 
-from balero.demos import forward_model
+from balero import ballistics as forward_model
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 DT = 1e-3

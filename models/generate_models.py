@@ -66,6 +66,9 @@ CUP_IN_HAND_XYZ = (0.05, 0.0, -0.07)
 CUP_FRICTION = (0.6, 0.5)
 
 BALL_RADIUS = 0.02
+STRING_LENGTH = 0.40
+"""Anchor to ball centre when the string is taut (m), Kober's toy; the scene builder adds the string (not in the
+SDF), ``balero.sim.BaleroConfig.string_length`` defaults to it."""
 BALL_MASS = 0.023
 
 

@@ -68,7 +68,7 @@ def test_run_study_itself_refuses_it_too(tmp_path):
 
 
 def test_run_accepts_an_empty_folder_and_an_earlier_output(tmp_path):
-    from balero.paths import OUTPUT_MARKER, check_output_folder
+    from balero.study import OUTPUT_MARKER, check_output_folder
 
     (tmp_path / "empty").mkdir()
     check_output_folder(tmp_path / "empty")

@@ -57,7 +57,7 @@ def run(args: argparse.Namespace) -> int:
         from balero.demos import generate
 
         nominals = styles.load_nominals(args.nominals)[0] if args.nominals else None
-        config = generate.GeneratorConfig(geometry=generate.sim_geometry(), max_attempts=args.max_attempts)
+        config = generate.GeneratorConfig(max_attempts=args.max_attempts)
         data, report = generate.generate(args.n, seed=args.seed, nominals=nominals, jobs=args.jobs,
                                          config=config, progress=not args.no_progress, labels=args.styles,
                                          checkpoint=args.out + ".partial.npz")

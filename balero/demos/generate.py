@@ -27,7 +27,8 @@ import time
 import numpy as np
 
 from balero import sim
-from balero.demos import forward_model, ik, recording, search, styles, variability
+from balero import ballistics
+from balero.demos import ik, recording, styles, variability
 from balero.demos.dataset import Demonstrations
 
 DEFAULT_COUNTS = (16, 18, 12, 14, 12, 14, 12, 14, 12)
@@ -51,7 +52,7 @@ class GeneratorConfig:
     Attributes:
         variability: the human variability sizes.
         workspace: the arm's cup workspace for re-planning.
-        geometry: forward-model sizes (from balero.sim's models).
+        geometry: forward-model sizes; default the Drake world's (:data:`balero.ballistics.SIM_GEOMETRY`).
         max_attempts: intents tried per trial before the slot is given up, default 40.
         replan_generations: CMA-ES generations of the catch re-planning, default 20.
         replan_popsize: its population, default 10.
@@ -60,8 +61,8 @@ class GeneratorConfig:
     """
 
     variability: variability.VariabilityModel = variability.VariabilityModel()
-    workspace: search.Workspace = search.Workspace()
-    geometry: forward_model.CupBallGeometry = forward_model.CupBallGeometry()
+    workspace: styles.Workspace = styles.Workspace()
+    geometry: ballistics.CupBallGeometry = ballistics.SIM_GEOMETRY
     max_attempts: int = 40
     replan_generations: int = 20
     replan_popsize: int = 10
@@ -72,15 +73,6 @@ class GeneratorConfig:
 CUT_RULE = (f"from {recording.PREROLL} s before the onset (first frame with an estimated joint speed > "
             f"{recording.ONSET_SPEED} rad/s) to {recording.TAIL} s after the declared catch")
 """The cut rule in words, as stored in a dataset's ``info["cut_rule"]``."""
-
-
-def sim_geometry() -> forward_model.CupBallGeometry:
-    """The forward model's sizes taken from balero.sim's models."""
-    cfg = sim.BaleroConfig()
-    return forward_model.CupBallGeometry(string_length=cfg.string_length, ball_radius=sim.BALL_RADIUS,
-                                         inner_radius=sim.CUP_INNER_RADIUS, depth=sim.CUP_INNER_DEPTH,
-                                         outer_radius=sim.CUP_INNER_RADIUS + sim.config.CUP_WALL,
-                                         anchor_below_bottom=sim.config.CUP_WALL)
 
 
 def replanned_count(label: int) -> int:
@@ -262,7 +254,7 @@ def generate(n: int = 124, *, seed: int = 0, counts: tuple[int, ...] | None = No
     Raises:
         ValueError: on inconsistent counts, or if no trial was accepted.
     """
-    config = config or GeneratorConfig(geometry=sim_geometry())
+    config = config or GeneratorConfig()
     nominals = nominals or styles.load_nominals()[0]
     counts = _resolve_counts(n, counts, labels)
     # Trials in a seeded random order of styles, as a presenter choosing freely would give them (and so a

@@ -3,7 +3,7 @@
 Two stages, both driven by the ``cma`` package:
 
 1. :func:`search_nominal`: a robust search against the presenter's forward model
-   (:mod:`balero.demos.forward_model`): each candidate is scored on itself and on a fixed set of small
+   (:mod:`balero.ballistics`): each candidate is scored on itself and on a fixed set of small
    perturbations (timing and via-point scatter), so the nominal found is one a varied human can still hit.
    Thousands of candidates a second; a style takes seconds.
 2. :func:`refine_in_drake`: a short CMA-ES from that nominal whose objective is the Drake world itself: each
@@ -14,59 +14,14 @@ Two stages, both driven by the ``cma`` package:
 
 from __future__ import annotations
 
-import dataclasses
-
 import cma
 import numpy as np
 
+from balero import ballistics
+from balero.ballistics import DT
 from balero.cma_seeding import cma_options
-from balero.demos import forward_model, styles
-
-DT = 1e-3
-"""Integration step of the forward model during search (s)."""
-
-
-@dataclasses.dataclass(frozen=True)
-class Workspace:
-    """Where the cup may go, relative to its start position (m): the arm's comfortable, upright-cup workspace.
-
-    The defaults fit balero.sim's arm (upper arm 0.28 m, forearm 0.26 m, cup 5 cm off the hand) at its default
-    posture: its straight-arm reach to the cup frame is 0.51-0.61 m depending on the direction, and above about
-    0.45 m over the start (0.15 m over the shoulder) the presenter's inverse kinematics, whose null space stays
-    at the start posture, can no longer hold the cup upright within the joint limits (both measured with
-    :class:`balero.demos.ik.CupIK`; with the shoulder lifting the arm the cup could go higher, but the drops'
-    joint speeds then exceed their limits, see ``data/README.md``).
-
-    Attributes:
-        shoulder: (3,) shoulder centre relative to the cup's start position (m).
-        min_reach: smallest shoulder-to-cup distance (m).
-        max_reach: largest shoulder-to-cup distance (m).
-        max_height: highest cup offset above the start (m).
-        max_acceleration: soft cap on the cup's acceleration (m/s^2).
-    """
-
-    shoulder: tuple[float, float, float] = (-0.35, -0.12, 0.30)
-    min_reach: float = 0.22
-    max_reach: float = 0.53
-    max_height: float = 0.45
-    max_acceleration: float = 40.0
-
-    def violation(self, paths: np.ndarray) -> np.ndarray:
-        """Largest workspace violation (m) per path; `paths` is (P, S, 3) offsets."""
-        r = np.linalg.norm(paths - np.asarray(self.shoulder), axis=-1)
-        over = np.maximum(np.maximum(r - self.max_reach, self.min_reach - r), paths[..., 2] - self.max_height)
-        return np.maximum(over, 0.0).max(axis=-1)
-
-    def project(self, params: styles.StyleParams) -> styles.StyleParams:
-        """Moves every via-point of `params` into the workspace (a nominal mapped onto the arm's reach)."""
-        shoulder = np.asarray(self.shoulder)
-        offsets = params.offsets.copy()
-        offsets[:, 2] = np.minimum(offsets[:, 2], self.max_height - 0.02)
-        rel = offsets - shoulder
-        r = np.linalg.norm(rel, axis=1, keepdims=True)
-        rel *= np.clip(r, self.min_reach + 0.02, self.max_reach - 0.02) / r
-        return styles.StyleParams(durations=params.durations, offsets=shoulder + rel, rest=params.rest)
-
+from balero.demos import styles
+from balero.demos.styles import Workspace
 
 def style_bounds(label: int, nominal: styles.StyleParams) -> tuple[np.ndarray, np.ndarray]:
     """The search box of style `label` around `nominal` (layout of ``StyleParams.to_vector``).
@@ -103,7 +58,7 @@ def _perturbations(rng: np.random.Generator, n: int, n_via: int, timing_cv: floa
     return scale, shift
 
 
-def robust_cost(vectors: np.ndarray, rest: float, geometry: forward_model.CupBallGeometry,
+def robust_cost(vectors: np.ndarray, rest: float, geometry: ballistics.CupBallGeometry,
                 workspace: Workspace, perturb: tuple[np.ndarray, np.ndarray] | None = None,
                 horizon: float = 0.8) -> tuple[np.ndarray, np.ndarray]:
     """Scores candidates on the forward model, averaged over perturbed copies.
@@ -136,7 +91,7 @@ def robust_cost(vectors: np.ndarray, rest: float, geometry: forward_model.CupBal
     t_end = rest + allv.reshape(len(allv), n_via, 4)[:, :, 0].sum(1).max() + styles.SETTLE_TIME + horizon
     times = np.arange(0.0, t_end, DT)
     paths = paths_of(allv, rest, times)
-    pred = forward_model.predict(paths, DT, geometry)
+    pred = ballistics.predict(paths, DT, geometry)
     cost = pred.cost().reshape(len(variants), n_cand)
     caught = pred.caught.reshape(len(variants), n_cand)
     accel = np.abs(np.diff(paths, 2, axis=1) / DT**2).max(axis=(1, 2)).reshape(len(variants), n_cand)
@@ -164,7 +119,7 @@ def _cma(x0, sigma0, lo, hi, popsize, generations, seed, score, stop_below=None)
 
 
 def search_nominal(label: int, start: styles.StyleParams, *,
-                   geometry: forward_model.CupBallGeometry = forward_model.CupBallGeometry(),
+                   geometry: ballistics.CupBallGeometry = ballistics.CupBallGeometry(),
                    workspace: Workspace = Workspace(), generations: int = 40, popsize: int = 16,
                    n_perturb: int = 6, timing_cv: float = 0.02, scatter: float = 0.01,
                    random_state: int | np.random.Generator | np.random.SeedSequence | None = 0,
@@ -245,10 +200,8 @@ def search_nominal(label: int, start: styles.StyleParams, *,
 def _search_style(args):
     label, generations, seed, workspace, drake_generations = args
     start = workspace.project(styles.appendix_a_nominal(label))
-    from balero.demos import generate
-
     nominal, info = search_nominal(label, start, workspace=workspace, generations=generations,
-                                   geometry=generate.sim_geometry(),
+                                   geometry=ballistics.SIM_GEOMETRY,
                                    random_state=np.random.SeedSequence([seed, label]))
     info["drake_before_refinement"] = check_in_drake(nominal)
     if drake_generations > 0:

@@ -242,3 +242,45 @@ def load_nominals(path: str | None = None) -> tuple[dict[int, StyleParams], dict
     except (KeyError, TypeError, ValueError) as err:
         raise ValueError(f"{path!r} has a malformed style entry: {err}") from err
     return nominals, doc.get("info", {})
+
+
+@dataclasses.dataclass(frozen=True)
+class Workspace:
+    """Where the cup may go, relative to its start position (m): the arm's comfortable, upright-cup workspace.
+
+    The defaults fit balero.sim's arm (upper arm 0.28 m, forearm 0.26 m, cup 5 cm off the hand) at its default
+    posture: its straight-arm reach to the cup frame is 0.51-0.61 m depending on the direction, and above about
+    0.45 m over the start (0.15 m over the shoulder) the presenter's inverse kinematics, whose null space stays
+    at the start posture, can no longer hold the cup upright within the joint limits (both measured with
+    :class:`balero.demos.ik.CupIK`; with the shoulder lifting the arm the cup could go higher, but the drops'
+    joint speeds then exceed their limits, see ``data/README.md``).
+
+    Attributes:
+        shoulder: (3,) shoulder centre relative to the cup's start position (m).
+        min_reach: smallest shoulder-to-cup distance (m).
+        max_reach: largest shoulder-to-cup distance (m).
+        max_height: highest cup offset above the start (m).
+        max_acceleration: soft cap on the cup's acceleration (m/s^2).
+    """
+
+    shoulder: tuple[float, float, float] = (-0.35, -0.12, 0.30)
+    min_reach: float = 0.22
+    max_reach: float = 0.53
+    max_height: float = 0.45
+    max_acceleration: float = 40.0
+
+    def violation(self, paths: np.ndarray) -> np.ndarray:
+        """Largest workspace violation (m) per path; `paths` is (P, S, 3) offsets."""
+        r = np.linalg.norm(paths - np.asarray(self.shoulder), axis=-1)
+        over = np.maximum(np.maximum(r - self.max_reach, self.min_reach - r), paths[..., 2] - self.max_height)
+        return np.maximum(over, 0.0).max(axis=-1)
+
+    def project(self, params: StyleParams) -> StyleParams:
+        """Moves every via-point of `params` into the workspace (a nominal mapped onto the arm's reach)."""
+        shoulder = np.asarray(self.shoulder)
+        offsets = params.offsets.copy()
+        offsets[:, 2] = np.minimum(offsets[:, 2], self.max_height - 0.02)
+        rel = offsets - shoulder
+        r = np.linalg.norm(rel, axis=1, keepdims=True)
+        rel *= np.clip(r, self.min_reach + 0.02, self.max_reach - 0.02) / r
+        return StyleParams(durations=params.durations, offsets=shoulder + rel, rest=params.rest)

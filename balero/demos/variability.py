@@ -27,7 +27,9 @@ import numpy as np
 from scipy.signal import butter, sosfiltfilt
 
 from balero.cma_seeding import cma_options
-from balero.demos import forward_model, search, styles
+from balero import ballistics
+from balero.ballistics import DT
+from balero.demos import styles
 
 
 @dataclasses.dataclass(frozen=True)
@@ -134,8 +136,8 @@ def noisy_path(params: styles.StyleParams, times: np.ndarray, noise_seed: int,
     return styles.sample_path(params, times) + motor_noise(params, times, noise_seed, model)
 
 
-def replan_catch(intent: Intent, *, geometry: forward_model.CupBallGeometry = forward_model.CupBallGeometry(),
-                 workspace: search.Workspace = search.Workspace(), model: VariabilityModel = VariabilityModel(),
+def replan_catch(intent: Intent, *, geometry: ballistics.CupBallGeometry = ballistics.CupBallGeometry(),
+                 workspace: styles.Workspace = styles.Workspace(), model: VariabilityModel = VariabilityModel(),
                  n_replanned: int = 1, sigma: float = 0.05, popsize: int = 8, generations: int = 15,
                  rng: np.random.Generator | None = None, horizon: float = 0.8,
                  execution_error=None, centring: float = 0.008,
@@ -175,18 +177,18 @@ def replan_catch(intent: Intent, *, geometry: forward_model.CupBallGeometry = fo
     k = min(n_replanned, n_via)
     free = base[n_via - k:].copy()
 
-    def evaluate(free_vectors: np.ndarray) -> tuple[np.ndarray, forward_model.Prediction]:
+    def evaluate(free_vectors: np.ndarray) -> tuple[np.ndarray, ballistics.Prediction]:
         cands = np.repeat(base[None], len(free_vectors), axis=0)
         cands[:, n_via - k:] = free_vectors.reshape(-1, k, 4)
         cands[:, :, 0] = np.maximum(cands[:, :, 0], 0.06)
         t_end = intent.params.rest + cands[:, :, 0].sum(1).max() + styles.SETTLE_TIME + horizon
-        times = np.arange(0.0, t_end, search.DT)
+        times = np.arange(0.0, t_end, DT)
         paths = np.stack([noisy_path(styles.StyleParams.from_vector(c, intent.params.rest), times,
                                      intent.noise_seed, model) for c in cands])
         if execution_error is not None:
             paths = paths + execution_error(times)[None]
-        pred = forward_model.predict(paths, search.DT, geometry)
-        accel = np.abs(np.diff(paths, 2, axis=1) / search.DT**2).max(axis=(1, 2))
+        pred = ballistics.predict(paths, DT, geometry)
+        accel = np.abs(np.diff(paths, 2, axis=1) / DT**2).max(axis=(1, 2))
         penalty = 0.001 * np.maximum(accel - workspace.max_acceleration, 0) + 2.0 * workspace.violation(paths)
         return pred.cost() + penalty, pred
 

@@ -1,4 +1,4 @@
-"""balero.learn: a library of motion templates from unlabelled time series (numpy, scipy, sklearn's estimator base; no Drake).
+"""balero.learn: a library of motion templates from unlabelled time series (numpy, scipy, sklearn's base; no Drake).
 
 The estimator :class:`BayesianLGSSMMixture` ([CKP08] §2, derived in docs/math.md) clusters sequences by their
 dynamics with a variational-Bayes Dirichlet mixture of Bayesian LGSSMs and keeps a generative model per cluster.

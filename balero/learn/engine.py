@@ -309,7 +309,8 @@ def run_restart(data: SequenceData, settings: Settings, state: RestartState, max
                     final, accepted, trials = merges.merge_moves(data, settings, incumbent, run_restart)
                     merge_trials += trials
                     if accepted:
-                        r, post, hyper, gamma, components = final.r, final.post, final.hyper, final.gamma, final.components
+                        r, post, hyper, gamma = final.r, final.post, final.hyper, final.gamma
+                        components = final.components
                         n_iter += sum(m["rounds"] for m in accepted)
                         K = r.shape[1]
                     # the trial runs reused this process's scratch memory (the smoothed means): redo the E-step of
@@ -365,7 +366,8 @@ def run_restart(data: SequenceData, settings: Settings, state: RestartState, max
         r=r, post=post, hyper=hyper, gamma=gamma, K0=K0, components=components, n_iter=it0 + n_iter, L=L,
         lower_bounds=bounds, converged=converged, decreases=decreases, prune_iterations=prune_marks,
         phase_switches=switches, selection_bound=bounds[switches[0] - 1] if switches else bounds[-1],
-        merges=kept_merges, merge_trials=merge_trials, bound_terms=bound_terms(L, r, post, hyper, gamma, K0, priors),
+        merges=kept_merges, merge_trials=merge_trials,
+        bound_terms=bound_terms(L, r, post, hyper, gamma, K0, priors),
         seed=state.seed, seconds=state.seconds,
     )
 

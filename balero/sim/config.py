@@ -8,11 +8,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from balero import arm
 from balero.models import generate_models as _models
 
-JOINT_NAMES: tuple[str, ...] = _models.JOINT_NAMES
-"""The arm's 7 joints in SARCOS/SL order: shoulder flexion-extension, shoulder abduction-adduction, humeral
-rotation, elbow flexion, wrist pronation-supination, wrist flexion-extension, wrist radial-ulnar deviation."""
+JOINT_NAMES = arm.JOINT_NAMES
+"""The arm's 7 joints (:data:`balero.arm.JOINT_NAMES`)."""
 
 ARM_MODEL_URL = "package://balero/arm.sdf"
 BALL_MODEL_URL = "package://balero/ball.sdf"
@@ -25,16 +25,11 @@ BALL_BODY_NAME = "ball"
 ANCHOR_FRAME_NAME = "string_anchor"
 """Where the string is tied: the outer bottom centre of the cup, ``CUP_WALL`` below the cup frame's origin."""
 
-POSITION_LOWER_LIMITS = np.radians([j[5] + _models.LIMIT_MARGIN_DEG for j in _models.JOINTS])
-"""Joint lower limits (rad), shape (7,)."""
-POSITION_UPPER_LIMITS = np.radians([j[6] - _models.LIMIT_MARGIN_DEG for j in _models.JOINTS])
-"""Joint upper limits (rad), shape (7,)."""
-VELOCITY_LIMITS = np.array([j[7] for j in _models.JOINTS])
-"""Joint speed limits (rad/s), shape (7,); symmetric. Not enforced by the plant: a limit for planners (IK)."""
-TORQUE_LIMITS = np.array([j[8] for j in _models.JOINTS])
-"""Joint torque limits (N m), shape (7,); symmetric; the diagram saturates the commanded torque to them."""
-for _a in (POSITION_LOWER_LIMITS, POSITION_UPPER_LIMITS, VELOCITY_LIMITS, TORQUE_LIMITS):
-    _a.setflags(write=False)
+# The arm's limits (balero.arm, read from models/), here for the simulation's users.
+POSITION_LOWER_LIMITS = arm.POSITION_LOWER_LIMITS
+POSITION_UPPER_LIMITS = arm.POSITION_UPPER_LIMITS
+VELOCITY_LIMITS = arm.VELOCITY_LIMITS
+TORQUE_LIMITS = arm.TORQUE_LIMITS
 
 SHOULDER_POSITION = np.array([0.0, 0.0, _models.SHOULDER_HEIGHT])
 """Shoulder joint centre in the world (m), shape (3,)."""
@@ -98,7 +93,7 @@ class BaleroConfig:
 
     time_step: float = 1e-3
     contact_approximation: str = "sap"
-    string_length: float = 0.40
+    string_length: float = _models.STRING_LENGTH
     string_mass: float = 0.002
     string_damping: float = 0.0
     kp: tuple[float, ...] = (2500.0,) * 7

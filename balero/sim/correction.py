@@ -64,7 +64,7 @@ class JacobianTransposeCorrection(LeafSystem):
             raise ValueError(f"control_plant must have 7 positions and velocities, got "
                              f"{control_plant.num_positions()} and {control_plant.num_velocities()}")
         if not (gain >= 0 and np.isfinite(gain)):
-            raise ValueError(f"gain must be >= 0 N/m, got {gain}")
+            raise ValueError(f"gain must be >= 0 (1/(m^2 s^2)), got {gain}")
         if not radius > 0:
             raise ValueError(f"radius must be > 0 m, got {radius}")
         self._plant = control_plant

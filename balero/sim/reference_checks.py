@@ -5,7 +5,7 @@ contact solver that blames the wrong thing, or asks for unbounded memory (times 
 refuse it first with an ``ImplausibleReferenceError`` (a ``ValueError``) that names the joint, the value and the bound.
 
 The bounds:
-    * angles within the arm model's joint limits (``balero.sim.config.POSITION_LOWER_LIMITS`` /
+    * angles within the arm model's joint limits (``balero.arm.POSITION_LOWER_LIMITS`` /
       ``POSITION_UPPER_LIMITS``, read from ``models/``) widened by ``LIMIT_MARGIN`` (0.1 rad), for the noise of
       recordings and of sampled templates (the shipped demonstrations pass their limits by up to 0.02 rad); a
       trajectory (given, or smoothed from samples) by ``TRAJECTORY_LIMIT_MARGIN`` (0.25 rad);
@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from balero.sim.config import JOINT_NAMES, POSITION_LOWER_LIMITS, POSITION_UPPER_LIMITS, VELOCITY_LIMITS
+from balero.arm import JOINT_NAMES, POSITION_LOWER_LIMITS, POSITION_UPPER_LIMITS, VELOCITY_LIMITS
 
 class ImplausibleReferenceError(ValueError):
     """A well-formed reference that the arm cannot be asked to follow (limits, speeds, times)."""

@@ -1,13 +1,13 @@
 """The forward model's first, step-by-step implementation, kept as the oracle for the vectorised one.
 
-This is ``balero.demos.forward_model.predict`` as it was up to 2026-12-15 (the presenter's nominals, the shipped
+This is ``balero.ballistics.predict`` as it was up to 2026-12-15 (the presenter's nominals, the shipped
 dataset and the study's catch-conditioned movements were all computed with it). The tests check that the
 present implementation gives the same numbers.
 """
 
 import numpy as np
 
-from balero.demos.forward_model import GRAVITY, CupBallGeometry, Prediction
+from balero.ballistics import GRAVITY, CupBallGeometry, Prediction
 
 
 def reference_predict(cup, dt: float, geometry: CupBallGeometry = CupBallGeometry(), start_time: float = 0.0,

@@ -2,7 +2,7 @@
 
 import numpy as np
 
-from balero.demos import forward_model as fm
+from balero import ballistics as fm
 
 G = fm.CupBallGeometry()
 DT = 1e-3

@@ -64,7 +64,7 @@ def test_intents_vary_around_the_nominal():
 
 def test_a_trial_slot_is_reproducible():
     nominals, _ = styles.load_nominals()
-    config = generate.GeneratorConfig(geometry=generate.sim_geometry(), max_attempts=2)
+    config = generate.GeneratorConfig(max_attempts=2)
     seed = np.random.SeedSequence(11)
     first, counts1 = generate.perform_trial(0, nominals[0], seed, config)
     second, counts2 = generate.perform_trial(0, nominals[0], np.random.SeedSequence(11), config)

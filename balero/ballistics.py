@@ -1,10 +1,12 @@
-"""The presenter's internal forward model of ball, string and cup: a fast, vectorised point-mass predictor.
+"""The internal model of ball, string and cup: a fast, vectorised point-mass predictor, and the sizes it uses.
 
 A person plays Balero with a rough internal model of where the ball will go; this module is that model.
-It predicts, for a batch of candidate cup paths at once, whether the ball would land in the cup. It is used
-to search nominals and to re-plan the catch of a varied trial cheaply (thousands of candidates per second);
+It predicts, for a batch of candidate cup paths at once, whether the ball would land in the cup. The presenter
+(``balero.demos``) uses it to search nominals and to re-plan the catch of a varied trial cheaply (thousands of
+candidates per second), and catch conditioning (``balero.conditioning``) to search a template's movements;
 every trial that is kept is then executed for real in the Drake world (``balero.sim.simulate_episode``),
-which alone decides acceptance.
+which alone decides acceptance. This module needs neither Drake nor the presenter: its sizes
+(:data:`SIM_GEOMETRY`) come from the arm and ball models' constants (``models/generate_models.py``).
 
 Model (all in the world frame, z up, the cup held upright):
 
@@ -22,33 +24,42 @@ import dataclasses
 
 import numpy as np
 
+from balero.models import generate_models as _models
+
 GRAVITY = 9.81
+DT = 1e-3
+"""Integration step of the forward model during the presenter's searches (s)."""
 
 
 @dataclasses.dataclass(frozen=True)
 class CupBallGeometry:
-    """Sizes of the cup, string and ball used by the forward model.
+    """Sizes of the cup, string and ball used by the forward model; the defaults are the Drake world's.
 
     Attributes:
-        string_length: anchor to ball centre when taut (m), default 0.40.
-        ball_radius: (m), default 0.02.
-        inner_radius: inner radius of the cup (m), default 0.04.
-        depth: inner depth, bottom surface to rim (m), default 0.075.
-        outer_radius: outer radius of the wall (m), default 0.05.
-        anchor_below_bottom: the string anchor sits this far below the inner bottom surface (m), default 0.01.
+        string_length: anchor to ball centre when taut (m), default ``STRING_LENGTH`` (0.40).
+        ball_radius: (m), default ``BALL_RADIUS`` (0.02).
+        inner_radius: inner radius of the cup (m), default ``CUP_INNER_RADIUS`` (0.04).
+        depth: inner depth, bottom surface to rim (m), default ``CUP_INNER_DEPTH`` (0.075).
+        outer_radius: outer radius of the wall (m), default ``CUP_INNER_RADIUS + CUP_WALL`` (0.05).
+        anchor_below_bottom: the string anchor sits this far below the inner bottom surface (m), default
+            ``CUP_WALL`` (0.01): the anchor is the cup's outer bottom centre.
         entry_margin: how far inside the clearance the ball must enter (m), default 0.004.
-        swing_damping: relative-velocity damping while the string is taut (1/s), default 0; calibrated
-            against the Drake world in :func:`balero.demos.generate.sim_geometry`.
+        swing_damping: unused: the model has no damping of the swing, like the Drake world's string
+            (``BaleroConfig.string_damping`` defaults to 0). Kept, at 0, because datasets record this geometry.
     """
 
-    string_length: float = 0.40
-    ball_radius: float = 0.02
-    inner_radius: float = 0.04
-    depth: float = 0.075
-    outer_radius: float = 0.05
-    anchor_below_bottom: float = 0.01
+    string_length: float = _models.STRING_LENGTH
+    ball_radius: float = _models.BALL_RADIUS
+    inner_radius: float = _models.CUP_INNER_RADIUS
+    depth: float = _models.CUP_INNER_DEPTH
+    outer_radius: float = _models.CUP_INNER_RADIUS + _models.CUP_WALL
+    anchor_below_bottom: float = _models.CUP_WALL
     entry_margin: float = 0.004
     swing_damping: float = 0.0
+
+
+SIM_GEOMETRY = CupBallGeometry()
+"""The Drake world's cup, ball and string (models/generate_models.py), as the presenter and conditioning use it."""
 
 
 @dataclasses.dataclass
