@@ -41,6 +41,7 @@ import numpy as np
 from balero.cma_seeding import cma_options
 from balero import ballistics
 from balero.arm import POSITION_LOWER_LIMITS, POSITION_UPPER_LIMITS
+from balero.learn.generation import rollout
 from balero.sim.kinematics import cup_poses
 from balero.sim.reference_checks import LIMIT_MARGIN
 from balero.sim.template_source import smooth_joint_trajectory
@@ -133,24 +134,6 @@ def _limit_excess(Q: np.ndarray) -> np.ndarray:
     return np.maximum(np.maximum(below, above).max(axis=(1, 2)), 0.0)
 
 
-def _responses(params: dict, T: int, h1: np.ndarray, noise: np.ndarray | None, with_offsets: bool) -> np.ndarray:
-    """Standardised observations B h_t (T, V) of the recursion from ``h1`` with ``noise`` (T, H) or none."""
-    A, B, mu = params["A"], params["B"], params["mu"]
-    H = A.shape[0]
-    h = np.array(h1, dtype=float, copy=True).reshape(H, -1)
-    out = np.empty((T, B.shape[0], h.shape[1]))
-    for t in range(T):
-        if t > 0:
-            h = A @ h
-            if with_offsets:
-                if t < mu.shape[0]:
-                    h = h + mu[t][:, None]
-                if noise is not None:
-                    h = h + noise[t][:, None]
-        out[t] = B @ h
-    return out
-
-
 class CatchConditionedSampler:
     """Searches a template's movements for ones predicted to catch (see the module docstring).
 
@@ -179,7 +162,7 @@ class CatchConditionedSampler:
         p = self.params
         H = p["A"].shape[0]
         # Response of the movement (recorded units, without the mean) to each whitened initial-state direction.
-        G = _responses(p, self.n_timesteps, np.diag(np.sqrt(p["var_1"])), None, False)        # (T, V, H)
+        G = rollout(p["A"], p["B"], None, np.diag(np.sqrt(p["var_1"])), self.n_timesteps)     # (T, V, H)
         self.G = np.moveaxis(G, 2, 0) * p["scale"]                                                 # (H, T, V)
         # The smoothing spline is linear in its data: smooth each direction once. Its angles are evaluated at
         # the frame times; the cup path in between is interpolated linearly (for a cup accelerating at 50 m/s^2
@@ -206,7 +189,7 @@ class CatchConditionedSampler:
         noise = None
         if self.config.state_noise:
             noise = noise_scale * np.sqrt(p["var_H"]) * rng.standard_normal((self.n_timesteps, self.hidden_dim))
-        return _responses(p, self.n_timesteps, p["m1"], noise, True)[:, :, 0] * p["scale"] + p["mean"]
+        return rollout(p["A"], p["B"], p["mu"], p["m1"], self.n_timesteps, noise) * p["scale"] + p["mean"]
 
     def _evaluate(self, batches: list[tuple[np.ndarray, np.ndarray]]) -> list[tuple]:
         """Scores candidate batches [(Q0 (T, 7), E (P_i, H)), ...] of one or more searches in one forward-model run.

@@ -219,10 +219,10 @@ class _DoorOnly:
     """Stands in for the cached EpisodeRunner: runs simulate_episode's reference checks, not the simulation."""
 
     def run(self, reference, *, seed=0, **kwargs):
-        from balero.sim.episode import _reference_trajectory
+        from balero.sim.template_source import joint_trajectory
         from balero.sim.template_source import _Reference
 
-        _Reference.of(_reference_trajectory(reference, seed))
+        _Reference.of(joint_trajectory(reference, random_state=seed)[0])
         return "accepted"
 
 

@@ -24,6 +24,7 @@ from balero.learn.data import (
     validate_sequences,
 )
 from balero.learn.engine import RestartState
+from balero.learn.generation import rollout
 from balero.learn.pool import run_in_processes
 from balero.learn.settings import (
     as_int,
@@ -614,19 +615,20 @@ class BayesianLGSSMMixture(BaseEstimator):
         X = np.empty((n_samples, T, V))
         for i, k in enumerate(y):
             var_H, var_V, var_1 = self._noise_covariances(k)
-            A, B, mu = self.post_.A[k], self.post_.B[k], self.hyper_.mu[k]
-            h = self.post_.m1[k].copy()
+            # the draws in the order of the recursion: h_1, then per step eta^h_t (t >= 1) and eta^v_t
+            h1 = self.post_.m1[k].copy()
+            eta_h = np.zeros((T, H)) if noise else None
+            eta_v = np.zeros((T, V))
             if noise:
-                h = h + np.sqrt(var_1) * rng.standard_normal(H)
+                h1 = h1 + np.sqrt(var_1) * rng.standard_normal(H)
             for t in range(T):
-                if t > 0:
-                    h = A @ h + (mu[t] if t < T_mu else 0.0)
-                    if noise:
-                        h = h + np.sqrt(var_H) * rng.standard_normal(H)
-                v = B @ h
+                if t > 0 and noise:
+                    eta_h[t] = np.sqrt(var_H) * rng.standard_normal(H)
                 if add_observation_noise:
-                    v = v + np.sqrt(var_V) * rng.standard_normal(V)
-                X[i, t] = v
+                    eta_v[t] = np.sqrt(var_V) * rng.standard_normal(V)
+            X[i] = rollout(self.post_.A[k], self.post_.B[k], self.hyper_.mu[k], h1, T, eta_h)
+            if add_observation_noise:
+                X[i] += eta_v
         return X * self.scale_ + self.mean_, y
 
     # -- persistence ---------------------------------------------------------------------------------------------

@@ -11,7 +11,6 @@ from pydrake.systems.analysis import ApplySimulatorConfig, Simulator, SimulatorC
 from pydrake.systems.controllers import InverseDynamicsController
 from pydrake.systems.framework import Diagram, DiagramBuilder, System
 from pydrake.systems.primitives import Adder, MatrixGain, Saturation, VectorLogSink
-from pydrake.trajectories import PiecewisePolynomial
 
 from balero.sim.catch_detector import CatchDetector
 from balero.sim.config import TORQUE_LIMITS, BaleroConfig
@@ -70,21 +69,12 @@ class BaleroDiagram:
         return simulator
 
 
-def _as_source(template, config: BaleroConfig, seed) -> TemplateSource:
-    if isinstance(template, TemplateSource):
-        return template
+def _as_source(template, config: BaleroConfig, seed) -> System:
     if (isinstance(template, System) and hasattr(template, "get_desired_state_output_port")
             and hasattr(template, "get_desired_acceleration_output_port")):
         return template  # a source of the caller's own with the same two ports (e.g. the benchmark's C++ variant)
-    if isinstance(template, PiecewisePolynomial):
-        return TemplateSource(template)
-    if isinstance(template, tuple) and len(template) == 2 and hasattr(template[0], "sample"):
-        return TemplateSource(template=template, random_state=seed)
-    if isinstance(template, tuple) and len(template) == 2:
-        return TemplateSource(samples=template)
-    raise ValueError("template must be a TemplateSource, a PiecewisePolynomial of 7 angles, (times, q) with q of "
-                     "shape (T, 7) or (T, 14), a learned (model, component) pair, or a System with "
-                     "get_desired_state_output_port() and get_desired_acceleration_output_port()")
+    return TemplateSource.of(template, random_state=seed, what="template", other_forms=(
+        ", or a System with get_desired_state_output_port() and get_desired_acceleration_output_port()"))
 
 
 def MakeBaleroDiagram(config: BaleroConfig | None = None, template=None, *, correction: bool = True,

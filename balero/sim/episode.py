@@ -36,12 +36,7 @@ from balero.sim.config import (
 from balero.sim.diagram import BaleroDiagram, MakeBaleroDiagram
 from balero.sim.meshcat_tools import replay_caption, set_caption, write_html
 from balero.sim.scene import SetBaleroInitialState
-from balero.sim.template_source import (
-    TemplateSource,
-    check_reference_samples,
-    sample_template,
-    smooth_joint_trajectory,
-)
+from balero.sim.template_source import TemplateSource, joint_trajectory
 
 GRAVITY = 9.81
 """Gravity (m/s^2), for the energy bound of the "ball_below" stop."""
@@ -121,22 +116,6 @@ class EpisodeResult:
     html_path: str | None = None
 
 
-def _reference_trajectory(reference, seed) -> PiecewisePolynomial:
-    """Normalises a reference to a PiecewisePolynomial of the 7 angles."""
-    if isinstance(reference, PiecewisePolynomial):
-        if reference.rows() != 7 or reference.cols() != 1:
-            raise ValueError(f"a reference trajectory must be 7x1, got {reference.rows()}x{reference.cols()}")
-        return reference
-    if isinstance(reference, TemplateSource):
-        return reference.trajectory
-    if isinstance(reference, tuple) and len(reference) == 2 and hasattr(reference[0], "sample"):
-        return smooth_joint_trajectory(*check_reference_samples(*sample_template(reference, random_state=seed)))
-    if isinstance(reference, tuple) and len(reference) == 2:
-        return smooth_joint_trajectory(*check_reference_samples(*reference))
-    raise ValueError("reference must be (times, q) with q of shape (T, 7) or (T, 14), a PiecewisePolynomial of 7 "
-                     f"angles, a TemplateSource, or a learned (model, component) pair; got {type(reference).__name__}")
-
-
 class EpisodeRunner:
     """A built Balero diagram and simulator that runs episode after episode (what ``simulate_episode`` caches).
 
@@ -163,7 +142,7 @@ class EpisodeRunner:
     def run(self, reference, *, seed=0, record=None, check_interval: float = 0.05,
             duration: float | None = None, realtime_rate: float = 0.0) -> EpisodeResult:
         """Runs one episode; see ``simulate_episode`` for the arguments."""
-        trajectory = _reference_trajectory(reference, seed)
+        trajectory = joint_trajectory(reference, random_state=seed)[0]
         parts, config = self.parts, self.config
         context = self._context
         parts.diagram.SetDefaultContext(context)

@@ -194,10 +194,54 @@ def sample_template(template, *, random_state, sample_rate: float = 200.0, noise
     return np.arange(X.shape[1]) / float(sample_rate), X[0]
 
 
+def is_template(reference) -> bool:
+    """Whether ``reference`` is a learned ``(model, component)`` pair (its model has a ``sample`` method)."""
+    return isinstance(reference, tuple) and len(reference) == 2 and hasattr(reference[0], "sample")
+
+
 def _unpack_template(template) -> tuple[Any, int]:
-    if not (isinstance(template, tuple) and len(template) == 2 and hasattr(template[0], "sample")):
+    if not is_template(template):
         raise ValueError("a template must be a (model, component) pair whose model has a sample(...) method")
     return template[0], int(template[1])
+
+
+REFERENCE_FORMS = ("(times, q) with q of shape (T, 7) or (T, 14), a PiecewisePolynomial of 7 angles, a "
+                   "TemplateSource, or a learned (model, component) pair")
+"""The forms of a reference that :func:`joint_trajectory` converts, in words (for error messages)."""
+
+
+def joint_trajectory(reference, *, random_state=0, what: str = "reference",
+                     other_forms: str = "") -> tuple[Trajectory, tuple[np.ndarray, np.ndarray] | None]:
+    """The one converter from any reference to the joint trajectory the arm is asked to follow.
+
+    Args:
+        reference: ``(times, q)`` with times (s) of shape (T,) and q of shape (T, 7) angles (rad) or (T, 14)
+            angles then velocities (rad/s), smoothed by :func:`smooth_joint_trajectory` after
+            ``reference_checks.check_reference_samples``; a 7x1 ``PiecewisePolynomial`` of angles (rad), as it is;
+            a ``TemplateSource``, its default trajectory; or a learned ``(model, component)`` pair, one sample
+            (:func:`sample_template`, 200 Hz, with noise) smoothed as samples are.
+        random_state: seeds a learned template's sample. Default 0.
+        what: what the reference is called in error messages. Default "reference".
+        other_forms: further forms the caller accepts itself, for the error message (e.g. ", or a System ...").
+
+    Returns:
+        (the 7x1 trajectory of angles (rad), the ``(times, X)`` samples it was smoothed from, or None).
+
+    Raises:
+        ValueError: on any other object, a trajectory that is not 7x1, or samples that fail the reference checks.
+    """
+    if isinstance(reference, TemplateSource):
+        return reference.trajectory, reference.samples
+    if isinstance(reference, PiecewisePolynomial):
+        if reference.rows() != 7 or reference.cols() != 1:
+            raise ValueError(f"a {what} trajectory must be 7x1, got {reference.rows()}x{reference.cols()}")
+        return reference, None
+    if is_template(reference):
+        reference = sample_template(reference, random_state=random_state)
+    elif not (isinstance(reference, tuple) and len(reference) == 2):
+        raise ValueError(f"{what} must be {REFERENCE_FORMS}{other_forms}; got {type(reference).__name__}")
+    times, X = check_reference_samples(*reference)
+    return smooth_joint_trajectory(times, X), (np.asarray(times, dtype=float), np.asarray(X, dtype=float))
 
 
 
@@ -353,6 +397,20 @@ class TemplateSource(LeafSystem):
         self._desired_acceleration_output = self.DeclareVectorOutputPort(
             "desired_acceleration", 7, self._calc_desired_acceleration, prerequisites_of_calc=prerequisites)
         self.set_name("template_source")
+
+    @classmethod
+    def of(cls, reference, *, random_state=0, what: str = "reference", other_forms: str = "") -> "TemplateSource":
+        """A TemplateSource of any reference :func:`joint_trajectory` converts (a TemplateSource is returned as is).
+
+        ``samples`` is kept as :func:`joint_trajectory` returns it.
+        """
+        if isinstance(reference, TemplateSource):
+            return reference
+        trajectory, samples = joint_trajectory(reference, random_state=random_state, what=what,
+                                               other_forms=other_forms)
+        source = cls(trajectory)
+        source.samples = samples
+        return source
 
     def _reference(self, context: Context) -> _Reference:
         return context.get_abstract_parameter(self._reference_index).get_value()
