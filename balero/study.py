@@ -1,20 +1,23 @@
 """The whole study of the paper, end to end: demonstrations -> template library -> execution on the arm.
 
-``run_study(StudyConfig(...))`` is what ``balero run`` calls. Stages (each timed in the report):
+``run_study(StudyConfig(...))`` is what ``balero run`` calls; it reads as the list of its stages, each a function
+with a typed result (``learn_stage`` -> :class:`Learned`, ``generate_stage`` -> :class:`Generated`,
+``execute_stage`` -> :class:`Executed`, ``replay_stage``, ``report_stage`` -> the report), each timed in the report:
 
 1. **load** the demonstrations (the shipped default dataset unless told otherwise);
 2. **learn** the library: restarts over seeds and initial component counts (the paper's 20..50), H = 35,
    in parallel over restarts, keeping the one with the highest bound at the end of template selection
    (``selection_bound``, docs/math.md §9.6); the learner never sees the style labels;
-3. **agreement** of the library's partition with the presenter's style labels (ARI, NMI, confusion table);
-4. **generation**: per template, movements sampled the paper's way, and (by default) movements conditioned on
+   then the **agreement** of its partition with the presenter's style labels (ARI, NMI, confusion table);
+3. **generation**: per template, movements sampled the paper's way, and (by default) movements conditioned on
    a catch predicted by the ball's forward model (``balero.conditioning``); recognition by the library, DTW
    resemblance to members;
-5. **execution**: each generated movement through template source -> inverse dynamics -> arm in Drake, with
+4. **execution**: each generated movement through template source -> inverse dynamics -> arm in Drake, with
    and without the Jacobian-transpose correction (same movement both ways): the catch-conditioned ones are the
    study's headline figures, the paper-sampled ones are reported beside them; plus the template's noise-free
-   mean movement and a few member recordings replayed, to tell *why* a template falls short;
-6. **report**: ``report.json``, ``summary.md``, figures and one Meshcat HTML replay per template in ``out``.
+   mean movement and a few member recordings replayed, to tell *why* a template falls short; one Meshcat
+   replay per template;
+5. **report**: ``report.json``, ``summary.md`` and figures in ``out``.
 """
 
 from __future__ import annotations
@@ -23,6 +26,7 @@ import json
 import os
 import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
+from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field, replace
 from multiprocessing import get_context
 from pathlib import Path
@@ -243,8 +247,8 @@ _RESULT_FIELDS = ("duration", "caught", "catch_time", "min_ball_cup_distance", "
                   "correction_active_time", "correction_peak_torque", "realtime_factor")
 
 
-def _rollout(task):
-    """Worker: one episode of a 14-dim joint trajectory. Returns the result fields as plain values.
+def run_episode(task):
+    """One episode (a worker of ``execute``) of a 14-dim joint trajectory. Returns the result fields as plain values.
 
     ``task`` is ``(times, x, correction, seed, record)``, optionally followed by the keyword arguments of
     ``balero.sim.meshcat_tools.replay_caption`` (template, generation) for the caption of the replay at ``record``.
@@ -288,9 +292,9 @@ def _worker_meshcat():
 
 
 def execute(tasks, jobs, *, progress=True, desc="executing"):
-    """Run rollout tasks ``(times, x, correction, seed, record[, caption])`` (see ``_rollout``) in ``jobs``
+    """Run rollout tasks ``(times, x, correction, seed, record[, caption])`` (see ``run_episode``) in ``jobs``
     processes; results in order."""
-    return _parallel_map(_rollout, tasks, jobs, progress=progress, desc=desc, unit="episode")
+    return _parallel_map(run_episode, tasks, jobs, progress=progress, desc=desc, unit="episode")
 
 
 def _parallel_map(fn, tasks, jobs, *, progress, desc, unit):
@@ -452,38 +456,75 @@ def diagnose(rollouts_with, mean_with, member_replays, catch_rate_with, spread=N
 
 
 # ------------------------------------------------------------------------------------------------- study
-def run_study(config: StudyConfig, dataset=None) -> dict:
-    """Run the whole study; writes everything under ``config.out`` and returns the report dict.
+@dataclass
+class Learned:
+    """The learn stage's result.
 
-    Args:
-        config: the settings.
-        dataset: the demonstrations, any object with ``sequences``, ``labels``, ``style_names``, ``sample_rate``
-            and ``cup_paths`` (as ``balero.demos.load`` returns), or plain ``balero.recordings.Recordings`` with
-            the arm's 14 columns; default: loaded from ``config.data`` (with ``config.recordings``). Labels may be
-            None: the report then has no agreement figures (``ari``, ``nmi``, ``purity``, ``confusion`` None).
+    Attributes:
+        library: the TemplateLibrary (learned, or loaded from ``config.library``), saved under ``out/library``.
+        demo_templates: (N,) the template each demonstration is assigned to.
+        agreement: ``balero.evaluation.clustering_agreement`` with the presenter's styles, or None without labels.
     """
-    from balero import plots
-    from balero.evaluation import clustering_agreement, recognition_rate, resemblance, spread
 
+    library: object
+    demo_templates: np.ndarray
+    agreement: object | None
+
+
+@dataclass
+class Generated:
+    """The generation (and conditioning) stage's result; every list has one entry per template.
+
+    Attributes:
+        paper: the movements sampled the paper's way, each (T, 14) in recorded units.
+        means: the noise-free mean movement of each template, (T, 14).
+        executed: the movements the study executes: the catch-conditioned ones, else ``paper``.
+        conditioning: per template, the search's dicts (``condition_movements``), or None without conditioning.
+        recognition: share of ``executed`` the library assigns to its own template.
+        recognition_plain: the same for ``paper``.
+        resemblances: ``balero.evaluation.resemblance`` of ``executed`` to the demonstrations.
+        spreads: ``balero.evaluation.spread`` of ``paper`` against the members (None for a template without).
+    """
+
+    paper: list
+    means: list
+    executed: list
+    conditioning: list | None
+    recognition: list
+    recognition_plain: list
+    resemblances: list
+    spreads: list
+
+
+@dataclass
+class Executed:
+    """The execution stage's result: ``results[i]`` (a ``run_episode`` dict) is the episode of ``index[i]``, a
+    (template, kind, correction) triple with kind one of "sample", "paper", "mean", "member"."""
+
+    index: list
+    results: list
+
+    def pick(self, template, kind, correction=None) -> list:
+        """The results of one template's episodes of ``kind`` (with ``correction`` if given)."""
+        return [r for (k, kd, c), r in zip(self.index, self.results)
+                if k == template and kd == kind and (correction is None or c == correction)]
+
+
+def _prepare_output(config: StudyConfig) -> Path:
+    """Check ``config.out`` (never someone else's files), create it and mark it as a balero output."""
     if config.catch_conditioning:
         _conditioning_config(config.conditioning)  # bad options fail now, not after the learning
-    out = check_output_folder(config.out)  # never write into a folder of someone else's files
+    out = check_output_folder(config.out)
     out.mkdir(parents=True, exist_ok=True)
     (out / OUTPUT_MARKER).write_text("written by balero run; balero may replace what is in this folder\n")
-    timings = {}
-    t_start = t0 = time.perf_counter()
-    log = _Log(config.progress)
+    return out
 
-    if dataset is None:
-        dataset = load_dataset(config.data, **config.recordings)
-    dataset = study_data(dataset)
-    has_labels = dataset.labels is not None
-    timings["load"] = time.perf_counter() - t0
-    log(f"loaded {len(dataset.sequences)} demonstrations ("
-        + (f"{len(dataset.style_names)} presenter styles" if has_labels else "no labels: no agreement scores")
-        + f", {dataset.sample_rate:g} Hz)")
 
-    t0 = time.perf_counter()
+def learn_stage(config: StudyConfig, dataset, out: Path) -> Learned:
+    """Learn the library (or load ``config.library`` and assign the demonstrations to it), save it under
+    ``out/library``, and score its partition against the styles."""
+    from balero.evaluation import clustering_agreement
+
     if config.library is not None:
         from balero.library import TemplateLibrary
 
@@ -493,139 +534,159 @@ def run_study(config: StudyConfig, dataset=None) -> dict:
     else:
         library = learn_library(dataset, config, verbose=1 if config.progress else 0)
     library.save(out / "library")
-    timings["learn"] = time.perf_counter() - t0
-    n_templates = library.n_templates
-    log(f"learned {n_templates} templates in {timings['learn']:.0f} s")
-
     demo_templates = library.model.predict(dataset.sequences)
-    agreement = clustering_agreement(np.asarray(dataset.labels), demo_templates) if has_labels else None
-    if agreement is not None:
-        log(f"agreement with the presenter's styles: ARI {agreement.ari:.3f}, NMI {agreement.nmi:.3f}")
+    agreement = (clustering_agreement(np.asarray(dataset.labels), demo_templates)
+                 if dataset.labels is not None else None)
+    return Learned(library=library, demo_templates=demo_templates, agreement=agreement)
 
-    t0 = time.perf_counter()
+
+def generate_stage(config: StudyConfig, dataset, learned: Learned, out: Path) -> Generated:
+    """Sample each template the paper's way (seeds spawned from ``config.seed``), condition its movements on a
+    predicted catch when ``config.catch_conditioning``, and score what will be executed."""
+    from balero.evaluation import recognition_rate, resemblance, spread
+
+    library, n_templates = learned.library, learned.library.n_templates
     rng_seeds = np.random.SeedSequence(config.seed).spawn(n_templates)
-    generated, means = [], []
+    paper, means = [], []
     for k in range(n_templates):
         g, m = generate_movements(library, k, config.n_rollouts, int(rng_seeds[k].generate_state(1)[0]))
-        generated.append(g)
+        paper.append(g)
         means.append(m)
     conditioning = None
+    executed = paper
     if config.catch_conditioning:
-        conditioned, conditioning = condition_movements(out / "library", n_templates, config.n_rollouts,
-                                                        config.seed, options=config.conditioning,
-                                                        jobs=config.jobs, progress=config.progress)
-    # The executed movements: the catch-conditioned ones when conditioning, else the paper's plain samples.
-    executed = conditioned if config.catch_conditioning else generated
+        executed, conditioning = condition_movements(out / "library", n_templates, config.n_rollouts, config.seed,
+                                                     options=config.conditioning, jobs=config.jobs,
+                                                     progress=config.progress)
     scale = np.std(np.concatenate(dataset.sequences), axis=0)
     recognition, resemblances, recognition_plain = [], [], []
     for k in range(n_templates):
         recognition.append(recognition_rate(library.model, np.stack(executed[k]), k))
-        recognition_plain.append(recognition_rate(library.model, np.stack(generated[k]), k)
+        recognition_plain.append(recognition_rate(library.model, np.stack(paper[k]), k)
                                  if config.catch_conditioning else recognition[-1])
-        resemblances.append(resemblance(executed[k], dataset.sequences, demo_templates, k, scale=scale))
-    spreads = [spread(generated[k], means[k], [dataset.sequences[n] for n in library.members[k]])
+        resemblances.append(resemblance(executed[k], dataset.sequences, learned.demo_templates, k, scale=scale))
+    spreads = [spread(paper[k], means[k], [dataset.sequences[n] for n in library.members[k]])
                if library.members[k] else None for k in range(n_templates)]
-    timings["generate"] = time.perf_counter() - t0
+    return Generated(paper=paper, means=means, executed=executed, conditioning=conditioning,
+                     recognition=recognition, recognition_plain=recognition_plain, resemblances=resemblances,
+                     spreads=spreads)
 
-    t0 = time.perf_counter()
-    dt = 1.0 / library.sample_rate
 
-    def times_of(x):
-        return config.lead_in + np.arange(len(x)) * dt
+def _times_of(config: StudyConfig, library, x):
+    """Episode times (s) of a movement: ``config.lead_in`` of hold, then the template's frames."""
+    return config.lead_in + np.arange(len(x)) * (1.0 / library.sample_rate)
 
+
+def execute_stage(config: StudyConfig, dataset, learned: Learned, generated: Generated) -> Executed:
+    """Every movement on the arm in Drake, with and without the correction: the executed ones, the paper's
+    samples too when conditioning, the noise-free means, and a few member recordings (with the correction)."""
+    library = learned.library
     tasks, index = [], []
-    for k in range(n_templates):
-        for i, x in enumerate(executed[k]):
-            for corr in (True, False):
-                tasks.append((times_of(x), x, corr, i, None))
-                index.append((k, "sample", corr))
+
+    def add(k, kind, x, i, corrections=(True, False)):
+        for corr in corrections:
+            tasks.append((_times_of(config, library, x), x, corr, i, None))
+            index.append((k, kind, corr))
+
+    for k in range(library.n_templates):
+        for i, x in enumerate(generated.executed[k]):
+            add(k, "sample", x, i)
         if config.catch_conditioning:
-            for i, x in enumerate(generated[k]):
-                for corr in (True, False):
-                    tasks.append((times_of(x), x, corr, i, None))
-                    index.append((k, "paper", corr))
-        for corr in (True, False):
-            tasks.append((times_of(means[k]), means[k], corr, 0, None))
-            index.append((k, "mean", corr))
+            for i, x in enumerate(generated.paper[k]):
+                add(k, "paper", x, i)
+        add(k, "mean", generated.means[k], 0)
         # Member recordings replayed as references, with the correction as for the generated movements: if
         # these miss, the recordings themselves are not precise enough to catch open loop (a diagnosis).
         for n in library.members[k][: config.n_member_replays]:
-            x = dataset.sequences[n]
-            tasks.append((times_of(x), x, True, 0, None))
-            index.append((k, "member", True))
-    results = execute(tasks, config.jobs, progress=config.progress)
-    timings["execute"] = time.perf_counter() - t0
+            add(k, "member", dataset.sequences[n], 0, corrections=(True,))
+    return Executed(index=index, results=execute(tasks, config.jobs, progress=config.progress))
+
+
+def replay_stage(config: StudyConfig, learned: Learned, generated: Generated, out: Path) -> list[str]:
+    """One Meshcat HTML replay per template (its first catch-conditioned movement, or its noise-free mean);
+    returns the files ([] when ``config.replays`` is off)."""
+    if not config.replays:
+        return []
+    library = learned.library
+    n_templates = library.n_templates
+    shown = [generated.executed[k][0] if config.catch_conditioning else generated.means[k]
+             for k in range(n_templates)]
+    label = "catch-conditioned sample" if config.catch_conditioning else "noise-free mean"
+    replay_tasks = [(_times_of(config, library, shown[k]), shown[k], True, 0,
+                     str(out / "replays" / f"template_{k}.html"), {"template": k, "generation": label})
+                    for k in range(n_templates)]
+    (out / "replays").mkdir(exist_ok=True)
+    execute(replay_tasks, config.jobs, progress=config.progress, desc="meshcat replays")
+    return [t[4] for t in replay_tasks]
+
+
+def _template_entry(k, config: StudyConfig, dataset, learned: Learned, generated: Generated, executed: Executed,
+                    replay_files, out: Path) -> dict:
+    """The report's entry of template ``k``."""
+    library, agreement = learned.library, learned.agreement
+    with_c, without_c = executed.pick(k, "sample", True), executed.pick(k, "sample", False)
+    mean_with, mean_without = executed.pick(k, "mean", True)[0], executed.pick(k, "mean", False)[0]
+    members = executed.pick(k, "member")
+    rate_with, rate_without = _rate(with_c), _rate(without_c)
+    paper_with, paper_without = ((executed.pick(k, "paper", True), executed.pick(k, "paper", False))
+                                 if config.catch_conditioning else (with_c, without_c))
+    style = int(agreement.style_of_template[k]) if agreement and k < agreement.style_of_template.size else -1
+    spread = generated.spreads[k]
+    conditioning = generated.conditioning[k] if generated.conditioning else None
+    return {
+        "template": k,
+        "members": len(library.members[k]),
+        "member_indices": library.members[k],
+        "weight": float(library.model.weights_[k]),
+        "majority_style": dataset.style_names[style] if style >= 0 else None,
+        "recognition_rate": generated.recognition[k],
+        "dtw_to_own_members_mean": float(np.mean(generated.resemblances[k].to_own)),
+        "dtw_to_other_templates_mean": float(np.mean(generated.resemblances[k].to_other)),
+        "dtw_nearest_is_own": generated.resemblances[k].nearest_is_own,
+        "n_rollouts": len(with_c),
+        "catch_rate_with_correction": rate_with,
+        "catch_rate_without_correction": rate_without,
+        # how far the misses are (ball centre to the cup's inner bottom centre)
+        "closest_ball_cup_distance_median_m": _closest(with_c),
+        "correction_active_time_mean": float(np.mean([r["correction_active_time"] for r in with_c])),
+        "correction_peak_torque_max": float(np.max([np.max(r["correction_peak_torque"]) for r in with_c])),
+        "max_tracking_error_median": float(np.nanmedian([r["max_tracking_error"] for r in with_c]))
+        if any(np.isfinite(r["max_tracking_error"]) for r in with_c) else float("nan"),
+        "mean_movement_caught_with_correction": bool(mean_with["caught"]),
+        "mean_movement_caught_without_correction": bool(mean_without["caught"]),
+        "member_replays_caught": [bool(r["caught"]) for r in members],
+        "simulation_failures": sum(r.get("error") is not None for r in with_c + without_c),
+        "sample_spread_rad": spread.samples if spread else float("nan"),
+        "member_spread_rad": spread.members if spread else float("nan"),
+        "mean_to_member_average_rad": spread.mean_to_member_average if spread else float("nan"),
+        "generation": "catch-conditioned" if config.catch_conditioning else "paper",
+        "paper_sampling": {
+            "n_rollouts": len(paper_with),
+            "catch_rate_with_correction": _rate(paper_with),
+            "catch_rate_without_correction": _rate(paper_without),
+            "recognition_rate": generated.recognition_plain[k],
+            "closest_ball_cup_distance_median_m": _closest(paper_with),
+        },
+        "conditioning": _conditioning_summary(conditioning, with_c) if conditioning else None,
+        "diagnosis": diagnose(with_c, mean_with, members, rate_with, spread, conditioning=conditioning),
+        "replay": os.path.relpath(replay_files[k], out) if replay_files else None,
+    }
+
+
+def report_stage(config: StudyConfig, dataset, learned: Learned, generated: Generated, executed: Executed,
+                 replay_files, out: Path, timings: dict) -> dict:
+    """The report dict, its figures, ``report.json`` and ``summary.md``; ``timings`` gains "report" and
+    "total" (it must hold "start", the study's start on ``time.perf_counter``, which it loses)."""
+    from balero import plots
 
     t0 = time.perf_counter()
-    replay_files = []
-    if config.replays:
-        # One executed movement per template (the first catch-conditioned one, or the noise-free mean).
-        shown = [executed[k][0] if config.catch_conditioning else means[k] for k in range(n_templates)]
-        generation = "catch-conditioned sample" if config.catch_conditioning else "noise-free mean"
-        replay_tasks = [(times_of(shown[k]), shown[k], True, 0, str(out / "replays" / f"template_{k}.html"),
-                         {"template": k, "generation": generation}) for k in range(n_templates)]
-        (out / "replays").mkdir(exist_ok=True)
-        execute(replay_tasks, config.jobs, progress=config.progress, desc="meshcat replays")
-        replay_files = [t[4] for t in replay_tasks]
-    timings["replays"] = time.perf_counter() - t0
-
-    templates = []
-    for k in range(n_templates):
-        def pick(kind, corr=None):
-            return [r for (kk, kd, c), r in zip(index, results) if kk == k and kd == kind and (corr is None or c == corr)]
-
-        with_c, without_c = pick("sample", True), pick("sample", False)
-        mean_with, mean_without = pick("mean", True)[0], pick("mean", False)[0]
-        members = pick("member")
-        rate_with, rate_without = _rate(with_c), _rate(without_c)
-        paper_with, paper_without = (pick("paper", True), pick("paper", False)) if config.catch_conditioning \
-            else (with_c, without_c)
-        style = int(agreement.style_of_template[k]) if agreement and k < agreement.style_of_template.size else -1
-        templates.append({
-            "template": k,
-            "members": len(library.members[k]),
-            "member_indices": library.members[k],
-            "weight": float(library.model.weights_[k]),
-            "majority_style": dataset.style_names[style] if style >= 0 else None,
-            "recognition_rate": recognition[k],
-            "dtw_to_own_members_mean": float(np.mean(resemblances[k].to_own)),
-            "dtw_to_other_templates_mean": float(np.mean(resemblances[k].to_other)),
-            "dtw_nearest_is_own": resemblances[k].nearest_is_own,
-            "n_rollouts": len(with_c),
-            "catch_rate_with_correction": rate_with,
-            "catch_rate_without_correction": rate_without,
-            # how far the misses are (ball centre to the cup's inner bottom centre)
-            "closest_ball_cup_distance_median_m": _closest(with_c),
-            "correction_active_time_mean": float(np.mean([r["correction_active_time"] for r in with_c])),
-            "correction_peak_torque_max": float(np.max([np.max(r["correction_peak_torque"]) for r in with_c])),
-            "max_tracking_error_median": float(np.nanmedian([r["max_tracking_error"] for r in with_c]))
-            if any(np.isfinite(r["max_tracking_error"]) for r in with_c) else float("nan"),
-            "mean_movement_caught_with_correction": bool(mean_with["caught"]),
-            "mean_movement_caught_without_correction": bool(mean_without["caught"]),
-            "member_replays_caught": [bool(r["caught"]) for r in members],
-            "simulation_failures": sum(r.get("error") is not None for r in with_c + without_c),
-            "sample_spread_rad": spreads[k].samples if spreads[k] else float("nan"),
-            "member_spread_rad": spreads[k].members if spreads[k] else float("nan"),
-            "mean_to_member_average_rad": spreads[k].mean_to_member_average if spreads[k] else float("nan"),
-            "generation": "catch-conditioned" if config.catch_conditioning else "paper",
-            "paper_sampling": {
-                "n_rollouts": len(paper_with),
-                "catch_rate_with_correction": _rate(paper_with),
-                "catch_rate_without_correction": _rate(paper_without),
-                "recognition_rate": recognition_plain[k],
-                "closest_ball_cup_distance_median_m": _closest(paper_with),
-            },
-            "conditioning": _conditioning_summary(conditioning[k], with_c) if conditioning else None,
-            "diagnosis": diagnose(with_c, mean_with, members, rate_with, spreads[k],
-                                  conditioning=conditioning[k] if conditioning else None),
-            "replay": os.path.relpath(replay_files[k], out) if replay_files else None,
-        })
-
-    figures = _figures(out, dataset, library, demo_templates, executed, templates, agreement, plots,
-                       generated_label="catch-conditioned" if config.catch_conditioning else "generated")
+    library, agreement = learned.library, learned.agreement
+    templates = [_template_entry(k, config, dataset, learned, generated, executed, replay_files, out)
+                 for k in range(library.n_templates)]
+    figures = _figures(out, dataset, library, learned.demo_templates, generated.executed, templates, agreement,
+                       plots, generated_label="catch-conditioned" if config.catch_conditioning else "generated")
     timings["report"] = time.perf_counter() - t0
-    timings["total"] = time.perf_counter() - t_start
-
+    timings["total"] = time.perf_counter() - timings.pop("start")
     rates_with = [t["catch_rate_with_correction"] for t in templates]
     rates_without = [t["catch_rate_without_correction"] for t in templates]
     report = {
@@ -634,7 +695,7 @@ def run_study(config: StudyConfig, dataset=None) -> dict:
         "config": _plain_config(config),
         "data": {"source": str(config.data or "shipped default"), "n_sequences": len(dataset.sequences),
                  "style_names": list(dataset.style_names), "sample_rate": float(dataset.sample_rate)},
-        "n_templates": n_templates,
+        "n_templates": library.n_templates,
         "n_styles": agreement.n_styles if agreement else None,
         "ari": agreement.ari if agreement else None,
         "nmi": agreement.nmi if agreement else None,
@@ -650,7 +711,7 @@ def run_study(config: StudyConfig, dataset=None) -> dict:
             [t["paper_sampling"]["catch_rate_with_correction"] for t in templates])),
         "paper_sampling_catch_rate_without_correction_mean": float(np.mean(
             [t["paper_sampling"]["catch_rate_without_correction"] for t in templates])),
-        "recognition_rate_mean": float(np.mean(recognition)),
+        "recognition_rate_mean": float(np.mean(generated.recognition)),
         "figures": {k: os.path.relpath(v, out) for k, v in figures.items()},
         "timings": timings,
     }
@@ -658,9 +719,54 @@ def run_study(config: StudyConfig, dataset=None) -> dict:
     _write_text(out / "report.json", json.dumps(report, indent=2))
     _write_text(out / "summary.md", summary_markdown(report, agreement.table(dataset.style_names) if agreement
                                                       else None))
+    return report
+
+
+def run_study(config: StudyConfig, dataset=None) -> dict:
+    """Run the whole study; writes everything under ``config.out`` and returns the report dict.
+
+    The stages, in order: load, learn, generate (and condition), execute, replays, report; each is timed in
+    the report's ``timings``.
+
+    Args:
+        config: the settings.
+        dataset: the demonstrations, any object with ``sequences``, ``labels``, ``style_names``, ``sample_rate``
+            and ``cup_paths`` (as ``balero.demos.load`` returns), or plain ``balero.recordings.Recordings`` with
+            the arm's 14 columns; default: loaded from ``config.data`` (with ``config.recordings``). Labels may be
+            None: the report then has no agreement figures (``ari``, ``nmi``, ``purity``, ``confusion`` None).
+    """
+    out = _prepare_output(config)
+    log = _Log(config.progress)
+    timings = {"start": time.perf_counter()}
+    with _timed(timings, "load"):
+        dataset = study_data(load_dataset(config.data, **config.recordings) if dataset is None else dataset)
+    log(f"loaded {len(dataset.sequences)} demonstrations ("
+        + (f"{len(dataset.style_names)} presenter styles" if dataset.labels is not None
+           else "no labels: no agreement scores") + f", {dataset.sample_rate:g} Hz)")
+    with _timed(timings, "learn"):
+        learned = learn_stage(config, dataset, out)
+    log(f"learned {learned.library.n_templates} templates in {timings['learn']:.0f} s")
+    if learned.agreement is not None:
+        log(f"agreement with the presenter's styles: ARI {learned.agreement.ari:.3f}, "
+            f"NMI {learned.agreement.nmi:.3f}")
+    with _timed(timings, "generate"):
+        generated = generate_stage(config, dataset, learned, out)
+    with _timed(timings, "execute"):
+        executed = execute_stage(config, dataset, learned, generated)
+    with _timed(timings, "replays"):
+        replay_files = replay_stage(config, learned, generated, out)
+    report = report_stage(config, dataset, learned, generated, executed, replay_files, out, timings)
     log(f"catch rate with correction {report['catch_rate_with_correction_mean']:.2f}, without "
         f"{report['catch_rate_without_correction_mean']:.2f}; report in {out}")
     return report
+
+
+@contextmanager
+def _timed(timings: dict, stage: str):
+    """Record the wall time (s) of the block as ``timings[stage]``."""
+    t0 = time.perf_counter()
+    yield
+    timings[stage] = time.perf_counter() - t0
 
 
 def _rate(results):
@@ -782,7 +888,7 @@ def summary_markdown(report, confusion_table) -> str:
         "",
         *[f"- {name}: {'PASS' if ok else 'FAIL'}" for name, ok in report["bars"].items()],
         "",
-        *_restarts_table(report.get("restarts") or []),
+        *restarts_table(report.get("restarts") or []),
         "## Where the time went",
         "",
         *[f"- {stage}: {seconds:.1f} s" for stage, seconds in report["timings"].items()],
@@ -791,7 +897,7 @@ def summary_markdown(report, confusion_table) -> str:
     return "\n".join(lines)
 
 
-def _restarts_table(restarts) -> list[str]:
+def restarts_table(restarts) -> list[str]:
     """The learner's restarts, the kept one (highest selection bound) in bold; [] when there are none."""
     if not restarts:
         return []

@@ -145,13 +145,13 @@ def test_diagnosis_of_catch_conditioned_rollouts():
 
 def test_a_solver_failure_counts_as_a_miss_with_its_reason(monkeypatch):
     import balero.sim
-    from balero.study import _rollout
+    from balero.study import run_episode
 
     def failing(*args, **kwargs):
         raise RuntimeError("Call to Solve() failed: factorization not ready.\nmore")
 
     monkeypatch.setattr(balero.sim, "simulate_episode", failing)
-    out = _rollout((np.arange(10) / 200.0, np.zeros((10, 14)), True, 0, None))
+    out = run_episode((np.arange(10) / 200.0, np.zeros((10, 14)), True, 0, None))
     assert out["caught"] is False and out["error"].startswith("Call to Solve() failed")
     assert "contact solver failed" in diagnose([out, _rollout_ok()], None, [], 0.0)
 
@@ -195,16 +195,16 @@ def test_condition_movements_is_reproducible_and_accepts_list_options(tiny_repor
 
 
 def test_the_summary_marks_the_kept_restart_and_its_time():
-    from balero.study import _restarts_table
+    from balero.study import restarts_table
 
     restarts = [dict(n_components=20, init="kmeans", n_templates=11, selection_bound=5.0, lower_bound=9.0, n_iter=200,
                      seconds=413.2),
                 dict(n_components=50, init="kmeans", n_templates=19, selection_bound=4.0, lower_bound=10.0, n_iter=200),
                 dict(n_components=30, init="random", n_templates=4, selection_bound=3.0, lower_bound=3.0, n_iter=150,
                      seconds=200.0, refined=False)]
-    table = _restarts_table(restarts)
+    table = restarts_table(restarts)
     rows = table[table.index("|---|---|---|---|---|---|---|") + 1:-1]
     assert rows[0].startswith("| **20** | kmeans | 11 | **5.0** | 9.0 | 200 | 413 |")  # the selection bound decides
     assert rows[1] == "| 50 | kmeans | 19 | 4.0 | 10.0 | 200 | - |"  # a library saved before restarts were timed
     assert rows[2] == "| 30 | random | 4 | 3.0 | - (not refined) | 150 | 200 |"
-    assert _restarts_table([]) == []
+    assert restarts_table([]) == []
