@@ -1,0 +1,85 @@
+"""Movements executed on the arm in Drake, one episode per task, in worker processes (``balero.sim``)."""
+
+from __future__ import annotations
+
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from multiprocessing import get_context
+
+from tqdm.auto import tqdm
+
+
+_RESULT_FIELDS = ("duration", "caught", "catch_time", "min_ball_cup_distance", "max_tracking_error", "max_torque",
+                  "correction_active_time", "correction_peak_torque", "realtime_factor")
+
+
+def run_episode(task):
+    """One episode (a worker of ``execute``) of a 14-dim joint trajectory. Returns the result fields as plain values.
+
+    ``task`` is ``(times, x, correction, seed, record)``, optionally followed by the keyword arguments of
+    ``balero.sim.meshcat_tools.replay_caption`` (template, generation) for the caption of the replay at ``record``.
+    """
+    from balero.sim import simulate_episode
+    from balero.sim.reference_checks import ImplausibleReferenceError
+
+    times, x, correction, seed, record, *caption = task
+    try:
+        result = simulate_episode((times, x), correction=correction, seed=seed, record=record,
+                                  meshcat=_worker_meshcat() if record else None)
+        if record and caption:
+            from balero.sim.meshcat_tools import replay_caption, set_caption
+
+            set_caption(record, replay_caption(result, **caption[0]))
+    except (RuntimeError, ImplausibleReferenceError) as err:
+        # A generated movement can be violent enough for the contact solver to fail (e.g. SAP's "factorization
+        # not ready"), or be refused at the door (past a joint limit): that movement did not catch; keep the
+        # reason instead of losing the whole study.
+        return {**_FAILED_EPISODE, "error": str(err).splitlines()[0][:200]}
+    from balero.library import to_jsonable
+
+    return {"error": None, **to_jsonable({name: getattr(result, name, None) for name in _RESULT_FIELDS})}
+
+
+_FAILED_EPISODE = {"duration": 0.0, "caught": False, "catch_time": float("nan"), "min_ball_cup_distance": float("nan"),
+                   "max_tracking_error": float("nan"), "max_torque": [float("nan")] * 7,
+                   "correction_active_time": 0.0, "correction_peak_torque": 0.0, "realtime_factor": float("nan")}
+
+_MESHCAT = None
+
+
+def _worker_meshcat():
+    global _MESHCAT  # one Meshcat server per worker process, reused for every replay it records
+    if _MESHCAT is None:
+        from pydrake.geometry import Meshcat
+
+        _MESHCAT = Meshcat()
+    _MESHCAT.Delete()
+    return _MESHCAT
+
+
+def execute(tasks, jobs, *, progress=True, desc="executing"):
+    """Run rollout tasks ``(times, x, correction, seed, record[, caption])`` (see ``run_episode``) in ``jobs``
+    processes; results in order."""
+    return parallel_map(run_episode, tasks, jobs, progress=progress, desc=desc, unit="episode")
+
+
+def parallel_map(fn, tasks, jobs, *, progress, desc, unit):
+    """``[fn(t) for t in tasks]`` over ``jobs`` processes, in order, with a progress bar."""
+    tasks = list(tasks)
+    bar = tqdm(total=len(tasks), desc=desc, disable=not progress, unit=unit)
+    results = [None] * len(tasks)
+    try:
+        if jobs <= 1:
+            for i, t in enumerate(tasks):
+                results[i] = fn(t)
+                bar.update()
+        else:
+            # spawn: a fresh interpreter per worker; forking a process that already holds Drake/BLAS threads is
+            # not safe.
+            with ProcessPoolExecutor(max_workers=jobs, mp_context=get_context("spawn")) as pool:
+                futures = {pool.submit(fn, t): i for i, t in enumerate(tasks)}
+                for f in as_completed(futures):
+                    results[futures[f]] = f.result()
+                    bar.update()
+    finally:
+        bar.close()
+    return results

@@ -1,0 +1,44 @@
+"""The learn stage's fit: the mixture on the demonstrations, wrapped as a TemplateLibrary."""
+
+from __future__ import annotations
+
+from balero.study.config import StudyConfig
+
+
+def learn_library(dataset, config: StudyConfig, *, verbose=1):
+    """Fit the mixture on the dataset's sequences and wrap it as a TemplateLibrary.
+
+    The labels are never used unless ``config.learner_options`` passes them as ``init_params`` (``balero learn
+    --init-from-labels``); the study itself never does.
+    """
+    from balero.learn import BayesianLGSSMMixture
+    from balero.library import TemplateLibrary
+
+    model = BayesianLGSSMMixture(
+        n_components=tuple(config.n_components) if len(config.n_components) > 1 else config.n_components[0],
+        hidden_dim=config.hidden_dim,
+        n_init=config.n_init,
+        max_iter=config.max_iter,
+        tol=config.tol,
+        random_state=config.seed,
+        n_jobs=config.jobs,
+        verbose=verbose,
+        **config.learner_options,
+    )
+    model.fit(dataset.sequences)
+    info = {
+        "data": str(config.data or "shipped default"),
+        "n_sequences": len(dataset.sequences),
+        "hidden_dim": config.hidden_dim,
+        "n_components": list(config.n_components),
+        "restarts": _restarts(model),
+    }
+    names = getattr(dataset, "columns", None)  # plain recordings name their columns; balero's dataset is the arm's
+    return TemplateLibrary.from_fit(model, dataset.sequences, sample_rate=dataset.sample_rate, info=info,
+                                    **({"obs_names": tuple(names)} if names is not None else {}))
+
+
+def _restarts(model):
+    from balero.library import to_jsonable
+
+    return to_jsonable(getattr(model, "restarts_", []))

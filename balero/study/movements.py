@@ -1,0 +1,84 @@
+"""A template's movements: sampled the paper's way (docs/math.md §10), and conditioned on a predicted catch
+(``balero.conditioning``) in worker processes."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from balero.study.episodes import parallel_map
+
+
+def generate_movements(library, template, n, seed):
+    """``n`` movements sampled from ``template`` and its noise-free mean, each (T, obs_dim)."""
+    X, _ = library.sample(n, component=template, random_state=np.random.default_rng(seed), noise=True)
+    mean, _ = library.sample(1, component=template, random_state=np.random.default_rng(seed), noise=False)
+    return list(X), mean[0]
+
+
+# --------------------------------------------------------------------------------------------- execution
+
+
+_WORKER_CACHE: dict = {}
+"""Per process: loaded libraries by directory, and samplers by (directory, template, options)."""
+
+
+SEARCHES_TOGETHER = 5
+"""Catch-conditioned searches of one template run side by side in one worker task
+(``CatchConditionedSampler.sample_many``): they share the forward model's runs, whose cost per step grows far
+slower than the number of paths (``benchmarks/bench_forward_model.py``), and the results are those of searching
+one at a time."""
+
+
+def _condition_task(task):
+    """Worker: catch-conditioned movements of template k of the library saved at ``library_dir``, one per seed."""
+    from balero.conditioning import CatchConditionedSampler
+    from balero.library import TemplateLibrary
+
+    library_dir, k, seeds, options = task
+    key = (library_dir, k, repr(sorted(options.items())))  # repr: option values may be lists
+    if key not in _WORKER_CACHE:
+        if library_dir not in _WORKER_CACHE:
+            _WORKER_CACHE[library_dir] = TemplateLibrary.load(library_dir)  # once per worker, not per template
+        library = _WORKER_CACHE[library_dir]
+        _WORKER_CACHE[key] = CatchConditionedSampler(library.model, k, sample_rate=library.sample_rate,
+                                                     config=conditioning_config(options))
+    t0 = time.perf_counter()
+    found = _WORKER_CACHE[key].sample_many([np.random.default_rng(s) for s in seeds])
+    seconds = (time.perf_counter() - t0) / len(seeds)  # searched together: the time is shared evenly
+    names = ("predicted_catch", "predicted_entry_time", "predicted_miss_distance", "eps_norm", "eps0_norm", "attempts",
+             "rollouts", "noise_scale")
+    return [(m.movement, {**{name: getattr(m, name) for name in names}, "seconds": seconds}) for m in found]
+
+
+def conditioning_config(options):
+    from balero.conditioning import ConditioningConfig
+
+    try:
+        return ConditioningConfig(**dict(options or {}))
+    except TypeError as err:
+        raise ValueError(f"bad conditioning options {options!r}: {err}") from None
+
+
+def condition_movements(library_dir, n_templates, n, seed, *, options=None, jobs=1, progress=True):
+    """``n`` catch-conditioned movements per template (``balero.conditioning``), searched in ``jobs`` processes.
+
+    Returns:
+        (movements, infos): per template a list of ``n`` (T, 14) arrays and a list of ``n`` dicts (predicted
+        catch, entry time, miss distance, |eps|, attempts, rollouts, seconds: the wall time of the searches run
+        together, :data:`SEARCHES_TOGETHER` at a time, shared evenly among them).
+    """
+    _WORKER_CACHE.clear()  # the in-process cache is keyed by path: a new library may sit at the same path
+    seeds = np.random.SeedSequence([seed, 1]).spawn(n_templates)
+    tasks = []
+    for k in range(n_templates):
+        template_seeds = [int(s) for s in seeds[k].generate_state(n)]
+        tasks += [(str(library_dir), k, template_seeds[i:i + SEARCHES_TOGETHER], dict(options or {}))
+                  for i in range(0, n, SEARCHES_TOGETHER)]
+    results = parallel_map(_condition_task, tasks, jobs, progress=progress, desc="conditioning on a catch",
+                            unit="batch")
+    flat = [found for batch in results for found in batch]  # tasks are in template order, n movements each
+    movements = [[flat[k * n + i][0] for i in range(n)] for k in range(n_templates)]
+    infos = [[flat[k * n + i][1] for i in range(n)] for k in range(n_templates)]
+    return movements, infos
