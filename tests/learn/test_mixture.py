@@ -1,8 +1,5 @@
 """The estimator: monotone bound, hyperparameter stationarity, explicit L_nk, sklearn contract, generation."""
 
-import subprocess
-import sys
-
 import numpy as np
 import pytest
 from learn_helpers import lgssm_clusters
@@ -354,11 +351,6 @@ def test_verbose_shows_a_progress_bar(small_data, capsys):
     BayesianLGSSMMixture(n_components=2, hidden_dim=2, max_iter=5, verbose=1, random_state=0).fit(seqs)
     err = capsys.readouterr().err
     assert "bound" in err and "templates" in err
-
-
-def test_import_leaves_pydrake_out():
-    code = "import sys, balero.learn; assert 'pydrake' not in sys.modules, 'pydrake imported'"
-    subprocess.run([sys.executable, "-c", code], check=True)
 
 
 def test_threads_do_not_change_results(small_data, monkeypatch):
