@@ -21,6 +21,8 @@ import argparse
 import sys
 from pathlib import Path
 
+from balero.parallel import add_scheduler_argument, scheduler
+
 
 def _positive_int(text):
     value = int(text)
@@ -93,6 +95,7 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--paper-sampling", action="store_true",
                      help="execute only movements sampled the paper's way, not conditioned on a predicted catch "
                           "(see balero.conditioning)")
+    add_scheduler_argument(run)
     _add_recording_options(run)
     run.set_defaults(func=_cmd_run)
 
@@ -116,6 +119,7 @@ def build_parser() -> argparse.ArgumentParser:
     learn.add_argument("--init-from-labels", action="store_true",
                        help="start every restart from the dataset's labels instead of k-means and random starts; "
                             "the bound decides from there (see benchmarks/bound_vs_labels.py)")
+    add_scheduler_argument(learn)
     _add_recording_options(learn)
     learn.set_defaults(func=_cmd_learn)
 
@@ -283,7 +287,9 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     debug = getattr(args, "debug", False)
     try:
-        return int(args.func(args) or 0)
+        # --scheduler (run, learn, demos): every parallel step of the command on that Dask cluster
+        with scheduler(getattr(args, "scheduler", None)):
+            return int(args.func(args) or 0)
     except KeyboardInterrupt:
         if debug:
             raise

@@ -21,15 +21,14 @@ from __future__ import annotations
 import json
 import os
 import time
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import asdict, dataclass, field, replace
-from multiprocessing import get_context
 from pathlib import Path
 
 import numpy as np
 from tqdm.auto import tqdm
 
 from balero.atomic import atomic_write
+from balero.parallel import parallel_map
 
 REPORT_FORMAT = "balero-report"
 REPORT_VERSION = 1
@@ -250,36 +249,26 @@ def _worker_meshcat():
 
 def execute(tasks, jobs, *, progress=True, desc="executing"):
     """Run rollout tasks ``(times, x, correction, seed, record[, caption])`` (see ``_rollout``) in ``jobs``
-    processes; results in order."""
-    return _parallel_map(_rollout, tasks, jobs, progress=progress, desc=desc, unit="episode")
-
-
-def _parallel_map(fn, tasks, jobs, *, progress, desc, unit):
-    """``[fn(t) for t in tasks]`` over ``jobs`` processes, in order, with a progress bar."""
-    tasks = list(tasks)
-    bar = tqdm(total=len(tasks), desc=desc, disable=not progress, unit=unit)
-    results = [None] * len(tasks)
-    try:
-        if jobs <= 1:
-            for i, t in enumerate(tasks):
-                results[i] = fn(t)
-                bar.update()
-        else:
-            # spawn: a fresh interpreter per worker; forking a process that already holds Drake/BLAS threads is
-            # not safe.
-            with ProcessPoolExecutor(max_workers=jobs, mp_context=get_context("spawn")) as pool:
-                futures = {pool.submit(fn, t): i for i, t in enumerate(tasks)}
-                for f in as_completed(futures):
-                    results[futures[f]] = f.result()
-                    bar.update()
-    finally:
-        bar.close()
-    return results
+    processes (or on the active joblib backend, :mod:`balero.parallel`); results in order."""
+    return parallel_map(_rollout, tasks, jobs, progress=progress, desc=desc, unit="episode")
 
 
 # ----------------------------------------------------------------------------------- catch conditioning
 _WORKER_CACHE: dict = {}
-"""Per process: loaded libraries by directory, and samplers by (directory, template, options)."""
+"""Per process: loaded libraries by (directory, fingerprint), and samplers by (directory, fingerprint, template,
+options). Workers outlive a call (loky and Dask keep theirs), so the key holds the library's fingerprint: a new
+library saved at the same path is loaded again, never served stale."""
+
+
+def _library_fingerprint(library_dir) -> str:
+    """sha256 of the files of the library directory (names and bytes): what the workers' cache is keyed by."""
+    import hashlib
+
+    digest = hashlib.sha256()
+    for path in sorted(Path(library_dir).iterdir()):
+        if path.is_file():
+            digest.update(path.name.encode() + b"\0" + path.read_bytes())
+    return digest.hexdigest()
 
 
 SEARCHES_TOGETHER = 5
@@ -294,12 +283,16 @@ def _condition_task(task):
     from balero.conditioning import CatchConditionedSampler
     from balero.library import TemplateLibrary
 
-    library_dir, k, seeds, options = task
-    key = (library_dir, k, repr(sorted(options.items())))  # repr: option values may be lists
+    library_dir, fingerprint, k, seeds, options = task
+    key = (library_dir, fingerprint, k, repr(sorted(options.items())))  # repr: option values may be lists
     if key not in _WORKER_CACHE:
-        if library_dir not in _WORKER_CACHE:
-            _WORKER_CACHE[library_dir] = TemplateLibrary.load(library_dir)  # once per worker, not per template
-        library = _WORKER_CACHE[library_dir]
+        if (library_dir, fingerprint) not in _WORKER_CACHE:
+            stale = [old for old in _WORKER_CACHE if old[0] == library_dir]  # an older library at this path
+            for old in stale:
+                del _WORKER_CACHE[old]
+            # once per worker, not per template
+            _WORKER_CACHE[(library_dir, fingerprint)] = TemplateLibrary.load(library_dir)
+        library = _WORKER_CACHE[(library_dir, fingerprint)]
         _WORKER_CACHE[key] = CatchConditionedSampler(library.model, k, sample_rate=library.sample_rate,
                                                      config=_conditioning_config(options))
     t0 = time.perf_counter()
@@ -320,22 +313,23 @@ def _conditioning_config(options):
 
 
 def condition_movements(library_dir, n_templates, n, seed, *, options=None, jobs=1, progress=True):
-    """``n`` catch-conditioned movements per template (``balero.conditioning``), searched in ``jobs`` processes.
+    """``n`` catch-conditioned movements per template (``balero.conditioning``), searched in ``jobs`` processes
+    (or on the active joblib backend, :mod:`balero.parallel`).
 
     Returns:
         (movements, infos): per template a list of ``n`` (T, 14) arrays and a list of ``n`` dicts (predicted
         catch, entry time, miss distance, |z|, attempts, rollouts, seconds: the wall time of the searches run
         together, :data:`SEARCHES_TOGETHER` at a time, shared evenly among them).
     """
-    _WORKER_CACHE.clear()  # the in-process cache is keyed by path: a new library may sit at the same path
+    fingerprint = _library_fingerprint(library_dir)
     seeds = np.random.SeedSequence([seed, 1]).spawn(n_templates)
     tasks = []
     for k in range(n_templates):
         template_seeds = [int(s) for s in seeds[k].generate_state(n)]
-        tasks += [(str(library_dir), k, template_seeds[i:i + SEARCHES_TOGETHER], dict(options or {}))
+        tasks += [(str(library_dir), fingerprint, k, template_seeds[i:i + SEARCHES_TOGETHER], dict(options or {}))
                   for i in range(0, n, SEARCHES_TOGETHER)]
-    results = _parallel_map(_condition_task, tasks, jobs, progress=progress, desc="conditioning on a catch",
-                            unit="batch")
+    results = parallel_map(_condition_task, tasks, jobs, progress=progress, desc="conditioning on a catch",
+                           unit="batch")
     flat = [found for batch in results for found in batch]  # tasks are in template order, n movements each
     movements = [[flat[k * n + i][0] for i in range(n)] for k in range(n_templates)]
     infos = [[flat[k * n + i][1] for i in range(n)] for k in range(n_templates)]

@@ -7,6 +7,7 @@ Examples::
     balero demos --search-nominals --out nominals.json --jobs 2   # CMA-ES nominal search, checked in Drake
     balero demos --figures figs/                                  # figures of the shipped dataset
     balero demos --describe                                       # summary of the shipped dataset
+    balero demos --n 124 --out demos.npz --scheduler tcp://host:8786   # the trials on a Dask cluster
 """
 
 from __future__ import annotations
@@ -22,6 +23,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seed", type=int, default=0, help="master seed (default: %(default)s)")
     parser.add_argument("--out", help="dataset file to write (.npz); with --search-nominals, the nominals .json")
     parser.add_argument("--jobs", type=int, default=1, help="worker processes (default: %(default)s)")
+    from balero.parallel import add_scheduler_argument
+
+    add_scheduler_argument(parser)
     parser.add_argument("--styles", type=int, nargs="+", metavar="K",
                         help="only these styles (0..8); the trial counts keep the default proportions")
     parser.add_argument("--nominals", help="nominals file (default: the shipped data/nominals.json)")
@@ -120,9 +124,16 @@ def _fail(message: str) -> int:
 
 
 def main(argv=None) -> int:
+    from balero.parallel import scheduler
+
     parser = argparse.ArgumentParser(prog="balero demos")
     add_arguments(parser)
-    return run(parser.parse_args(argv))
+    args = parser.parse_args(argv)
+    try:
+        with scheduler(args.scheduler):  # run through balero's own CLI, balero.cli.main opens it
+            return run(args)
+    except ValueError as err:
+        return _fail(str(err))
 
 
 if __name__ == "__main__":

@@ -20,7 +20,6 @@ counted, so the acceptance rate per style is honest. Trials are independent and 
 
 from __future__ import annotations
 
-import concurrent.futures
 import dataclasses
 import time
 
@@ -29,6 +28,7 @@ import numpy as np
 from balero import sim
 from balero.demos import forward_model, ik, recording, search, styles, variability
 from balero.demos.dataset import Demonstrations
+from balero.parallel import imap
 
 DEFAULT_COUNTS = (16, 18, 12, 14, 12, 14, 12, 14, 12)
 """Trials per style in the default 124-trial dataset (uneven, as real data would be; notes §3)."""
@@ -249,7 +249,8 @@ def generate(n: int = 124, *, seed: int = 0, counts: tuple[int, ...] | None = No
         seed: master seed; the same seed gives the same dataset whatever ``jobs`` is.
         counts: trials per style (9 ints summing to n); default ``DEFAULT_COUNTS`` scaled to n.
         nominals: label -> nominal; default the shipped ``nominals.json``.
-        jobs: worker processes, default 1.
+        jobs: worker processes, default 1 (inside ``joblib.parallel_config``, e.g. a Dask cluster, the active
+            backend's workers instead: :mod:`balero.parallel`).
         config: generator settings; default ``GeneratorConfig`` with balero.sim's cup geometry.
         progress: show a tqdm progress bar.
         labels: generate only these styles (the others get 0 trials).
@@ -291,19 +292,10 @@ def generate(n: int = 124, *, seed: int = 0, counts: tuple[int, ...] | None = No
 
         bar = tqdm(total=len(tasks), desc="demonstrations", unit="trial")
     try:
-        if jobs <= 1:
-            for task in tasks:
-                index, label, trial, c = _slot(task)
-                results[index] = (label, trial, c)
-                _tick(bar, results)
-                save_checkpoint()
-        else:
-            with concurrent.futures.ProcessPoolExecutor(max_workers=jobs) as pool:
-                for fut in concurrent.futures.as_completed([pool.submit(_slot, t) for t in tasks]):
-                    index, label, trial, c = fut.result()
-                    results[index] = (label, trial, c)
-                    _tick(bar, results)
-                    save_checkpoint()
+        for _, (index, label, trial, c) in imap(_slot, tasks, jobs):  # as each slot finishes
+            results[index] = (label, trial, c)
+            _tick(bar, results)
+            save_checkpoint()
     finally:
         if bar is not None:
             bar.close()

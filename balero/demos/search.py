@@ -352,7 +352,7 @@ def search_all(labels, *, generations: int = 60, seed: int = 0, jobs: int = 1, p
         (label -> nominal, info with per-style ``scores``: forward-model cost, robust catch rate, evaluations,
         and the Drake check).
     """
-    import concurrent.futures
+    from balero.parallel import imap
 
     tasks = [(int(k), generations, seed, workspace, drake_generations) for k in labels]
     out = {}
@@ -361,20 +361,14 @@ def search_all(labels, *, generations: int = 60, seed: int = 0, jobs: int = 1, p
         from tqdm.auto import tqdm
 
         bar = tqdm(total=len(tasks), desc="nominals", unit="style")
-    if jobs <= 1:
-        results = map(_search_style, tasks)
-    else:
-        pool = concurrent.futures.ProcessPoolExecutor(max_workers=jobs)
-        results = (f.result() for f in concurrent.futures.as_completed([pool.submit(_search_style, t)
-                                                                         for t in tasks]))
-    for label, nominal, info in results:
-        out[label] = (nominal, info)
+    try:
+        for _, (label, nominal, info) in imap(_search_style, tasks, jobs):  # as each style finishes
+            out[label] = (nominal, info)
+            if bar is not None:
+                bar.update(1)
+    finally:
         if bar is not None:
-            bar.update(1)
-    if jobs > 1:
-        pool.shutdown()
-    if bar is not None:
-        bar.close()
+            bar.close()
     info = {"source": (f"balero.demos.search.search_all: CMA-ES on the forward model from Appendix A projected into "
                        f"the workspace; explore (sigma 0.25, popsize 24) then robustify (sigma 0.08, popsize 16, "
                        f"6 perturbed copies: 2 % timing, 1 cm), {generations} generations each; then CMA-ES in the "

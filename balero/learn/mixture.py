@@ -11,8 +11,6 @@ import numbers
 import os
 import time
 import warnings
-from concurrent.futures import ProcessPoolExecutor, as_completed
-from multiprocessing import get_context
 
 import numpy as np
 from scipy.special import entr, logsumexp
@@ -571,9 +569,9 @@ class BayesianLGSSMMixture:
             ``np.random.SeedSequence``, so results do not depend on ``n_jobs``.
         warm_start: continue from the fitted state (same sequences) instead of restarting.
         verbose: 0 silent; 1 progress bars (bound and number of live templates).
-        n_jobs: worker processes for the restarts (-1: all cores), each with one BLAS thread. Workers are
-            spawned, so a script that fits with n_jobs > 1 needs the usual ``if __name__ == "__main__":`` guard.
-            Default 1.
+        n_jobs: worker processes for the restarts (-1: all cores), each with one BLAS thread (joblib's loky
+            processes, :mod:`balero.parallel`). Inside ``with joblib.parallel_config(backend="dask"):`` (or any
+            other backend) the restarts run on that backend instead, whatever n_jobs is. Default 1.
 
     Attributes (after ``fit``; components are relabelled 0..n_templates_-1 by decreasing weight):
         n_templates_: number of surviving components.
@@ -761,7 +759,9 @@ class BayesianLGSSMMixture:
         seeds = [int(c.generate_state(1, np.uint64)[0]) for c in children]
         data_arrays = (data.v, data.lengths)
         workers = min((os.cpu_count() or 1) if n_jobs == -1 else n_jobs, len(jobs))
-        if workers <= 1:
+        from balero.parallel import active_backend
+
+        if workers <= 1 and not active_backend()[0]:  # inside joblib.parallel_config: on that backend
             show = self.verbose > 0
             results = [
                 _restart((data_arrays, st, K, seed, show)) for st, K, seed in zip(job_settings, jobs, seeds)
@@ -816,40 +816,29 @@ class BayesianLGSSMMixture:
         return self
 
     def _parallel(self, data_arrays, job_settings, jobs, seeds, workers):
-        # One BLAS thread per worker when there are as many workers as cores; set before the workers start.
-        threads = str(max(1, (os.cpu_count() or 1) // workers))
-        saved = {k: os.environ.get(k) for k in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")}
-        os.environ.update({k: threads for k in saved})
-        try:
-            with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn")) as pool:
-                # Largest K0 first: a restart's cost grows with its components, and starting the long ones first
-                # keeps a worker from being left alone with one at the end (longest-processing-time scheduling).
-                # Each restart depends only on its settings and seed, so the order changes no result.
-                longest_first = sorted(range(len(jobs)), key=lambda i: -jobs[i])
-                futures = {
-                    pool.submit(_restart, (data_arrays, job_settings[i], jobs[i], seeds[i], False)): i
-                    for i in longest_first
-                }
-                results = [None] * len(jobs)
-                bar = None
-                if self.verbose > 0:
-                    from tqdm.auto import tqdm
+        # balero.parallel: ``workers`` loky processes (each limited to cores / workers BLAS threads), or the
+        # active joblib backend (a Dask cluster). Largest K0 first: a restart's cost grows with its components, and
+        # starting the long ones first keeps a worker from being left alone with one at the end (longest-processing-
+        # time scheduling). Each restart depends only on its settings and seed, so the order changes no result.
+        from balero.parallel import imap
 
-                    bar = tqdm(total=len(futures), desc="restarts")
-                for fut in as_completed(futures):
-                    res = fut.result()
-                    results[futures[fut]] = res
-                    if bar is not None:
-                        bar.update(1)
-                        bar.set_postfix(bound=f"{res['lower_bound']:.6g}", templates=res["r"].shape[1])
+        tasks = [(data_arrays, job_settings[i], jobs[i], seeds[i], False) for i in range(len(jobs))]
+        longest_first = sorted(range(len(jobs)), key=lambda i: -jobs[i])
+        results = [None] * len(jobs)
+        bar = None
+        if self.verbose > 0:
+            from tqdm.auto import tqdm
+
+            bar = tqdm(total=len(tasks), desc="restarts")
+        try:
+            for i, res in imap(_restart, tasks, workers, order=longest_first):
+                results[i] = res
                 if bar is not None:
-                    bar.close()
+                    bar.update(1)
+                    bar.set_postfix(bound=f"{res['lower_bound']:.6g}", templates=res["r"].shape[1])
         finally:
-            for k, v in saved.items():
-                if v is None:
-                    os.environ.pop(k, None)
-                else:
-                    os.environ[k] = v
+            if bar is not None:
+                bar.close()
         return results
 
     def _fit_warm(self, seqs, settings):
