@@ -56,9 +56,30 @@ def active_backend() -> tuple[bool, Any]:
         return type(backend).__name__ != "LokyBackend", n_jobs
 
 
+def _owned(value):
+    """``value`` with every numpy array that views a foreign buffer copied into memory of its own.
+
+    A Dask worker's arrays are views onto the message it received, and some compiled routines refuse them
+    (scipy's ``BSpline.design_matrix`` raised "Expected a 1-dim C contiguous array" on such a ``times``, though
+    its flags say C-contiguous, aligned, writeable); copying gives every worker the arrays a local run has.
+    Tuples, lists and dicts are walked; anything else is returned as it is.
+    """
+    import numpy as np
+
+    if isinstance(value, np.ndarray):
+        return value.copy() if value.base is not None else value
+    if isinstance(value, tuple) and not hasattr(value, "_fields"):
+        return tuple(_owned(v) for v in value)
+    if isinstance(value, list):
+        return [_owned(v) for v in value]
+    if isinstance(value, dict):
+        return {k: _owned(v) for k, v in value.items()}
+    return value
+
+
 def _indexed(fn, index, task):
     """Worker: ``(index, fn(task))``, so results that arrive out of order find their place."""
-    return index, fn(task)
+    return index, fn(_owned(task))
 
 
 def imap(fn: Callable, tasks: Sequence, jobs: int = 1, *, order: Iterable[int] | None = None
