@@ -112,9 +112,9 @@ class BayesianLGSSMMixture(BaseEstimator):
             ``np.random.SeedSequence``, so results do not depend on ``n_jobs``.
         warm_start: continue from the fitted state (same sequences) instead of restarting.
         verbose: 0 silent; 1 progress bars (bound and number of live templates).
-        n_jobs: worker processes for the restarts (-1: all cores), each with one BLAS thread. Workers are
-            spawned, so a script that fits with n_jobs > 1 needs the usual ``if __name__ == "__main__":`` guard.
-            Default 1.
+        n_jobs: worker processes for the restarts (-1: all cores), each with one BLAS thread (joblib's loky
+            processes, :mod:`balero.parallel`). Inside ``with joblib.parallel_config(backend="dask"):`` (or any
+            other backend) the restarts run on that backend instead, whatever n_jobs is. Default 1.
 
     Attributes (after ``fit``; components are relabelled 0..n_templates_-1 by decreasing weight):
         n_templates_: number of surviving components.
@@ -286,7 +286,9 @@ class BayesianLGSSMMixture(BaseEstimator):
         seeds = [int(c.generate_state(1, np.uint64)[0]) for c in children]
         data_arrays = (data.v, data.lengths)
         workers = min((os.cpu_count() or 1) if n_jobs == -1 else n_jobs, len(jobs))
-        if workers <= 1:
+        from balero.parallel import active_backend
+
+        if workers <= 1 and not active_backend()[0]:  # inside joblib.parallel_config: on that backend
             show = self.verbose > 0
             results = [
                 engine.seeded_restart(data_arrays, st, K, seed, show) for st, K, seed in zip(job_settings, jobs, seeds)

@@ -1,19 +1,17 @@
-"""Restarts in worker processes (``n_jobs`` > 1); each result depends only on its settings and seed."""
+"""Restarts in parallel (``n_jobs`` > 1, or an active joblib backend); each result depends only on its settings and
+seed, so no result depends on where it ran."""
 
 from __future__ import annotations
 
-import os
-from concurrent.futures import ProcessPoolExecutor, as_completed
-from multiprocessing import get_context
-
 from balero.learn.engine import RestartState, Settings, seeded_restart
-
-_BLAS_VARIABLES = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
 
 
 def run_in_processes(data_arrays: tuple, job_settings: list[Settings], jobs: list[int], seeds: list[int],
                      workers: int, verbose: int = 0) -> list[RestartState]:
-    """Run :func:`balero.learn.engine.seeded_restart` for every job in ``workers`` spawned processes.
+    """Run :func:`balero.learn.engine.seeded_restart` for every job through :func:`balero.parallel.imap`.
+
+    ``workers`` loky processes (each limited to cores / workers BLAS threads), or the active joblib backend (a
+    Dask cluster under ``joblib.parallel_config(backend="dask")``).
 
     Args:
         data_arrays: (v, lengths) of the packed sequences.
@@ -26,38 +24,29 @@ def run_in_processes(data_arrays: tuple, job_settings: list[Settings], jobs: lis
     Returns:
         The restarts, in the order of ``jobs``.
     """
-    # One BLAS thread per worker when there are as many workers as cores; set before the workers start.
-    threads = str(max(1, (os.cpu_count() or 1) // workers))
-    saved = {k: os.environ.get(k) for k in _BLAS_VARIABLES}
-    os.environ.update({k: threads for k in saved})
-    try:
-        with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn")) as pool:
-            # Largest K0 first: a restart's cost grows with its components, and starting the long ones first
-            # keeps a worker from being left alone with one at the end (longest-processing-time scheduling).
-            # Each restart depends only on its settings and seed, so the order changes no result.
-            longest_first = sorted(range(len(jobs)), key=lambda i: -jobs[i])
-            futures = {
-                pool.submit(seeded_restart, data_arrays, job_settings[i], jobs[i], seeds[i], False): i
-                for i in longest_first
-            }
-            results = [None] * len(jobs)
-            bar = None
-            if verbose > 0:
-                from tqdm.auto import tqdm
+    from balero.parallel import imap
 
-                bar = tqdm(total=len(futures), desc="restarts")
-            for fut in as_completed(futures):
-                res = fut.result()
-                results[futures[fut]] = res
-                if bar is not None:
-                    bar.update(1)
-                    bar.set_postfix(bound=f"{res.lower_bound:.6g}", templates=res.n_templates)
+    # Largest K0 first: a restart's cost grows with its components, and starting the long ones first keeps a
+    # worker from being left alone with one at the end (longest-processing-time scheduling).
+    tasks = [(data_arrays, job_settings[i], jobs[i], seeds[i], False) for i in range(len(jobs))]
+    longest_first = sorted(range(len(jobs)), key=lambda i: -jobs[i])
+    results: list = [None] * len(jobs)
+    bar = None
+    if verbose > 0:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=len(tasks), desc="restarts")
+    try:
+        for i, res in imap(_seeded_restart, tasks, workers, order=longest_first):
+            results[i] = res
             if bar is not None:
-                bar.close()
+                bar.update(1)
+                bar.set_postfix(bound=f"{res.lower_bound:.6g}", templates=res.n_templates)
     finally:
-        for k, v in saved.items():
-            if v is None:
-                os.environ.pop(k, None)
-            else:
-                os.environ[k] = v
+        if bar is not None:
+            bar.close()
     return results
+
+
+def _seeded_restart(task: tuple) -> RestartState:
+    return seeded_restart(*task)

@@ -2,10 +2,7 @@
 
 from __future__ import annotations
 
-from concurrent.futures import ProcessPoolExecutor, as_completed
-from multiprocessing import get_context
-
-from tqdm.auto import tqdm
+from balero.parallel import parallel_map
 
 
 _RESULT_FIELDS = ("duration", "caught", "catch_time", "min_ball_cup_distance", "max_tracking_error", "max_torque",
@@ -58,28 +55,5 @@ def _worker_meshcat():
 
 def execute(tasks, jobs, *, progress=True, desc="executing"):
     """Run rollout tasks ``(times, x, correction, seed, record[, caption])`` (see ``run_episode``) in ``jobs``
-    processes; results in order."""
+    processes (or on the active joblib backend, :mod:`balero.parallel`); results in order."""
     return parallel_map(run_episode, tasks, jobs, progress=progress, desc=desc, unit="episode")
-
-
-def parallel_map(fn, tasks, jobs, *, progress, desc, unit):
-    """``[fn(t) for t in tasks]`` over ``jobs`` processes, in order, with a progress bar."""
-    tasks = list(tasks)
-    bar = tqdm(total=len(tasks), desc=desc, disable=not progress, unit=unit)
-    results = [None] * len(tasks)
-    try:
-        if jobs <= 1:
-            for i, t in enumerate(tasks):
-                results[i] = fn(t)
-                bar.update()
-        else:
-            # spawn: a fresh interpreter per worker; forking a process that already holds Drake/BLAS threads is
-            # not safe.
-            with ProcessPoolExecutor(max_workers=jobs, mp_context=get_context("spawn")) as pool:
-                futures = {pool.submit(fn, t): i for i, t in enumerate(tasks)}
-                for f in as_completed(futures):
-                    results[futures[f]] = f.result()
-                    bar.update()
-    finally:
-        bar.close()
-    return results
