@@ -138,10 +138,10 @@ def test_a_study_in_two_local_processes_is_the_study_in_one(one_process, tmp_pat
 
 def _worker_caches():
     """On a worker: (loaded libraries, built Drake diagrams) that this process holds."""
-    from balero import study
     from balero.sim import episode
+    from balero.study import movements
 
-    return len(study._WORKER_CACHE), len(episode._RUNNERS)
+    return len(movements._WORKER_CACHE), len(episode._RUNNERS)
 
 
 def test_a_study_on_a_dask_cluster_is_the_study_in_one_process(one_process, cluster, tmp_path):
