@@ -63,13 +63,17 @@ def load(name):
     return _sktime(name)
 
 
-def resampled(seqs, n_frames):
-    """(N, n_frames * D) features: each sequence resampled to ``n_frames``, standardised per column."""
+def standardised(seqs):
+    """The sequences standardised per column over all their frames (a constant column is only centred)."""
     stacked = np.concatenate(seqs)
     mean, scale = stacked.mean(0), np.where(stacked.std(0) > 0, stacked.std(0), 1.0)
+    return [(s - mean) / scale for s in seqs]
+
+
+def resampled(seqs, n_frames):
+    """(N, n_frames, D) features: each sequence standardised per column, then resampled to ``n_frames``."""
     out = []
-    for s in seqs:
-        s = (s - mean) / scale
+    for s in standardised(seqs):
         u = np.linspace(0, len(s) - 1, n_frames)
         out.append(np.stack([np.interp(u, np.arange(len(s)), s[:, j]) for j in range(s.shape[1])], 1))
     return np.stack(out)
@@ -113,11 +117,8 @@ def balero_fit(seqs, K, args):
 
 def peer_var1(seqs, K):
     """k-means told K on each sequence's VAR(1) fit (v_t = A v_{t-1} + c, least squares), standardised."""
-    stacked = np.concatenate(seqs)
-    mean, scale = stacked.mean(0), np.where(stacked.std(0) > 0, stacked.std(0), 1.0)
     feats = []
-    for s in seqs:
-        s = (s - mean) / scale
+    for s in standardised(seqs):
         X = np.hstack([s[:-1], np.ones((len(s) - 1, 1))])
         coef, *_ = np.linalg.lstsq(X, s[1:], rcond=None)
         feats.append(coef.ravel())
