@@ -229,6 +229,9 @@ def _cmd_execute(args) -> int:
         from balero.paths import check_writable_folder
 
         check_writable_folder(Path(args.record).absolute().parent)
+        from balero.sim.meshcat_tools import check_replay_target
+
+        check_replay_target(args.record)  # before the episode: never over someone else's file
     if args.catch_conditioned:
         from balero.conditioning import sample_catching
 

@@ -148,11 +148,30 @@ def write_html(meshcat: Meshcat, path, caption: str | None = None) -> Path:
     Returns:
         The path written.
     """
-    path = Path(path)
+    path = check_replay_target(path)
     frame_scene(meshcat)
     page = with_caption(meshcat.StaticHtml(), caption)
     with atomic_write(path, "w", encoding="utf-8") as f:
         f.write(page)
+    return path
+
+
+def check_replay_target(path) -> Path:
+    """Refuses to write a replay over anything but an earlier balero replay (balero never replaces a file it did
+    not write): call it before the episode, so that no simulation is lost.
+
+    Raises:
+        ValueError: ``path`` is a folder, or a file without balero's replay caption marker.
+    """
+    path = Path(path)
+    if path.is_dir():
+        raise ValueError(f"{path} is a folder; give the replay a file name (FILE.html)")
+    if path.exists():
+        with open(path, "rb") as fh:
+            head = fh.read()
+        if _CAPTION_BEGIN.encode() not in head:
+            raise ValueError(f"{path} exists and is not a balero replay; balero does not replace a file it did not "
+                             "write (choose another name or remove it)")
     return path
 
 

@@ -32,3 +32,21 @@ def test_recorded_episode_writes_a_standalone_html_replay(tmp_path):
     assert any(b"ball" in p for p in payloads)  # the scene geometry is there too
     # No server needed: no websocket URL to the live Meshcat is required to play it.
     assert len(html) > 100_000
+
+
+def test_a_replay_never_replaces_a_file_balero_did_not_write(tmp_path):
+    import pytest
+
+    from balero.sim.meshcat_tools import check_replay_target, write_html
+
+    meshcat = Meshcat()
+    notes = tmp_path / "notes.html"
+    notes.write_text("<html>my notes</html>")
+    with pytest.raises(ValueError, match="not a balero replay"):
+        write_html(meshcat, notes)
+    assert notes.read_text() == "<html>my notes</html>"
+    with pytest.raises(ValueError, match="is a folder"):
+        check_replay_target(tmp_path)
+    replay = write_html(meshcat, tmp_path / "replay.html", "first")
+    write_html(meshcat, replay, "second")  # an earlier balero replay may be replaced
+    assert "second" in replay.read_text()
