@@ -9,14 +9,13 @@ import os
 import sys
 from pathlib import Path
 
+import distributed  # the dask extra is part of the test set-up: a missing one must fail, not skip
+import joblib
 import numpy as np
 import pytest
 
 from balero.cli import main
 from balero.parallel import active_backend, imap, parallel_map
-
-distributed = pytest.importorskip("distributed")
-joblib = pytest.importorskip("joblib")
 
 
 def _pid_and_square(x):

@@ -102,8 +102,8 @@ def test_long_form_csv_round_trip(tmp_path):
 
 
 def test_long_form_parquet_round_trip(tmp_path):
-    pytest.importorskip("pyarrow")
     import pandas as pd
+    import pyarrow  # noqa: F401  (a test dependency: a missing one must fail, not skip)
 
     arrays = trials(columns=2)
     frame = pd.DataFrame([{"trial": i, "time": t / 200.0, "x": row[0], "y": row[1], "label": 7 + i % 2}
