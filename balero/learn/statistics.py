@@ -187,12 +187,17 @@ def sufficient_statistics(
         last_outer = (m_last * wi[:, None]).T @ m_last
         first_outer = (m_first * wi[:, None]).T @ m_first
         sm_prev = np.zeros((T, H))
-        sm_prev[1:] = sm[:-1]
+        sm_prev[1:] = sm[:-1]  # the sequences that reach t - 1 reach t too, except those of length t
         r_t = np.full(T, wi.sum())
-        if varying:  # sequences that end at t - 1 reach t - 1 but not t
-            ends = np.zeros((T + 1, H))
-            np.add.at(ends, data.lengths[idx], m_last * wi[:, None])
-            sm_prev[1:] -= ends[1:T]
+        if varying:
+            # At a step t where sequences of length t end (t = 1..T-1), sum the ones that go on directly; never
+            # sm[t - 1] minus the ending ones: where those carry almost all the weight, that difference is their
+            # rounding error (1e-16 of their sum, or exactly 0), not the remainder of size r_t, and mu_t = drive / r_t
+            # is then wrong, up to 1e117 on JapaneseVowels (docs/math.md §6, precision).
+            steps = np.unique(data.lengths[idx])
+            steps = steps[steps < T]
+            reach = data.alive[steps][:, idx] * wi[None, :]  # (S, n): w_n where sequence n reaches t
+            sm_prev[steps] = np.matmul(reach[:, None, :], m_sub[steps - 1])[:, 0]
             r_t = (data.alive[:, idx] * wi[None, :]).sum(axis=1)
         wg = w_group[:, k]
         results[k] = dict(

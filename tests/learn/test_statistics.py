@@ -62,3 +62,36 @@ def test_sufficient_statistics_equal_loops(rng, monkeypatch, lengths, gemm_rows,
     shared = sufficient_statistics(r, m[0], data, CovarianceSums(*(x[:, :1].repeat(K, 1) for x in cov)), m_shared=True)
     want = _brute_force(r, np.repeat(m[:1], K, 0), data, CovarianceSums(*(x[:, :1].repeat(K, 1) for x in cov)))
     np.testing.assert_allclose(shared.W_B, want["W_B"], rtol=1e-12, atol=1e-12)
+
+
+@pytest.mark.parametrize("n_heavy", [20, 300])
+def test_steps_reached_only_by_negligible_weight_keep_full_precision(rng, n_heavy):
+    """docs/math.md §6, precision: n_heavy sequences of weight 1 end after 6 steps, three longer ones with weights
+    1e-200..1e-100 go on. sum_n r m_{t-1} over the sequences that reach t, and with it the free mu_t update (a
+    weighted mean of m_t - A m_{t-1}), must keep full relative precision there. Formed as sm[t-1] minus the
+    ending sequences, the sum was their rounding error: exactly 0 (mu_t off by O(1)) with 20 of them, and with
+    300 (their sum rounded in another order by the GEMM) ~1e86 times too large, as on JapaneseVowels."""
+    from balero.learn import parameters
+
+    lengths = np.array([12, 10, 8] + [6] * n_heavy)
+    N, T, V, H = lengths.size, lengths.max(), 3, 2
+    alive = np.arange(T)[:, None] < lengths[None, :]
+    data = make_sequence_data(rng.normal(size=(T, N, V)) * alive[:, :, None], lengths)
+    m = rng.normal(size=(1, T, N, H)) * alive[None, :, :, None]
+    r = np.ones((N, 1))
+    r[:3, 0] = [1e-200, 1e-150, 1e-100]
+    cov = CovarianceSums(*(np.zeros((data.unique_lengths.size, 1, H, H)) for _ in range(4)))
+    stats = sufficient_statistics(r, m, data, cov, workspace={})
+    want = _brute_force(r, m, data, cov)
+    np.testing.assert_allclose(stats.sm_prev, want["sm_prev"], rtol=1e-12, atol=0)
+    np.testing.assert_allclose(stats.r_t, want["r_t"], rtol=1e-12, atol=0)
+
+    priors = parameters.Priors(mu_mode="free")
+    hyper = parameters.initial_hyperparameters(1, T, H, priors)
+    post = parameters.update_parameters(stats, hyper, priors)
+    mu = parameters.update_mu(stats, post, hyper, priors).mu[0]
+    A = post.A[0]
+    resid = m[0, 1:] - np.einsum("ij,tnj->tni", A, m[0, :-1])  # (T - 1, N, H): m_t - A m_{t-1}
+    w = alive[1:] * r[:, 0]
+    want_mu = np.einsum("tn,tnh->th", w / w.sum(axis=1, keepdims=True), resid)
+    np.testing.assert_allclose(mu[1:], want_mu, rtol=1e-9, atol=1e-12)
