@@ -1,9 +1,12 @@
 """Valid but awkward data fits without crashing, with a bound that never falls: sequences of very different
-lengths whose late steps only a negligible responsibility reaches (docs/math.md §6, precision)."""
+lengths whose late steps only a negligible responsibility reaches (docs/math.md §6, precision), sequences of 2-3
+frames, and nearly singular data (constant, duplicated and collinear columns)."""
 
 import warnings
 
 import numpy as np
+import pytest
+from learn_helpers import lgssm_clusters
 
 from balero.learn import BayesianLGSSMMixture
 
@@ -49,3 +52,25 @@ def test_late_steps_reached_only_by_negligible_weight():
     assert model.n_templates_ == 2
     assert np.abs(model.mu_).max() < 100.0  # hidden units of standardised data: O(1)
 
+
+_BASE = lgssm_clusters(np.random.default_rng(11), n_clusters=2, n_per=6, T=20, H=2, V=3,
+                       lengths=[20, 3, 2, 14, 2, 3])[0]
+_CASES = {
+    "2-3 frames each": [s[: 2 + i % 2] for i, s in enumerate(_BASE)],
+    "2-3 frames among longer ones": _BASE,
+    "one sequence of 2 frames": [_BASE[0][:2]],
+    "a duplicated column": [np.column_stack([s, s[:, 0]]) for s in _BASE],
+    "duplicated and constant columns": [np.column_stack([s, s[:, :2], np.full(len(s), -3.0)]) for s in _BASE],
+    "rank-1 data": [np.outer(s[:, 0], [1.0, -2.0, 0.5]) for s in _BASE],
+}
+
+
+@pytest.mark.parametrize("mu_mode", ["zero", "free"])
+@pytest.mark.parametrize("case", list(_CASES))
+def test_short_and_nearly_singular_data_fit(case, mu_mode):
+    """hidden_dim above the data's rank, two restarts, long enough for ARD to switch elements off (and, from
+    "zero", the free-mu_t refinement)."""
+    seqs = _CASES[case]
+    model = _fit(seqs, n_components=3, hidden_dim=4, max_iter=60, mu_refine_iter=20, n_init=2, mu_mode=mu_mode,
+                 random_state=0)
+    _healthy(model, seqs)
