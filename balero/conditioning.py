@@ -161,8 +161,12 @@ class CatchConditionedSampler:
         self.times = np.arange(self.n_timesteps) / self.sample_rate
         p = self.params
         H = p["A"].shape[0]
+        # A phase-indexed template (docs/math.md §15) rolls out over its phase frames and is played back in time by
+        # the linear map time_map (n_timesteps, phase frames); a time-indexed one rolls out over n_timesteps.
+        self._time_map = p.get("time_map")
+        self._steps = self.n_timesteps if self._time_map is None else self._time_map.shape[1]
         # Response of the movement (recorded units, without the mean) to each whitened initial-state direction.
-        G = rollout(p["A"], p["B"], None, np.diag(np.sqrt(p["var_1"])), self.n_timesteps)     # (T, V, H)
+        G = self._in_time(rollout(p["A"], p["B"], None, np.diag(np.sqrt(p["var_1"])), self._steps))  # (T, V, H)
         self.G = np.moveaxis(G, 2, 0) * p["scale"]                                                 # (H, T, V)
         # The smoothing spline is linear in its data: smooth each direction once. Its angles are evaluated at
         # the frame times; the cup path in between is interpolated linearly (for a cup accelerating at 50 m/s^2
@@ -173,6 +177,10 @@ class CatchConditionedSampler:
         u = np.arange(0.0, self.times[-1], config.prediction_step) * self.sample_rate
         self._grid_index = np.minimum(u.astype(int), self.n_timesteps - 2)
         self._grid_weight = (u - self._grid_index)[None, :, None]
+
+    def _in_time(self, X: np.ndarray) -> np.ndarray:
+        """A rollout over the template's own index (its first axis) as frames in time."""
+        return X if self._time_map is None else np.tensordot(self._time_map, X, axes=(1, 0))
 
     def _smoothed_angles(self, X: np.ndarray) -> np.ndarray:
         return self._smooth(self.times, X).vector_values(self.times).T
@@ -188,8 +196,8 @@ class CatchConditionedSampler:
         p = self.params
         noise = None
         if self.config.state_noise:
-            noise = noise_scale * np.sqrt(p["var_H"]) * rng.standard_normal((self.n_timesteps, self.hidden_dim))
-        return rollout(p["A"], p["B"], p["mu"], p["m1"], self.n_timesteps, noise) * p["scale"] + p["mean"]
+            noise = noise_scale * np.sqrt(p["var_H"]) * rng.standard_normal((self._steps, self.hidden_dim))
+        return self._in_time(rollout(p["A"], p["B"], p["mu"], p["m1"], self._steps, noise)) * p["scale"] + p["mean"]
 
     def _evaluate(self, batches: list[tuple[np.ndarray, np.ndarray]]) -> list[tuple]:
         """Scores candidate batches [(Q0 (T, 7), E (P_i, H)), ...] of one or more searches in one forward-model run.

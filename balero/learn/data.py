@@ -137,8 +137,13 @@ def pack_sequences(sequences: list[np.ndarray], standardisation: Standardisation
     T, N, V = int(lengths.max()), len(sequences), sequences[0].shape[1]
     v = np.zeros((T, N, V))
     for j, i in enumerate(order):
-        with np.errstate(over="ignore"):  # an overflow becomes inf, refused just below
-            z = (sequences[i] - standardisation.mean) / standardisation.scale
-        _check_magnitude(z, int(i), " once standardised with the fitted mean and scale")
-        v[: lengths[i], j] = z
+        v[: lengths[i], j] = standardised(sequences[i], int(i), standardisation)
     return make_sequence_data(v, lengths[order]), order
+
+
+def standardised(sequence: np.ndarray, index: int, standardisation: Standardisation) -> np.ndarray:
+    """One sequence in standardised units; refuses values that overflow there, naming sequence, step and column."""
+    with np.errstate(over="ignore"):  # an overflow becomes inf, refused just below
+        z = (sequence - standardisation.mean) / standardisation.scale
+    _check_magnitude(z, index, " once standardised with the fitted mean and scale")
+    return z

@@ -71,6 +71,19 @@ class Settings(NamedTuple):
     merge_iter: int
     merge_tol: float
     steady_state_tol: float
+    evidence_frames: float | None = None  # docs/math.md §15: the coarsened likelihood; None is the paper's
+
+
+def likelihood_power(lengths: np.ndarray, evidence_frames: float | None) -> np.ndarray:
+    """(N,) power beta_n = min(1, evidence_frames / T_n) of each sequence's likelihood (docs/math.md §15).
+
+    A sequence then weighs in the bound, in q(z) and in q(Theta) as at most ``evidence_frames`` frames; None gives
+    beta = 1, the paper's likelihood.
+    """
+    lengths = np.asarray(lengths, dtype=float)
+    if evidence_frames is None:
+        return np.ones_like(lengths)
+    return np.minimum(1.0, float(evidence_frames) / lengths)
 
 
 class RestartState(NamedTuple):
@@ -233,7 +246,8 @@ def initial_restart(data: SequenceData, settings: Settings, K: int, rng: np.rand
     sums0 = CovarianceSums(*(np.broadcast_to(x, (x.shape[0], K, H, H)) for x in sums0))
     hyper = parameters.initial_hyperparameters(K, T, H, settings.priors, settings.mu_precision)
     hyper = hyper._replace(omega=np.full(K, settings.initial_mean_precision))
-    stats = sufficient_statistics(r, m0, data, sums0, m_shared=True)
+    beta = likelihood_power(data.lengths, settings.evidence_frames)
+    stats = sufficient_statistics(r * beta[:, None], m0, data, sums0, m_shared=True)
     post = parameters.update_parameters(stats, hyper, settings.priors)
     return RestartState(r=r, post=post, hyper=hyper, gamma=settings.concentration, K0=K, components=np.arange(K))
 
@@ -276,6 +290,9 @@ def run_restart(data: SequenceData, settings: Settings, state: RestartState, max
     converged = False
     n_iter = rounds = phase = 0
     after_z = None
+    # docs/math.md §15: every L below is the coarsened beta_n L_nk, so q(z), F and the merge scores see the
+    # tempered likelihood, and q(Theta) the beta-weighted statistics
+    beta = likelihood_power(data.lengths, settings.evidence_frames)[:, None]
 
     def smooth(post, hyper, K):
         n_threads = settings.n_threads if K * T * N * H >= THREAD_MIN_WORK else 1
@@ -283,7 +300,7 @@ def run_restart(data: SequenceData, settings: Settings, state: RestartState, max
             data, post, hyper, settings.component_batch_size, (settings.merge_tol, settings.steady_state_tol),
             m_all[:K], workspace=workspace, n_threads=n_threads,
         )
-        return L, sums, n_threads
+        return L * beta, sums, n_threads
 
     while True:
         K = r.shape[1]
@@ -328,7 +345,7 @@ def run_restart(data: SequenceData, settings: Settings, state: RestartState, max
                 break
             # switch to free mu: drop q(mu)'s variance term from L (the means do not depend on it), re-evaluate F
             phase, rounds = phase + 1, 0
-            L = L - parameters.mu_variance_offsets(post, hyper)[:, data.lengths - 1].T
+            L = L - beta * parameters.mu_variance_offsets(post, hyper)[:, data.lengths - 1].T
             priors = priors._replace(mu_mode="free")
             hyper = hyper._replace(mu_var=np.zeros_like(hyper.mu_var))
             F = lower_bound(L, r, post, hyper, gamma, K0, priors)
@@ -351,7 +368,7 @@ def run_restart(data: SequenceData, settings: Settings, state: RestartState, max
             post, hyper = parameters.take(post, keep), parameters.take(hyper, keep)
             components = components[keep]
         # docs/math.md §3 then §6: q(Theta), ARD, omega, mu, gamma
-        stats = sufficient_statistics(r, m_all, data, sums, workspace=workspace, n_threads=n_threads)
+        stats = sufficient_statistics(r * beta, m_all, data, sums, workspace=workspace, n_threads=n_threads)
         post = parameters.update_parameters(stats, hyper, priors)
         if settings.learn_ard:
             hyper = parameters.update_ard(post, hyper)

@@ -21,10 +21,12 @@ from balero.learn.data import (
     check_sample_request,
     fit_standardisation,
     pack_sequences,
+    standardised,
     validate_sequences,
 )
 from balero.learn.engine import RestartState
 from balero.learn.generation import rollout
+from balero.learn.phase import fit_duration_law, resampling_matrix, to_phase
 from balero.learn.pool import run_in_processes
 from balero.learn.settings import (
     as_int,
@@ -32,6 +34,7 @@ from balero.learn.settings import (
     component_index,
     fit_settings,
     n_components_list,
+    phase_grid,
     seed_sequence,
 )
 
@@ -47,6 +50,13 @@ class BayesianLGSSMMixture(BaseEstimator):
     v_t = B h_t + N(0, Sigma_V) with ARD priors on A and B; components are mixed under a collapsed symmetric
     Dirichlet and surplus ones die during fitting ([CKP08] §2; docs/math.md). Observations are standardised per
     dimension; everything returned (``sample``) is in the original units.
+
+    Two departures from the paper are the defaults (docs/math.md §15, measured in docs/bound-analysis.md §10):
+    templates are indexed by the *phase* of the movement, not by time (``time_base="phase"``: every sequence is
+    resampled to ``phase_frames`` frames and each template has a log-normal duration law), and each sequence's
+    likelihood is *coarsened* to weigh as ``evidence_frames`` frames. ``time_base="time", evidence_frames=None,
+    mu_mode="free"`` is the paper's model; ``time_base="time", evidence_frames=None, mu_mode="zero"`` balero's
+    earlier default (:data:`balero.learn.LEARNERS` names these settings).
 
     Args:
         n_components: initial number of components K0, or a sequence of values each restarted ``n_init`` times
@@ -67,13 +77,13 @@ class BayesianLGSSMMixture(BaseEstimator):
             one (``benchmarks/bound_vs_labels.py``).
         assignment_update: ``"exact"`` (Poisson-binomial expectation: an exact coordinate ascent, the bound never
             decreases) or ``"second_order"`` (the paper's expansion). Default ``"exact"``.
-        mu_mode: treatment of the hidden-noise means mu_{2:T} (docs/math.md §12 risk): ``"zero"`` (mu_t = 0: the
-            templates are autonomous LGSSMs started at mu_1), ``"free"`` (the paper's unpenalised type-II ML point
-            estimates) or ``"bayes"`` (Gaussian prior N(0, I/lambda) and a Gaussian q(mu), so that each mu_t pays
-            its Occam factor; see :mod:`balero.learn.parameters`). Default ``"zero"``, the only mode that found
-            the true number of clusters in every recovery experiment: ``"free"`` splits clusters of plain LGSSM
-            data (its best-bound restart had 5-6 templates for 3 true ones), ``"bayes"`` merged 9 Balero-like
-            styles (T 400-600, V=14, H=35) into 3-4, where ``"zero"`` and ``"free"`` found all 9.
+        mu_mode: treatment of the hidden-noise means mu_{2:T} (docs/math.md §12 risk): ``"free"`` (the paper's
+            unpenalised type-II ML point estimates: each template's mean trajectory, in phase), ``"zero"``
+            (mu_t = 0: the templates are autonomous LGSSMs started at mu_1) or ``"bayes"`` (Gaussian prior
+            N(0, I/lambda) and a Gaussian q(mu), so that each mu_t pays its Occam factor; see
+            :mod:`balero.learn.parameters`). Default ``"free"``. With the full likelihood (``evidence_frames=None``)
+            ``"free"`` splits clusters, which is why balero's earlier default was ``"zero"``; coarsened, the mean
+            trajectory anchors each template to a shape without splitting (docs/bound-analysis.md §10).
         mu_precision: starting lambda of ``mu_mode="bayes"`` (standardised hidden units). Default 1.0.
         learn_mu_precision: type-II ML for lambda. Default True.
         mu_burn_in: rounds during which lambda is held at ``mu_precision`` before it is learned. Default 20.
@@ -108,6 +118,18 @@ class BayesianLGSSMMixture(BaseEstimator):
             merge, fully exact). Default 1e-13.
         steady_state_tol: relative tolerance under which the Riccati recursion is treated as converged and held
             constant (0: never, fully exact). At 1e-13 results equal the full recursion to rounding. Default 1e-13.
+        time_base: ``"phase"`` (default): each sequence is resampled to ``phase_frames`` frames from its first to
+            its last frame, so a template is indexed by the movement's phase and its members' tempo differences do
+            not blur it; each template also learns a log-normal law of its members' durations, which
+            ``predict`` adds as evidence and ``sample`` plays movements back at (docs/math.md §15). ``"time"``:
+            the paper's time-indexed templates.
+        phase_frames: frames of the phase grid (``time_base="phase"``). Default 100.
+        evidence_frames: coarsening (docs/math.md §15): each sequence's likelihood is raised to the power
+            beta_n = min(1, evidence_frames / T_n), T_n its frames in the model (``phase_frames`` in phase), so
+            that a sequence weighs as at most this many frames in q(z), q(Theta) and the bound. The frames of one
+            recording are not independent evidence about a template, and counting each one over-trusts the model:
+            it splits templates whenever members differ in some detail. None: the full likelihood (the paper).
+            Default 20.
         random_state: None, an int or a ``np.random.Generator``; every restart's seed is spawned from it with
             ``np.random.SeedSequence``, so results do not depend on ``n_jobs``.
         warm_start: continue from the fitted state (same sequences) instead of restarting.
@@ -135,8 +157,11 @@ class BayesianLGSSMMixture(BaseEstimator):
         hidden_noise_precision_, obs_noise_precision_, initial_precision_: posterior means of the precisions.
         alpha_, beta_: ARD precisions; pruned_hidden_dims_: list of arrays of pruned hidden dimensions.
         spectral_radius_: (n_templates_,) spectral radius of each A_.
-        gamma_: learned concentration; n_timesteps_: (n_templates_,) training length of each component (longest
-            sequence assigned to it).
+        gamma_: learned concentration; n_timesteps_: (n_templates_,) the length, in frames, ``sample`` plays each
+            template at by default: with ``time_base="phase"`` its nominal duration (the members' geometric mean),
+            with ``"time"`` its longest member.
+        duration_law_: with ``time_base="phase"``, the :class:`~balero.learn.phase.DurationLaw` of every template
+            (None with ``"time"``); ``sample_durations`` draws from it.
         mean_, scale_: (V,) the per-dimension standardisation.
         bound_decreases_: list of dicts (iteration, decrease, step) for any decrease of the bound (pruning
             steps excepted).
@@ -157,7 +182,7 @@ class BayesianLGSSMMixture(BaseEstimator):
             kept merge; lower_bounds_ only rises there).
     """
 
-    _FORMAT_VERSION = 1
+    _FORMAT_VERSION = 2
 
     def __init__(
         self,
@@ -169,7 +194,7 @@ class BayesianLGSSMMixture(BaseEstimator):
         n_init=1,
         init_params="mixed",
         assignment_update="exact",
-        mu_mode="zero",
+        mu_mode="free",
         mu_precision=1.0,
         learn_mu_precision=True,
         mu_burn_in=20,
@@ -188,6 +213,9 @@ class BayesianLGSSMMixture(BaseEstimator):
         merge_iter=20,
         merge_tol=1e-13,
         steady_state_tol=1e-13,
+        time_base="phase",
+        phase_frames=100,
+        evidence_frames=20.0,
         random_state=None,
         warm_start=False,
         verbose=0,
@@ -219,6 +247,9 @@ class BayesianLGSSMMixture(BaseEstimator):
         self.merge_iter = merge_iter
         self.merge_tol = merge_tol
         self.steady_state_tol = steady_state_tol
+        self.time_base = time_base
+        self.phase_frames = phase_frames
+        self.evidence_frames = evidence_frames
         self.random_state = random_state
         self.warm_start = warm_start
         self.verbose = verbose
@@ -250,6 +281,7 @@ class BayesianLGSSMMixture(BaseEstimator):
         """
         seqs = validate_sequences(sequences)
         settings = fit_settings(self)
+        seqs, durations = self._on_model_grid(seqs)
         n_init = as_int("n_init", self.n_init, 1)
         n_jobs = -1 if self.n_jobs == -1 else as_int("n_jobs", self.n_jobs, 1)
         Ks = n_components_list(self.n_components)
@@ -338,11 +370,21 @@ class BayesianLGSSMMixture(BaseEstimator):
                     stacklevel=2,
                 )
                 break
-        self._store(results[best], data, order, standardisation)
+        self._store(results[best], data, order, standardisation, durations)
         engine.clear_workspace()
         return self
 
+    def _on_model_grid(self, seqs):
+        """(the sequences as the mixture models them, their lengths in frames): resampled to the phase grid with
+        ``time_base="phase"`` (:mod:`balero.learn.phase`), as they are with ``"time"``."""
+        frames = phase_grid(self)
+        durations = np.array([s.shape[0] for s in seqs], dtype=np.int64)
+        if frames is None:
+            return seqs, durations
+        return to_phase(seqs, frames), durations
+
     def _fit_warm(self, seqs, settings):
+        seqs, durations = self._on_model_grid(seqs)
         if len(seqs) != self.responsibilities_.shape[0] or seqs[0].shape[1] != self.mean_.size:
             raise ValueError(
                 f"warm_start needs the same sequences as the previous fit ({self.responsibilities_.shape[0]} "
@@ -374,11 +416,11 @@ class BayesianLGSSMMixture(BaseEstimator):
             progress.close()
         prev = list(getattr(self, "lower_bounds_", []))
         # n_iter_ counts this call's rounds, as after a fresh fit
-        self._store(res._replace(n_iter=res.n_iter - state.n_iter), data, order, standardisation)
+        self._store(res._replace(n_iter=res.n_iter - state.n_iter), data, order, standardisation, durations)
         self.lower_bounds_ = prev + self.lower_bounds_
         return self
 
-    def _store(self, res: RestartState, data, order, standardisation):
+    def _store(self, res: RestartState, data, order, standardisation, durations):
         """Relabel the survivors by decreasing weight and set the fitted attributes."""
         r = res.r
         g = res.gamma / res.K0
@@ -408,6 +450,11 @@ class BayesianLGSSMMixture(BaseEstimator):
             **terms, "parameter_kl": [terms["parameter_kl"][k] for k in relabel]}
         self.mu_refined_ = bool(self.phase_switches_) or self.mu_mode == "free" or bool(getattr(self, "mu_refined_", False))
         self.mean_, self.scale_ = standardisation.mean, standardisation.scale
+        if phase_grid(self) is not None:
+            self.duration_law_ = fit_duration_law(self.responsibilities_, np.log(durations))
+            self.n_timesteps_ = self.duration_law_.nominal_frames()
+            return
+        self.duration_law_ = None
         labels = np.argmax(self.responsibilities_, axis=1)
         lengths = data.lengths[inv]
         self.n_timesteps_ = np.array(
@@ -484,7 +531,12 @@ class BayesianLGSSMMixture(BaseEstimator):
     def _loglik(self, sequences):
         """L_nk (N, n_templates_) of sequences under the fitted q(Theta)."""
         self._check_fitted()
-        seqs = validate_sequences(sequences, obs_dim=self.mean_.size, min_length=1)
+        phase = phase_grid(self) is not None
+        seqs = validate_sequences(sequences, obs_dim=self.mean_.size, min_length=2 if phase else 1)
+        if phase:  # name the offending recorded frame, before resampling blends it into its neighbours
+            for i, seq in enumerate(seqs):
+                standardised(seq, i, Standardisation(self.mean_, self.scale_))
+        seqs, durations = self._on_model_grid(seqs)
         data, order = pack_sequences(seqs, Standardisation(self.mean_, self.scale_))
         hyper = self.hyper_
         T_new, T_mu = data.v.shape[0], hyper.mu.shape[1]
@@ -503,13 +555,21 @@ class BayesianLGSSMMixture(BaseEstimator):
         L, _ = engine.e_step(data, self.post_, hyper, self.component_batch_size, tols, keep_covariances=False)
         inv = np.empty_like(order)
         inv[order] = np.arange(order.size)
-        return L[inv]
+        L = L[inv] * engine.likelihood_power(durations if not phase else np.full(len(seqs), seqs[0].shape[0]),
+                                              self.evidence_frames)[:, None]
+        if phase:
+            L = L + self.duration_law_.log_predictive(np.log(durations))
+        return L
 
     def _log_weighted(self, sequences):
         return self._loglik(sequences) + np.log(self.weights_)
 
     def score_samples(self, sequences) -> np.ndarray:
         """Per-sequence lower bound on log p(v^n) (standardised units): logsumexp_k (L_nk + log weights_k).
+
+        L_nk is the model's own: raised to the power beta_n of ``evidence_frames`` and, with
+        ``time_base="phase"``, that of the sequence on the phase grid plus its duration's log-predictive
+        (docs/math.md §15).
 
         Args:
             sequences: list of (n_timesteps_i, obs_dim) arrays or an (n_sequences, n_timesteps, obs_dim) array.
@@ -554,7 +614,9 @@ class BayesianLGSSMMixture(BaseEstimator):
             dict with ``A`` (H, H), ``B`` (V, H), ``mu`` (T_mu, H) (mu_t, zero rows where mu_mode="zero"),
             ``m1`` (H,) the initial-state mean, the diagonal variances ``var_1`` (H,), ``var_H`` (H,), ``var_V``
             (V,) (modes of their Gamma posteriors), and ``scale`` (V,), ``mean`` (V,): a standardised observation
-            v maps to recorded units as ``v * scale + mean``.
+            v maps to recorded units as ``v * scale + mean``; ``time_map``: None for time-indexed templates, else
+            the (n_timesteps_[k], phase_frames) matrix that plays the rollout's phase frames back in time
+            (:meth:`time_map`).
 
         Raises:
             ValueError: on a bad component.
@@ -565,7 +627,8 @@ class BayesianLGSSMMixture(BaseEstimator):
         return {"A": self.post_.A[k], "B": self.post_.B[k], "mu": self.hyper_.mu[k], "m1": self.post_.m1[k],
                 "var_1": np.broadcast_to(var_1, self.post_.m1[k].shape).copy(),
                 "var_H": np.broadcast_to(var_H, self.post_.m1[k].shape).copy(),
-                "var_V": np.broadcast_to(var_V, self.mean_.shape).copy(), "scale": self.scale_, "mean": self.mean_}
+                "var_V": np.broadcast_to(var_V, self.mean_.shape).copy(), "scale": self.scale_, "mean": self.mean_,
+                "time_map": self.time_map(k)}
 
     def sample(self, n_samples=1, component=None, n_timesteps=None, random_state=None, noise=True,
                observation_noise=None):
@@ -608,6 +671,9 @@ class BayesianLGSSMMixture(BaseEstimator):
             T = as_int("n_timesteps", n_timesteps, 1)
         check_sample_request(n_samples, T, self.mean_.size)
         T_mu = self.hyper_.mu.shape[1]
+        frames = phase_grid(self)
+        if frames is not None:  # docs/math.md §15: a phase trajectory, played back over T frames
+            return self._sample_phase(y, T, frames, rng, noise, add_observation_noise), y
         if T > T_mu:
             warnings.warn(
                 f"n_timesteps={T} exceeds the training length {T_mu}: mu_t = 0 beyond it", UserWarning, stacklevel=2
@@ -632,6 +698,50 @@ class BayesianLGSSMMixture(BaseEstimator):
             if add_observation_noise:
                 X[i] += eta_v
         return X * self.scale_ + self.mean_, y
+
+    def _draw(self, k, T, rng, noise, add_observation_noise):
+        """One rollout of template k over T steps of its own index (standardised units)."""
+        H, V = self.post_.m1.shape[1], self.mean_.size
+        var_H, var_V, var_1 = self._noise_covariances(k)
+        # the draws in the order of the recursion: h_1, then per step eta^h_t (t >= 1) and eta^v_t
+        h1 = self.post_.m1[k].copy()
+        eta_h = np.zeros((T, H)) if noise else None
+        eta_v = np.zeros((T, V))
+        if noise:
+            h1 = h1 + np.sqrt(var_1) * rng.standard_normal(H)
+        for t in range(T):
+            if t > 0 and noise:
+                eta_h[t] = np.sqrt(var_H) * rng.standard_normal(H)
+            if add_observation_noise:
+                eta_v[t] = np.sqrt(var_V) * rng.standard_normal(V)
+        X = rollout(self.post_.A[k], self.post_.B[k], self.hyper_.mu[k], h1, T, eta_h)
+        return X + eta_v if add_observation_noise else X
+
+    def _sample_phase(self, y, T, frames, rng, noise, add_observation_noise):
+        R = resampling_matrix(frames, T)
+        X = np.stack([R @ self._draw(k, frames, rng, noise, add_observation_noise) for k in y])
+        return X * self.scale_ + self.mean_
+
+    def time_map(self, component, n_timesteps=None) -> np.ndarray | None:
+        """The (n_timesteps, phase_frames) linear map from a template's phase trajectory to the movement played
+        over ``n_timesteps`` frames (default its ``n_timesteps_``), or None for time-indexed templates."""
+        self._check_fitted()
+        frames = phase_grid(self)
+        if frames is None:
+            return None
+        k = component_index(component, self.n_templates_)
+        T = int(self.n_timesteps_[k]) if n_timesteps is None else as_int("n_timesteps", n_timesteps, 1)
+        return resampling_matrix(frames, T)
+
+    def sample_durations(self, n_samples=1, component=0, random_state=None) -> np.ndarray:
+        """Durations in frames drawn from a template's duration law (``time_base="phase"``), for
+        ``sample(n_timesteps=...)``: movements that vary in tempo as the template's members did."""
+        self._check_fitted()
+        if self.duration_law_ is None:
+            raise ValueError("sample_durations needs a model fitted with time_base='phase'")
+        k = component_index(component, self.n_templates_)
+        n_samples = as_int("n_samples", n_samples, 1)
+        return self.duration_law_.sample(np.full(n_samples, k), np.random.default_rng(random_state))
 
     # -- persistence ---------------------------------------------------------------------------------------------
 

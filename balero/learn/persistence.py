@@ -1,4 +1,4 @@
-"""On-disk format of a fitted :class:`~balero.learn.BayesianLGSSMMixture` (version 1).
+"""On-disk format of a fitted :class:`~balero.learn.BayesianLGSSMMixture` (version 2; version 1 is read too).
 
 One ``.npz`` (zip) file, written atomically (temporary file in the same folder, fsync, ``os.replace``):
 
@@ -11,6 +11,10 @@ One ``.npz`` (zip) file, written atomically (temporary file in the same folder, 
   :class:`~balero.learn.parameters.Hyperparameters`, and ``mean_``, ``scale_``, ``weights_``,
   ``responsibilities_``, ``n_timesteps_``, ``active_components_``. Arrays are in standardised units, components
   in the fitted (weight-sorted) order.
+- Version 2 adds ``duration_law_``: (K, 4) columns m, kappa, a, b of each template's log-duration law
+  (:class:`~balero.learn.phase.DurationLaw`), (0, 4) for time-indexed templates. A version-1 file is a
+  time-indexed model with the full likelihood (the parameters ``time_base``, ``phase_frames`` and
+  ``evidence_frames`` did not exist) and loads as one.
 
 ``load`` refuses, with a ``ValueError`` naming the problem, a file that is not a zip, is truncated, fails a zip CRC
 or a SHA-256 check, lacks a field, or has another format or version.
@@ -28,9 +32,13 @@ import numpy as np
 
 from balero.atomic import atomic_write
 from balero.learn.parameters import Hyperparameters, ParameterPosterior
+from balero.learn.phase import DurationLaw
 
 FORMAT_NAME = "balero.learn.BayesianLGSSMMixture"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
+READABLE_VERSIONS = (1, 2)
+# the settings a version-1 file was fitted with, for the parameters that came later
+_VERSION_1_PARAMS = dict(time_base="time", evidence_frames=None)
 _TOP_ARRAYS = ("mean_", "scale_", "weights_", "responsibilities_", "n_timesteps_", "active_components_")
 _FITTED_SCALARS = (
     "gamma_",
@@ -79,6 +87,8 @@ def save_mixture(model, path) -> None:
     arrays = {f"post.{k}": np.asarray(v) for k, v in model.post_._asdict().items()}
     arrays.update({f"hyper.{k}": np.asarray(v) for k, v in model.hyper_._asdict().items()})
     arrays.update({k: np.asarray(getattr(model, k)) for k in _TOP_ARRAYS})
+    law = getattr(model, "duration_law_", None)
+    arrays["duration_law_"] = np.zeros((0, 4)) if law is None else law.as_array()
     meta = dict(
         format=FORMAT_NAME,
         version=FORMAT_VERSION,
@@ -119,9 +129,10 @@ def load_mixture(cls, path):
             meta = json.loads(npz["__metadata__"].tobytes().decode("utf-8"))
             if not isinstance(meta, dict) or meta.get("format") != FORMAT_NAME:
                 raise ValueError(f"{path} is not a {FORMAT_NAME} file (format {meta.get('format')!r})")
-            if meta.get("version") != FORMAT_VERSION:
+            if meta.get("version") not in READABLE_VERSIONS:
                 raise ValueError(
-                    f"{path} has format version {meta.get('version')!r}; this balero reads version {FORMAT_VERSION}"
+                    f"{path} has format version {meta.get('version')!r}; this balero reads versions "
+                    f"{', '.join(map(str, READABLE_VERSIONS))}"
                 )
             arrays = {}
             for name, info in meta["arrays"].items():
@@ -139,12 +150,17 @@ def load_mixture(cls, path):
             raise
         raise ValueError(f"{path} is not a readable balero model file (corrupt or truncated): {err}") from None
     try:
-        model = cls(**meta["params"])
+        params = dict(meta["params"])
+        if meta["version"] == 1:
+            params.update(_VERSION_1_PARAMS)
+        model = cls(**params)
         model.post_ = ParameterPosterior(**{f: arrays[f"post.{f}"] for f in ParameterPosterior._fields})
         model.hyper_ = Hyperparameters(**{f: arrays[f"hyper.{f}"] for f in Hyperparameters._fields})
         for name in _TOP_ARRAYS:
             setattr(model, name, arrays[name])
         model.bound_terms_ = None  # files written before bound_terms_ existed lack it
+        law = arrays.get("duration_law_")
+        model.duration_law_ = None if law is None or law.shape[0] == 0 else DurationLaw.from_array(law)
         for name, value in meta["fitted"].items():
             setattr(model, name, value)
     except (KeyError, TypeError) as err:

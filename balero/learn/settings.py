@@ -101,7 +101,16 @@ def fit_settings(est) -> engine.Settings:
         merge_iter=as_int("merge_iter", est.merge_iter, 1),
         merge_tol=as_float("merge_tol", est.merge_tol, 0.0, strict=False),
         steady_state_tol=as_float("steady_state_tol", est.steady_state_tol, 0.0, strict=False),
+        evidence_frames=None if est.evidence_frames is None else as_float("evidence_frames", est.evidence_frames, 0.0),
     )
+
+
+def phase_grid(est) -> int | None:
+    """The number of phase frames of ``est`` (``time_base="phase"``), or None for time-indexed templates."""
+    time_base = _choice("time_base", getattr(est, "time_base", "time"), ("phase", "time"))
+    if time_base == "time":
+        return None
+    return as_int("phase_frames", est.phase_frames, 2)
 
 
 def n_components_list(value) -> list[int]:

@@ -7,7 +7,7 @@ import pytest
 
 from learn_helpers import lgssm_clusters
 
-from balero.learn import BayesianLGSSMMixture
+from balero.learn import LEARNERS, BayesianLGSSMMixture
 from balero.learn.merges import merge_candidates
 
 
@@ -29,7 +29,7 @@ def _fit(seqs, **kw):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         return BayesianLGSSMMixture(n_components=5, hidden_dim=10, max_iter=60, mu_refine_iter=0, random_state=0,
-                                    **kw).fit(seqs)
+                                    **{**LEARNERS["time"], **kw}).fit(seqs)
 
 
 def test_kept_merges_raise_the_bound_and_join_a_split_style(one_style):

@@ -5,7 +5,7 @@ import pytest
 from learn_helpers import lgssm_clusters
 from scipy.special import digamma
 
-from balero.learn import BayesianLGSSMMixture
+from balero.learn import LEARNERS, BayesianLGSSMMixture
 from balero.learn import engine
 from balero.learn import mixture as mx
 from balero.learn import parameters as par
@@ -23,7 +23,7 @@ def small_data():
 @pytest.fixture(scope="module")
 def fitted(small_data):
     seqs, _ = small_data
-    return BayesianLGSSMMixture(n_components=3, hidden_dim=3, max_iter=40, random_state=0).fit(seqs)
+    return BayesianLGSSMMixture(n_components=3, hidden_dim=3, max_iter=40, random_state=0, **LEARNERS["time"]).fit(seqs)
 
 
 def _monotone(bounds, prunes, switches=()):
@@ -240,7 +240,8 @@ def test_mu_update_is_a_stationary_point(small_data, mu_mode):
 @pytest.mark.parametrize("refine", [0, 10])
 def test_bound_terms_add_up_to_the_bound_and_match_a_recomputation(small_data, refine):
     seqs, _ = small_data
-    model = BayesianLGSSMMixture(n_components=3, hidden_dim=3, max_iter=30, mu_refine_iter=refine, random_state=2)
+    model = BayesianLGSSMMixture(n_components=3, hidden_dim=3, max_iter=30, mu_refine_iter=refine, random_state=2,
+                                 **LEARNERS["time"])
     model.fit(seqs)
     terms = model.bound_terms_
     assert len(terms["parameter_kl"]) == model.n_templates_ and min(terms["parameter_kl"]) > 0
@@ -390,7 +391,8 @@ def test_sklearn_contract_comes_from_base_estimator(fitted):
     assert fresh.set_params(max_iter=7) is fresh and fresh.max_iter == 7
     with pytest.raises(ValueError, match="Invalid parameter"):
         fresh.set_params(not_a_parameter=1)
-    assert repr(fresh) == "BayesianLGSSMMixture(hidden_dim=3, max_iter=7, n_components=3, random_state=0)"
+    assert repr(BayesianLGSSMMixture(hidden_dim=3, max_iter=7, n_components=3, random_state=0)) == (
+        "BayesianLGSSMMixture(hidden_dim=3, max_iter=7, n_components=3, random_state=0)")  # defaults left out
     with pytest.raises(NotFittedError, match="not fitted"):
         fresh.predict([np.zeros((5, 3))])
     with pytest.raises(NotFittedError):
@@ -402,10 +404,10 @@ def test_a_small_fit_reproduces_its_recorded_bounds(small_data):
     """Final bounds recorded before the engine left mixture.py (equal there to the last digit on this machine's
     OpenBLAS; the tolerance allows for another BLAS's rounding): a refactoring that changes the arithmetic fails."""
     seqs, _ = small_data
-    plain = BayesianLGSSMMixture(n_components=3, hidden_dim=3, max_iter=40, random_state=0).fit(seqs)
+    plain = BayesianLGSSMMixture(n_components=3, hidden_dim=3, max_iter=40, random_state=0, **LEARNERS["time"]).fit(seqs)
     merged = BayesianLGSSMMixture(n_components=6, hidden_dim=3, max_iter=1, merge_moves=3, merge_iter=5,
                                   random_state=0, init_params="random", tol=0.0, concentration=50.0,
-                                  learn_concentration=False, mu_refine_iter=3).fit(seqs)
+                                  learn_concentration=False, mu_refine_iter=3, **LEARNERS["time"]).fit(seqs)
     assert len(merged.merges_) == 1
     np.testing.assert_allclose([plain.lower_bound_, merged.lower_bound_], [-62.953699314275525, -105.3839923420167],
                                rtol=1e-9)

@@ -7,7 +7,7 @@ import pytest
 from learn_helpers import driven_clusters, lgssm_clusters
 from sklearn.metrics import adjusted_rand_score
 
-from balero.learn import BayesianLGSSMMixture
+from balero.learn import LEARNERS, BayesianLGSSMMixture
 
 
 @pytest.mark.parametrize(
@@ -18,10 +18,11 @@ from balero.learn import BayesianLGSSMMixture
 def test_true_number_of_templates_and_labels_are_recovered(n_clusters, seed, lengths):
     rng = np.random.default_rng(100 + seed)
     seqs, labels = lgssm_clusters(rng, n_clusters=n_clusters, n_per=10, T=60, H=3, V=4, lengths=lengths)
-    # defaults: mu_mode="zero" selects the templates, restarts alternate k-means and random starts; the short
+    # balero's earlier default (LEARNERS["time"]): mu_mode="zero" selects the templates, restarts alternate k-means and random starts; the short
     # free-mu refinement does not change the selection
     model = BayesianLGSSMMixture(
-        n_components=10, hidden_dim=4, n_init=4, max_iter=100, mu_refine_iter=10, random_state=seed
+        n_components=10, hidden_dim=4, n_init=4, max_iter=100, mu_refine_iter=10, random_state=seed,
+        **LEARNERS["time"],
     )
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from learn_helpers import lgssm_clusters
 
-from balero.learn import BayesianLGSSMMixture
+from balero.learn import LEARNERS, BayesianLGSSMMixture
 
 
 @pytest.fixture(scope="module")
@@ -148,7 +148,7 @@ def test_restarts_are_recorded_and_independent_of_n_jobs(seqs):
 def test_only_the_kept_restart_is_refined_and_it_equals_refining_all(seqs):
     import warnings
 
-    kw = dict(n_components=[2, 3], n_init=2, max_iter=6, mu_refine_iter=4, random_state=7)
+    kw = dict(n_components=[2, 3], n_init=2, max_iter=6, mu_refine_iter=4, random_state=7, **LEARNERS["time"])
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         kept = _fit(seqs, **kw)
