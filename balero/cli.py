@@ -91,6 +91,7 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--seed", type=int, default=0, help="master seed (default: %(default)s)")
     run.add_argument("--rollouts", type=_positive_int, help="generated movements per template")
     run.add_argument("--no-replays", action="store_true", help="skip the Meshcat HTML replays")
+    _learner_argument(run)
     run.add_argument("--library", help="execute and score this learned library instead of learning one")
     run.add_argument("--paper-sampling", action="store_true",
                      help="execute only movements sampled the paper's way, not conditioned on a predicted catch "
@@ -113,6 +114,7 @@ def build_parser() -> argparse.ArgumentParser:
     learn.add_argument("--max-iter", type=_positive_int, default=300, help="VB iterations (default: %(default)s)")
     learn.add_argument("--jobs", type=_positive_int, default=2, help="parallel restarts (default: %(default)s)")
     learn.add_argument("--seed", type=int, default=0, help="seed (default: %(default)s)")
+    _learner_argument(learn)
     learn.add_argument("--merge-moves", type=_non_negative_int, default=0,
                        help="merge candidates tried per round at the end of template selection; a merge is kept "
                             "only if it raises the bound (default: %(default)s, off)")
@@ -161,6 +163,16 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+LEARNER_NAMES = ("time", "paper", "phase")  # balero.learn.LEARNERS' keys, without importing the learner for --help
+
+
+def _learner_argument(parser) -> None:
+    parser.add_argument("--learner", choices=LEARNER_NAMES, default="time",
+                        help="time: time-indexed templates (the default); paper: the paper's model (free mu_t); "
+                             "phase: phase-indexed templates with duration laws and a coarsened likelihood "
+                             "(docs/math.md §15)")
+
+
 def _fail(message) -> int:
     print(f"balero: error: {message}", file=sys.stderr)
     return 2
@@ -173,7 +185,8 @@ def _cmd_run(args) -> int:
 
     overrides = {"data": args.data, "out": args.out, "jobs": args.jobs, "seed": args.seed,
                  "replays": not args.no_replays, "library": args.library,
-                 "catch_conditioning": not args.paper_sampling, "recordings": _recording_options(args)}
+                 "catch_conditioning": not args.paper_sampling, "recordings": _recording_options(args),
+                 "learner": args.learner}
     if args.rollouts:
         overrides["n_rollouts"] = args.rollouts
     config = StudyConfig.quick(**overrides) if args.quick else StudyConfig(**overrides)
@@ -204,7 +217,7 @@ def _cmd_learn(args) -> int:
         options["init_params"] = dataset.labels
     config = StudyConfig(data=data, hidden_dim=args.hidden_dim, n_components=tuple(args.components),
                          n_init=args.n_init, max_iter=args.max_iter, seed=args.seed, jobs=args.jobs,
-                         learner_options=options)
+                         learner=args.learner, learner_options=options)
     library = learn_library(dataset, config)
     library.save(args.out)
     print(library.describe())

@@ -18,10 +18,10 @@ modules:
 - :mod:`balero.learn.phase`: phase-indexed templates (the phase grid, each template's duration law).
 - :mod:`balero.learn.persistence`: the on-disk format.
 
-:data:`LEARNERS` names three settings of the estimator, to compare on the same data: ``"phase"`` (the defaults:
-phase-indexed, coarsened templates with mean trajectories, docs/math.md §15), ``"paper"`` ([CKP08]'s model:
-time-indexed, the full likelihood, free mu_t) and ``"time"`` (balero's earlier default: time-indexed, the full
-likelihood, mu_t = 0 while templates are chosen, then refined free).
+:data:`LEARNERS` names three settings of the estimator, to compare on the same data: ``"time"`` (the defaults:
+time-indexed, the full likelihood, mu_t = 0 while templates are chosen, then refined free), ``"paper"``
+([CKP08]'s model: time-indexed, the full likelihood, free mu_t) and ``"phase"`` (phase-indexed templates with
+duration laws and free mu_t, docs/math.md §15). The coarsened likelihood (``evidence_frames``) combines with any.
 
 Example::
 
@@ -35,9 +35,9 @@ Example::
 from balero.learn.mixture import BayesianLGSSMMixture, ConvergenceWarning
 
 LEARNERS = {
-    "phase": dict(time_base="phase", evidence_frames=20.0, mu_mode="free"),
-    "paper": dict(time_base="time", evidence_frames=None, mu_mode="free"),
     "time": dict(time_base="time", evidence_frames=None, mu_mode="zero"),
+    "paper": dict(time_base="time", evidence_frames=None, mu_mode="free"),
+    "phase": dict(time_base="phase", evidence_frames=None, mu_mode="free"),
 }
 
 __all__ = ["BayesianLGSSMMixture", "ConvergenceWarning", "LEARNERS"]

@@ -51,12 +51,11 @@ class BayesianLGSSMMixture(BaseEstimator):
     Dirichlet and surplus ones die during fitting ([CKP08] §2; docs/math.md). Observations are standardised per
     dimension; everything returned (``sample``) is in the original units.
 
-    Two departures from the paper are the defaults (docs/math.md §15, measured in docs/bound-analysis.md §10):
-    templates are indexed by the *phase* of the movement, not by time (``time_base="phase"``: every sequence is
-    resampled to ``phase_frames`` frames and each template has a log-normal duration law), and each sequence's
-    likelihood is *coarsened* to weigh as ``evidence_frames`` frames. ``time_base="time", evidence_frames=None,
-    mu_mode="free"`` is the paper's model; ``time_base="time", evidence_frames=None, mu_mode="zero"`` balero's
-    earlier default (:data:`balero.learn.LEARNERS` names these settings).
+    Two departures from the paper are options (docs/math.md §15, measured in docs/bound-analysis.md §10):
+    templates indexed by the *phase* of the movement instead of time (``time_base="phase"``: every sequence is
+    resampled to ``phase_frames`` frames and each template has a log-normal duration law), and a *coarsened*
+    likelihood under which each sequence weighs as at most ``evidence_frames`` frames. :data:`balero.learn.LEARNERS`
+    names three settings: ``"time"`` (the defaults), ``"paper"`` ([CKP08]'s model: free mu_t) and ``"phase"``.
 
     Args:
         n_components: initial number of components K0, or a sequence of values each restarted ``n_init`` times
@@ -81,9 +80,11 @@ class BayesianLGSSMMixture(BaseEstimator):
             unpenalised type-II ML point estimates: each template's mean trajectory, in phase), ``"zero"``
             (mu_t = 0: the templates are autonomous LGSSMs started at mu_1) or ``"bayes"`` (Gaussian prior
             N(0, I/lambda) and a Gaussian q(mu), so that each mu_t pays its Occam factor; see
-            :mod:`balero.learn.parameters`). Default ``"free"``. With the full likelihood (``evidence_frames=None``)
-            ``"free"`` splits clusters, which is why balero's earlier default was ``"zero"``; coarsened, the mean
-            trajectory anchors each template to a shape without splitting (docs/bound-analysis.md §10).
+            :mod:`balero.learn.parameters`). Default ``"zero"``, the only mode that found the true number of
+            clusters in every recovery experiment on time-indexed templates: ``"free"`` splits clusters of plain
+            LGSSM data (its best-bound restart had 5-6 templates for 3 true ones), ``"bayes"`` merged 9
+            Balero-like styles (T 400-600, V=14, H=35) into 3-4. On the phase grid ``"free"`` is the mode that
+            tells shapes apart (``LEARNERS["phase"]``, docs/bound-analysis.md §10).
         mu_precision: starting lambda of ``mu_mode="bayes"`` (standardised hidden units). Default 1.0.
         learn_mu_precision: type-II ML for lambda. Default True.
         mu_burn_in: rounds during which lambda is held at ``mu_precision`` before it is learned. Default 20.
@@ -118,18 +119,19 @@ class BayesianLGSSMMixture(BaseEstimator):
             merge, fully exact). Default 1e-13.
         steady_state_tol: relative tolerance under which the Riccati recursion is treated as converged and held
             constant (0: never, fully exact). At 1e-13 results equal the full recursion to rounding. Default 1e-13.
-        time_base: ``"phase"`` (default): each sequence is resampled to ``phase_frames`` frames from its first to
+        time_base: ``"time"`` (default): the paper's time-indexed templates. ``"phase"``: each sequence is resampled to ``phase_frames`` frames from its first to
             its last frame, so a template is indexed by the movement's phase and its members' tempo differences do
             not blur it; each template also learns a log-normal law of its members' durations, which
-            ``predict`` adds as evidence and ``sample`` plays movements back at (docs/math.md §15). ``"time"``:
-            the paper's time-indexed templates.
+            ``predict`` adds as evidence and ``sample`` plays movements back at (docs/math.md §15).
         phase_frames: frames of the phase grid (``time_base="phase"``). Default 100.
         evidence_frames: coarsening (docs/math.md §15): each sequence's likelihood is raised to the power
             beta_n = min(1, evidence_frames / T_n), T_n its frames in the model (``phase_frames`` in phase), so
             that a sequence weighs as at most this many frames in q(z), q(Theta) and the bound. The frames of one
             recording are not independent evidence about a template, and counting each one over-trusts the model:
-            it splits templates whenever members differ in some detail. None: the full likelihood (the paper).
-            Default 20.
+            it splits templates whenever members differ in some detail. Default None: the full likelihood (the
+            paper). docs/bound-analysis.md §10 measures it: on BasicMotions (``hidden_dim=6``) 20 finds the 4
+            activities where the full likelihood finds 15 templates; on the shipped demonstrations it merges
+            styles.
         random_state: None, an int or a ``np.random.Generator``; every restart's seed is spawned from it with
             ``np.random.SeedSequence``, so results do not depend on ``n_jobs``.
         warm_start: continue from the fitted state (same sequences) instead of restarting.
@@ -194,7 +196,7 @@ class BayesianLGSSMMixture(BaseEstimator):
         n_init=1,
         init_params="mixed",
         assignment_update="exact",
-        mu_mode="free",
+        mu_mode="zero",
         mu_precision=1.0,
         learn_mu_precision=True,
         mu_burn_in=20,
@@ -213,9 +215,9 @@ class BayesianLGSSMMixture(BaseEstimator):
         merge_iter=20,
         merge_tol=1e-13,
         steady_state_tol=1e-13,
-        time_base="phase",
+        time_base="time",
         phase_frames=100,
-        evidence_frames=20.0,
+        evidence_frames=None,
         random_state=None,
         warm_start=False,
         verbose=0,

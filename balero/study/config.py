@@ -75,7 +75,10 @@ class StudyConfig:
         library: an already learned library directory to execute and score instead of learning one.
         jobs: worker processes for restarts and rollouts.
         replays: write one Meshcat HTML replay per template.
-        learner_options: extra keyword arguments for BayesianLGSSMMixture.
+        learner: which of ``balero.learn.LEARNERS`` to fit: ``"time"`` (the default: time-indexed templates, the
+            full likelihood, mu_t = 0 while templates are chosen), ``"paper"`` ([CKP08]'s model) or ``"phase"``
+            (phase-indexed templates with duration laws, coarsened; docs/math.md §15).
+        learner_options: extra keyword arguments for BayesianLGSSMMixture (over the learner's settings).
         recordings: for plain recording files at ``data``, the keyword arguments of
             ``balero.recordings.load_recordings`` (columns, sample_rate, estimate_velocities).
         progress: show progress bars.
@@ -97,6 +100,7 @@ class StudyConfig:
     jobs: int = 2
     library: str | None = None
     replays: bool = True
+    learner: str = "time"
     learner_options: dict = field(default_factory=dict)
     recordings: dict = field(default_factory=dict)
     progress: bool = True

@@ -11,9 +11,11 @@ def learn_library(dataset, config: StudyConfig, *, verbose=1):
     The labels are never used unless ``config.learner_options`` passes them as ``init_params`` (``balero learn
     --init-from-labels``); the study itself never does.
     """
-    from balero.learn import BayesianLGSSMMixture
+    from balero.learn import LEARNERS, BayesianLGSSMMixture
     from balero.library import TemplateLibrary
 
+    if config.learner not in LEARNERS:
+        raise ValueError(f"unknown learner {config.learner!r}; choose one of {', '.join(LEARNERS)}")
     model = BayesianLGSSMMixture(
         n_components=tuple(config.n_components) if len(config.n_components) > 1 else config.n_components[0],
         hidden_dim=config.hidden_dim,
@@ -23,7 +25,7 @@ def learn_library(dataset, config: StudyConfig, *, verbose=1):
         random_state=config.seed,
         n_jobs=config.jobs,
         verbose=verbose,
-        **config.learner_options,
+        **{**LEARNERS[config.learner], **config.learner_options},
     )
     model.fit(dataset.sequences)
     info = {
@@ -31,6 +33,7 @@ def learn_library(dataset, config: StudyConfig, *, verbose=1):
         "n_sequences": len(dataset.sequences),
         "hidden_dim": config.hidden_dim,
         "n_components": list(config.n_components),
+        "learner": config.learner,
         "restarts": _restarts(model),
     }
     names = getattr(dataset, "columns", None)  # plain recordings name their columns; balero's dataset is the arm's

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from learn_helpers import lgssm_clusters
 
-from balero.learn import BayesianLGSSMMixture
+from balero.learn import LEARNERS, BayesianLGSSMMixture
 
 
 def _lgssm(rng, L, theta, B):
@@ -46,8 +46,8 @@ def test_late_steps_reached_only_by_negligible_weight():
     B1, B2 = rng.normal(size=(3, 2)), rng.normal(size=(3, 2))
     seqs = [_lgssm(rng, 6, 0.3, B1) for _ in range(300)] + [_lgssm(rng, L, 1.2, B2) for L in (8, 10, 12)]
     labels = np.array([0] * 300 + [1] * 3)
-    model = _fit(seqs, n_components=2, hidden_dim=2, mu_mode="free", max_iter=10, tol=0.0, init_params=labels,
-                 random_state=0)
+    model = _fit(seqs, n_components=2, hidden_dim=2, max_iter=10, tol=0.0, init_params=labels, random_state=0,
+                 **LEARNERS["paper"])  # time-indexed: on the phase grid every sequence has the same length
     _healthy(model, seqs)
     assert model.n_templates_ == 2
     assert np.abs(model.mu_).max() < 100.0  # hidden units of standardised data: O(1)
@@ -65,12 +65,13 @@ _CASES = {
 }
 
 
+@pytest.mark.parametrize("time_base", ["phase", "time"])
 @pytest.mark.parametrize("mu_mode", ["zero", "free"])
 @pytest.mark.parametrize("case", list(_CASES))
-def test_short_and_nearly_singular_data_fit(case, mu_mode):
+def test_short_and_nearly_singular_data_fit(case, mu_mode, time_base):
     """hidden_dim above the data's rank, two restarts, long enough for ARD to switch elements off (and, from
     "zero", the free-mu_t refinement)."""
     seqs = _CASES[case]
     model = _fit(seqs, n_components=3, hidden_dim=4, max_iter=60, mu_refine_iter=20, n_init=2, mu_mode=mu_mode,
-                 random_state=0)
+                 random_state=0, time_base=time_base)
     _healthy(model, seqs)

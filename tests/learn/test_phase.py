@@ -53,9 +53,9 @@ def test_duration_law_is_the_normal_gamma_posterior_by_quadrature():
 
 
 def _two_shapes(rng, n_per=8, tempo=0.1, shift=4, same_shape=False):
-    """Sequences from one linear dynamics (a damped 2-D oscillator observed in 3-D) driven through two different
-    shapes: the drive of shape 1 is the negative of shape 0's. Every sequence has its own tempo (+-``tempo``) and
-    onset (up to ``shift`` frames of rest before it starts)."""
+    """Sequences from one linear dynamics (a damped 2-D system observed in 3-D) driven through one of two shapes:
+    shape 0 pushes along the first axis, then the second; shape 1 in the opposite order. Every sequence has its own
+    tempo (+-``tempo``) and onset (up to ``shift`` frames of rest before it starts)."""
     C = rng.standard_normal((3, 2))
     seqs, labels = [], []
     for label in range(2):
@@ -63,15 +63,16 @@ def _two_shapes(rng, n_per=8, tempo=0.1, shift=4, same_shape=False):
             T = int(round(60 * (1 + rng.uniform(-tempo, tempo))))
             onset = int(rng.integers(0, shift + 1))
             u = np.linspace(0, 1, T)
-            sign = 1.0 if (same_shape or label == 0) else -1.0
-            drive = sign * np.stack([np.sin(np.pi * u), np.sin(2 * np.pi * u)], axis=1)
+            first, second = np.sin(np.pi * np.clip(2 * u, 0, 1)) ** 2, np.sin(np.pi * np.clip(2 * u - 1, 0, 1)) ** 2
+            order = 0 if (same_shape or label == 0) else 1
+            drive = np.stack([first, second] if order == 0 else [second, first], axis=1)
             h = np.zeros(2)
             xs = []
             for t in range(T):
-                h = 0.9 * h + 0.3 * drive[t]
+                h = 0.8 * h + 0.5 * drive[t]
                 xs.append(C @ h)
             x = np.concatenate([np.zeros((onset, 3)), np.array(xs)])
-            seqs.append(x + 0.02 * rng.standard_normal(x.shape))
+            seqs.append(x + 0.05 * rng.standard_normal(x.shape))
             labels.append(label)
     return seqs, np.array(labels)
 
@@ -80,7 +81,7 @@ def _fit(seqs, **kw):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         return BayesianLGSSMMixture(n_components=6, hidden_dim=4, max_iter=80, n_init=2, random_state=0,
-                                    **kw).fit(seqs)
+                                    **{**LEARNERS["phase"], **kw}).fit(seqs)
 
 
 def test_two_shapes_of_the_same_dynamics_are_two_templates():
@@ -111,7 +112,8 @@ def test_the_coarsened_bound_never_drops_and_power_one_is_the_full_likelihood():
 def test_the_coarsened_assignments_are_the_exact_coordinate_optimum():
     """q(z^n) after a sweep maximises the coarsened F over q(z^n) with the others fixed (brute force on a grid)."""
     seqs, _ = _two_shapes(np.random.default_rng(6), n_per=3)
-    model = BayesianLGSSMMixture(n_components=2, hidden_dim=3, max_iter=3, random_state=0, evidence_frames=5.0)
+    model = BayesianLGSSMMixture(n_components=2, hidden_dim=3, max_iter=3, random_state=0,
+                                 **{**LEARNERS["phase"], "evidence_frames": 5.0})
     settings = fit_settings(model)
     seqs = to_phase(seqs, model.phase_frames)
     data, _ = pack_sequences(seqs, fit_standardisation(seqs))
@@ -154,7 +156,10 @@ def test_phase_samples_play_back_at_the_nominal_duration_and_the_duration_law():
     np.testing.assert_allclose(longer[0, [0, -1]], mean[0, [0, -1]], atol=1e-9)  # same movement, slower
 
 
-def test_learners_name_the_paper_and_the_earlier_default():
+def test_learners_name_the_defaults_the_paper_and_the_phase_model():
+    from balero.cli import LEARNER_NAMES
+
     assert LEARNERS["paper"] == dict(time_base="time", evidence_frames=None, mu_mode="free")
     params = BayesianLGSSMMixture().get_params()
-    assert {k: params[k] for k in LEARNERS["phase"]} == LEARNERS["phase"]
+    assert {k: params[k] for k in LEARNERS["time"]} == LEARNERS["time"]
+    assert set(LEARNER_NAMES) == set(LEARNERS)
