@@ -20,12 +20,15 @@ All four ship inside the sktime wheel (no download). The peers:
 - ``bgm``: scikit-learn's BayesianGaussianMixture on 20 PCA components of the resampled features, 30 components,
   not told K.
 - ``balero``: ``BayesianLGSSMMixture`` not told K, with the settings given on the command line (defaults: the
-  estimator's own, ``--hidden-dim``, ``--components``, ``--max-iter``).
+  estimator's own, ``--learner`` one of ``balero.learn.LEARNERS``, ``--evidence-frames``, ``--hidden-dim``,
+  ``--components``, ``--max-iter``).
 
 Run (needs the ``bench`` extra: ``pip install -e ".[bench]"``)::
 
     python benchmarks/bench_clustering.py                       # every data set
     python benchmarks/bench_clustering.py --datasets gunpoint basic_motions --hidden-dim 6
+    python benchmarks/bench_clustering.py --datasets basic_motions --methods balero --hidden-dim 6 \
+        --learner time --evidence-frames 20
 """
 
 from __future__ import annotations
@@ -102,9 +105,11 @@ def peer_bgm(seqs, K):
 
 
 def balero_fit(seqs, K, args):
-    from balero.learn import BayesianLGSSMMixture
+    from balero.learn import LEARNERS, BayesianLGSSMMixture
 
-    kw = {"random_state": 0, "n_jobs": args.jobs}
+    kw = {"random_state": 0, "n_jobs": args.jobs, **LEARNERS[args.learner]}
+    if args.evidence_frames:
+        kw["evidence_frames"] = args.evidence_frames
     if args.hidden_dim:
         kw["hidden_dim"] = args.hidden_dim
     if args.components:
@@ -138,6 +143,8 @@ def main(argv=None):
     parser.add_argument("--components", type=int, nargs="+", default=None)
     parser.add_argument("--max-iter", type=int, default=None)
     parser.add_argument("--jobs", type=int, default=2)
+    parser.add_argument("--learner", default="time", help="one of balero.learn.LEARNERS (default: %(default)s)")
+    parser.add_argument("--evidence-frames", type=float, default=None, help="coarsening (docs/math.md §15)")
     args = parser.parse_args(argv)
     print(f"{'data set':16s} {'method':14s} {'K found':>8s} {'K true':>6s} {'ARI':>6s} {'NMI':>6s} {'s':>7s}")
     for name in args.datasets:
@@ -155,6 +162,8 @@ def main(argv=None):
             seconds = (time.perf_counter() - t0) / len(preds)
             scores = sorted((score(labels, p) for p in preds), key=lambda s: s[1])
             k_found, ari, nmi = scores[len(scores) // 2]
+            if method == "balero":
+                method = f"balero:{args.learner}" + (f",c={args.evidence_frames:g}" if args.evidence_frames else "")
             print(f"{name:16s} {method:14s} {k_found:8d} {K:6d} {ari:6.3f} {nmi:6.3f} {seconds:7.1f}", flush=True)
 
 
