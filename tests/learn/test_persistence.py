@@ -126,3 +126,40 @@ def test_a_file_written_before_bound_terms_existed_still_loads(tmp_path, model_a
     loaded = BayesianLGSSMMixture.load(path)
     assert loaded.bound_terms_ is None
     np.testing.assert_array_equal(loaded.predict_proba(seqs), model.predict_proba(seqs))
+
+
+def test_a_phase_model_round_trips_with_its_duration_laws(tmp_path, model_and_data):
+    from balero.learn import LEARNERS
+
+    _, seqs = model_and_data
+    seqs = [s[: 12 + 2 * i] for i, s in enumerate(seqs)]  # durations that differ
+    model = BayesianLGSSMMixture(n_components=2, hidden_dim=2, max_iter=5, random_state=0, phase_frames=10,
+                                 **{**LEARNERS["phase"], "evidence_frames": 8.0}).fit(seqs)
+    model.save(tmp_path / "m.npz")
+    loaded = BayesianLGSSMMixture.load(tmp_path / "m.npz")
+    np.testing.assert_array_equal(loaded.duration_law_.as_array(), model.duration_law_.as_array())
+    np.testing.assert_array_equal(loaded.predict_proba(seqs), model.predict_proba(seqs))
+    np.testing.assert_array_equal(loaded.sample(2, component=0, random_state=1)[0],
+                                  model.sample(2, component=0, random_state=1)[0])
+    np.testing.assert_array_equal(loaded.sample_durations(4, 0, random_state=2),
+                                  model.sample_durations(4, 0, random_state=2))
+
+
+def test_a_version_1_file_loads_as_the_time_indexed_model_it_was(tmp_path, model_and_data):
+    """Version 1 predates time_base and evidence_frames: its params lack them, and it has no duration laws."""
+    model, seqs = model_and_data
+    path = tmp_path / "v1.npz"
+    model.save(path)
+    with np.load(path) as npz:
+        arrays = {k: npz[k] for k in npz.files if k != "duration_law_"}
+    meta = json.loads(arrays["__metadata__"].tobytes())
+    meta["version"] = 1
+    for name in ("time_base", "phase_frames", "evidence_frames"):
+        del meta["params"][name]
+    del meta["arrays"]["duration_law_"]
+    arrays["__metadata__"] = np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8)
+    with open(path, "wb") as fh:
+        np.savez(fh, **arrays)
+    loaded = BayesianLGSSMMixture.load(path)
+    assert loaded.time_base == "time" and loaded.evidence_frames is None and loaded.duration_law_ is None
+    np.testing.assert_array_equal(loaded.predict_proba(seqs), model.predict_proba(seqs))
