@@ -100,3 +100,24 @@ def test_merge_moves_must_not_be_negative(capsys):
     with pytest.raises(SystemExit):
         main(["learn", "default", "--out", "x", "--merge-moves", "-1"])
     assert "must be an integer >= 0" in capsys.readouterr().err
+
+
+def test_learn_with_the_phase_learner_saves_a_phase_library(tmp_path, capsys):
+    import numpy as np
+
+    from balero import demos
+    from balero.library import TemplateLibrary
+
+    data = demos.load_default()
+    pick = np.concatenate([np.nonzero(data.labels == style)[0][:3] for style in (0, 1)])
+    demos.save(data.subset(pick), tmp_path / "six.npz")
+    args = ["learn", str(tmp_path / "six.npz"), "--out", str(tmp_path / "lib"), "--hidden-dim", "3",
+            "--max-iter", "3", "--jobs", "1", "--components", "2", "--learner", "phase"]
+    assert main(args) == 0
+    library = TemplateLibrary.load(tmp_path / "lib")
+    assert library.model.time_base == "phase" and library.model.duration_law_ is not None
+    assert library.info["learner"] == "phase"
+    lengths = [len(data.sequences[i]) for i in pick]
+    assert min(lengths) <= library.model.n_timesteps_.min() <= max(lengths)
+    with pytest.raises(SystemExit):
+        main(["learn", "default", "--out", str(tmp_path / "x"), "--learner", "nope"])

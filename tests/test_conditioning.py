@@ -56,6 +56,29 @@ def test_generative_parameters_reproduce_the_models_mean_movement(catch_model):
         catch_model.generative_parameters(1)
 
 
+def test_a_phase_template_is_conditioned_in_time_through_its_linear_time_map():
+    """With time_base="phase" the rollout runs over the phase frames and is played back over n_timesteps_ frames;
+    the movement stays linear in the whitened initial state, and its mean is the model's own noise-free sample."""
+    from balero.learn import LEARNERS, BayesianLGSSMMixture
+    from balero.sim import scripted_catch
+
+    sequences = []
+    for speed, back in [(3.7, 0.68), (3.8, 0.70), (3.9, 0.71), (3.8, 0.69)]:
+        t, q = scripted_catch(launch_speed=speed, return_time=back)
+        sequences.append(np.hstack([q, np.gradient(q, t, axis=0)]))
+    model = BayesianLGSSMMixture(n_components=1, hidden_dim=6, max_iter=20, random_state=0, phase_frames=60,
+                                 **LEARNERS["phase"]).fit(sequences)
+    sampler = CatchConditionedSampler(model, 0)
+    p = sampler.params
+    T = int(model.n_timesteps_[0])
+    assert p["time_map"].shape == (T, 60) and sampler.G.shape[1] == T
+    mean, _ = model.sample(1, component=0, noise=False)
+    z = np.random.default_rng(0).standard_normal(sampler.hidden_dim)
+    phase_rollout = _brute_force(p, 60, z, np.zeros((60, sampler.hidden_dim)))
+    expected = p["time_map"] @ (phase_rollout - p["mean"]) + p["mean"]
+    np.testing.assert_allclose(mean[0] + np.einsum("h,htv->tv", z, sampler.G), expected, rtol=1e-9, atol=1e-9)
+
+
 def test_search_finds_a_catch_that_the_drake_world_confirms(catch_model):
     from balero.sim import simulate_episode
 
