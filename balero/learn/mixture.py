@@ -680,25 +680,7 @@ class BayesianLGSSMMixture(BaseEstimator):
             warnings.warn(
                 f"n_timesteps={T} exceeds the training length {T_mu}: mu_t = 0 beyond it", UserWarning, stacklevel=2
             )
-        H = self.post_.m1.shape[1]
-        V = self.mean_.size
-        X = np.empty((n_samples, T, V))
-        for i, k in enumerate(y):
-            var_H, var_V, var_1 = self._noise_covariances(k)
-            # the draws in the order of the recursion: h_1, then per step eta^h_t (t >= 1) and eta^v_t
-            h1 = self.post_.m1[k].copy()
-            eta_h = np.zeros((T, H)) if noise else None
-            eta_v = np.zeros((T, V))
-            if noise:
-                h1 = h1 + np.sqrt(var_1) * rng.standard_normal(H)
-            for t in range(T):
-                if t > 0 and noise:
-                    eta_h[t] = np.sqrt(var_H) * rng.standard_normal(H)
-                if add_observation_noise:
-                    eta_v[t] = np.sqrt(var_V) * rng.standard_normal(V)
-            X[i] = rollout(self.post_.A[k], self.post_.B[k], self.hyper_.mu[k], h1, T, eta_h)
-            if add_observation_noise:
-                X[i] += eta_v
+        X = np.stack([self._draw(k, T, rng, noise, add_observation_noise) for k in y])
         return X * self.scale_ + self.mean_, y
 
     def _draw(self, k, T, rng, noise, add_observation_noise):
