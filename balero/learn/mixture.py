@@ -535,11 +535,14 @@ class BayesianLGSSMMixture(BaseEstimator):
         self._check_fitted()
         phase = phase_grid(self) is not None
         seqs = validate_sequences(sequences, obs_dim=self.mean_.size, min_length=2 if phase else 1)
-        if phase:  # name the offending recorded frame, before resampling blends it into its neighbours
-            for i, seq in enumerate(seqs):
-                standardised(seq, i, Standardisation(self.mean_, self.scale_))
+        standardisation = Standardisation(self.mean_, self.scale_)
+        if phase:
+            # standardise the recorded frames (an overflow is then named at its recorded step, before resampling
+            # blends it into its neighbours) and pack them as they are: resampling commutes with the affine map
+            seqs = [standardised(seq, i, standardisation) for i, seq in enumerate(seqs)]
+            standardisation = Standardisation(np.zeros_like(self.mean_), np.ones_like(self.scale_))
         seqs, durations = self._on_model_grid(seqs)
-        data, order = pack_sequences(seqs, Standardisation(self.mean_, self.scale_))
+        data, order = pack_sequences(seqs, standardisation)
         hyper = self.hyper_
         T_new, T_mu = data.v.shape[0], hyper.mu.shape[1]
         if T_new > T_mu:
@@ -555,10 +558,10 @@ class BayesianLGSSMMixture(BaseEstimator):
             hyper = hyper._replace(mu=mu, mu_var=mu_var)
         tols = (self.merge_tol, self.steady_state_tol)
         L, _ = engine.e_step(data, self.post_, hyper, self.component_batch_size, tols, keep_covariances=False)
+        L = L * engine.likelihood_power(data.lengths, self.evidence_frames)[:, None]
         inv = np.empty_like(order)
         inv[order] = np.arange(order.size)
-        L = L[inv] * engine.likelihood_power(durations if not phase else np.full(len(seqs), seqs[0].shape[0]),
-                                              self.evidence_frames)[:, None]
+        L = L[inv]
         if phase:
             L = L + self.duration_law_.log_predictive(np.log(durations))
         return L
@@ -674,13 +677,13 @@ class BayesianLGSSMMixture(BaseEstimator):
         check_sample_request(n_samples, T, self.mean_.size)
         T_mu = self.hyper_.mu.shape[1]
         frames = phase_grid(self)
-        if frames is not None:  # docs/math.md §15: a phase trajectory, played back over T frames
-            return self._sample_phase(y, T, frames, rng, noise, add_observation_noise), y
-        if T > T_mu:
+        if frames is None and T > T_mu:
             warnings.warn(
                 f"n_timesteps={T} exceeds the training length {T_mu}: mu_t = 0 beyond it", UserWarning, stacklevel=2
             )
-        X = np.stack([self._draw(k, T, rng, noise, add_observation_noise) for k in y])
+        X = np.stack([self._draw(k, T if frames is None else frames, rng, noise, add_observation_noise) for k in y])
+        if frames is not None:  # docs/math.md §15: a phase trajectory, played back over T frames
+            X = resampling_matrix(frames, T) @ X
         return X * self.scale_ + self.mean_, y
 
     def _draw(self, k, T, rng, noise, add_observation_noise):
@@ -700,11 +703,6 @@ class BayesianLGSSMMixture(BaseEstimator):
                 eta_v[t] = np.sqrt(var_V) * rng.standard_normal(V)
         X = rollout(self.post_.A[k], self.post_.B[k], self.hyper_.mu[k], h1, T, eta_h)
         return X + eta_v if add_observation_noise else X
-
-    def _sample_phase(self, y, T, frames, rng, noise, add_observation_noise):
-        R = resampling_matrix(frames, T)
-        X = np.stack([R @ self._draw(k, frames, rng, noise, add_observation_noise) for k in y])
-        return X * self.scale_ + self.mean_
 
     def time_map(self, component, n_timesteps=None) -> np.ndarray | None:
         """The (n_timesteps, phase_frames) linear map from a template's phase trajectory to the movement played

@@ -28,7 +28,7 @@ def resampling_matrix(n_from: int, n_to: int) -> np.ndarray:
     if n_from == 1:
         R[:, 0] = 1.0
         return R
-    u = np.linspace(0.0, n_from - 1.0, n_to) if n_to > 1 else np.zeros(1)
+    u = np.linspace(0.0, n_from - 1.0, n_to)
     lo = np.minimum(np.floor(u).astype(int), n_from - 2)
     frac = u - lo
     R[np.arange(n_to), lo] = 1.0 - frac
@@ -74,12 +74,16 @@ class DurationLaw(NamedTuple):
         members' geometric mean duration), in frames, at least 2."""
         return np.maximum(2, np.rint(np.exp(self.m))).astype(np.int64)
 
+    def _predictive_scale2(self) -> np.ndarray:
+        """(K,) squared scale of the Student-t predictive, b (kappa + 1) / (a kappa)."""
+        return self.b * (self.kappa + 1.0) / (self.a * self.kappa)
+
     def log_predictive(self, log_durations: np.ndarray) -> np.ndarray:
         """(N, K) log density of each log-duration under each template's posterior predictive (a Student t with
         2a degrees of freedom, location m, squared scale b (kappa + 1) / (a kappa))."""
         x = np.asarray(log_durations, dtype=float)[:, None]
         nu = 2.0 * self.a
-        s2 = self.b * (self.kappa + 1.0) / (self.a * self.kappa)
+        s2 = self._predictive_scale2()
         z2 = (x - self.m) ** 2 / s2
         return (gammaln((nu + 1) / 2) - gammaln(nu / 2) - 0.5 * np.log(nu * np.pi * s2)
                 - (nu + 1) / 2 * np.log1p(z2 / nu))
@@ -87,9 +91,7 @@ class DurationLaw(NamedTuple):
     def sample(self, components: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         """Durations in frames (at least 2) drawn from the predictive of each listed template."""
         k = np.asarray(components)
-        nu = 2.0 * self.a[k]
-        s = np.sqrt(self.b[k] * (self.kappa[k] + 1.0) / (self.a[k] * self.kappa[k]))
-        x = self.m[k] + s * rng.standard_t(nu)
+        x = self.m[k] + np.sqrt(self._predictive_scale2()[k]) * rng.standard_t(2.0 * self.a[k])
         return np.maximum(2, np.rint(np.exp(x))).astype(np.int64)
 
 

@@ -107,7 +107,7 @@ def fit_settings(est) -> engine.Settings:
 
 def phase_grid(est) -> int | None:
     """The number of phase frames of ``est`` (``time_base="phase"``), or None for time-indexed templates."""
-    time_base = _choice("time_base", getattr(est, "time_base", "time"), ("phase", "time"))
+    time_base = _choice("time_base", est.time_base, ("phase", "time"))
     if time_base == "time":
         return None
     return as_int("phase_frames", est.phase_frames, 2)
