@@ -116,6 +116,8 @@ def balero_fit(seqs, K, args):
         kw["n_components"] = args.components if len(args.components) > 1 else args.components[0]
     if args.max_iter:
         kw["max_iter"] = args.max_iter
+    if args.n_init:
+        kw["n_init"] = args.n_init
     model = BayesianLGSSMMixture(**kw).fit(seqs)
     return [model.predict(seqs)]
 
@@ -142,6 +144,7 @@ def main(argv=None):
     parser.add_argument("--hidden-dim", type=int, default=None)
     parser.add_argument("--components", type=int, nargs="+", default=None)
     parser.add_argument("--max-iter", type=int, default=None)
+    parser.add_argument("--n-init", type=int, default=None)
     parser.add_argument("--jobs", type=int, default=2)
     parser.add_argument("--learner", default="time", help="one of balero.learn.LEARNERS (default: %(default)s)")
     parser.add_argument("--evidence-frames", type=float, default=None, help="coarsening (docs/math.md §15)")
