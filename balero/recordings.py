@@ -448,6 +448,13 @@ def velocity_name(column: str) -> str:
     return "v_" + (column[2:] if column.startswith("q_") else column)
 
 
+def velocity_columns(columns) -> list[int]:
+    """Indices of the columns named as the velocity of another column (``v_<j>`` beside ``q_<j>``, or ``v_<c>``
+    beside ``c``): the ``velocity_columns`` of the learner (``BayesianLGSSMMixture``)."""
+    names = list(columns)
+    return [i for i, name in enumerate(names) if any(velocity_name(other) == name for other in names if other != name)]
+
+
 def _label_codes(labels, trials):
     if all(label is None for label in labels):
         return None, []

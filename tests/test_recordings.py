@@ -260,3 +260,12 @@ def test_other_paths_are_refused_clearly(tmp_path):
         load_recordings(tmp_path / "nothing")
     refuse(write_csv(tmp_path / "dup.csv", ["trial", "a", "a"], [["T", 1, 2]] * 3), "header row names 'a' more than once")
     refuse(tmp_path / "empty", "--columns cannot pick 'time'", columns=["time"])
+
+
+def test_velocity_columns_are_the_columns_named_as_another_ones_velocity():
+    from balero.arm import OBS_NAMES
+    from balero.recordings import velocity_columns
+
+    assert velocity_columns(OBS_NAMES) == list(range(7, 14))
+    assert velocity_columns(["x", "v_y", "q_y", "v_x", "v_z"]) == [1, 3]  # v_z has no z beside it
+    assert velocity_columns(["a", "b"]) == []

@@ -35,6 +35,7 @@ from balero.learn.settings import (
     fit_settings,
     n_components_list,
     phase_grid,
+    velocity_index,
     seed_sequence,
 )
 
@@ -124,6 +125,12 @@ class BayesianLGSSMMixture(BaseEstimator):
             not blur it; each template also learns a log-normal law of its members' durations, which
             ``predict`` adds as evidence and ``sample`` plays movements back at (docs/math.md §15).
         phase_frames: frames of the phase grid (``time_base="phase"``). Default 100.
+        velocity_columns: indices of the columns that are time derivatives of others (velocities, per second),
+            or None (default). With ``time_base="phase"`` they are modelled per movement, not per second: each
+            sequence's velocities are multiplied by its T_n - 1 frames before resampling (a movement performed
+            faster has larger velocities but the same phase derivative), and a movement played back over T frames
+            divides them by T - 1, so generated velocities stay consistent with their angles at any duration
+            (docs/math.md §15.4). No effect on time-indexed templates, whose steps are already in real time.
         evidence_frames: coarsening (docs/math.md §15): each sequence's likelihood is raised to the power
             beta_n = min(1, evidence_frames / T_n), T_n its frames in the model (``phase_frames`` in phase), so
             that a sequence weighs as at most this many frames in q(z), q(Theta) and the bound. The frames of one
@@ -217,6 +224,7 @@ class BayesianLGSSMMixture(BaseEstimator):
         steady_state_tol=1e-13,
         time_base="time",
         phase_frames=100,
+        velocity_columns=None,
         evidence_frames=None,
         random_state=None,
         warm_start=False,
@@ -251,6 +259,7 @@ class BayesianLGSSMMixture(BaseEstimator):
         self.steady_state_tol = steady_state_tol
         self.time_base = time_base
         self.phase_frames = phase_frames
+        self.velocity_columns = velocity_columns
         self.evidence_frames = evidence_frames
         self.random_state = random_state
         self.warm_start = warm_start
@@ -283,6 +292,7 @@ class BayesianLGSSMMixture(BaseEstimator):
         """
         seqs = validate_sequences(sequences)
         settings = fit_settings(self)
+        self._velocity_index(seqs[0].shape[1])  # a bad velocity_columns is named before any work
         seqs, durations = self._on_model_grid(seqs)
         n_init = as_int("n_init", self.n_init, 1)
         n_jobs = -1 if self.n_jobs == -1 else as_int("n_jobs", self.n_jobs, 1)
@@ -383,7 +393,42 @@ class BayesianLGSSMMixture(BaseEstimator):
         durations = np.array([s.shape[0] for s in seqs], dtype=np.int64)
         if frames is None:
             return seqs, durations
-        return to_phase(seqs, frames), durations
+        return to_phase(self._velocities_per_movement(seqs), frames), durations
+
+    def _velocity_index(self, obs_dim) -> np.ndarray:
+        """The validated ``velocity_columns`` as an int array (empty when None or time-indexed)."""
+        idx = velocity_index(self.velocity_columns, obs_dim)
+        return idx if phase_grid(self) is not None else idx[:0]
+
+    def _velocities_per_movement(self, seqs):
+        """The sequences (recorded units) with their velocity columns times T_n - 1 (docs/math.md §15.4)."""
+        idx = self._velocity_index(seqs[0].shape[1])
+        if idx.size == 0:
+            return seqs
+        out = []
+        for seq in seqs:
+            seq = seq.copy()
+            seq[:, idx] *= seq.shape[0] - 1
+            out.append(seq)
+        return out
+
+    def _recorded_units(self, X, n_timesteps):
+        """Standardised frames (..., obs_dim) of a movement played over ``n_timesteps`` frames, in recorded units:
+        per-movement velocities are divided by ``n_timesteps - 1`` (per second again; docs/math.md §15.4)."""
+        scale, mean = self._played_units(n_timesteps)
+        return X * scale + mean
+
+    def _played_units(self, n_timesteps):
+        """(scale, mean) that map standardised frames of a movement played over ``n_timesteps`` frames to
+        recorded units."""
+        idx = self._velocity_index(self.mean_.size)
+        if idx.size == 0:
+            return self.scale_, self.mean_
+        scale, mean = self.scale_.copy(), self.mean_.copy()
+        per_frame = 1.0 / max(int(n_timesteps) - 1, 1)
+        scale[idx] *= per_frame
+        mean[idx] *= per_frame
+        return scale, mean
 
     def _fit_warm(self, seqs, settings):
         seqs, durations = self._on_model_grid(seqs)
@@ -539,9 +584,13 @@ class BayesianLGSSMMixture(BaseEstimator):
         if phase:
             # standardise the recorded frames (an overflow is then named at its recorded step, before resampling
             # blends it into its neighbours) and pack them as they are: resampling commutes with the affine map
-            seqs = [standardised(seq, i, standardisation) for i, seq in enumerate(seqs)]
+            seqs = [standardised(seq, i, standardisation)
+                    for i, seq in enumerate(self._velocities_per_movement(seqs))]
             standardisation = Standardisation(np.zeros_like(self.mean_), np.ones_like(self.scale_))
-        seqs, durations = self._on_model_grid(seqs)
+            durations = np.array([s.shape[0] for s in seqs], dtype=np.int64)
+            seqs = to_phase(seqs, phase_grid(self))
+        else:
+            seqs, durations = self._on_model_grid(seqs)
         data, order = pack_sequences(seqs, standardisation)
         hyper = self.hyper_
         T_new, T_mu = data.v.shape[0], hyper.mu.shape[1]
@@ -619,7 +668,8 @@ class BayesianLGSSMMixture(BaseEstimator):
             dict with ``A`` (H, H), ``B`` (V, H), ``mu`` (T_mu, H) (mu_t, zero rows where mu_mode="zero"),
             ``m1`` (H,) the initial-state mean, the diagonal variances ``var_1`` (H,), ``var_H`` (H,), ``var_V``
             (V,) (modes of their Gamma posteriors), and ``scale`` (V,), ``mean`` (V,): a standardised observation
-            v maps to recorded units as ``v * scale + mean``; ``time_map``: None for time-indexed templates, else
+            v maps to recorded units as ``v * scale + mean`` (with ``velocity_columns`` in phase, for the movement
+            played at the template's ``n_timesteps_``); ``time_map``: None for time-indexed templates, else
             the (n_timesteps_[k], phase_frames) matrix that plays the rollout's phase frames back in time
             (:meth:`time_map`).
 
@@ -629,10 +679,11 @@ class BayesianLGSSMMixture(BaseEstimator):
         self._check_fitted()
         k = component_index(component, self.n_templates_)
         var_H, var_V, var_1 = self._noise_covariances(k)
+        scale, mean = self._played_units(self.n_timesteps_[k])
         return {"A": self.post_.A[k], "B": self.post_.B[k], "mu": self.hyper_.mu[k], "m1": self.post_.m1[k],
                 "var_1": np.broadcast_to(var_1, self.post_.m1[k].shape).copy(),
                 "var_H": np.broadcast_to(var_H, self.post_.m1[k].shape).copy(),
-                "var_V": np.broadcast_to(var_V, self.mean_.shape).copy(), "scale": self.scale_, "mean": self.mean_,
+                "var_V": np.broadcast_to(var_V, self.mean_.shape).copy(), "scale": scale, "mean": mean,
                 "time_map": self.time_map(k)}
 
     def sample(self, n_samples=1, component=None, n_timesteps=None, random_state=None, noise=True,
@@ -684,7 +735,7 @@ class BayesianLGSSMMixture(BaseEstimator):
         X = np.stack([self._draw(k, T if frames is None else frames, rng, noise, add_observation_noise) for k in y])
         if frames is not None:  # docs/math.md §15: a phase trajectory, played back over T frames
             X = resampling_matrix(frames, T) @ X
-        return X * self.scale_ + self.mean_, y
+        return self._recorded_units(X, T), y
 
     def _draw(self, k, T, rng, noise, add_observation_noise):
         """One rollout of template k over T steps of its own index (standardised units)."""

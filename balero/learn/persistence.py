@@ -1,9 +1,9 @@
-"""On-disk format of a fitted :class:`~balero.learn.BayesianLGSSMMixture` (version 2; version 1 is read too).
+"""On-disk format of a fitted :class:`~balero.learn.BayesianLGSSMMixture` (version 3; versions 1 and 2 are read too).
 
 One ``.npz`` (zip) file, written atomically (temporary file in the same folder, fsync, ``os.replace``):
 
 - ``__metadata__``: uint8 bytes of a UTF-8 JSON object with ``format`` (``"balero.learn.BayesianLGSSMMixture"``),
-  ``version`` (1), ``params`` (the constructor arguments; a Generator ``random_state`` is stored as null),
+  ``version`` (3), ``params`` (the constructor arguments; a Generator ``random_state`` is stored as null),
   ``fitted`` (scalars and lists: ``gamma_``, ``K0_``, ``lower_bound_``, ``lower_bounds_``, ``n_iter_``,
   ``converged_``, ``n_templates_``, ``restarts_``, ``bound_decreases_``) and ``arrays`` (for every array: shape,
   dtype and SHA-256 of its bytes).
@@ -15,6 +15,9 @@ One ``.npz`` (zip) file, written atomically (temporary file in the same folder, 
   (:class:`~balero.learn.phase.DurationLaw`), (0, 4) for time-indexed templates. A version-1 file is a
   time-indexed model with the full likelihood (the parameters ``time_base``, ``phase_frames`` and
   ``evidence_frames`` did not exist) and loads as one.
+- Version 3 adds the parameter ``velocity_columns`` (docs/math.md §15.4), which changes what a phase model's
+  velocity columns mean. A version-2 file has none and loads with ``velocity_columns=None``, as it was fitted; an
+  older balero refuses a version-3 file by its version rather than misreading its velocities.
 
 ``load`` refuses, with a ``ValueError`` naming the problem, a file that is not a zip, is truncated, fails a zip CRC
 or a SHA-256 check, lacks a field, or has another format or version.
@@ -35,8 +38,8 @@ from balero.learn.parameters import Hyperparameters, ParameterPosterior
 from balero.learn.phase import DurationLaw
 
 FORMAT_NAME = "balero.learn.BayesianLGSSMMixture"
-FORMAT_VERSION = 2
-READABLE_VERSIONS = (1, 2)
+FORMAT_VERSION = 3
+READABLE_VERSIONS = (1, 2, 3)
 # the settings a version-1 file was fitted with, for the parameters that came later
 _VERSION_1_PARAMS = dict(time_base="time", evidence_frames=None)
 _TOP_ARRAYS = ("mean_", "scale_", "weights_", "responsibilities_", "n_timesteps_", "active_components_")

@@ -113,6 +113,24 @@ def phase_grid(est) -> int | None:
     return as_int("phase_frames", est.phase_frames, 2)
 
 
+def velocity_index(value, obs_dim: int) -> np.ndarray:
+    """``velocity_columns`` (None or distinct column indices in 0..obs_dim-1) as a sorted int array."""
+    if value is None:
+        return np.zeros(0, dtype=int)
+    if isinstance(value, (str, bytes)) or not hasattr(value, "__iter__"):
+        raise ValueError(f"velocity_columns must be None or a sequence of column indices, got {value!r:.100}")
+    values = list(value)
+    for v in values:
+        if isinstance(v, bool) or not isinstance(v, numbers.Integral):
+            raise ValueError(f"velocity_columns must hold integer column indices, got {v!r:.100}")
+        if not 0 <= int(v) < obs_dim:
+            raise ValueError(f"velocity_columns holds {int(v)}, outside the {obs_dim} columns (0..{obs_dim - 1})")
+    idx = np.array(sorted(int(v) for v in values), dtype=int)
+    if np.any(np.diff(idx) == 0):
+        raise ValueError(f"velocity_columns repeats a column: {values!r:.100}")
+    return idx
+
+
 def n_components_list(value) -> list[int]:
     """``n_components`` (an int or a sequence of ints >= 1) as a list."""
     if isinstance(value, numbers.Integral) and not isinstance(value, bool):

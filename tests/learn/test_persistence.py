@@ -134,7 +134,8 @@ def test_a_phase_model_round_trips_with_its_duration_laws(tmp_path, model_and_da
     _, seqs = model_and_data
     seqs = [s[: 12 + 2 * i] for i, s in enumerate(seqs)]  # durations that differ
     model = BayesianLGSSMMixture(n_components=2, hidden_dim=2, max_iter=5, random_state=0, phase_frames=10,
-                                 **{**LEARNERS["phase"], "evidence_frames": 8.0}).fit(seqs)
+                                 **{**LEARNERS["phase"], "evidence_frames": 8.0},
+                                 velocity_columns=[0]).fit(seqs)
     model.save(tmp_path / "m.npz")
     loaded = BayesianLGSSMMixture.load(tmp_path / "m.npz")
     np.testing.assert_array_equal(loaded.duration_law_.as_array(), model.duration_law_.as_array())
@@ -162,4 +163,15 @@ def test_a_version_1_file_loads_as_the_time_indexed_model_it_was(tmp_path, model
         np.savez(fh, **arrays)
     loaded = BayesianLGSSMMixture.load(path)
     assert loaded.time_base == "time" and loaded.evidence_frames is None and loaded.duration_law_ is None
+    np.testing.assert_array_equal(loaded.predict_proba(seqs), model.predict_proba(seqs))
+
+
+def test_a_version_2_file_loads_without_velocity_columns(tmp_path, model_and_data):
+    """Version 2 predates velocity_columns: its params lack it, and it loads as fitted, with none."""
+    model, seqs = model_and_data
+    path = tmp_path / "v2.npz"
+    model.save(path)
+    _edit_metadata(path, lambda meta: (meta.update(version=2), meta["params"].pop("velocity_columns")))
+    loaded = BayesianLGSSMMixture.load(path)
+    assert loaded.velocity_columns is None
     np.testing.assert_array_equal(loaded.predict_proba(seqs), model.predict_proba(seqs))

@@ -163,3 +163,52 @@ def test_learners_name_the_defaults_the_paper_and_the_phase_model():
     params = BayesianLGSSMMixture().get_params()
     assert {k: params[k] for k in LEARNERS["time"]} == LEARNERS["time"]
     assert set(LEARNER_NAMES) == set(LEARNERS)
+
+
+def _angles_and_velocities(rng, n=10, tempo=0.2):
+    """One shape recorded at different tempos: 2 angle columns, then their velocities per frame (the
+    derivative of the angles, as a recording's velocity estimate is)."""
+    seqs = []
+    for _ in range(n):
+        T = int(round(80 * (1 + rng.uniform(-tempo, tempo))))
+        u = np.linspace(0, 1, T)
+        q = np.stack([np.sin(np.pi * u) ** 2, 0.5 * np.sin(2 * np.pi * u)], axis=1)
+        q = q + 0.002 * rng.standard_normal(q.shape)
+        seqs.append(np.hstack([q, np.gradient(q, axis=0)]))
+    return seqs
+
+
+@pytest.mark.parametrize("duration_factor", [1.0, 0.6, 1.7])
+def test_phase_velocities_stay_the_derivative_of_the_angles_at_any_duration(duration_factor):
+    """With velocity_columns, a movement played over T frames has velocities that are its angles' derivative per
+    frame; without, they keep the members' magnitudes whatever T, so at 0.6 or 1.7 times the nominal duration
+    they are off by the same factor."""
+    seqs = _angles_and_velocities(np.random.default_rng(8))
+
+    def played(**kw):
+        model = BayesianLGSSMMixture(n_components=1, hidden_dim=3, max_iter=40, random_state=0,
+                                     **{**LEARNERS["phase"], **kw}).fit(seqs)
+        T = int(round(duration_factor * model.n_timesteps_[0]))
+        X, _ = model.sample(1, component=0, n_timesteps=T, noise=False)
+        q, v = X[0, :, :2], X[0, :, 2:]
+        return np.sqrt(np.mean((v - np.gradient(q, axis=0)) ** 2) / np.mean(v ** 2)), model, T  # relative RMS
+
+    err, model, T = played(velocity_columns=[2, 3])
+    assert err < 0.03
+    # the conditioning path: generative_parameters' scale and mean play the phase rollout at the nominal duration
+    p = model.generative_parameters(0)
+    mean, _ = model.sample(1, component=0, noise=False)
+    phase_mean = model._draw(0, model.phase_frames, np.random.default_rng(0), False, False)
+    np.testing.assert_allclose(mean[0], p["time_map"] @ phase_mean * p["scale"] + p["mean"], atol=1e-12)
+    # and recognition sees the members' velocities in the same per-movement units
+    assert np.all(np.isfinite(model.score_samples(seqs)))
+    if duration_factor != 1.0:
+        err_plain, _, _ = played()
+        assert err_plain > 0.3
+
+
+def test_velocity_columns_are_checked():
+    seqs = _angles_and_velocities(np.random.default_rng(9), n=3)
+    for bad, match in [([4], "outside"), ([2, 2], "repeats"), ("23", "sequence"), ([2.5], "integer")]:
+        with pytest.raises(ValueError, match=match):
+            BayesianLGSSMMixture(n_components=1, hidden_dim=2, max_iter=2, velocity_columns=bad).fit(seqs)
