@@ -19,6 +19,10 @@ All four ship inside the sktime wheel (no download). The peers:
 - ``var1-kmeans(K)``: k-means told K on each sequence's least-squares VAR(1) coefficients (a dynamics peer).
 - ``bgm``: scikit-learn's BayesianGaussianMixture on 20 PCA components of the resampled features, 30 components,
   not told K.
+- ``bic-kmeans``: k-means on the same 20 PCA components with K chosen by BIC (2 to 20) under a mixture of
+  isotropic Gaussians of one shared variance: the likelihood view of k-means, not told K.
+- ``silhouette-kmeans``: k-means on the resampled features with K chosen by the silhouette (2 to 20): a
+  geometric criterion, not told K.
 - ``balero``: ``BayesianLGSSMMixture`` not told K, with the settings given on the command line (defaults: the
   estimator's own, ``--learner`` one of ``balero.learn.LEARNERS``, ``--evidence-frames``, ``--hidden-dim``,
   ``--components``, ``--max-iter``).
@@ -40,7 +44,7 @@ import traceback
 import numpy as np
 from sklearn.cluster import KMeans
 from sklearn.decomposition import PCA
-from sklearn.metrics import adjusted_rand_score, normalized_mutual_info_score
+from sklearn.metrics import adjusted_rand_score, normalized_mutual_info_score, silhouette_score
 from sklearn.mixture import BayesianGaussianMixture
 
 
@@ -104,6 +108,42 @@ def peer_bgm(seqs, K):
     return [BayesianGaussianMixture(n_components=30, max_iter=1000, random_state=s).fit_predict(Z) for s in range(3)]
 
 
+K_RANGE = range(2, 21)
+
+
+def _shape_pcs(seqs):
+    F = resampled(seqs, 100).reshape(len(seqs), -1)
+    return PCA(min(20, len(seqs) - 1, F.shape[1]), random_state=0).fit_transform(F)
+
+
+def peer_bic_kmeans(seqs, K):
+    """K by BIC: -2 log-likelihood of the hard k-means partition under isotropic Gaussians with one shared variance
+    (and the partition's mixing weights) + (K d + K) log N, the K d means, the K - 1 weights and the variance."""
+    Z = _shape_pcs(seqs)
+    N, d = Z.shape
+    best = None
+    for k in (k for k in K_RANGE if k < N):
+        km = KMeans(k, n_init=10, random_state=0).fit(Z)
+        var = km.inertia_ / (N * d)
+        counts = np.bincount(km.labels_, minlength=k)
+        loglik = -0.5 * N * d * (np.log(2 * np.pi * var) + 1) + np.sum(counts * np.log(np.maximum(counts, 1) / N))
+        bic = -2 * loglik + (k * d + k) * np.log(N)
+        if best is None or bic < best[0]:
+            best = (bic, km.labels_)
+    return [best[1]]
+
+
+def peer_silhouette_kmeans(seqs, K):
+    F = resampled(seqs, 100).reshape(len(seqs), -1)
+    best = None
+    for k in (k for k in K_RANGE if k < len(seqs)):
+        labels = KMeans(k, n_init=10, random_state=0).fit_predict(F)
+        s = silhouette_score(F, labels)
+        if best is None or s > best[0]:
+            best = (s, labels)
+    return [best[1]]
+
+
 def balero_fit(seqs, K, args):
     from balero.learn import LEARNERS, BayesianLGSSMMixture
 
@@ -134,7 +174,8 @@ def peer_var1(seqs, K):
     return [KMeans(K, n_init=10, random_state=s).fit_predict(F) for s in range(3)]
 
 
-METHODS = {"kmeans(K)": peer_kmeans, "dtw-kmeans(K)": peer_dtw, "var1-kmeans(K)": peer_var1, "bgm": peer_bgm}
+METHODS = {"kmeans(K)": peer_kmeans, "dtw-kmeans(K)": peer_dtw, "var1-kmeans(K)": peer_var1, "bgm": peer_bgm,
+           "bic-kmeans": peer_bic_kmeans, "silhouette-kmeans": peer_silhouette_kmeans}
 
 
 def main(argv=None):
@@ -149,7 +190,7 @@ def main(argv=None):
     parser.add_argument("--learner", default="time", help="one of balero.learn.LEARNERS (default: %(default)s)")
     parser.add_argument("--evidence-frames", type=float, default=None, help="coarsening (docs/math.md §15)")
     args = parser.parse_args(argv)
-    print(f"{'data set':16s} {'method':14s} {'K found':>8s} {'K true':>6s} {'ARI':>6s} {'NMI':>6s} {'s':>7s}")
+    print(f"{'data set':16s} {'method':17s} {'K found':>8s} {'K true':>6s} {'ARI':>6s} {'NMI':>6s} {'s':>7s}")
     for name in args.datasets:
         seqs, labels = load(name)
         K = int(labels.max()) + 1
@@ -159,7 +200,7 @@ def main(argv=None):
             try:
                 preds = fn(seqs, K, args) if method == "balero" else fn(seqs, K)
             except Exception as err:  # a crash is a result here: print it and go on
-                print(f"{name:16s} {method:14s} CRASHED: {type(err).__name__}: {err}")
+                print(f"{name:16s} {method:17s} CRASHED: {type(err).__name__}: {err}")
                 traceback.print_exc(limit=3)
                 continue
             seconds = (time.perf_counter() - t0) / len(preds)
@@ -167,7 +208,7 @@ def main(argv=None):
             k_found, ari, nmi = scores[len(scores) // 2]
             if method == "balero":
                 method = f"balero:{args.learner}" + (f",c={args.evidence_frames:g}" if args.evidence_frames else "")
-            print(f"{name:16s} {method:14s} {k_found:8d} {K:6d} {ari:6.3f} {nmi:6.3f} {seconds:7.1f}", flush=True)
+            print(f"{name:16s} {method:17s} {k_found:8d} {K:6d} {ari:6.3f} {nmi:6.3f} {seconds:7.1f}", flush=True)
 
 
 if __name__ == "__main__":

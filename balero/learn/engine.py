@@ -71,19 +71,21 @@ class Settings(NamedTuple):
     merge_iter: int
     merge_tol: float
     steady_state_tol: float
-    evidence_frames: float | None = None  # docs/math.md §15: the coarsened likelihood; None is the paper's
+    evidence_frames: float | None = None  # docs/math.md §15.3: the coarsened likelihood; None is the paper's
+    power: float = 1.0  # docs/math.md §15.3: the tempered likelihood; 1 is the paper's
 
 
-def likelihood_power(lengths: np.ndarray, evidence_frames: float | None) -> np.ndarray:
-    """(N,) power beta_n = min(1, evidence_frames / T_n) of each sequence's likelihood (docs/math.md §15).
+def likelihood_power(lengths: np.ndarray, evidence_frames: float | None, power: float = 1.0) -> np.ndarray:
+    """(N,) power beta_n = min(power, evidence_frames / T_n) of each sequence's likelihood (docs/math.md §15.3).
 
-    A sequence then weighs in the bound, in q(z) and in q(Theta) as at most ``evidence_frames`` frames; None gives
-    beta = 1, the paper's likelihood.
+    A sequence then weighs in the bound, in q(z) and in q(Theta) as ``power`` times its frames, and as at most
+    ``evidence_frames`` frames; ``power=1`` with ``evidence_frames=None`` gives beta = 1, the paper's likelihood.
     """
     lengths = np.asarray(lengths, dtype=float)
+    beta = np.full_like(lengths, float(power))
     if evidence_frames is None:
-        return np.ones_like(lengths)
-    return np.minimum(1.0, float(evidence_frames) / lengths)
+        return beta
+    return np.minimum(beta, float(evidence_frames) / lengths)
 
 
 class RestartState(NamedTuple):
@@ -246,7 +248,7 @@ def initial_restart(data: SequenceData, settings: Settings, K: int, rng: np.rand
     sums0 = CovarianceSums(*(np.broadcast_to(x, (x.shape[0], K, H, H)) for x in sums0))
     hyper = parameters.initial_hyperparameters(K, T, H, settings.priors, settings.mu_precision)
     hyper = hyper._replace(omega=np.full(K, settings.initial_mean_precision))
-    beta = likelihood_power(data.lengths, settings.evidence_frames)
+    beta = likelihood_power(data.lengths, settings.evidence_frames, settings.power)
     stats = sufficient_statistics(r * beta[:, None], m0, data, sums0, m_shared=True)
     post = parameters.update_parameters(stats, hyper, settings.priors)
     return RestartState(r=r, post=post, hyper=hyper, gamma=settings.concentration, K0=K, components=np.arange(K))
@@ -292,7 +294,7 @@ def run_restart(data: SequenceData, settings: Settings, state: RestartState, max
     after_z = None
     # docs/math.md §15: every L below is the coarsened beta_n L_nk, so q(z), F and the merge scores see the
     # tempered likelihood, and q(Theta) the beta-weighted statistics
-    beta = likelihood_power(data.lengths, settings.evidence_frames)[:, None]
+    beta = likelihood_power(data.lengths, settings.evidence_frames, settings.power)[:, None]
 
     def smooth(post, hyper, K):
         n_threads = settings.n_threads if K * T * N * H >= THREAD_MIN_WORK else 1

@@ -139,6 +139,9 @@ class BayesianLGSSMMixture(BaseEstimator):
             paper). docs/bound-analysis.md §10 measures it: on BasicMotions (``hidden_dim=6``) 20 finds the 4
             activities where the full likelihood finds 15 templates; on the shipped demonstrations it merges
             styles.
+        likelihood_power: tempering (docs/math.md §15.3): every sequence's likelihood is raised to this power
+            beta in (0, 1] (with ``evidence_frames`` too, to the smaller of the two), so a sequence weighs as
+            beta times its frames. Default 1.0: the full likelihood (the paper).
         random_state: None, an int or a ``np.random.Generator``; every restart's seed is spawned from it with
             ``np.random.SeedSequence``, so results do not depend on ``n_jobs``.
         warm_start: continue from the fitted state (same sequences) instead of restarting.
@@ -226,6 +229,7 @@ class BayesianLGSSMMixture(BaseEstimator):
         phase_frames=100,
         velocity_columns=None,
         evidence_frames=None,
+        likelihood_power=1.0,
         random_state=None,
         warm_start=False,
         verbose=0,
@@ -261,6 +265,7 @@ class BayesianLGSSMMixture(BaseEstimator):
         self.phase_frames = phase_frames
         self.velocity_columns = velocity_columns
         self.evidence_frames = evidence_frames
+        self.likelihood_power = likelihood_power
         self.random_state = random_state
         self.warm_start = warm_start
         self.verbose = verbose
@@ -607,7 +612,7 @@ class BayesianLGSSMMixture(BaseEstimator):
             hyper = hyper._replace(mu=mu, mu_var=mu_var)
         tols = (self.merge_tol, self.steady_state_tol)
         L, _ = engine.e_step(data, self.post_, hyper, self.component_batch_size, tols, keep_covariances=False)
-        L = L * engine.likelihood_power(data.lengths, self.evidence_frames)[:, None]
+        L = L * engine.likelihood_power(data.lengths, self.evidence_frames, self.likelihood_power)[:, None]
         inv = np.empty_like(order)
         inv[order] = np.arange(order.size)
         L = L[inv]

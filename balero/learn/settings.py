@@ -102,7 +102,15 @@ def fit_settings(est) -> engine.Settings:
         merge_tol=as_float("merge_tol", est.merge_tol, 0.0, strict=False),
         steady_state_tol=as_float("steady_state_tol", est.steady_state_tol, 0.0, strict=False),
         evidence_frames=None if est.evidence_frames is None else as_float("evidence_frames", est.evidence_frames, 0.0),
+        power=_power(est.likelihood_power),
     )
+
+
+def _power(value) -> float:
+    power = as_float("likelihood_power", value, 0.0)
+    if power > 1.0:
+        raise ValueError(f"likelihood_power must be in (0, 1], got {power!r}: a power above 1 would count frames twice")
+    return power
 
 
 def phase_grid(est) -> int | None:

@@ -212,3 +212,23 @@ def test_velocity_columns_are_checked():
     for bad, match in [([4], "outside"), ([2, 2], "repeats"), ("23", "sequence"), ([2.5], "integer")]:
         with pytest.raises(ValueError, match=match):
             BayesianLGSSMMixture(n_components=1, hidden_dim=2, max_iter=2, velocity_columns=bad).fit(seqs)
+
+
+def test_a_likelihood_power_is_the_coarsening_of_equal_lengths_and_keeps_the_ascent():
+    """On the phase grid every sequence has phase_frames frames, so a power beta is evidence_frames = beta M; under
+    time it tempers sequences of any length, and the bound still never drops."""
+    seqs, _ = _two_shapes(np.random.default_rng(10), n_per=4)
+    powered = _fit(seqs, likelihood_power=0.25)
+    capped = _fit(seqs, evidence_frames=0.25 * 100)
+    assert powered.lower_bounds_ == capped.lower_bounds_
+    tempered = BayesianLGSSMMixture(n_components=4, hidden_dim=3, max_iter=30, random_state=0,
+                                    likelihood_power=0.3).fit(seqs)
+    b = np.asarray(tempered.lower_bounds_)
+    ok = np.diff(b) >= -1e-9 * np.abs(b[1:])
+    ok[[i for i in tempered.prune_iterations_ if i < ok.size]] = True
+    assert ok.all() and tempered.bound_decreases_ == []
+    full = BayesianLGSSMMixture(n_components=4, hidden_dim=3, max_iter=30, random_state=0).fit(seqs)
+    assert not np.allclose(full.lower_bounds_[-1], tempered.lower_bounds_[-1])
+    for bad in (0.0, 1.5, -1, "x"):
+        with pytest.raises(ValueError, match="likelihood_power"):
+            BayesianLGSSMMixture(likelihood_power=bad).fit(seqs)
