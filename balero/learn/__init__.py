@@ -35,9 +35,10 @@ Example::
 from balero.learn.mixture import BayesianLGSSMMixture, ConvergenceWarning
 
 LEARNERS = {
-    "time": dict(time_base="time", evidence_frames=None, mu_mode="zero"),
-    "paper": dict(time_base="time", evidence_frames=None, mu_mode="free"),
-    "phase": dict(time_base="phase", evidence_frames=None, mu_mode="free"),
+    "tempered": dict(time_base="time", evidence_frames=None, likelihood_power=0.2, mu_mode="zero"),
+    "time": dict(time_base="time", evidence_frames=None, likelihood_power=1.0, mu_mode="zero"),
+    "paper": dict(time_base="time", evidence_frames=None, likelihood_power=1.0, mu_mode="free"),
+    "phase": dict(time_base="phase", evidence_frames=None, likelihood_power=1.0, mu_mode="free"),
 }
 
 __all__ = ["BayesianLGSSMMixture", "ConvergenceWarning", "LEARNERS"]

@@ -15,9 +15,10 @@ One ``.npz`` (zip) file, written atomically (temporary file in the same folder, 
   (:class:`~balero.learn.phase.DurationLaw`), (0, 4) for time-indexed templates. A version-1 file is a
   time-indexed model with the full likelihood (the parameters ``time_base``, ``phase_frames`` and
   ``evidence_frames`` did not exist) and loads as one.
-- Version 3 adds the parameter ``velocity_columns`` (docs/math.md §15.4), which changes what a phase model's
-  velocity columns mean. A version-2 file has none and loads with ``velocity_columns=None``, as it was fitted; an
-  older balero refuses a version-3 file by its version rather than misreading its velocities.
+- Version 3 adds the parameters ``velocity_columns`` (docs/math.md §15.4), which changes what a phase model's
+  velocity columns mean, and ``likelihood_power`` (§15.3), whose default is no longer the full likelihood. A
+  version-1 or 2 file has neither and loads as it was fitted: ``velocity_columns=None``, ``likelihood_power=1``. An
+  older balero refuses a version-3 file by its version rather than misreading it.
 
 ``load`` refuses, with a ``ValueError`` naming the problem, a file that is not a zip, is truncated, fails a zip CRC
 or a SHA-256 check, lacks a field, or has another format or version.
@@ -156,6 +157,8 @@ def load_mixture(cls, path):
         params = dict(meta["params"])
         if meta["version"] == 1:
             params.update(_VERSION_1_PARAMS)
+        if meta["version"] < 3:  # fitted before likelihood_power existed: with the full likelihood
+            params.setdefault("likelihood_power", 1.0)
         model = cls(**params)
         model.post_ = ParameterPosterior(**{f: arrays[f"post.{f}"] for f in ParameterPosterior._fields})
         model.hyper_ = Hyperparameters(**{f: arrays[f"hyper.{f}"] for f in Hyperparameters._fields})

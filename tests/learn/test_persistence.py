@@ -167,11 +167,15 @@ def test_a_version_1_file_loads_as_the_time_indexed_model_it_was(tmp_path, model
 
 
 def test_a_version_2_file_loads_without_velocity_columns(tmp_path, model_and_data):
-    """Version 2 predates velocity_columns: its params lack it, and it loads as fitted, with none."""
-    model, seqs = model_and_data
+    """Version 2 predates velocity_columns and likelihood_power: it loads as fitted, with none and the full
+    likelihood."""
+    _, seqs = model_and_data
+    model = BayesianLGSSMMixture(n_components=3, hidden_dim=2, max_iter=5, random_state=4,
+                                 likelihood_power=1.0).fit(seqs)  # as a version-2 model was fitted
     path = tmp_path / "v2.npz"
     model.save(path)
-    _edit_metadata(path, lambda meta: (meta.update(version=2), meta["params"].pop("velocity_columns")))
+    _edit_metadata(path, lambda meta: (meta.update(version=2), meta["params"].pop("velocity_columns"),
+                                       meta["params"].pop("likelihood_power")))
     loaded = BayesianLGSSMMixture.load(path)
-    assert loaded.velocity_columns is None
+    assert loaded.velocity_columns is None and loaded.likelihood_power == 1.0
     np.testing.assert_array_equal(loaded.predict_proba(seqs), model.predict_proba(seqs))

@@ -232,3 +232,4 @@ def test_a_likelihood_power_is_the_coarsening_of_equal_lengths_and_keeps_the_asc
     for bad in (0.0, 1.5, -1, "x"):
         with pytest.raises(ValueError, match="likelihood_power"):
             BayesianLGSSMMixture(likelihood_power=bad).fit(seqs)
+
