@@ -163,7 +163,7 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-LEARNER_NAMES = ("tempered", "time", "paper", "phase")  # balero.learn.LEARNERS' keys, without importing the learner for --help
+LEARNER_NAMES = ("time", "paper", "phase")  # balero.learn.LEARNERS' keys, without importing the learner for --help
 
 
 def _learner_argument(parser) -> None:

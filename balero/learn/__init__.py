@@ -21,7 +21,7 @@ modules:
 :data:`LEARNERS` names three settings of the estimator, to compare on the same data: ``"time"`` (the defaults:
 time-indexed, the full likelihood, mu_t = 0 while templates are chosen, then refined free), ``"paper"``
 ([CKP08]'s model: time-indexed, the full likelihood, free mu_t) and ``"phase"`` (phase-indexed templates with
-duration laws and free mu_t, docs/math.md §15). The coarsened likelihood (``evidence_frames``) combines with any.
+duration laws and free mu_t, docs/math.md §15). The coarsened and the tempered likelihood (``evidence_frames``, ``likelihood_power``) combine with any.
 
 Example::
 
@@ -35,7 +35,6 @@ Example::
 from balero.learn.mixture import BayesianLGSSMMixture, ConvergenceWarning
 
 LEARNERS = {
-    "tempered": dict(time_base="time", evidence_frames=None, likelihood_power=0.2, mu_mode="zero"),
     "time": dict(time_base="time", evidence_frames=None, likelihood_power=1.0, mu_mode="zero"),
     "paper": dict(time_base="time", evidence_frames=None, likelihood_power=1.0, mu_mode="free"),
     "phase": dict(time_base="phase", evidence_frames=None, likelihood_power=1.0, mu_mode="free"),

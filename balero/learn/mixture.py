@@ -141,7 +141,10 @@ class BayesianLGSSMMixture(BaseEstimator):
             styles.
         likelihood_power: tempering (docs/math.md §15.3): every sequence's likelihood is raised to this power
             beta in (0, 1] (with ``evidence_frames`` too, to the smaller of the two), so a sequence weighs as
-            beta times its frames. Default 1.0: the full likelihood (the paper).
+            beta times its frames. It sets how different two groups of movements must be to be two templates.
+            Default 1.0: the full likelihood (the paper). docs/bound-analysis.md §11 measures it: on the shipped
+            demonstrations 0.2 gives 9 templates from 20 starting components, but the bound then prefers the 3-5
+            templates that more starting components reach.
         random_state: None, an int or a ``np.random.Generator``; every restart's seed is spawned from it with
             ``np.random.SeedSequence``, so results do not depend on ``n_jobs``.
         warm_start: continue from the fitted state (same sequences) instead of restarting.
@@ -193,8 +196,6 @@ class BayesianLGSSMMixture(BaseEstimator):
             and ``iteration``: the index into lower_bounds_ of the bound after the merge stage (that of the last
             kept merge; lower_bounds_ only rises there).
     """
-
-    _FORMAT_VERSION = 2
 
     def __init__(
         self,

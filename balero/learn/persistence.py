@@ -16,9 +16,9 @@ One ``.npz`` (zip) file, written atomically (temporary file in the same folder, 
   time-indexed model with the full likelihood (the parameters ``time_base``, ``phase_frames`` and
   ``evidence_frames`` did not exist) and loads as one.
 - Version 3 adds the parameters ``velocity_columns`` (docs/math.md §15.4), which changes what a phase model's
-  velocity columns mean, and ``likelihood_power`` (§15.3), whose default is no longer the full likelihood. A
-  version-1 or 2 file has neither and loads as it was fitted: ``velocity_columns=None``, ``likelihood_power=1``. An
-  older balero refuses a version-3 file by its version rather than misreading it.
+  velocity columns mean, and ``likelihood_power`` (§15.3). A version-1 or 2 file has neither and loads as it was
+  fitted: ``velocity_columns=None``, ``likelihood_power=1``, whatever the defaults are now. An older balero
+  refuses a version-3 file by its version rather than misreading it.
 
 ``load`` refuses, with a ``ValueError`` naming the problem, a file that is not a zip, is truncated, fails a zip CRC
 or a SHA-256 check, lacks a field, or has another format or version.

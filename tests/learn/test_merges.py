@@ -50,8 +50,10 @@ def test_kept_merges_raise_the_bound_and_join_a_split_style(one_style):
 
 def test_without_a_kept_merge_the_fit_is_the_plain_fit(small_data):
     seqs, _ = small_data
-    plain = BayesianLGSSMMixture(n_components=3, hidden_dim=3, max_iter=30, random_state=0).fit(seqs)
-    tried = BayesianLGSSMMixture(n_components=3, hidden_dim=3, max_iter=30, random_state=0, merge_moves=2).fit(seqs)
+    # the full likelihood, under which no merge of this data raises the bound (at likelihood_power=0.2 one does)
+    kw = dict(n_components=3, hidden_dim=3, max_iter=30, random_state=0, **LEARNERS["time"])
+    plain = BayesianLGSSMMixture(**kw).fit(seqs)
+    tried = BayesianLGSSMMixture(**kw, merge_moves=2).fit(seqs)
     assert tried.merges_ == [] and tried.lower_bounds_ == plain.lower_bounds_
     np.testing.assert_array_equal(tried.predict_proba(seqs), plain.predict_proba(seqs))
 
