@@ -169,8 +169,29 @@ LEARNER_NAMES = ("time", "paper", "phase")  # balero.learn.LEARNERS' keys, witho
 def _learner_argument(parser) -> None:
     parser.add_argument("--learner", choices=LEARNER_NAMES, default="time",
                         help="time: time-indexed templates (the default); paper: the paper's model (free mu_t); "
-                             "phase: phase-indexed templates with duration laws and a coarsened likelihood "
-                             "(docs/math.md §15)")
+                             "phase: phase-indexed templates with duration laws (docs/math.md §15)")
+    parser.add_argument("--likelihood-power", type=_power, default=None, metavar="B",
+                        help="temper every sequence's likelihood to the power B in (0, 1] (default: the "
+                             "learner's, 1): lower merges templates (docs/math.md §15.3, bound-analysis.md §11)")
+
+
+def _power(text):
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a number in (0, 1], got {text}") from None
+    if not 0.0 < value <= 1.0:
+        raise argparse.ArgumentTypeError(f"must be a number in (0, 1], got {text}")
+    return value
+
+
+def _with_power(config, args):
+    """``config`` with ``--likelihood-power`` added to its learner options."""
+    from dataclasses import replace
+
+    if args.likelihood_power is None:
+        return config
+    return replace(config, learner_options={**config.learner_options, "likelihood_power": args.likelihood_power})
 
 
 def _fail(message) -> int:
@@ -189,7 +210,7 @@ def _cmd_run(args) -> int:
                  "learner": args.learner}
     if args.rollouts:
         overrides["n_rollouts"] = args.rollouts
-    config = StudyConfig.quick(**overrides) if args.quick else StudyConfig(**overrides)
+    config = _with_power(StudyConfig.quick(**overrides) if args.quick else StudyConfig(**overrides), args)
     if args.data is not None and not Path(args.data).exists():
         return _fail(f"no dataset at {args.data}")
     report = run_study(config)
@@ -218,7 +239,7 @@ def _cmd_learn(args) -> int:
     config = StudyConfig(data=data, hidden_dim=args.hidden_dim, n_components=tuple(args.components),
                          n_init=args.n_init, max_iter=args.max_iter, seed=args.seed, jobs=args.jobs,
                          learner=args.learner, learner_options=options)
-    library = learn_library(dataset, config)
+    library = learn_library(dataset, _with_power(config, args))
     library.save(args.out)
     print(library.describe())
     print(f"saved to {args.out}")

@@ -119,5 +119,26 @@ def test_learn_with_the_phase_learner_saves_a_phase_library(tmp_path, capsys):
     assert library.info["learner"] == "phase"
     lengths = [len(data.sequences[i]) for i in pick]
     assert min(lengths) <= library.model.n_timesteps_.min() <= max(lengths)
+    # the study passes the arm's v_<j> columns, so phase velocities are per movement (docs/math.md §15.4)
+    assert library.model.velocity_columns == list(range(7, 14))
     with pytest.raises(SystemExit):
         main(["learn", "default", "--out", str(tmp_path / "x"), "--learner", "nope"])
+
+
+def test_learn_takes_a_likelihood_power_and_refuses_one_outside_zero_one(tmp_path, capsys):
+    import numpy as np
+
+    from balero import demos
+    from balero.library import TemplateLibrary
+
+    data = demos.load_default()
+    pick = np.concatenate([np.nonzero(data.labels == style)[0][:2] for style in (0, 1)])
+    demos.save(data.subset(pick), tmp_path / "four.npz")
+    args = ["learn", str(tmp_path / "four.npz"), "--out", str(tmp_path / "lib"), "--hidden-dim", "3",
+            "--max-iter", "3", "--jobs", "1", "--components", "2", "--likelihood-power", "0.3"]
+    assert main(args) == 0
+    assert TemplateLibrary.load(tmp_path / "lib").model.likelihood_power == 0.3
+    for bad in ("0", "1.5", "x"):
+        with pytest.raises(SystemExit):
+            main(args[:-1] + [bad])
+    assert "(0, 1]" in capsys.readouterr().err
