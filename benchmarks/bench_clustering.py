@@ -24,7 +24,8 @@ All four ship inside the sktime wheel (no download). The peers:
 - ``silhouette-kmeans``: k-means on the resampled features with K chosen by the silhouette (2 to 20): a
   geometric criterion, not told K.
 - ``balero``: ``BayesianLGSSMMixture`` not told K, with the settings given on the command line (defaults: the
-  estimator's own, ``--learner`` one of ``balero.learn.LEARNERS``, ``--evidence-frames``, ``--hidden-dim``,
+  estimator's own, ``--learner`` one of ``balero.learn.LEARNERS``, ``--evidence-frames``, ``--likelihood-power``,
+  ``--hidden-dim``,
   ``--components``, ``--max-iter``).
 
 Run (needs the ``bench`` extra: ``pip install -e ".[bench]"``)::
@@ -150,6 +151,8 @@ def balero_fit(seqs, K, args):
     kw = {"random_state": 0, "n_jobs": args.jobs, **LEARNERS[args.learner]}
     if args.evidence_frames:
         kw["evidence_frames"] = args.evidence_frames
+    if args.likelihood_power:
+        kw["likelihood_power"] = args.likelihood_power
     if args.hidden_dim:
         kw["hidden_dim"] = args.hidden_dim
     if args.components:
@@ -188,7 +191,8 @@ def main(argv=None):
     parser.add_argument("--n-init", type=int, default=None)
     parser.add_argument("--jobs", type=int, default=2)
     parser.add_argument("--learner", default="time", help="one of balero.learn.LEARNERS (default: %(default)s)")
-    parser.add_argument("--evidence-frames", type=float, default=None, help="coarsening (docs/math.md §15)")
+    parser.add_argument("--evidence-frames", type=float, default=None, help="coarsening (docs/math.md §15.3)")
+    parser.add_argument("--likelihood-power", type=float, default=None, help="tempering (docs/math.md §15.3)")
     args = parser.parse_args(argv)
     print(f"{'data set':16s} {'method':17s} {'K found':>8s} {'K true':>6s} {'ARI':>6s} {'NMI':>6s} {'s':>7s}")
     for name in args.datasets:
@@ -207,7 +211,8 @@ def main(argv=None):
             scores = sorted((score(labels, p) for p in preds), key=lambda s: s[1])
             k_found, ari, nmi = scores[len(scores) // 2]
             if method == "balero":
-                method = f"balero:{args.learner}" + (f",c={args.evidence_frames:g}" if args.evidence_frames else "")
+                method = (f"balero:{args.learner}" + (f",c={args.evidence_frames:g}" if args.evidence_frames else "")
+                          + (f",b={args.likelihood_power:g}" if args.likelihood_power else ""))
             print(f"{name:16s} {method:17s} {k_found:8d} {K:6d} {ari:6.3f} {nmi:6.3f} {seconds:7.1f}", flush=True)
 
 
