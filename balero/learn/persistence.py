@@ -62,7 +62,7 @@ _FITTED_SCALARS = (
 def _jsonable(value):
     if isinstance(value, np.random.Generator):
         return None
-    if isinstance(value, (tuple, list)):
+    if isinstance(value, (tuple, list, range)):
         return [_jsonable(v) for v in value]
     if isinstance(value, dict):
         return {k: _jsonable(v) for k, v in value.items()}

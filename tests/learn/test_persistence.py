@@ -135,7 +135,7 @@ def test_a_phase_model_round_trips_with_its_duration_laws(tmp_path, model_and_da
     seqs = [s[: 12 + 2 * i] for i, s in enumerate(seqs)]  # durations that differ
     model = BayesianLGSSMMixture(n_components=2, hidden_dim=2, max_iter=5, random_state=0, phase_frames=10,
                                  **{**LEARNERS["phase"], "evidence_frames": 8.0},
-                                 velocity_columns=[0]).fit(seqs)
+                                 velocity_columns=range(1)).fit(seqs)  # any sequence of indices
     model.save(tmp_path / "m.npz")
     loaded = BayesianLGSSMMixture.load(tmp_path / "m.npz")
     np.testing.assert_array_equal(loaded.duration_law_.as_array(), model.duration_law_.as_array())
@@ -144,6 +144,7 @@ def test_a_phase_model_round_trips_with_its_duration_laws(tmp_path, model_and_da
                                   model.sample(2, component=0, random_state=1)[0])
     np.testing.assert_array_equal(loaded.sample_durations(4, 0, random_state=2),
                                   model.sample_durations(4, 0, random_state=2))
+    assert loaded.velocity_columns == [0]
 
 
 def test_a_version_1_file_loads_as_the_time_indexed_model_it_was(tmp_path, model_and_data):
