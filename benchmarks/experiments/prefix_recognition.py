@@ -1,0 +1,76 @@
+"""An experiment: recognising a movement while it unfolds, from the first part of its recording.
+
+A time-indexed template's evidence for a prefix of t frames is the filter's over those t steps (docs/math.md §4:
+the bound L_nk needs no future frames), so ``predict_proba`` on a prefix is already the posterior over templates
+given what has been seen. This fits the default learner (``LEARNERS["time"]``) on two thirds of the shipped
+demonstrations (a seeded split), then, for every held-out recording and each prefix fraction, prints how often
+the template chosen from the prefix is the one chosen from the whole recording, and how often its members'
+majority style is the recording's style. Run::
+
+    python benchmarks/experiments/prefix_recognition.py                    # the quick study's fit, about 2 min
+    python benchmarks/experiments/prefix_recognition.py --max-iter 150 --mu-refine-iter 50
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from bench_clustering import load  # noqa: E402
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--fractions", type=float, nargs="+", default=[0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.8, 1.0])
+    parser.add_argument("--max-iter", type=int, default=40)
+    parser.add_argument("--mu-refine-iter", type=int, default=20)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--learner", default="time", help="one of balero.learn.LEARNERS; a phase-indexed one scores "
+                        "whole movements only (docs/math.md §15.2), so it prints the whole recording's row")
+    args = parser.parse_args(argv)
+    from balero.learn import LEARNERS, BayesianLGSSMMixture
+
+    seqs, labels = load("demos")
+    rng = np.random.default_rng(args.seed)
+    order = rng.permutation(len(seqs))
+    train, test = order[: 2 * len(seqs) // 3], order[2 * len(seqs) // 3:]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        model = BayesianLGSSMMixture(n_components=20, max_iter=args.max_iter, mu_refine_iter=args.mu_refine_iter,
+                                     random_state=args.seed, **LEARNERS[args.learner]).fit([seqs[i] for i in train])
+    fitted = model.predict([seqs[i] for i in train])
+    majority = np.array([np.bincount(labels[train][fitted == k], minlength=labels.max() + 1).argmax()
+                         if np.any(fitted == k) else -1 for k in range(model.n_templates_)])
+    whole = model.predict([seqs[i] for i in test])
+    print(f"{model.n_templates_} templates from {len(train)} recordings; {len(test)} held out "
+          f"({np.mean(majority[whole] == labels[test]):.0%} of them recognised as their style from the whole "
+          f"recording)")
+    # the unsupervised peer: k-means with as many clusters on the resampled recordings, held-out recordings to the
+    # nearest centroid, each cluster named by its training members' majority style
+    from sklearn.cluster import KMeans
+
+    from bench_clustering import resampled
+
+    F = resampled(seqs, 100).reshape(len(seqs), -1)
+    km = KMeans(model.n_templates_, n_init=10, random_state=args.seed).fit(F[train])
+    km_major = np.array([np.bincount(labels[train][km.labels_ == k], minlength=labels.max() + 1).argmax()
+                         for k in range(model.n_templates_)])
+    print(f"peer, k-means with {model.n_templates_} clusters on the resampled recordings: "
+          f"{np.mean(km_major[km.predict(F[test])] == labels[test]):.0%} of the held-out recordings recognised")
+    if model.time_base == "phase":
+        args.fractions = [1.0]
+    print(f"{'prefix':>7s} {'frames (median)':>16s} {'same template as whole':>23s} {'style recognised':>17s}")
+    for f in args.fractions:
+        prefixes = [seqs[i][: max(2, int(round(f * len(seqs[i]))))] for i in test]
+        pred = model.predict(prefixes)
+        print(f"{f:7.0%} {np.median([len(p) for p in prefixes]):16.0f} {np.mean(pred == whole):23.0%} "
+              f"{np.mean(majority[pred] == labels[test]):17.0%}", flush=True)
+
+
+if __name__ == "__main__":
+    main()
