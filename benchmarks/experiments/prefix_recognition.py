@@ -47,7 +47,8 @@ def main(argv=None):
     majority = np.array([np.bincount(labels[train][fitted == k], minlength=labels.max() + 1).argmax()
                          if np.any(fitted == k) else -1 for k in range(model.n_templates_)])
     whole = model.predict([seqs[i] for i in test])
-    print(f"{model.n_templates_} templates from {len(train)} recordings; {len(test)} held out "
+    print(f"{model.n_templates_} templates from {len(train)} recordings, {np.mean(majority[fitted] == labels[train]):.0%} "
+          f"of which are in a template of their own style's majority; {len(test)} held out "
           f"({np.mean(majority[whole] == labels[test]):.0%} of them recognised as their style from the whole "
           f"recording)")
     # the unsupervised peer: k-means with as many clusters on the resampled recordings, held-out recordings to the
