@@ -452,7 +452,8 @@ def velocity_columns(columns) -> list[int]:
     """Indices of the columns named as the velocity of another column (``v_<j>`` beside ``q_<j>``, or ``v_<c>``
     beside ``c``): the ``velocity_columns`` of the learner (``BayesianLGSSMMixture``)."""
     names = list(columns)
-    return [i for i, name in enumerate(names) if any(velocity_name(other) == name for other in names if other != name)]
+    derived = {velocity_name(name) for name in names}
+    return [i for i, name in enumerate(names) if name in derived]
 
 
 def _label_codes(labels, trials):

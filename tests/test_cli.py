@@ -102,17 +102,25 @@ def test_merge_moves_must_not_be_negative(capsys):
     assert "must be an integer >= 0" in capsys.readouterr().err
 
 
-def test_learn_with_the_phase_learner_saves_a_phase_library(tmp_path, capsys):
+def _learn_on_two_styles(tmp_path, per_style, *extra):
+    """``balero learn`` arguments for a tiny fit on ``per_style`` trials of styles 0 and 1 (saved to a dataset
+    file in ``tmp_path``), with ``extra`` arguments last; also the demonstrations and the trials picked."""
     import numpy as np
 
     from balero import demos
-    from balero.library import TemplateLibrary
 
     data = demos.load_default()
-    pick = np.concatenate([np.nonzero(data.labels == style)[0][:3] for style in (0, 1)])
-    demos.save(data.subset(pick), tmp_path / "six.npz")
-    args = ["learn", str(tmp_path / "six.npz"), "--out", str(tmp_path / "lib"), "--hidden-dim", "3",
-            "--max-iter", "3", "--jobs", "1", "--components", "2", "--learner", "phase"]
+    pick = np.concatenate([np.nonzero(data.labels == style)[0][:per_style] for style in (0, 1)])
+    demos.save(data.subset(pick), tmp_path / "two_styles.npz")
+    args = ["learn", str(tmp_path / "two_styles.npz"), "--out", str(tmp_path / "lib"), "--hidden-dim", "3",
+            "--max-iter", "3", "--jobs", "1", "--components", "2", *extra]
+    return args, data, pick
+
+
+def test_learn_with_the_phase_learner_saves_a_phase_library(tmp_path, capsys):
+    from balero.library import TemplateLibrary
+
+    args, data, pick = _learn_on_two_styles(tmp_path, 3, "--learner", "phase")
     assert main(args) == 0
     library = TemplateLibrary.load(tmp_path / "lib")
     assert library.model.time_base == "phase" and library.model.duration_law_ is not None
@@ -126,16 +134,9 @@ def test_learn_with_the_phase_learner_saves_a_phase_library(tmp_path, capsys):
 
 
 def test_learn_takes_a_likelihood_power_and_refuses_one_outside_zero_one(tmp_path, capsys):
-    import numpy as np
-
-    from balero import demos
     from balero.library import TemplateLibrary
 
-    data = demos.load_default()
-    pick = np.concatenate([np.nonzero(data.labels == style)[0][:2] for style in (0, 1)])
-    demos.save(data.subset(pick), tmp_path / "four.npz")
-    args = ["learn", str(tmp_path / "four.npz"), "--out", str(tmp_path / "lib"), "--hidden-dim", "3",
-            "--max-iter", "3", "--jobs", "1", "--components", "2", "--likelihood-power", "0.3"]
+    args, _, _ = _learn_on_two_styles(tmp_path, 2, "--likelihood-power", "0.3")
     assert main(args) == 0
     assert TemplateLibrary.load(tmp_path / "lib").model.likelihood_power == 0.3
     for bad in ("0", "1.5", "x"):

@@ -392,14 +392,19 @@ class BayesianLGSSMMixture(BaseEstimator):
         engine.clear_workspace()
         return self
 
-    def _on_model_grid(self, seqs):
+    def _on_model_grid(self, seqs, standardisation=None):
         """(the sequences as the mixture models them, their lengths in frames): resampled to the phase grid with
-        ``time_base="phase"`` (:mod:`balero.learn.phase`), as they are with ``"time"``."""
+        ``time_base="phase"`` (:mod:`balero.learn.phase`), as they are with ``"time"``. With ``standardisation``
+        (phase only) the recorded frames are standardised before resampling, so an overflow is named at its
+        recorded step before resampling blends it into its neighbours; resampling commutes with the affine map."""
         frames = phase_grid(self)
         durations = np.array([s.shape[0] for s in seqs], dtype=np.int64)
         if frames is None:
             return seqs, durations
-        return to_phase(self._velocities_per_movement(seqs), frames), durations
+        seqs = self._velocities_per_movement(seqs)
+        if standardisation is not None:
+            seqs = [standardised(seq, i, standardisation) for i, seq in enumerate(seqs)]
+        return to_phase(seqs, frames), durations
 
     def _velocity_index(self, obs_dim) -> np.ndarray:
         """The validated ``velocity_columns`` as an int array (empty when None or time-indexed)."""
@@ -418,15 +423,10 @@ class BayesianLGSSMMixture(BaseEstimator):
             out.append(seq)
         return out
 
-    def _recorded_units(self, X, n_timesteps):
-        """Standardised frames (..., obs_dim) of a movement played over ``n_timesteps`` frames, in recorded units:
-        per-movement velocities are divided by ``n_timesteps - 1`` (per second again; docs/math.md §15.4)."""
-        scale, mean = self._played_units(n_timesteps)
-        return X * scale + mean
-
     def _played_units(self, n_timesteps):
         """(scale, mean) that map standardised frames of a movement played over ``n_timesteps`` frames to
-        recorded units."""
+        recorded units: per-movement velocities are divided by ``n_timesteps - 1`` (per second again;
+        docs/math.md §15.4)."""
         idx = self._velocity_index(self.mean_.size)
         if idx.size == 0:
             return self.scale_, self.mean_
@@ -587,14 +587,9 @@ class BayesianLGSSMMixture(BaseEstimator):
         phase = phase_grid(self) is not None
         seqs = validate_sequences(sequences, obs_dim=self.mean_.size, min_length=2 if phase else 1)
         standardisation = Standardisation(self.mean_, self.scale_)
-        if phase:
-            # standardise the recorded frames (an overflow is then named at its recorded step, before resampling
-            # blends it into its neighbours) and pack them as they are: resampling commutes with the affine map
-            seqs = [standardised(seq, i, standardisation)
-                    for i, seq in enumerate(self._velocities_per_movement(seqs))]
+        if phase:  # standardised on the recorded frames, then packed as they are
+            seqs, durations = self._on_model_grid(seqs, standardisation)
             standardisation = Standardisation(np.zeros_like(self.mean_), np.ones_like(self.scale_))
-            durations = np.array([s.shape[0] for s in seqs], dtype=np.int64)
-            seqs = to_phase(seqs, phase_grid(self))
         else:
             seqs, durations = self._on_model_grid(seqs)
         data, order = pack_sequences(seqs, standardisation)
@@ -741,7 +736,8 @@ class BayesianLGSSMMixture(BaseEstimator):
         X = np.stack([self._draw(k, T if frames is None else frames, rng, noise, add_observation_noise) for k in y])
         if frames is not None:  # docs/math.md §15: a phase trajectory, played back over T frames
             X = resampling_matrix(frames, T) @ X
-        return self._recorded_units(X, T), y
+        scale, mean = self._played_units(T)
+        return X * scale + mean, y
 
     def _draw(self, k, T, rng, noise, add_observation_noise):
         """One rollout of template k over T steps of its own index (standardised units)."""
