@@ -143,7 +143,18 @@ def build_parser() -> argparse.ArgumentParser:
 
     show = sub.add_parser("show", help="summarise a saved library")
     show.add_argument("library", help="library directory")
+    show.add_argument("--tree", action="store_true",
+                      help="also print the merge tree over the components and where it is cut (docs/math.md §16)")
     show.set_defaults(func=_cmd_show)
+
+    recut = sub.add_parser("recut", help="cut a saved library's merge tree at another number of templates",
+                           description="Writes a new library whose templates are the saved model's components "
+                                       "grouped anew, without refitting (docs/math.md §16).")
+    recut.add_argument("library", help="library directory")
+    recut.add_argument("--templates", type=_positive_int, default=None, metavar="K",
+                       help="the number of templates (default: the automatic cut)")
+    recut.add_argument("--out", required=True, help="library directory to write")
+    recut.set_defaults(func=_cmd_recut)
 
     demos = sub.add_parser("demos", help="generate demonstrations with the simulated presenter",
                            description="The simulated presenter: nine Balero styles performed with human "
@@ -157,7 +168,7 @@ def build_parser() -> argparse.ArgumentParser:
         demos.set_defaults(func=demos_cli.run)
     else:
         demos.set_defaults(func=lambda args: _fail("the presenter (balero.demos) is not available"))
-    for command in (run, learn, ex, show, demos):  # --debug also after the sub-command; SUPPRESS keeps the top one
+    for command in (run, learn, ex, show, recut, demos):  # --debug also after the sub-command; SUPPRESS keeps the top one
         command.add_argument("--debug", action="store_true", default=argparse.SUPPRESS,
                              help="show the traceback of an error")
     return parser
@@ -173,6 +184,12 @@ def _learner_argument(parser) -> None:
     parser.add_argument("--likelihood-power", type=_power, default=None, metavar="B",
                         help="temper every sequence's likelihood to the power B in (0, 1] (default: the "
                              "learner's, 1): lower merges templates (docs/math.md §15.3, bound-analysis.md §11)")
+    parser.add_argument("--templates", type=_templates, default=None, metavar="K|LO:HI",
+                        help="the number of templates: K exactly, or LO:HI for the automatic cut kept in that range "
+                             "(default: the automatic cut of the merge tree over the components, docs/math.md §16)")
+    parser.add_argument("--template-rule", choices=("tree", "components"), default=None,
+                        help="tree: templates are groups of the bound's components (the default); components: every "
+                             "component the bound keeps is a template (balero before templates, and --learner paper)")
 
 
 def _power(text):
@@ -185,13 +202,31 @@ def _power(text):
     return value
 
 
+def _templates(text):
+    """``--templates``: K, or LO:HI."""
+    parts = text.split(":")
+    try:
+        values = [int(p) for p in parts]
+    except ValueError:
+        values = []
+    if len(values) not in (1, 2) or min(values, default=0) < 1 or (len(values) == 2 and values[0] > values[1]):
+        raise argparse.ArgumentTypeError(f"must be a number of templates K >= 1 or a range LO:HI with 1 <= LO <= HI, "
+                                         f"got {text}")
+    return values[0] if len(values) == 1 else tuple(values)
+
+
 def _with_power(config, args):
-    """``config`` with ``--likelihood-power`` added to its learner options."""
+    """``config`` with ``--likelihood-power``, ``--templates`` and ``--template-rule`` added to its learner options."""
     from dataclasses import replace
 
-    if args.likelihood_power is None:
-        return config
-    return replace(config, learner_options={**config.learner_options, "likelihood_power": args.likelihood_power})
+    options = {name: value for name, value in (("likelihood_power", args.likelihood_power),
+                                               ("n_templates", args.templates),
+                                               ("template_rule", args.template_rule)) if value is not None}
+    if args.templates is not None and args.template_rule == "components":
+        raise ValueError("--templates needs --template-rule tree (with 'components' every component is a template)")
+    if args.templates is not None and args.learner == "paper" and args.template_rule is None:
+        options["template_rule"] = "tree"  # a number of templates asks for the tree
+    return replace(config, learner_options={**config.learner_options, **options}) if options else config
 
 
 def _fail(message) -> int:
@@ -275,7 +310,7 @@ def _cmd_execute(args) -> int:
               f"after {found.rollouts} forward-model rollouts (|eps| = {found.eps_norm:.1f})")
         x = found.movement[None]
     else:
-        x, _ = library.sample(1, component=args.template, random_state=np.random.default_rng(args.seed),
+        x, _ = library.sample(1, template=args.template, random_state=np.random.default_rng(args.seed),
                               noise=not args.mean)
     times = 0.5 + np.arange(x.shape[1]) / library.sample_rate  # a 0.5 s hold first, as in balero.study
     meshcat = None
@@ -305,7 +340,18 @@ def _cmd_execute(args) -> int:
 def _cmd_show(args) -> int:
     from balero.library import TemplateLibrary
 
-    print(TemplateLibrary.load(args.library).describe())
+    print(TemplateLibrary.load(args.library).describe(tree=args.tree))
+    return 0
+
+
+def _cmd_recut(args) -> int:
+    from balero.library import TemplateLibrary, check_save_target
+
+    check_save_target(args.out)
+    library = TemplateLibrary.load(args.library).recut(args.templates)
+    library.save(args.out)
+    print(library.describe(tree=True))
+    print(f"saved to {args.out}")
     return 0
 
 

@@ -295,11 +295,45 @@ class CatchConditionedSampler:
                                    attempts=attempts, rollouts=rollouts, noise_scale=noise_scale)
 
 
-def sample_catching(model, component: int, n_samples: int = 1, *, random_state=None, sample_rate: float = 200.0,
+class TemplateCatchSampler:
+    """Catch-conditioned movements of one *template*: a template is a mixture of its components by weight
+    (docs/math.md §16), so each search runs on one of its components, drawn by weight from the search's own
+    generator (no draw for a template of one component, which searches exactly as :class:`CatchConditionedSampler`
+    on that component).
+
+    Args:
+        model: a fitted ``balero.learn.BayesianLGSSMMixture``.
+        template: the template, in 0..model.n_templates_-1.
+        sample_rate, config: as for :class:`CatchConditionedSampler`.
+    """
+
+    def __init__(self, model, template: int, *, sample_rate: float = 200.0,
+                 config: ConditioningConfig = ConditioningConfig()):
+        self.components = model.template_components(template)
+        weights = model.weights_[self.components]
+        self.probabilities = weights / weights.sum()
+        self.samplers = [CatchConditionedSampler(model, int(k), sample_rate=sample_rate, config=config)
+                         for k in self.components]
+
+    def sample_many(self, random_states) -> list[ConditionedMovement]:
+        """One catch-conditioned movement per entry of ``random_states`` (each a seed or a Generator)."""
+        rngs = [np.random.default_rng(s) for s in random_states]
+        picks = [0 if len(self.samplers) == 1 else int(rng.choice(len(self.samplers), p=self.probabilities))
+                 for rng in rngs]
+        results: list = [None] * len(rngs)
+        for j, sampler in enumerate(self.samplers):
+            mine = [i for i, pick in enumerate(picks) if pick == j]
+            if mine:
+                for i, found in zip(mine, sampler.sample_many([rngs[i] for i in mine])):
+                    results[i] = found
+        return results
+
+
+def sample_catching(model, template: int, n_samples: int = 1, *, random_state=None, sample_rate: float = 200.0,
                     config: ConditioningConfig = ConditioningConfig()) -> list[ConditionedMovement]:
-    """``n_samples`` catch-conditioned movements of one template (see :class:`CatchConditionedSampler`)."""
+    """``n_samples`` catch-conditioned movements of one template (see :class:`TemplateCatchSampler`)."""
     if isinstance(n_samples, bool) or int(n_samples) != n_samples or n_samples < 1:
         raise ValueError(f"n_samples must be a positive integer, got {n_samples!r}")
-    sampler = CatchConditionedSampler(model, component, sample_rate=sample_rate, config=config)
+    sampler = TemplateCatchSampler(model, template, sample_rate=sample_rate, config=config)
     seeds = np.random.SeedSequence(np.random.default_rng(random_state).integers(2 ** 63)).spawn(int(n_samples))
     return sampler.sample_many(seeds)

@@ -42,6 +42,7 @@ import numpy as np
 
 from balero import arm
 from balero.learn import BayesianLGSSMMixture
+from balero.learn.templates import DYNAMICS_THRESHOLD, MOVEMENT_THRESHOLD
 from balero.paths import check_writable_folder
 
 FORMAT_NAME = "balero-library"
@@ -61,7 +62,8 @@ class TemplateLibrary:
     """A fitted template library.
 
     Attributes:
-        model: the fitted mixture; template ``k`` is its component ``k`` (0..n_templates-1).
+        model: the fitted mixture; template ``k`` is its template ``k`` (0..n_templates-1): one or a group of its
+            components (docs/math.md §16).
         sample_rate: sample rate of the training recordings and of generated movements (in Hz).
         obs_names: names of the observed dimensions, length ``obs_dim``.
         members: per template, indices (into the training sequences) of its member demonstrations
@@ -77,25 +79,45 @@ class TemplateLibrary:
 
     @property
     def n_templates(self) -> int:
-        """Number of templates (surviving components of the mixture)."""
+        """Number of templates (the model's ``n_templates_``: groups of its components)."""
         return int(self.model.n_templates_)
 
     @property
     def obs_dim(self) -> int:
         return len(self.obs_names)
 
-    def sample(self, n_samples=1, component=None, n_timesteps=None, random_state=None, noise=True,
-               observation_noise=None):
-        """Generate movements from the library; same contract as ``BayesianLGSSMMixture.sample``.
+    def sample(self, n_samples=1, template=None, n_timesteps=None, random_state=None, noise=True,
+               observation_noise=None, component=None):
+        """Generate movements of a template (or, with ``component``, of one of the model's components); the
+        contract of ``BayesianLGSSMMixture.sample``.
 
         Returns:
             (X, y): X of shape (n_samples, n_timesteps, obs_dim) in recorded units (rad, rad/s), y (n_samples,)
-            the template of each movement.
+            the template (or component) of each movement.
         """
         return self.model.sample(
-            n_samples, component=component, n_timesteps=n_timesteps, random_state=random_state, noise=noise,
-            observation_noise=observation_noise,
+            n_samples, template=template, component=component, n_timesteps=n_timesteps, random_state=random_state,
+            noise=noise, observation_noise=observation_noise,
         )
+
+    def recut(self, n_templates) -> "TemplateLibrary":
+        """A new library with the model's merge tree cut into ``n_templates`` templates (None: the automatic cut),
+        without refitting; members are regrouped from the training fit's responsibilities. This library is left
+        as it is.
+
+        Raises:
+            ValueError: on a number outside 1..n_components, or a library whose templates are its components.
+        """
+        import copy
+
+        model = copy.deepcopy(self.model).recut(n_templates)
+        members = []
+        if self.members:
+            labels = np.argmax(model._to_templates(model.responsibilities_), axis=1)
+            members = [np.flatnonzero(labels == t).tolist() for t in range(model.n_templates_)]
+        info = dict(self.info, recut_from=self.n_templates)
+        return TemplateLibrary(model=model, sample_rate=self.sample_rate, obs_names=self.obs_names, members=members,
+                               info=info)
 
     def template(self, k: int):
         """The reference ``(library, k)`` that :func:`balero.sim.simulate_episode` accepts for template ``k``."""
@@ -188,28 +210,57 @@ class TemplateLibrary:
         return cls(model=model, sample_rate=sample_rate, obs_names=obs_names, members=members, info=info)
 
     # ------------------------------------------------------------------------------------------- describe
-    def describe(self) -> str:
-        """A human-readable summary of the templates (what ``balero show`` prints)."""
+    def describe(self, tree: bool = False) -> str:
+        """A human-readable summary of the templates (what ``balero show`` prints); with ``tree``, the merge tree
+        over the components too (``balero show --tree``)."""
         m = self.model
-        lines = [f"balero template library: {self.n_templates} templates, obs_dim {self.obs_dim}, "
-                 f"sample rate {self.sample_rate:g} Hz"]
+        lines = [f"balero template library: {self.n_templates} templates of {m.n_components_} components, "
+                 f"obs_dim {self.obs_dim}, sample rate {self.sample_rate:g} Hz"]
         lb = getattr(m, "lower_bound_", None)
         if lb is not None:
             lines.append(f"lower bound {lb:.6g} after {getattr(m, 'n_iter_', '?')} iterations "
                          f"(converged: {getattr(m, 'converged_', '?')})")
-        weights = np.asarray(m.weights_)
-        n_steps = np.broadcast_to(np.asarray(getattr(m, "n_timesteps_", 0)), (self.n_templates,))
+        weights = np.asarray(m.template_weights_)
+        n_steps = np.asarray(m.template_n_timesteps_)
         radius = _spectral_radii(m)
         lines.append("")
-        lines.append(f"{'template':>8} {'weight':>7} {'members':>7} {'T':>5} {'duration s':>10} {'rho(A)':>7}")
+        lines.append(f"{'template':>8} {'weight':>7} {'members':>7} {'T':>5} {'duration s':>10} {'rho(A)':>7}  components")
         for k in range(self.n_templates):
             n_members = len(self.members[k]) if k < len(self.members) else 0
+            comps = m.template_components(k)
             lines.append(f"{k:>8d} {weights[k]:>7.3f} {n_members:>7d} {int(n_steps[k]):>5d} "
-                         f"{n_steps[k] / self.sample_rate:>10.2f} {radius[k]:>7.3f}")
+                         f"{n_steps[k] / self.sample_rate:>10.2f} {radius[comps].max():>7.3f}  "
+                         f"{' '.join(map(str, comps))}")
         for key in ("data", "ari", "nmi"):
             if key in self.info:
                 lines.append(f"{key}: {self.info[key]}")
+        if tree:
+            lines += ["", *describe_tree(m)]
         return "\n".join(lines)
+
+
+def describe_tree(model) -> list[str]:
+    """The merge tree over a model's components as text lines: one merge a line, from the first (docs/math.md §16)."""
+    t = model.template_tree_
+    K = t.n_components
+    if K == 1:
+        return ["merge tree: one component, nothing to merge"]
+    if not np.all(np.isfinite(t.separations)):
+        return ["merge tree: none (every component is a template: template_rule='components' or an older model)"]
+    lines = [f"merge tree over {K} components (separation: max of dynamics / {DYNAMICS_THRESHOLD:g} nats per frame "
+             f"per dimension and movement / {MOVEMENT_THRESHOLD:g} member spreads; the automatic cut stops before "
+             "the first merge at 1 or more)",
+             f"{'merge':>5} {'joins':>15} {'separation':>10} {'dynamics':>9} {'movement':>9} {'templates after':>15}"]
+    names = {k: str(k) for k in range(K)}
+    for i, row in enumerate(t.linkage):
+        a, b = int(row[0]), int(row[1])
+        names[K + i] = f"({names[a]} {names[b]})"
+        cut = "  <- cut" if K - i == model.n_templates_ else ""
+        lines.append(f"{i + 1:>5} {names[a] + ' + ' + names[b]:>15} {t.separations[i]:>10.3f} {t.dynamics[i]:>9.3f} "
+                     f"{t.movement[i]:>9.3f} {K - i - 1:>15d}" + cut)
+    if model.n_templates_ == K:
+        lines.append("(cut before the first merge: every component is a template)")
+    return lines
 
 
 def is_library(path) -> bool:
@@ -284,7 +335,7 @@ def _checked_metadata(model, sample_rate, obs_names, members, where: str):
 def _spectral_radii(model) -> np.ndarray:
     radius = getattr(model, "spectral_radius_", None)
     if radius is None:
-        return np.full(int(model.n_templates_), np.nan)
+        return np.full(int(model.n_components_), np.nan)
     return np.asarray(radius, float)
 
 

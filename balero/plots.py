@@ -151,3 +151,34 @@ def plot_confusion(confusion, path, *, style_names=None):
     ax.set_xlabel("template")
     ax.set_ylabel("presenter style")
     return _save(fig, path)
+
+
+def plot_template_tree(model, path, *, component_labels=None):
+    """The merge tree over the model's components as a dendrogram (docs/math.md §16), the automatic cut's level
+    (separation 1) dashed and the library's cut coloured: leaves of one template share a colour."""
+    from scipy.cluster.hierarchy import dendrogram
+
+    tree = model.template_tree_
+    K = tree.n_components
+    fig, ax = plt.subplots(figsize=(max(4.0, 0.45 * K + 2), 3.2))
+    if K == 1 or not np.all(np.isfinite(tree.linkage[:, 2])):
+        ax.text(0.5, 0.5, "every component is a template (no merge tree)" if K > 1 else "one component",
+                ha="center", va="center", transform=ax.transAxes)
+        ax.set_axis_off()
+        return _save(fig, path)
+    templates = model.template_of_
+    colours = plt.get_cmap("tab10")
+    leaf_template = {k: int(templates[k]) for k in range(K)}
+    node_template = dict(leaf_template)
+    for i, (a, b) in enumerate(tree.linkage[:, :2].astype(int)):
+        ta, tb = node_template[a], node_template[b]
+        node_template[K + i] = ta if ta == tb else -1
+    labels = component_labels or [f"c{k} (T{templates[k]})" for k in range(K)]
+    dendrogram(tree.linkage, ax=ax, labels=labels, leaf_rotation=90, leaf_font_size=7,
+               link_color_func=lambda node: (matplotlib.colors.to_hex(colours(node_template[node] % 10))
+                                             if node_template[node] >= 0 else "0.55"))
+    ax.axhline(1.0, color="k", lw=0.8, ls="--")
+    ax.set_ylabel("separation (running max)")
+    ax.set_title(f"merge tree: {K} components, {model.n_templates_} templates (automatic cut at 1, dashed)",
+                 fontsize=9)
+    return _save(fig, path)

@@ -23,14 +23,19 @@ All four ship inside the sktime wheel (no download). The peers:
   isotropic Gaussians of one shared variance: the likelihood view of k-means, not told K.
 - ``silhouette-kmeans``: k-means on the resampled features with K chosen by the silhouette (2 to 20): a
   geometric criterion, not told K.
-- ``balero``: ``BayesianLGSSMMixture`` not told K, with the settings given on the command line (defaults: the
-  estimator's own, ``--learner`` one of ``balero.learn.LEARNERS``, ``--evidence-frames``, ``--likelihood-power``,
-  ``--hidden-dim``,
+- ``balero``: ``BayesianLGSSMMixture`` not told K (its automatic templates, docs/math.md §16), and ``balero(K)``:
+  the same fit's merge tree cut at the true K, with the settings given on the command line (defaults: the
+  estimator's own, one frozen configuration for every data set; ``--seeds`` for several fits, ``--learner`` one
+  of ``balero.learn.LEARNERS``, ``--evidence-frames``, ``--likelihood-power``, ``--hidden-dim``,
   ``--components``, ``--max-iter``).
+
+Per data set and method: K found (the median, and the range over seeds), the true K, ARI, NMI, homogeneity and
+completeness (purity alone rewards splitting) of the median run, and seconds per fit.
 
 Run (needs the ``bench`` extra: ``pip install -e ".[bench]"``)::
 
     python benchmarks/bench_clustering.py                       # every data set
+    python benchmarks/bench_clustering.py --methods balero --seeds 0 1 2 3 4
     python benchmarks/bench_clustering.py --datasets gunpoint basic_motions --hidden-dim 6
     python benchmarks/bench_clustering.py --datasets basic_motions --methods balero --hidden-dim 6 \
         --learner time --evidence-frames 20
@@ -45,7 +50,13 @@ import traceback
 import numpy as np
 from sklearn.cluster import KMeans
 from sklearn.decomposition import PCA
-from sklearn.metrics import adjusted_rand_score, normalized_mutual_info_score, silhouette_score
+from sklearn.metrics import (
+    adjusted_rand_score,
+    completeness_score,
+    homogeneity_score,
+    normalized_mutual_info_score,
+    silhouette_score,
+)
 from sklearn.mixture import BayesianGaussianMixture
 
 
@@ -145,24 +156,28 @@ def peer_silhouette_kmeans(seqs, K):
     return [best[1]]
 
 
-def balero_fit(seqs, K, args):
+def balero_fits(seqs, K, args):
+    """One fit per seed with one frozen configuration (the estimator's defaults unless the command line says
+    otherwise): the automatic templates, and the same fit's merge tree cut at the true K (balero told K; None
+    where the bound kept fewer than K components)."""
+    import copy
+
     from balero.learn import LEARNERS, BayesianLGSSMMixture
 
-    kw = {"random_state": 0, "n_jobs": args.jobs, **LEARNERS[args.learner]}
-    if args.evidence_frames:
-        kw["evidence_frames"] = args.evidence_frames
-    if args.likelihood_power:
-        kw["likelihood_power"] = args.likelihood_power
-    if args.hidden_dim:
-        kw["hidden_dim"] = args.hidden_dim
+    kw = {"n_jobs": args.jobs, **LEARNERS[args.learner]}
+    for name, value in (("evidence_frames", args.evidence_frames), ("likelihood_power", args.likelihood_power),
+                        ("hidden_dim", args.hidden_dim), ("max_iter", args.max_iter), ("n_init", args.n_init)):
+        if value:
+            kw[name] = value
     if args.components:
         kw["n_components"] = args.components if len(args.components) > 1 else args.components[0]
-    if args.max_iter:
-        kw["max_iter"] = args.max_iter
-    if args.n_init:
-        kw["n_init"] = args.n_init
-    model = BayesianLGSSMMixture(**kw).fit(seqs)
-    return [model.predict(seqs)]
+    auto, told = [], []
+    for seed in args.seeds:
+        model = BayesianLGSSMMixture(random_state=seed, **kw).fit(seqs)
+        auto.append(model.predict(seqs))
+        told.append(copy.deepcopy(model).recut(K).predict(seqs)
+                    if K <= model.n_components_ and model.template_rule == "tree" else None)
+    return auto, told
 
 
 def peer_var1(seqs, K):
@@ -193,27 +208,45 @@ def main(argv=None):
     parser.add_argument("--learner", default="time", help="one of balero.learn.LEARNERS (default: %(default)s)")
     parser.add_argument("--evidence-frames", type=float, default=None, help="coarsening (docs/math.md §15.3)")
     parser.add_argument("--likelihood-power", type=float, default=None, help="tempering (docs/math.md §15.3)")
+    parser.add_argument("--seeds", type=int, nargs="+", default=[0], help="balero's seeds (K found: median, range)")
     args = parser.parse_args(argv)
-    print(f"{'data set':16s} {'method':17s} {'K found':>8s} {'K true':>6s} {'ARI':>6s} {'NMI':>6s} {'s':>7s}")
+    print(f"{'data set':16s} {'method':19s} {'K found':>9s} {'K true':>6s} {'ARI':>6s} {'NMI':>6s} {'hom':>6s} "
+          f"{'compl':>6s} {'s':>7s}")
     for name in args.datasets:
         seqs, labels = load(name)
         K = int(labels.max()) + 1
         for method in args.methods:
-            fn = balero_fit if method == "balero" else METHODS[method]
             t0 = time.perf_counter()
             try:
-                preds = fn(seqs, K, args) if method == "balero" else fn(seqs, K)
+                if method == "balero":
+                    auto, told = balero_fits(seqs, K, args)
+                    tag = (f"balero:{args.learner}" + (f",c={args.evidence_frames:g}" if args.evidence_frames else "")
+                           + (f",b={args.likelihood_power:g}" if args.likelihood_power else ""))
+                    runs = [(tag, auto), (tag + "(K)", [p for p in told if p is not None] or None)]
+                else:
+                    runs = [(method, METHODS[method](seqs, K))]
             except Exception as err:  # a crash is a result here: print it and go on
-                print(f"{name:16s} {method:17s} CRASHED: {type(err).__name__}: {err}")
+                print(f"{name:16s} {method:19s} CRASHED: {type(err).__name__}: {err}")
                 traceback.print_exc(limit=3)
                 continue
-            seconds = (time.perf_counter() - t0) / len(preds)
-            scores = sorted((score(labels, p) for p in preds), key=lambda s: s[1])
-            k_found, ari, nmi = scores[len(scores) // 2]
-            if method == "balero":
-                method = (f"balero:{args.learner}" + (f",c={args.evidence_frames:g}" if args.evidence_frames else "")
-                          + (f",b={args.likelihood_power:g}" if args.likelihood_power else ""))
-            print(f"{name:16s} {method:17s} {k_found:8d} {K:6d} {ari:6.3f} {nmi:6.3f} {seconds:7.1f}", flush=True)
+            seconds = (time.perf_counter() - t0) / max(len(runs[0][1]), 1)
+            for label, preds in runs:
+                if not preds:
+                    print(f"{name:16s} {label:19s} {'n/a: fewer components than K':>30s}")
+                    continue
+                print(row(name, label, labels, preds, K, seconds), flush=True)
+
+
+def row(name, label, labels, preds, K, seconds):
+    """One line: K found (median, and the range over the runs), then the median run's scores."""
+    scores = sorted((score(labels, p) for p in preds), key=lambda s: s[1])
+    k_found, ari, nmi = scores[len(scores) // 2]
+    ks = [s[0] for s in scores]
+    pred = next(p for p in preds if score(labels, p)[1] == ari)
+    hom, comp = homogeneity_score(labels, pred), completeness_score(labels, pred)
+    found = f"{int(np.median(ks))}" + (f" {min(ks)}-{max(ks)}" if min(ks) != max(ks) else "")
+    return (f"{name:16s} {label:19s} {found:>9s} {K:6d} {ari:6.3f} {nmi:6.3f} {hom:6.3f} {comp:6.3f} "
+            f"{seconds:7.1f}")
 
 
 if __name__ == "__main__":

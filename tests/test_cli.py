@@ -7,7 +7,7 @@ import pytest
 
 from balero.cli import main
 
-SUBCOMMANDS = ["run", "learn", "execute", "show", "demos"]
+SUBCOMMANDS = ["run", "learn", "execute", "show", "recut", "demos"]
 
 
 @pytest.mark.parametrize("command", SUBCOMMANDS)
@@ -143,3 +143,33 @@ def test_learn_takes_a_likelihood_power_and_refuses_one_outside_zero_one(tmp_pat
         with pytest.raises(SystemExit):
             main(args[:-1] + [bad])
     assert "(0, 1]" in capsys.readouterr().err
+
+
+def test_templates_k_is_honoured_and_the_tree_is_shown_and_recut(tmp_path, capsys):
+    from balero.library import TemplateLibrary
+
+    args, _, _ = _learn_on_two_styles(tmp_path, 3, "--templates", "1")
+    args[args.index("--components") + 1] = "4"
+    assert main(args) == 0
+    library = TemplateLibrary.load(tmp_path / "lib")
+    assert library.n_templates == 1 and library.model.n_components_ >= 1
+    assert sum(len(m) for m in library.members) == 6
+    capsys.readouterr()
+    assert main(["show", str(tmp_path / "lib"), "--tree"]) == 0
+    out = capsys.readouterr().out
+    assert "1 templates of" in out and ("merge tree" in out)
+    K = library.model.n_components_
+    assert main(["recut", str(tmp_path / "lib"), "--templates", str(K), "--out", str(tmp_path / "recut")]) == 0
+    recut = TemplateLibrary.load(tmp_path / "recut")
+    assert recut.n_templates == K and recut.model.n_components_ == K
+    assert sorted(i for m in recut.members for i in m) == sorted(i for m in library.members for i in m)
+    assert main(["recut", str(tmp_path / "lib"), "--templates", str(K + 1), "--out", str(tmp_path / "r2")]) == 2
+    assert "n_templates must be an integer in 1.." in capsys.readouterr().err
+    assert not (tmp_path / "r2").exists()
+
+
+@pytest.mark.parametrize("bad", ["0", "3:2", "x", "1:2:3", "-1"])
+def test_templates_must_be_a_count_or_a_range(bad, capsys):
+    with pytest.raises(SystemExit):
+        main(["learn", "default", "--out", "x", "--templates", bad])
+    assert "--templates" in capsys.readouterr().err

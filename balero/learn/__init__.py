@@ -28,7 +28,7 @@ Example::
     from balero.learn import BayesianLGSSMMixture
     model = BayesianLGSSMMixture(n_components=[20, 30], hidden_dim=35, n_init=2, random_state=0, n_jobs=2)
     labels = model.fit_predict(sequences)          # list of (n_timesteps_i, 14) arrays
-    X, y = model.sample(5, component=0, noise=False, random_state=1)   # (5, n_timesteps_[0], 14), your units
+    X, y = model.sample(5, template=0, noise=False, random_state=1)   # (5, template_n_timesteps_[0], 14), your units
     model.save("library.npz"); same = BayesianLGSSMMixture.load("library.npz")
 """
 
@@ -36,7 +36,7 @@ from balero.learn.mixture import BayesianLGSSMMixture, ConvergenceWarning
 
 LEARNERS = {
     "time": dict(time_base="time", evidence_frames=None, likelihood_power=1.0, mu_mode="zero"),
-    "paper": dict(time_base="time", evidence_frames=None, likelihood_power=1.0, mu_mode="free"),
+    "paper": dict(time_base="time", evidence_frames=None, likelihood_power=1.0, mu_mode="free", template_rule="components"),
     "phase": dict(time_base="phase", evidence_frames=None, likelihood_power=1.0, mu_mode="free"),
 }
 

@@ -7,6 +7,7 @@ about the fitted templates: scores, assignments, samples.
 
 from __future__ import annotations
 
+import numbers
 import os
 import warnings
 
@@ -28,6 +29,14 @@ from balero.learn.engine import RestartState
 from balero.learn.generation import rollout
 from balero.learn.phase import fit_duration_law, resampling_matrix, to_phase
 from balero.learn.pool import run_in_processes
+from balero.learn.templates import (
+    automatic_n_templates,
+    cut_at,
+    identity_tree,
+    merge_tree,
+    movement_features,
+    movement_summaries,
+)
 from balero.learn.settings import (
     as_int,
     check_init_labels,
@@ -37,6 +46,7 @@ from balero.learn.settings import (
     phase_grid,
     velocity_index,
     seed_sequence,
+    template_request,
 )
 
 class ConvergenceWarning(UserWarning):
@@ -145,6 +155,14 @@ class BayesianLGSSMMixture(BaseEstimator):
             Default 1.0: the full likelihood (the paper). docs/bound-analysis.md §11 measures it: on the shipped
             demonstrations 0.2 gives 9 templates from 20 starting components, but the bound then prefers the 3-5
             templates that more starting components reach.
+        n_templates: the library's number of templates (docs/math.md §16): None (default) for the automatic cut of
+            the merge tree over the components (:mod:`balero.learn.templates`: two groups are one template while
+            they are close both in their dynamics and in their mean movements), an int K for exactly K, or a
+            (lo, hi) range for the automatic cut kept within it. K cannot exceed the components the bound kept
+            (a ``ValueError`` then says so).
+        template_rule: ``"tree"`` (default): templates are groups of components, cut from the merge tree;
+            ``"components"``: every component the bound keeps is a template (balero before templates, and the
+            paper's learner).
         random_state: None, an int or a ``np.random.Generator``; every restart's seed is spawned from it with
             ``np.random.SeedSequence``, so results do not depend on ``n_jobs``.
         warm_start: continue from the fitted state (same sequences) instead of restarting.
@@ -153,12 +171,20 @@ class BayesianLGSSMMixture(BaseEstimator):
             processes, :mod:`balero.parallel`). Inside ``with joblib.parallel_config(backend="dask"):`` (or any
             other backend) the restarts run on that backend instead, whatever n_jobs is. Default 1.
 
-    Attributes (after ``fit``; components are relabelled 0..n_templates_-1 by decreasing weight):
-        n_templates_: number of surviving components.
-        weights_: (n_templates_,) predictive mixture weights (R_k + g) / sum_j (R_j + g).
+    Attributes (after ``fit``; components are relabelled 0..n_components_-1 by decreasing weight, templates
+    0..n_templates_-1 by decreasing weight too):
+        n_components_: number of surviving components (the LGSSMs the bound fitted).
+        n_templates_: number of templates: groups of components (docs/math.md §16), by ``n_templates`` and
+            ``template_rule``.
+        template_of_: (n_components_,) the template of each component.
+        template_weights_: (n_templates_,) each template's weight (its components' weights summed).
+        template_n_timesteps_: (n_templates_,) the frames ``sample(template=t)`` plays a movement over by default.
+        template_tree_: the :class:`~balero.learn.templates.MergeTree` over the components (its merges, their
+            separations in the two views); :meth:`recut` cuts it anew.
+        weights_: (n_components_,) predictive mixture weights (R_k + g) / sum_j (R_j + g).
         lower_bound_, lower_bounds_, n_iter_, converged_: the kept restart's final bound, its bound after every
             E-step, its number of update rounds and whether it met ``tol``.
-        active_components_: (n_templates_,) indices, among the kept restart's K0 initial components, of the
+        active_components_: (n_components_,) indices, among the kept restart's K0 initial components, of the
             survivors.
         restarts_: list of dicts (n_components, init, seed, lower_bound, selection_bound, n_templates, n_iter,
             converged, merges, merge_trials, seconds: its wall time, refined: whether it had the free-mu_t
@@ -166,14 +192,14 @@ class BayesianLGSSMMixture(BaseEstimator):
             runs first). The kept restart has the highest ``selection_bound``, the bound at the end of the
             ``mu_mode`` phase (equal to ``lower_bound`` for a restart not refined).
         selection_bound_: that bound for the kept restart.
-        responsibilities_: (N, n_templates_) q(z) of the training sequences.
-        A_, B_: (n_templates_, H, H), (n_templates_, V, H) posterior means of A and B (standardised units).
-        mu_: (n_templates_, T, H) hidden-noise means (``mu_[:, 0]`` unused); initial_mean_: (n_templates_, H).
+        responsibilities_: (N, n_components_) q(z) of the training sequences.
+        A_, B_: (n_components_, H, H), (n_components_, V, H) posterior means of A and B (standardised units).
+        mu_: (n_components_, T, H) hidden-noise means (``mu_[:, 0]`` unused); initial_mean_: (n_components_, H).
         hidden_noise_precision_, obs_noise_precision_, initial_precision_: posterior means of the precisions.
         alpha_, beta_: ARD precisions; pruned_hidden_dims_: list of arrays of pruned hidden dimensions.
-        spectral_radius_: (n_templates_,) spectral radius of each A_.
-        gamma_: learned concentration; n_timesteps_: (n_templates_,) the length, in frames, ``sample`` plays each
-            template at by default: with ``time_base="phase"`` its nominal duration (the members' geometric mean),
+        spectral_radius_: (n_components_,) spectral radius of each A_.
+        gamma_: learned concentration; n_timesteps_: (n_components_,) the length, in frames, ``sample`` plays each
+            component at by default: with ``time_base="phase"`` its nominal duration (the members' geometric mean),
             with ``"time"`` its longest member.
         duration_law_: with ``time_base="phase"``, the :class:`~balero.learn.phase.DurationLaw` of every template
             (None with ``"time"``); ``sample_durations`` draws from it.
@@ -231,6 +257,8 @@ class BayesianLGSSMMixture(BaseEstimator):
         velocity_columns=None,
         evidence_frames=None,
         likelihood_power=1.0,
+        n_templates=None,
+        template_rule="tree",
         random_state=None,
         warm_start=False,
         verbose=0,
@@ -267,6 +295,8 @@ class BayesianLGSSMMixture(BaseEstimator):
         self.velocity_columns = velocity_columns
         self.evidence_frames = evidence_frames
         self.likelihood_power = likelihood_power
+        self.n_templates = n_templates
+        self.template_rule = template_rule
         self.random_state = random_state
         self.warm_start = warm_start
         self.verbose = verbose
@@ -298,6 +328,7 @@ class BayesianLGSSMMixture(BaseEstimator):
         """
         seqs = validate_sequences(sequences)
         settings = fit_settings(self)
+        templates_request = template_request(self.n_templates, self.template_rule)
         self._velocity_index(seqs[0].shape[1])  # a bad velocity_columns is named before any work
         seqs, durations = self._on_model_grid(seqs)
         n_init = as_int("n_init", self.n_init, 1)
@@ -328,7 +359,8 @@ class BayesianLGSSMMixture(BaseEstimator):
             job_settings = [settings._replace(init_params=name) for name in inits]
         # Only the kept restart needs the free-mu_t refinement (restarts are compared before it), so with several
         # restarts it runs once, after the choice.
-        refine_kept = (len(jobs) > 1 and settings.mu_refine_iter > 0 and settings.priors.mu_mode != "free"
+        # The templates' merge tree is built on the kept restart's state before the refinement too (docs/math.md §16).
+        refine_kept = (settings.mu_refine_iter > 0 and settings.priors.mu_mode != "free"
                        and settings.refine_restarts == "kept")
         if refine_kept:
             job_settings = [st._replace(mu_refine_iter=0) for st in job_settings]
@@ -349,6 +381,7 @@ class BayesianLGSSMMixture(BaseEstimator):
         # Restarts are compared by the bound of the mu_mode phase: the free-mu refinement favours restarts with more
         # templates (each gains from its own mean trajectory), the very docs/math.md §12 risk the mu_mode avoids.
         best = int(np.argmax([res.selection_bound for res in results]))
+        selected = results[best]
         if refine_kept:
             progress = None
             if self.verbose > 0:
@@ -390,6 +423,7 @@ class BayesianLGSSMMixture(BaseEstimator):
                 break
         self._store(results[best], data, order, standardisation, durations)
         engine.clear_workspace()
+        self._build_templates(selected, results[best], data, order, templates_request)
         return self
 
     def _on_model_grid(self, seqs, standardisation=None):
@@ -471,6 +505,7 @@ class BayesianLGSSMMixture(BaseEstimator):
         # n_iter_ counts this call's rounds, as after a fresh fit
         self._store(res._replace(n_iter=res.n_iter - state.n_iter), data, order, standardisation, durations)
         self.lower_bounds_ = prev + self.lower_bounds_
+        self._build_templates(res, res, data, order, template_request(self.n_templates, self.template_rule))
         return self
 
     def _store(self, res: RestartState, data, order, standardisation, durations):
@@ -488,7 +523,7 @@ class BayesianLGSSMMixture(BaseEstimator):
         self.weights_ = mass[relabel] / mass.sum()
         self.responsibilities_ = r[:, relabel][inv]
         self.active_components_ = np.asarray(res.components)[relabel]
-        self.n_templates_ = int(r.shape[1])
+        self.n_components_ = int(r.shape[1])
         self.lower_bound_ = float(res.lower_bound)
         self.selection_bound_ = float(res.selection_bound)
         self.lower_bounds_ = [float(x) for x in res.lower_bounds]
@@ -513,7 +548,7 @@ class BayesianLGSSMMixture(BaseEstimator):
         self.n_timesteps_ = np.array(
             [
                 int(lengths[labels == k].max()) if np.any(labels == k) else int(lengths.max())
-                for k in range(self.n_templates_)
+                for k in range(self.n_components_)
             ]
         )
 
@@ -582,7 +617,7 @@ class BayesianLGSSMMixture(BaseEstimator):
     # -- inference on (new) sequences ---------------------------------------------------------------------------
 
     def _loglik(self, sequences):
-        """L_nk (N, n_templates_) of sequences under the fitted q(Theta)."""
+        """L_nk (N, n_components_) of sequences under the fitted q(Theta)."""
         self._check_fitted()
         phase = phase_grid(self) is not None
         seqs = validate_sequences(sequences, obs_dim=self.mean_.size, min_length=2 if phase else 1)
@@ -639,17 +674,110 @@ class BayesianLGSSMMixture(BaseEstimator):
         return float(np.mean(self.score_samples(sequences)))
 
     def predict_proba(self, sequences) -> np.ndarray:
-        """Posterior template probabilities, (n_sequences, n_templates_)."""
-        lw = self._log_weighted(sequences)
-        return np.exp(lw - logsumexp(lw, axis=1, keepdims=True))
+        """Posterior template probabilities, (n_sequences, n_templates_): each template's components summed."""
+        return self._to_templates(self.predict_proba_components(sequences))
 
     def predict(self, sequences) -> np.ndarray:
         """Most probable template of each sequence, (n_sequences,) ints in 0..n_templates_-1."""
+        return np.argmax(self.predict_proba(sequences), axis=1)
+
+    def predict_proba_components(self, sequences) -> np.ndarray:
+        """Posterior component probabilities q(z^n = k), (n_sequences, n_components_)."""
+        lw = self._log_weighted(sequences)
+        return np.exp(lw - logsumexp(lw, axis=1, keepdims=True))
+
+    def predict_components(self, sequences) -> np.ndarray:
+        """Most probable component of each sequence, (n_sequences,) ints in 0..n_components_-1."""
         return np.argmax(self._log_weighted(sequences), axis=1)
 
     def fit_predict(self, sequences) -> np.ndarray:
         """Fit, then :meth:`predict` the same sequences (equal to ``fit(X).predict(X)`` by construction)."""
         return self.fit(sequences).predict(sequences)
+
+    # -- templates: groups of components (docs/math.md §16) ------------------------------------------------------
+
+    def _to_templates(self, P) -> np.ndarray:
+        """(N, n_templates_) the per-component columns of P (N, n_components_) summed within each template."""
+        out = np.zeros((P.shape[0], self.n_templates_))
+        np.add.at(out.T, self.template_of_, P.T)
+        return out
+
+    def _build_templates(self, selected: RestartState, final: RestartState, data, order, request):
+        """Build the merge tree over the components (from the kept restart's state before the free-mu_t refinement,
+        ``selected``) and cut it as ``request`` (:func:`~balero.learn.settings.template_request`) says."""
+        rule, exact, bounds = request
+        K = self.n_components_
+        if rule == "components":
+            tree = identity_tree(K)
+        else:
+            inv = np.empty_like(order)
+            inv[order] = np.arange(order.size)
+            # the refinement may only have pruned: find each final component among the selection state's
+            cols = [int(np.flatnonzero(np.asarray(selected.components) == c)[0]) for c in self.active_components_]
+            L = np.asarray(selected.L)[:, cols][inv]
+            labels = np.argmax(np.asarray(selected.r)[:, cols][inv], axis=1)
+            lengths = data.lengths[inv]
+            shapes = movement_features([data.v[: data.lengths[j], j] for j in inv])
+            tree = merge_tree(L, lengths, data.v.shape[2], self.weights_, labels, shapes)
+            # what the tree was built from, in the form benchmarks/template_rule.py stores (not saved with the model)
+            means, ss = movement_summaries(shapes, labels, K)
+            self._template_inputs = dict(L=L, frames=lengths, obs_dim=data.v.shape[2], weights=self.weights_.copy(),
+                                         labels=labels, means=means, sums_of_squares=ss)
+        self.template_tree_ = tree
+        if exact is not None and exact > K:
+            raise ValueError(
+                f"n_templates={exact} is more than the {K} components the bound kept; the components are not split "
+                "further: ask for at most {K} templates, or fit with a larger n_components".replace("{K}", str(K)))
+        self._set_templates(exact if exact is not None else automatic_n_templates(tree, bounds))
+
+    def _set_templates(self, n_templates: int):
+        """Cut the merge tree into ``n_templates`` templates, numbered by decreasing weight."""
+        groups = cut_at(self.template_tree_, int(n_templates))
+        mass = np.bincount(groups, weights=self.weights_, minlength=int(n_templates))
+        rank = np.empty(int(n_templates), dtype=np.int64)
+        rank[np.argsort(-mass, kind="stable")] = np.arange(int(n_templates))
+        self.template_of_ = rank[groups]
+        self.n_templates_ = int(n_templates)
+        self.template_weights_ = np.sort(mass)[::-1].copy()
+        self.template_n_timesteps_ = np.array([self._template_length(t) for t in range(self.n_templates_)])
+
+    def _template_length(self, t) -> int:
+        """Frames a movement of template t is played over by default: its heaviest component's ``n_timesteps_``
+        with ``time_base="phase"`` (that component's nominal duration), its longest member's with ``"time"``."""
+        comps = self.template_components(t)
+        if self.duration_law_ is not None:
+            return int(self.n_timesteps_[comps[0]])
+        return int(np.max(self.n_timesteps_[comps]))
+
+    def template_components(self, template) -> np.ndarray:
+        """The components of one template, heaviest first."""
+        self._check_fitted()
+        t = component_index(template, self.n_templates_, "template")
+        comps = np.flatnonzero(self.template_of_ == t)
+        return comps[np.argsort(-self.weights_[comps], kind="stable")]
+
+    def recut(self, n_templates):
+        """Re-cut the fitted merge tree into ``n_templates`` templates, without refitting; returns self.
+
+        Args:
+            n_templates: an int in 1..n_components_, or None for the automatic cut.
+
+        Raises:
+            ValueError: on another number, or for a model whose templates are its components
+                (``template_rule="components"``).
+        """
+        self._check_fitted()
+        if n_templates is None:
+            self._set_templates(automatic_n_templates(self.template_tree_))
+            return self
+        K = self.n_components_
+        if isinstance(n_templates, bool) or not isinstance(n_templates, numbers.Integral) or not 1 <= n_templates <= K:
+            raise ValueError(f"n_templates must be an integer in 1..{K} (the fitted components), got {n_templates!r}")
+        if not np.all(np.isfinite(self.template_tree_.separations)) and n_templates != K:
+            raise ValueError("this model's templates are its components (template_rule='components' or a model saved "
+                             "before templates existed): it has no merge tree to re-cut")
+        self._set_templates(int(n_templates))
+        return self
 
     # -- generation ----------------------------------------------------------------------------------------------
 
@@ -678,7 +806,7 @@ class BayesianLGSSMMixture(BaseEstimator):
             ValueError: on a bad component.
         """
         self._check_fitted()
-        k = component_index(component, self.n_templates_)
+        k = component_index(component, self.n_components_)
         var_H, var_V, var_1 = self._noise_covariances(k)
         scale, mean = self._played_units(self.n_timesteps_[k])
         return {"A": self.post_.A[k], "B": self.post_.B[k], "mu": self.hyper_.mu[k], "m1": self.post_.m1[k],
@@ -688,39 +816,53 @@ class BayesianLGSSMMixture(BaseEstimator):
                 "time_map": self.time_map(k)}
 
     def sample(self, n_samples=1, component=None, n_timesteps=None, random_state=None, noise=True,
-               observation_noise=None):
+               observation_noise=None, template=None):
         """Generate trajectories from the templates (docs/math.md §10), in the original units.
+
+        A template is a mixture of its components by weight (docs/math.md §16): each movement of a template is one of
+        its components' movements, the component drawn by weight.
 
         Args:
             n_samples: number of trajectories.
-            component: template index in 0..n_templates_-1, or None to draw templates by ``weights_``.
-            n_timesteps: length; None uses each template's ``n_timesteps_``. Beyond the training length mu_t = 0
-                (with a warning).
+            component: a component index in 0..n_components_-1: every movement from that component. Give at most
+                one of ``component`` and ``template``; with neither, templates are drawn by ``template_weights_``.
+            n_timesteps: length; None plays a template's movements over its ``template_n_timesteps_`` (a component's
+                over its ``n_timesteps_``). Beyond the training length mu_t = 0 (with a warning).
             random_state: None, int or Generator for the draws.
-            noise: False gives the noise-free mean trajectory (h_1 = mean, no hidden nor observation noise).
+            noise: False gives noise-free movements (h_1 = mean, no hidden nor observation noise; for a template of
+                several components, the component is still drawn).
             observation_noise: with ``noise``, whether to add the observation noise eta^v too; None follows
                 ``noise`` (the paper's generation). False draws the movement itself, B h_t with h_1 and eta^h
                 sampled, without the part of the data the model explains as measurement noise: what a robot
                 should be commanded to execute.
+            template: a template index in 0..n_templates_-1: every movement from that template.
 
         Returns:
-            (X (n_samples, n_timesteps, obs_dim), y (n_samples,) template indices).
+            (X (n_samples, n_timesteps, obs_dim), y (n_samples,)): y the template of each movement, or its component
+            when ``component`` was given.
 
         Raises:
-            ValueError: on a bad component, size or length (or lengths that differ between drawn templates when
-                ``n_timesteps`` is None).
+            ValueError: on a bad component or template, size or length (or lengths that differ between drawn
+                templates when ``n_timesteps`` is None), or both ``component`` and ``template``.
         """
         self._check_fitted()
         n_samples = as_int("n_samples", n_samples, 1)
         check_sample_request(n_samples, 1, self.mean_.size)
         rng = np.random.default_rng(random_state)
         add_observation_noise = bool(noise) if observation_noise is None else bool(noise) and bool(observation_noise)
-        if component is None:
-            y = rng.choice(self.n_templates_, size=n_samples, p=self.weights_)
+        if component is not None and template is not None:
+            raise ValueError("give a component or a template, not both")
+        if component is not None:
+            comps = np.full(n_samples, component_index(component, self.n_components_))
+            y, lengths = comps, self.n_timesteps_[comps]
         else:
-            y = np.full(n_samples, component_index(component, self.n_templates_))
+            if template is None:
+                y = rng.choice(self.n_templates_, size=n_samples, p=self.template_weights_)
+            else:
+                y = np.full(n_samples, component_index(template, self.n_templates_, "template"))
+            comps = np.array([self._draw_component(t, rng) for t in y], dtype=np.int64)
+            lengths = self.template_n_timesteps_[y]
         if n_timesteps is None:
-            lengths = self.n_timesteps_[y]
             if np.any(lengths != lengths[0]):
                 raise ValueError("the drawn templates have different training lengths: pass n_timesteps")
             T = int(lengths[0])
@@ -733,11 +875,20 @@ class BayesianLGSSMMixture(BaseEstimator):
             warnings.warn(
                 f"n_timesteps={T} exceeds the training length {T_mu}: mu_t = 0 beyond it", UserWarning, stacklevel=2
             )
-        X = np.stack([self._draw(k, T if frames is None else frames, rng, noise, add_observation_noise) for k in y])
+        X = np.stack([self._draw(k, T if frames is None else frames, rng, noise, add_observation_noise) for k in comps])
         if frames is not None:  # docs/math.md §15: a phase trajectory, played back over T frames
             X = resampling_matrix(frames, T) @ X
         scale, mean = self._played_units(T)
         return X * scale + mean, y
+
+    def _draw_component(self, template, rng) -> int:
+        """One component of ``template``, drawn by weight (no draw for a template of one component, so that such a
+        template samples exactly as its component does)."""
+        comps = self.template_components(template)
+        if comps.size == 1:
+            return int(comps[0])
+        w = self.weights_[comps]
+        return int(rng.choice(comps, p=w / w.sum()))
 
     def _draw(self, k, T, rng, noise, add_observation_noise):
         """One rollout of template k over T steps of its own index (standardised units)."""
@@ -764,7 +915,7 @@ class BayesianLGSSMMixture(BaseEstimator):
         frames = phase_grid(self)
         if frames is None:
             return None
-        k = component_index(component, self.n_templates_)
+        k = component_index(component, self.n_components_)
         T = int(self.n_timesteps_[k]) if n_timesteps is None else as_int("n_timesteps", n_timesteps, 1)
         return resampling_matrix(frames, T)
 
@@ -774,7 +925,7 @@ class BayesianLGSSMMixture(BaseEstimator):
         self._check_fitted()
         if self.duration_law_ is None:
             raise ValueError("sample_durations needs a model fitted with time_base='phase'")
-        k = component_index(component, self.n_templates_)
+        k = component_index(component, self.n_components_)
         n_samples = as_int("n_samples", n_samples, 1)
         return self.duration_law_.sample(np.full(n_samples, k), np.random.default_rng(random_state))
 

@@ -1,4 +1,4 @@
-"""On-disk format of a fitted :class:`~balero.learn.BayesianLGSSMMixture` (version 3; versions 1 and 2 are read too).
+"""On-disk format of a fitted :class:`~balero.learn.BayesianLGSSMMixture` (version 4; versions 1 to 3 are read too).
 
 One ``.npz`` (zip) file, written atomically (temporary file in the same folder, fsync, ``os.replace``):
 
@@ -19,6 +19,11 @@ One ``.npz`` (zip) file, written atomically (temporary file in the same folder, 
   velocity columns mean, and ``likelihood_power`` (§15.3). A version-1 or 2 file has neither and loads as it was
   fitted: ``velocity_columns=None``, ``likelihood_power=1``, whatever the defaults are now. An older balero
   refuses a version-3 file by its version rather than misreading it.
+- Version 4 adds templates as groups of components (docs/math.md §16): the parameters ``n_templates`` and
+  ``template_rule``, the fitted ``n_components_`` (``n_templates_`` now counts templates), and the arrays
+  ``template_of_`` (n_components,) and ``template_tree_`` (n_components - 1, 7: the merge tree's linkage and
+  separations, :meth:`~balero.learn.templates.MergeTree.as_array`). An older file holds components only and loads
+  with each component a template (``template_rule="components"``).
 
 ``load`` refuses, with a ``ValueError`` naming the problem, a file that is not a zip, is truncated, fails a zip CRC
 or a SHA-256 check, lacks a field, or has another format or version.
@@ -37,10 +42,11 @@ import numpy as np
 from balero.atomic import atomic_write
 from balero.learn.parameters import Hyperparameters, ParameterPosterior
 from balero.learn.phase import DurationLaw
+from balero.learn.templates import MergeTree, identity_tree
 
 FORMAT_NAME = "balero.learn.BayesianLGSSMMixture"
-FORMAT_VERSION = 3
-READABLE_VERSIONS = (1, 2, 3)
+FORMAT_VERSION = 4
+READABLE_VERSIONS = (1, 2, 3, 4)
 # the settings a version-1 file was fitted with, for the parameters that came later
 _VERSION_1_PARAMS = dict(time_base="time", evidence_frames=None)
 _TOP_ARRAYS = ("mean_", "scale_", "weights_", "responsibilities_", "n_timesteps_", "active_components_")
@@ -52,6 +58,7 @@ _FITTED_SCALARS = (
     "n_iter_",
     "converged_",
     "n_templates_",
+    "n_components_",
     "prune_iterations_",
     "phase_switches_",
     "mu_refined_",
@@ -93,6 +100,8 @@ def save_mixture(model, path) -> None:
     arrays.update({k: np.asarray(getattr(model, k)) for k in _TOP_ARRAYS})
     law = getattr(model, "duration_law_", None)
     arrays["duration_law_"] = np.zeros((0, 4)) if law is None else law.as_array()
+    arrays["template_of_"] = np.asarray(model.template_of_, dtype=np.int64)
+    arrays["template_tree_"] = model.template_tree_.as_array()
     meta = dict(
         format=FORMAT_NAME,
         version=FORMAT_VERSION,
@@ -159,6 +168,8 @@ def load_mixture(cls, path):
             params.update(_VERSION_1_PARAMS)
         if meta["version"] < 3:  # fitted before likelihood_power existed: with the full likelihood
             params.setdefault("likelihood_power", 1.0)
+        if meta["version"] < 4:  # fitted before templates were groups: every component is a template
+            params.update(n_templates=None, template_rule="components")
         model = cls(**params)
         model.post_ = ParameterPosterior(**{f: arrays[f"post.{f}"] for f in ParameterPosterior._fields})
         model.hyper_ = Hyperparameters(**{f: arrays[f"hyper.{f}"] for f in Hyperparameters._fields})
@@ -169,6 +180,27 @@ def load_mixture(cls, path):
         model.duration_law_ = None if law is None or law.shape[0] == 0 else DurationLaw.from_array(law)
         for name, value in meta["fitted"].items():
             setattr(model, name, value)
+        _load_templates(model, meta["version"], arrays, path)
     except (KeyError, TypeError) as err:
         raise ValueError(f"{path} lacks a field of format version {FORMAT_VERSION}: {err}") from None
     return model
+
+
+def _load_templates(model, version, arrays, path):
+    """Set the templates (docs/math.md §16) of a loaded model: from its merge tree (version 4), or each component a
+    template (older files, which hold only components and count them as ``n_templates_``). The stored template of
+    each component must be the tree's cut: otherwise the file is refused."""
+    if version < 4:
+        model.n_components_ = int(model.n_templates_)
+        model.template_tree_ = identity_tree(model.n_components_)
+        model._set_templates(model.n_components_)
+        return
+    tree = MergeTree.from_array(arrays["template_tree_"])
+    if tree.n_components != int(model.n_components_) or not 1 <= int(model.n_templates_) <= tree.n_components:
+        raise ValueError(f"{path} is inconsistent: a merge tree over {tree.n_components} components for "
+                         f"{model.n_components_} components and {model.n_templates_} templates")
+    model.template_tree_ = tree
+    model._set_templates(int(model.n_templates_))
+    if not np.array_equal(model.template_of_, arrays["template_of_"]):
+        raise ValueError(f"{path} is inconsistent: 'template_of_' is not the merge tree's cut into "
+                         f"{model.n_templates_} templates")

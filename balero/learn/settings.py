@@ -162,10 +162,10 @@ def check_init_labels(labels: np.ndarray, n_sequences: int, Ks: list[int]) -> No
                          f"{min(Ks)} components (labels must be < n_components)")
 
 
-def component_index(value, n_templates: int) -> int:
-    """``value`` as a template index in 0..n_templates-1."""
-    if isinstance(value, bool) or not isinstance(value, numbers.Integral) or not 0 <= value < n_templates:
-        raise ValueError(f"component must be an int in [0, {n_templates - 1}], got {value!r}")
+def component_index(value, n: int, name: str = "component") -> int:
+    """``value`` as an index in 0..n-1 of a component (or of a template, with ``name="template"``)."""
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral) or not 0 <= value < n:
+        raise ValueError(f"{name} must be an int in [0, {n - 1}], got {value!r}")
     return int(value)
 
 
@@ -178,3 +178,31 @@ def seed_sequence(random_state) -> np.random.SeedSequence:
     if isinstance(random_state, numbers.Integral) and not isinstance(random_state, bool) and random_state >= 0:
         return np.random.SeedSequence(int(random_state))
     raise ValueError(f"random_state must be None, a non-negative int or a numpy Generator, got {random_state!r}")
+
+
+TEMPLATE_RULES = ("tree", "components")
+
+
+def template_request(n_templates, template_rule):
+    """``(rule, exact, bounds)`` from the estimator's ``n_templates`` and ``template_rule`` (docs/math.md §16).
+
+    ``exact`` is the number of templates a user asked for (an int) or None; ``bounds`` a user's (lo, hi) range for
+    the automatic cut, or None.
+    """
+    rule = _choice("template_rule", template_rule, TEMPLATE_RULES)
+    if n_templates is None:
+        return rule, None, None
+    if isinstance(n_templates, (tuple, list)) and len(n_templates) == 2:
+        lo, hi = (as_int("n_templates (lo, hi)", v, 1) for v in n_templates)
+        if lo > hi:
+            raise ValueError(f"n_templates range (lo, hi) needs lo <= hi, got {tuple(n_templates)!r}")
+        exact, bounds = (lo, None) if lo == hi else (None, (lo, hi))
+    else:
+        if isinstance(n_templates, bool) or not isinstance(n_templates, numbers.Integral) or n_templates < 1:
+            raise ValueError(f"n_templates must be None, an integer >= 1 or a (lo, hi) pair of them, got "
+                             f"{n_templates!r}")
+        exact, bounds = int(n_templates), None
+    if rule == "components":
+        raise ValueError("n_templates needs template_rule='tree' (with 'components' every component the bound keeps "
+                         "is a template)")
+    return rule, exact, bounds

@@ -175,7 +175,7 @@ def sample_template(template, *, random_state, sample_rate: float = 200.0, noise
     """Draws one joint trajectory from a learned template.
 
     Args:
-        template: ``(model, component)``, where ``model.sample(n_samples, component=k, n_timesteps=...,
+        template: ``(model, k)``, where ``model.sample(n_samples, template=k, n_timesteps=...,
             random_state=rng, noise=bool)`` returns ``(X, y)`` with X of shape (n_samples, T, 14).
         random_state: ``int``, ``None`` or ``np.random.Generator``.
         sample_rate: the template's frame rate (Hz). Default 200.
@@ -187,7 +187,7 @@ def sample_template(template, *, random_state, sample_rate: float = 200.0, noise
     """
     model, component = _unpack_template(template)
     rng = np.random.default_rng(random_state)
-    X, _ = model.sample(1, component=component, n_timesteps=n_timesteps, random_state=rng, noise=noise)
+    X, _ = model.sample(1, template=component, n_timesteps=n_timesteps, random_state=rng, noise=noise)
     X = np.asarray(X, dtype=float)
     if X.ndim != 3 or X.shape[0] != 1 or X.shape[2] != 14:
         raise ValueError(f"template sample must have shape (1, T, 14), got {X.shape}")

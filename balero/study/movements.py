@@ -13,8 +13,8 @@ from balero.parallel import parallel_map
 
 def generate_movements(library, template, n, seed):
     """``n`` movements sampled from ``template`` and its noise-free mean, each (T, obs_dim)."""
-    X, _ = library.sample(n, component=template, random_state=np.random.default_rng(seed), noise=True)
-    mean, _ = library.sample(1, component=template, random_state=np.random.default_rng(seed), noise=False)
+    X, _ = library.sample(n, template=template, random_state=np.random.default_rng(seed), noise=True)
+    mean, _ = library.sample(1, template=template, random_state=np.random.default_rng(seed), noise=False)
     return list(X), mean[0]
 
 
@@ -47,7 +47,7 @@ one at a time."""
 
 def _condition_task(task):
     """Worker: catch-conditioned movements of template k of the library saved at ``library_dir``, one per seed."""
-    from balero.conditioning import CatchConditionedSampler
+    from balero.conditioning import TemplateCatchSampler
     from balero.library import TemplateLibrary
 
     library_dir, fingerprint, k, seeds, options = task
@@ -60,7 +60,7 @@ def _condition_task(task):
             # once per worker, not per template
             _WORKER_CACHE[(library_dir, fingerprint)] = TemplateLibrary.load(library_dir)
         library = _WORKER_CACHE[(library_dir, fingerprint)]
-        _WORKER_CACHE[key] = CatchConditionedSampler(library.model, k, sample_rate=library.sample_rate,
+        _WORKER_CACHE[key] = TemplateCatchSampler(library.model, k, sample_rate=library.sample_rate,
                                                      config=conditioning_config(options))
     t0 = time.perf_counter()
     found = _WORKER_CACHE[key].sample_many([np.random.default_rng(s) for s in seeds])

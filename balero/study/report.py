@@ -71,6 +71,7 @@ def write_figures(out, dataset, library, demo_templates, generated, templates, a
     files["lower_bound"] = plots.plot_lower_bound(library.model.lower_bounds_, fig_dir / "lower_bound.png",
                                                   restarts=library.info.get("restarts") or None,
                                                   phase_switches=list(getattr(library.model, "phase_switches_", [])))
+    files["template_tree"] = plots.plot_template_tree(library.model, fig_dir / "template_tree.png")
     if agreement is not None:
         files["confusion"] = plots.plot_confusion(agreement.confusion, fig_dir / "confusion.png",
                                                   style_names=list(dataset.style_names))
@@ -87,7 +88,8 @@ def summary_markdown(report, confusion_table) -> str:
         + (f"{report['n_styles']} presenter styles (labels used only for scoring)." if labelled else
            "no labels (no agreement scores)."),
         "",
-        f"**{report['n_templates']} templates** found (the lower bound of the kept restart {report['lower_bound']:.1f})"
+        f"**{report['n_templates']} templates** found, groups of the bound's {report.get('n_components', '?')} "
+        f"components (the lower bound of the kept restart {report['lower_bound']:.1f})"
         + (f"; agreement with the styles: ARI **{report['ari']:.3f}**, NMI **{report['nmi']:.3f}**, "
            f"purity {report['purity']:.3f}." if labelled else "."),
         "",
@@ -127,6 +129,8 @@ def summary_markdown(report, confusion_table) -> str:
         "acts only while the ball is within 3 cm of the opening (\"corr. active s\").",
         "",
         "![catch rates](figures/catch_rates.png) ![lower bound](figures/lower_bound.png)",
+        "",
+        "![merge tree over the components](figures/template_tree.png)",
         "",
         "## Bars",
         "",

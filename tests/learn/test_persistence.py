@@ -1,5 +1,6 @@
 """save / load: exact round trip, atomic write, refusal of corrupt, truncated and wrong-version files."""
 
+import hashlib
 import json
 import os
 import zipfile
@@ -171,8 +172,8 @@ def test_a_version_2_file_loads_without_velocity_columns(tmp_path, model_and_dat
     """Version 2 predates velocity_columns and likelihood_power: it loads as fitted, with none and the full
     likelihood."""
     _, seqs = model_and_data
-    model = BayesianLGSSMMixture(n_components=3, hidden_dim=2, max_iter=5, random_state=4,
-                                 likelihood_power=1.0).fit(seqs)  # as a version-2 model was fitted
+    model = BayesianLGSSMMixture(n_components=3, hidden_dim=2, max_iter=5, random_state=4, likelihood_power=1.0,
+                                 template_rule="components").fit(seqs)  # as a version-2 model was fitted
     path = tmp_path / "v2.npz"
     model.save(path)
     _edit_metadata(path, lambda meta: (meta.update(version=2), meta["params"].pop("velocity_columns"),
@@ -180,3 +181,51 @@ def test_a_version_2_file_loads_without_velocity_columns(tmp_path, model_and_dat
     loaded = BayesianLGSSMMixture.load(path)
     assert loaded.velocity_columns is None and loaded.likelihood_power == 1.0
     np.testing.assert_array_equal(loaded.predict_proba(seqs), model.predict_proba(seqs))
+
+
+def _as_version_3(meta):
+    """A version-4 file's metadata as version 3 wrote it: no templates, ``n_templates_`` counting components."""
+    meta.update(version=3)
+    for name in ("n_templates", "template_rule"):
+        meta["params"].pop(name)
+    meta["fitted"]["n_templates_"] = meta["fitted"].pop("n_components_")
+    for name in ("template_of_", "template_tree_"):
+        meta["arrays"].pop(name)
+
+
+def test_a_version_3_file_loads_with_every_component_a_template(tmp_path, model_and_data):
+    _, seqs = model_and_data
+    model = BayesianLGSSMMixture(n_components=3, hidden_dim=2, max_iter=5, random_state=4,
+                                 template_rule="components").fit(seqs)  # as a version-3 model was fitted
+    path = tmp_path / "v3.npz"
+    model.save(path)
+    _edit_metadata(path, _as_version_3)
+    loaded = BayesianLGSSMMixture.load(path)
+    assert loaded.template_rule == "components" and loaded.n_templates is None
+    assert loaded.n_components_ == loaded.n_templates_ == model.n_components_
+    np.testing.assert_array_equal(loaded.template_of_, np.arange(model.n_components_))
+    np.testing.assert_array_equal(loaded.predict_proba(seqs), model.predict_proba(seqs))
+    with pytest.raises(ValueError, match="no merge tree"):
+        loaded.recut(1)
+
+
+def test_a_template_map_that_is_not_the_trees_cut_is_refused(tmp_path, model_and_data):
+    model, _ = model_and_data
+    path = tmp_path / "m.npz"
+    model.save(path)
+    with np.load(path) as npz:
+        arrays = {k: npz[k] for k in npz.files}
+    meta = json.loads(arrays["__metadata__"].tobytes())
+    bad = np.asarray(arrays["template_of_"]).copy()
+    if bad.size < 2:
+        pytest.skip("one component: no other template map")
+    bad[:] = np.arange(bad.size)[::-1] % max(int(meta["fitted"]["n_templates_"]), 1)
+    if np.array_equal(bad, arrays["template_of_"]):
+        bad = (bad + 1) % max(int(meta["fitted"]["n_templates_"]), 2)
+    arrays["template_of_"] = bad
+    meta["arrays"]["template_of_"]["sha256"] = hashlib.sha256(bad.tobytes()).hexdigest()
+    arrays["__metadata__"] = np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8)
+    with open(path, "wb") as fh:
+        np.savez(fh, **arrays)
+    with pytest.raises(ValueError, match="template_of_"):
+        BayesianLGSSMMixture.load(path)

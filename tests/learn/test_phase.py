@@ -159,7 +159,8 @@ def test_phase_samples_play_back_at_the_nominal_duration_and_the_duration_law():
 def test_learners_name_the_defaults_the_paper_and_the_phase_model():
     from balero.cli import LEARNER_NAMES
 
-    assert LEARNERS["paper"] == dict(time_base="time", evidence_frames=None, likelihood_power=1.0, mu_mode="free")
+    assert LEARNERS["paper"] == dict(time_base="time", evidence_frames=None, likelihood_power=1.0, mu_mode="free",
+                                     template_rule="components")
     params = BayesianLGSSMMixture().get_params()
     assert {k: params[k] for k in LEARNERS["time"]} == LEARNERS["time"]
     assert set(LEARNER_NAMES) == set(LEARNERS)

@@ -1,0 +1,169 @@
+"""The template rule's two constants, chosen by leave-one-data-set-out (docs/bound-analysis.md §12).
+
+balero's templates are groups of the bound's components, cut from a merge tree by one rule
+(:mod:`balero.learn.templates`): two groups are one template while their dynamics separation is below
+``DYNAMICS_THRESHOLD`` and their movement separation below ``MOVEMENT_THRESHOLD``. This script fixes the two
+numbers by a stated procedure instead of by eye:
+
+1. ``--measure``: fit the components of every data set once, with one frozen configuration (the estimator's
+   defaults, ``random_state=0``), and store what the tree is built from (the components' L_nk, weights, members,
+   mean movements and their members' squared deviations) with the true labels in ``template_rule_measurements.npz``
+   beside this script. Nothing here depends on the thresholds: the tree is rebuilt for each candidate pair.
+2. ``--choose`` (the default): on a log grid of both thresholds, the ARI of the automatic cut on every data set;
+   the pair chosen for a collection of data sets is the one with the highest mean ARI over them, ties broken
+   towards the middle of the tied region (the tied grid point closest, in log coordinates, to the tied points'
+   median). Leave-one-data-set-out: for each data set, the pair chosen on the others and the held-out set's ARI
+   under it. The shipped constants are the pair chosen on all of them; ``tests/learn/test_templates.py`` recomputes
+   it from the committed measurements.
+
+The data sets: the shipped demonstrations (9 styles); stress subsets of them (one style alone, two sets of three
+styles); sktime's BasicMotions (4 activities, 6-D), GunPoint (2 movements, 1-D) and JapaneseVowels (9 speakers,
+12-D; a numerical stress test), which ship inside the sktime wheel.
+
+Run::
+
+    python benchmarks/template_rule.py --measure            # fits every data set (about 30-60 min on 2 cores)
+    python benchmarks/template_rule.py --measure --datasets demos basic_motions
+    python benchmarks/template_rule.py                      # the leave-one-data-set-out choice (seconds)
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+from sklearn.metrics import adjusted_rand_score
+
+MEASUREMENTS = Path(__file__).with_name("template_rule_measurements.npz")
+
+DYNAMICS_GRID = np.round(np.geomspace(0.02, 5.0, 17), 4)
+"""Candidate dynamics thresholds (nats per frame per observed dimension), log-spaced."""
+MOVEMENT_GRID = np.round(np.geomspace(0.25, 8.0, 16), 4)
+"""Candidate movement thresholds (member spreads), log-spaced."""
+
+SUBSETS = {"demos-one-style": (0,), "demos-three-styles": (0, 3, 6), "demos-three-styles-b": (1, 4, 7)}
+DATASETS = ("demos", *SUBSETS, "basic_motions", "gunpoint", "japanese_vowels")
+
+
+def load(name):
+    """(sequences, labels) of a data set (the subsets are styles of the shipped demonstrations)."""
+    sys.path.insert(0, str(Path(__file__).parent))
+    from bench_clustering import load as load_set
+
+    if name in SUBSETS:
+        seqs, labels = load_set("demos")
+        keep = np.flatnonzero(np.isin(labels, SUBSETS[name]))
+        return [seqs[i] for i in keep], labels[keep]
+    return load_set(name)
+
+
+def measure(names, path=MEASUREMENTS, jobs=1):
+    """Fit each data set's components with the frozen configuration and store the tree's inputs (module docstring)."""
+    from balero.learn import BayesianLGSSMMixture
+
+    stored = dict(np.load(path, allow_pickle=False)) if path.exists() else {}
+    for name in names:
+        seqs, labels = load(name)
+        t0 = time.perf_counter()
+        # the frozen configuration: the estimator's defaults; the refinement does not touch the tree's inputs
+        model = BayesianLGSSMMixture(random_state=0, n_jobs=jobs, mu_refine_iter=0).fit(seqs)
+        inputs = model._template_inputs if model.n_components_ > 1 else None
+        seconds = time.perf_counter() - t0
+        print(f"{name}: {len(seqs)} sequences, {model.n_components_} components, {seconds:.0f} s", flush=True)
+        for key in [k for k in stored if k.startswith(name + "/")]:
+            del stored[key]
+        stored[f"{name}/truth"] = np.asarray(labels)
+        stored[f"{name}/n_components"] = np.array(model.n_components_)
+        if inputs is not None:
+            for key, value in inputs.items():
+                if value is not None:
+                    stored[f"{name}/{key}"] = np.asarray(value)
+        np.savez_compressed(path, **stored)
+
+
+def load_measurements(path=MEASUREMENTS) -> dict:
+    """{data set: dict of its stored arrays}."""
+    with np.load(path, allow_pickle=False) as npz:
+        out: dict = {}
+        for key in npz.files:
+            name, field = key.split("/", 1)
+            out.setdefault(name, {})[field] = npz[key]
+    return out
+
+
+def automatic_labels(m: dict, dynamics_threshold: float, movement_threshold: float) -> np.ndarray:
+    """Each sequence's template under the automatic cut with the given thresholds."""
+    from balero.learn.templates import automatic_n_templates, cut_at, merge_tree_from_summaries
+
+    if int(m["n_components"]) == 1:
+        return np.zeros(m["truth"].size, dtype=int)
+    tree = merge_tree_from_summaries(m["L"], m["frames"], int(m["obs_dim"]), m["weights"], m["labels"], m["means"],
+                                     m["sums_of_squares"], dynamics_threshold=dynamics_threshold,
+                                     movement_threshold=movement_threshold)
+    return cut_at(tree, automatic_n_templates(tree))[m["labels"]]
+
+
+def ari_table(measurements: dict) -> dict:
+    """{data set: (len(DYNAMICS_GRID), len(MOVEMENT_GRID)) ARI of the automatic cut}."""
+    return {name: np.array([[adjusted_rand_score(m["truth"], automatic_labels(m, d, v)) for v in MOVEMENT_GRID]
+                            for d in DYNAMICS_GRID])
+            for name, m in measurements.items()}
+
+
+def choose(table: dict, names) -> tuple[float, float, float]:
+    """(dynamics threshold, movement threshold, mean ARI over ``names``): the procedure of the module docstring."""
+    mean = np.mean([table[n] for n in names], axis=0)
+    tied = np.argwhere(mean >= mean.max() - 1e-12)
+    middle = np.median(tied, axis=0)
+    i, j = tied[np.argmin(np.sum((tied - middle) ** 2, axis=1))]
+    return float(DYNAMICS_GRID[i]), float(MOVEMENT_GRID[j]), float(mean[i, j])
+
+
+def leave_one_out(table: dict):
+    """[(held-out set, dynamics, movement, its ARI under them)] and the choice on all sets."""
+    names = sorted(table)
+    rows = []
+    for held in names:
+        d, v, _ = choose(table, [n for n in names if n != held])
+        i, j = int(np.flatnonzero(DYNAMICS_GRID == d)[0]), int(np.flatnonzero(MOVEMENT_GRID == v)[0])
+        rows.append((held, d, v, float(table[held][i, j])))
+    return rows, choose(table, names)
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--measure", action="store_true", help="fit the data sets and store the tree's inputs")
+    parser.add_argument("--datasets", nargs="+", default=list(DATASETS))
+    parser.add_argument("--jobs", type=int, default=1)
+    parser.add_argument("--measurements", type=Path, default=MEASUREMENTS,
+                        help="the measurements file (default: the committed one beside this script)")
+    parser.add_argument("--merge", type=Path, nargs="+", default=[],
+                        help="measurement files (from --measure --measurements FILE) to merge into --measurements")
+    args = parser.parse_args(argv)
+    if args.measure:
+        measure(args.datasets, path=args.measurements, jobs=args.jobs)
+    if args.merge:
+        merged = dict(np.load(args.measurements, allow_pickle=False)) if args.measurements.exists() else {}
+        for other in args.merge:
+            merged.update(dict(np.load(other, allow_pickle=False)))
+        np.savez_compressed(args.measurements, **merged)
+    from balero.learn.templates import DYNAMICS_THRESHOLD, MOVEMENT_THRESHOLD
+
+    measurements = load_measurements(args.measurements)
+    table = ari_table(measurements)
+    rows, (d, v, mean) = leave_one_out(table)
+    print(f"{'held-out data set':22s} {'dynamics':>9s} {'movement':>9s} {'held-out ARI':>12s} {'ARI at the shipped':>18s}")
+    i0 = int(np.argmin(np.abs(DYNAMICS_GRID - DYNAMICS_THRESHOLD)))
+    j0 = int(np.argmin(np.abs(MOVEMENT_GRID - MOVEMENT_THRESHOLD)))
+    for held, dh, vh, ari in rows:
+        print(f"{held:22s} {dh:9.4g} {vh:9.4g} {ari:12.3f} {table[held][i0, j0]:18.3f}")
+    print(f"leave-one-data-set-out mean ARI: {np.mean([r[3] for r in rows]):.3f}")
+    print(f"chosen on all {len(rows)} data sets: DYNAMICS_THRESHOLD = {d:g}, MOVEMENT_THRESHOLD = {v:g} "
+          f"(mean ARI {mean:.3f}); shipped: {DYNAMICS_THRESHOLD:g}, {MOVEMENT_THRESHOLD:g}")
+
+
+if __name__ == "__main__":
+    main()
