@@ -34,6 +34,7 @@ import math
 import numbers
 import os
 import shutil
+import stat
 import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -42,6 +43,7 @@ import numpy as np
 
 from balero import arm
 from balero.learn import BayesianLGSSMMixture
+from balero.learn.persistence import load_mixture
 from balero.paths import check_writable_folder
 
 FORMAT_NAME = "balero-library"
@@ -157,13 +159,10 @@ class TemplateLibrary:
             ValueError: the directory is not a balero library, has another format version, or is corrupt.
         """
         path = Path(path)
-        if not path.exists():
-            raise FileNotFoundError(f"no template library at {path}")
         meta_file = path / _META_FILE
-        if not path.is_dir() or not meta_file.is_file():
-            raise ValueError(f"{path} is not a balero template library (expected a directory with {_META_FILE})")
+        meta_bytes, model_bytes = _read_snapshot(path)  # both files of one save, whatever saves over the path
         try:
-            meta = json.loads(meta_file.read_text())
+            meta = json.loads(meta_bytes.decode("utf-8"))
         except (json.JSONDecodeError, UnicodeDecodeError) as err:
             raise ValueError(f"{meta_file} is corrupt: {err}") from None
         if not isinstance(meta, dict) or meta.get("format") != FORMAT_NAME:
@@ -175,7 +174,7 @@ class TemplateLibrary:
         for key in ("sample_rate", "obs_names", "members", "n_templates"):
             if key not in meta:
                 raise ValueError(f"{meta_file} is corrupt: missing {key!r}")
-        model = BayesianLGSSMMixture.load(path / _MODEL_FILE)
+        model = load_mixture(BayesianLGSSMMixture, path / _MODEL_FILE, data=model_bytes)
         n_templates = meta["n_templates"]
         if not _is_int(n_templates) or int(model.n_templates_) != n_templates:
             raise ValueError(f"{path} is inconsistent: library.json says {n_templates!r} templates, the "
@@ -242,6 +241,97 @@ def check_save_target(path) -> Path:
                          "yourself")
     check_writable_folder(path.parent)
     return path
+
+
+_SNAPSHOT_TRIES = 20
+"""Reads of a library's folder tried, while saves keep replacing it, before :func:`_read_snapshot` gives up."""
+
+
+def _read_snapshot(path: Path) -> tuple[bytes, bytes]:
+    """The bytes of ``library.json`` and ``model.npz`` of one and the same save of the library at ``path``.
+
+    :meth:`TemplateLibrary.save` replaces the whole folder in one step (``_replace_dir``), so the folder is opened
+    once and both files are read relative to that descriptor: they are the files of the folder the path named when
+    it was opened, even if a save swaps another folder in meanwhile. A save that then removes the old folder
+    before its files were opened is seen (the path names another folder by then) and the read starts again.
+
+    Raises:
+        FileNotFoundError: nothing at ``path``, or no ``model.npz`` beside ``library.json``.
+        ValueError: ``path`` is not a folder with ``library.json``, or a file cannot be read.
+    """
+    if not _HAS_DIR_FD:  # (Windows: no descriptor-relative opens; save is not atomic there either)
+        return _read_file(path, path / _META_FILE), _read_file(path, path / _MODEL_FILE)
+    for _ in range(_SNAPSHOT_TRIES):
+        try:
+            folder = os.open(path, os.O_RDONLY | os.O_DIRECTORY)
+        except FileNotFoundError:
+            if os.path.lexists(path):  # a dangling link
+                raise FileNotFoundError(f"no template library at {path} (a link whose target is missing)") from None
+            raise FileNotFoundError(f"no template library at {path}") from None
+        except NotADirectoryError:
+            raise ValueError(f"{path} is not a balero template library (expected a directory with "
+                             f"{_META_FILE})") from None
+        except OSError as err:
+            raise ValueError(f"{path}: cannot open the library folder: {err.strerror or err}") from None
+        opened = []
+        try:
+            try:
+                for name in (_META_FILE, _MODEL_FILE):
+                    opened.append(os.open(name, os.O_RDONLY, dir_fd=folder))
+            except FileNotFoundError:
+                if not _same_folder(path, folder):
+                    continue  # a save replaced the folder and removed this one: read the new one
+                if not opened:
+                    raise ValueError(f"{path} is not a balero template library (expected a directory with "
+                                     f"{_META_FILE})") from None
+                raise FileNotFoundError(f"no model file at {path / _MODEL_FILE}") from None
+            except OSError as err:
+                raise ValueError(f"{path}: cannot open {name}: {err.strerror or err}") from None
+            return _read_fd(path / _META_FILE, opened[0]), _read_fd(path / _MODEL_FILE, opened[1])
+        finally:
+            for fd in opened:
+                os.close(fd)
+            os.close(folder)
+    raise ValueError(f"{path}: the library was replaced {_SNAPSHOT_TRIES} times while it was being read; try again")
+
+
+_HAS_DIR_FD = os.open in os.supports_dir_fd and hasattr(os, "O_DIRECTORY")
+
+
+def _same_folder(path: Path, folder: int) -> bool:
+    """Whether ``path`` still names the folder open as the descriptor ``folder``."""
+    try:
+        now, then = os.stat(path), os.fstat(folder)
+    except OSError:
+        return False
+    return (now.st_dev, now.st_ino) == (then.st_dev, then.st_ino)
+
+
+def _read_fd(name: Path, fd: int) -> bytes:
+    """The whole content of the open regular file ``fd`` (left open), named ``name`` in messages."""
+    if not stat.S_ISREG(os.fstat(fd).st_mode):
+        raise ValueError(f"{name} is not a regular file")
+    chunks = []
+    try:
+        while chunk := os.read(fd, 1 << 20):
+            chunks.append(chunk)
+    except OSError as err:
+        raise ValueError(f"{name}: cannot read it: {err.strerror or err}") from None
+    return b"".join(chunks)
+
+
+def _read_file(path: Path, name: Path) -> bytes:
+    if not path.exists():
+        raise FileNotFoundError(f"no template library at {path}")
+    if not path.is_dir() or not (path / _META_FILE).is_file():
+        raise ValueError(f"{path} is not a balero template library (expected a directory with {_META_FILE})")
+    if not name.exists():
+        raise FileNotFoundError(f"no model file at {name}")
+    fd = os.open(name, os.O_RDONLY)
+    try:
+        return _read_fd(name, fd)
+    finally:
+        os.close(fd)
 
 
 def _is_int(value) -> bool:

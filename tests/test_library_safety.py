@@ -183,3 +183,65 @@ def test_from_fit_checks_the_metadata(fitted):
         TemplateLibrary.from_fit(model, seqs)  # the default 14 names for a 3-D model
     lib = TemplateLibrary.from_fit(model, seqs, sample_rate=np.float64(100), obs_names=["a", "b", "c"])
     assert lib.sample_rate == 100.0 and lib.obs_names == ("a", "b", "c")
+
+
+# ------------------------------------------------------------------- issue 21: loads beside a saver
+_SAVER = """
+import sys
+from pathlib import Path
+from balero.library import TemplateLibrary
+first, second, target, stop = map(Path, sys.argv[1:])
+libraries = [TemplateLibrary.load(first), TemplateLibrary.load(second)]
+n = 0
+while not stop.exists():
+    libraries[n % 2].save(target)
+    n += 1
+print(n)
+"""
+
+
+def test_a_load_beside_a_process_saving_over_the_path_is_never_torn(tmp_path):
+    """Two libraries whose library.json and model.npz both differ are saved, turn about, over one path by another
+    process; every load must return library.json and model.npz of the same save (one snapshot of the folder)."""
+    import subprocess
+    import sys
+    import warnings
+
+    rng = np.random.default_rng(1)
+    seqs = [np.cumsum(rng.normal(size=(10, 2)), axis=0) for _ in range(3)]
+    fingerprints = {}
+    for tag, rate, seed in (("first", 100.0, 0), ("second", 50.0, 1)):
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            model = BayesianLGSSMMixture(n_components=2, hidden_dim=2, max_iter=2, random_state=seed).fit(seqs)
+        TemplateLibrary(model=model, sample_rate=rate, obs_names=("a", "b")).save(tmp_path / tag)
+        fingerprints[rate] = model.lower_bound_
+    assert fingerprints[100.0] != fingerprints[50.0]
+    target, stop = tmp_path / "lib", tmp_path / "stop"
+    TemplateLibrary.load(tmp_path / "first").save(target)
+    saver = subprocess.Popen([sys.executable, "-c", _SAVER, str(tmp_path / "first"), str(tmp_path / "second"),
+                              str(target), str(stop)], stdout=subprocess.PIPE, text=True)
+    torn, seen = [], set()
+    try:
+        n_loads = 0
+        while n_loads < 1000 or len(seen) < 2:  # until both libraries have been read, at least 1,000 loads
+            if saver.poll() is not None:
+                break
+            try:
+                library = TemplateLibrary.load(target)
+            except ValueError as err:  # e.g. obs_names against the other model: torn too
+                torn.append(str(err))
+            else:
+                seen.add(library.sample_rate)
+                if library.model.lower_bound_ != fingerprints[library.sample_rate]:
+                    torn.append(f"library.json of {library.sample_rate} Hz with the other model.npz")
+            n_loads += 1
+            assert n_loads < 20_000, "the saver never replaced the library"
+    finally:
+        stop.touch()
+        out, _ = saver.communicate(timeout=60)
+    assert saver.returncode == 0
+    assert int(out) >= 2, "the saver did not save while the loads ran"
+    assert seen == {100.0, 50.0}
+    assert torn == [], f"{len(torn)} torn loads of {n_loads}: {torn[:3]}"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["first", "lib", "second", "stop"]  # nothing left over

@@ -20,8 +20,10 @@ One ``.npz`` (zip) file, written atomically (temporary file in the same folder, 
   fitted: ``velocity_columns=None``, ``likelihood_power=1``, whatever the defaults are now. An older balero
   refuses a version-3 file by its version rather than misreading it.
 
-``load`` refuses, with a ``ValueError`` naming the problem, a file that is not a zip, is truncated, fails a zip CRC
-or a SHA-256 check, lacks a field, or has another format or version.
+``load`` refuses, with a ``ValueError`` naming the file and the problem, a file that is not a zip, is truncated, fails
+a zip CRC or a SHA-256 check, holds a member that is not a plain array (:func:`balero.learn.npzfile.read_npz`),
+lacks a field, has another format or version, or whose arrays disagree with each other (shapes: every ``post.*``,
+``hyper.*`` and top array against the K templates, H hidden and V observed dimensions) or hold NaN or infinity.
 """
 
 from __future__ import annotations
@@ -29,13 +31,12 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-import zipfile
-import zlib
 
 import numpy as np
 
 from balero.atomic import atomic_write
 from balero.learn.parameters import Hyperparameters, ParameterPosterior
+from balero.learn.npzfile import read_npz
 from balero.learn.phase import DurationLaw
 
 FORMAT_NAME = "balero.learn.BayesianLGSSMMixture"
@@ -109,50 +110,57 @@ def save_mixture(model, path) -> None:
         np.savez(fh, **arrays)
 
 
-def load_mixture(cls, path):
+def load_mixture(cls, path, *, data=None):
     """Read a model written by :func:`save_mixture`.
 
     Args:
         cls: the estimator class.
         path: the file.
+        data: the file's bytes, already read (``balero.library`` reads a library's two files through one
+            snapshot of its folder); ``path`` then only names the file in messages.
 
     Returns:
         The fitted estimator.
 
     Raises:
         FileNotFoundError: if ``path`` does not exist.
-        ValueError: if the file is corrupt, truncated, of another format or of another version.
+        ValueError: naming the file (and the field): corrupt, truncated, of another format or version, or arrays
+            that disagree with each other or hold NaN or infinity.
     """
     path = os.fspath(path)
-    if not os.path.exists(path):
+    if data is None and not os.path.exists(path):
         raise FileNotFoundError(f"no model file at {path}")
     try:
-        with np.load(path, allow_pickle=False) as npz:
-            if "__metadata__" not in npz.files:
-                raise ValueError(f"{path} is not a balero model file (no __metadata__ entry)")
-            meta = json.loads(npz["__metadata__"].tobytes().decode("utf-8"))
-            if not isinstance(meta, dict) or meta.get("format") != FORMAT_NAME:
-                raise ValueError(f"{path} is not a {FORMAT_NAME} file (format {meta.get('format')!r})")
-            if meta.get("version") not in READABLE_VERSIONS:
-                raise ValueError(
-                    f"{path} has format version {meta.get('version')!r}; this balero reads versions "
-                    f"{', '.join(map(str, READABLE_VERSIONS))}"
-                )
-            arrays = {}
-            for name, info in meta["arrays"].items():
-                if name not in npz.files:
-                    raise ValueError(f"{path} is missing the array {name!r}")
-                arr = npz[name]
-                if list(arr.shape) != info["shape"] or _sha256(arr) != info["sha256"]:
-                    raise ValueError(f"{path}: array {name!r} does not match its checksum (corrupt file)")
-                arrays[name] = arr
-    except (zipfile.BadZipFile, zlib.error, NotImplementedError, EOFError, OSError, KeyError, UnicodeDecodeError,
-            json.JSONDecodeError) as err:
-        raise ValueError(f"{path} is not a readable balero model file (corrupt or truncated): {err}") from None
+        npz = read_npz(path if data is None else data, name=path)
     except ValueError as err:
-        if str(err).startswith(path):
-            raise
+        raise ValueError(f"{path} is not a readable balero model file (corrupt or truncated): "
+                         f"{str(err).removeprefix(path).lstrip(',: ')}") from None
+    if "__metadata__" not in npz:
+        raise ValueError(f"{path} is not a balero model file (no __metadata__ entry)")
+    try:
+        meta = json.loads(npz["__metadata__"].tobytes().decode("utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError, ValueError) as err:
         raise ValueError(f"{path} is not a readable balero model file (corrupt or truncated): {err}") from None
+    if not isinstance(meta, dict) or meta.get("format") != FORMAT_NAME:
+        raise ValueError(f"{path} is not a {FORMAT_NAME} file (format "
+                         f"{meta.get('format') if isinstance(meta, dict) else meta!r:.80})")
+    if meta.get("version") not in READABLE_VERSIONS:
+        raise ValueError(
+            f"{path} has format version {meta.get('version')!r}; this balero reads versions "
+            f"{', '.join(map(str, READABLE_VERSIONS))}"
+        )
+    if not isinstance(meta.get("arrays"), dict) or not isinstance(meta.get("params"), dict) or \
+            not isinstance(meta.get("fitted"), dict):
+        raise ValueError(f"{path} is corrupt: its metadata lacks 'arrays', 'params' or 'fitted'")
+    arrays = {}
+    for name, info in meta["arrays"].items():
+        if name not in npz:
+            raise ValueError(f"{path} is missing the array {name!r}")
+        arr = npz[name]
+        if not isinstance(info, dict) or list(arr.shape) != info.get("shape") or _sha256(arr) != info.get("sha256"):
+            raise ValueError(f"{path}: array {name!r} does not match its checksum (corrupt file)")
+        arrays[name] = arr
+    _check_arrays(path, meta, arrays)
     try:
         params = dict(meta["params"])
         if meta["version"] == 1:
@@ -172,3 +180,58 @@ def load_mixture(cls, path):
     except (KeyError, TypeError) as err:
         raise ValueError(f"{path} lacks a field of format version {FORMAT_VERSION}: {err}") from None
     return model
+
+
+# every array's shape in the letters K (templates), H (hidden), V (observed), N (training sequences), T (frames)
+_SHAPES = {
+    "post.A": "KHH", "post.A_cov": "KHHH", "post.A_logdet": "KH", "post.a_H": "KH", "post.b_H": "KH",
+    "post.B": "KVH", "post.B_cov": "KHH", "post.B_logdet": "K", "post.a_V": "KV", "post.b_V": "KV",
+    "post.m1": "KH", "post.kappa": "K", "post.a_1": "KH", "post.b_1": "KH",
+    "hyper.alpha": "KHH", "hyper.beta": "KH", "hyper.omega": "K", "hyper.mu": "KTH", "hyper.mu_var": "KTH",
+    "hyper.mu_precision": "K",
+    "mean_": "V", "scale_": "V", "weights_": "K", "responsibilities_": "NK", "n_timesteps_": "K",
+    "active_components_": "K",
+}
+
+
+def _check_arrays(path, meta, arrays) -> None:
+    """Refuse arrays that disagree with each other or with the metadata (shapes), or hold NaN or infinity.
+
+    A file whose arrays were edited and their checksums recomputed passes the checksums; this catches what
+    would otherwise fail deep inside inference.
+    """
+    missing = [name for name in _SHAPES if name not in arrays]
+    if missing:
+        raise ValueError(f"{path} lacks a field of format version {FORMAT_VERSION}: array {missing[0]!r}")
+    sizes = {}
+    for name, letters in _SHAPES.items():
+        arr = arrays[name]
+        if arr.dtype.kind not in "biuf":
+            raise ValueError(f"{path}: array {name!r} has dtype {arr.dtype}, not numbers (corrupt file)")
+        if arr.ndim != len(letters):
+            raise ValueError(f"{path}: array {name!r} has shape {arr.shape}, expected {len(letters)} dimensions "
+                             f"({', '.join(letters)}) (corrupt file)")
+        for letter, size in zip(letters, arr.shape):
+            first = sizes.setdefault(letter, (size, name))
+            if first[0] != size:
+                raise ValueError(f"{path}: array {name!r} has shape {arr.shape}, which disagrees with "
+                                 f"{first[1]!r} {arrays[first[1]].shape} ({letter} = {first[0]} there) "
+                                 "(corrupt file)")
+        if arr.dtype.kind == "f" and not np.all(np.isfinite(arr)):
+            raise ValueError(f"{path}: array {name!r} holds NaN or infinity (corrupt file)")
+    K, H = sizes["K"][0], sizes["H"][0]
+    if K < 1 or H < 1 or sizes["V"][0] < 1:
+        raise ValueError(f"{path}: arrays with no templates, hidden or observed dimensions (corrupt file)")
+    law = arrays.get("duration_law_")
+    if law is not None and (law.ndim != 2 or law.shape[1] != 4 or law.shape[0] not in (0, K)
+                            or law.dtype.kind != "f" or not np.all(np.isfinite(law))):
+        raise ValueError(f"{path}: array 'duration_law_' has shape {law.shape}, expected ({K}, 4) or (0, 4), "
+                         "finite (corrupt file)")
+    fitted, params = meta["fitted"], meta["params"]
+    n_templates = fitted.get("n_templates_")
+    if not isinstance(n_templates, int) or isinstance(n_templates, bool) or n_templates != K:
+        raise ValueError(f"{path}: n_templates_ is {n_templates!r}, but the arrays hold {K} templates (corrupt file)")
+    hidden_dim = params.get("hidden_dim")
+    if hidden_dim is not None and hidden_dim != H:
+        raise ValueError(f"{path}: hidden_dim is {hidden_dim!r}, but the arrays have {H} hidden dimensions "
+                         "(corrupt file)")
