@@ -29,14 +29,16 @@ column and the value.
 
 from __future__ import annotations
 
-import csv
 import dataclasses
 import math
+import numbers
+import os
 from pathlib import Path
 
 import numpy as np
 
 from balero.arm import OBS_NAMES
+from balero.csvfile import read_csv_table
 
 DEFAULT_SAMPLE_RATE = 200.0
 """Rate (Hz) of recordings without a ``time`` column, unless told otherwise."""
@@ -50,6 +52,13 @@ MIN_ROWS = 3
 """Fewest samples a trial may have (the learner needs at least 2 steps; 3 to say anything about dynamics)."""
 RESERVED = ("time", "label", "trial")
 """Column names that are never data."""
+MAX_STEP_RATIO = 10.0
+"""A ``time`` step more than this many times the trial's median step, or less than its inverse, is refused (a clock
+jump, or two recordings in one trial)."""
+MAX_RESAMPLE_FACTOR = 10.0
+"""Resampling may give a trial at most this many times as many frames as it has rows."""
+SAMPLE_RATE_RANGE = (1e-3, 1e6)
+"""The sample rates (Hz) balero reads or resamples to: a millihertz to a megahertz."""
 
 
 @dataclasses.dataclass
@@ -94,7 +103,8 @@ class Recordings:
 
 
 # --------------------------------------------------------------------------------------------- entry point
-def load_recordings(path, *, columns=None, sample_rate=None, estimate_velocities=False) -> Recordings:
+def load_recordings(path, *, columns=None, sample_rate=None, estimate_velocities=False,
+                    interleaved_trials=False) -> Recordings:
     """Reads plain recordings (see the module docstring for the formats and rules).
 
     Args:
@@ -102,6 +112,9 @@ def load_recordings(path, *, columns=None, sample_rate=None, estimate_velocities
         columns: names of the data columns to keep, in this order; default every non-reserved column.
         sample_rate: (Hz) the rate of files without ``time``; with ``time``, the uniform rate to resample to.
         estimate_velocities: append Savitzky-Golay velocities of every data column.
+        interleaved_trials: long form: a trial's rows may be interleaved with other trials' rows (read in file
+            order); by default they must be contiguous, so that two sessions reusing trial names are refused
+            rather than joined.
 
     Returns:
         The Recordings.
@@ -112,16 +125,19 @@ def load_recordings(path, *, columns=None, sample_rate=None, estimate_velocities
     """
     path = Path(path)
     if not path.exists():
+        if os.path.lexists(path):
+            raise FileNotFoundError(f"no recordings at {path}: a link that does not resolve (its target is "
+                                    "missing, or it loops)")
         raise FileNotFoundError(f"no recordings at {path}")
-    if sample_rate is not None and not (math.isfinite(sample_rate) and sample_rate > 0):
-        raise ValueError(f"sample rate must be a positive number of Hz, got {sample_rate}")
+    if sample_rate is not None:
+        _check_rate(sample_rate, "--sample-rate")
     columns = None if columns is None else [str(c) for c in columns]
     if columns is not None:
         _check_requested(columns)
     if path.is_dir():
         trials = _read_csv_folder(path, columns)
     elif path.suffix.lower() in (".csv", ".parquet", ".pq"):
-        trials = _read_long(path, columns)
+        trials = _read_long(path, columns, interleaved_trials)
     elif path.suffix.lower() == ".npz":
         trials = _read_npz(path, columns)
     else:
@@ -155,79 +171,114 @@ def _check_requested(columns):
 
 
 # ------------------------------------------------------------------------------------------------- CSV
+def _check_rate(rate, flag) -> None:
+    low, high = SAMPLE_RATE_RANGE
+    if isinstance(rate, bool) or not isinstance(rate, numbers.Real) or not (low <= rate <= high):
+        raise ValueError(f"{flag} must be a number of Hz from {low:g} to {high:g}, got {rate!r}")
+
+
+def _csv_files(folder: Path) -> list[Path]:
+    """The folder's ``*.csv`` entries in name order; a link that does not resolve, or an entry that is not a
+    file, is refused (never skipped without a word)."""
+    try:
+        entries = sorted(p for p in folder.iterdir() if p.suffix.lower() == ".csv")
+    except OSError as err:
+        raise ValueError(f"{folder}: cannot list the folder: {err.strerror or err}") from None
+    for entry in entries:
+        if not os.path.exists(entry):
+            raise ValueError(f"{entry}: a link that does not resolve (its target is missing, or it loops)")
+        if not entry.is_file():
+            raise ValueError(f"{entry}: not a file (a folder of CSV files holds one file per trial)")
+    return entries
+
+
 def _read_csv_folder(folder: Path, columns) -> list[_Trial]:
-    files = sorted(p for p in folder.iterdir() if p.is_file() and p.suffix.lower() == ".csv")
+    files = _csv_files(folder)
     if not files:
         raise ValueError(f"{folder}: no .csv files in this folder")
     trials = []
     for file in files:
-        frame = _read_csv_frame(file)
+        frame, rows = _read_csv_frame(file)
         if "trial" in frame.columns:
             raise ValueError(f"{file}: has a 'trial' column; in a folder, each file is one trial (a single "
                              "long-form file goes by its own path)")
-        trials.append(_trial_from_frame(frame, file, file.stem, columns, row_offset=0))
+        trials.append(_trial_from_frame(frame, file, file.stem, columns, rows, long_form=False))
     _check_same_columns(trials, columns)
     return trials
 
 
 def _read_csv_frame(file: Path):
-    """The file as a DataFrame of strings (so that a bad value can be reported as written)."""
+    """(the file as a DataFrame of strings, so that a bad value can be reported as written; (n_rows,) the row
+    number of each, as :mod:`balero.csvfile` counts them)."""
     import pandas as pd
 
-    with open(file, newline="", encoding="utf-8-sig") as f:
-        try:
-            header = next(csv.reader(f), None)
-        except (csv.Error, UnicodeDecodeError) as err:
-            raise ValueError(f"{file}: cannot read the header row: {err}") from None
-    if not header or all(not h.strip() for h in header):
-        raise ValueError(f"{file}: empty, or no header row naming the columns")
-    names = [h.strip() for h in header]
-    if any(not n for n in names):
-        raise ValueError(f"{file}: header row has an empty column name (column {names.index('') + 1})")
+    table = read_csv_table(file, text_columns=("label", "trial"))
+    frame = pd.DataFrame(table.records, columns=table.names, dtype=object)
+    return frame, table.rows
+
+
+def _read_parquet_frame(file: Path):
+    import pandas as pd
+
+    try:
+        frame = pd.read_parquet(file)
+    except ImportError:
+        raise ValueError(f"{file}: reading Parquet needs pyarrow (pip install pyarrow)") from None
+    except Exception as err:  # noqa: BLE001 (pyarrow's errors have no common base class that is not Exception)
+        raise ValueError(f"{file}: not a readable Parquet file: {' '.join(str(err).split())}") from None
+    if any(name is not None for name in frame.index.names):  # a named index (e.g. time) is a column of the file
+        frame = frame.reset_index()
+    frame.columns = [str(c) for c in frame.columns]
+    names = list(frame.columns)
     duplicates = sorted({n for n in names if names.count(n) > 1})
     if duplicates:
-        raise ValueError(f"{file}: header row names {', '.join(map(repr, duplicates))} more than once")
-    try:
-        frame = pd.read_csv(file, dtype=str, keep_default_na=False, skipinitialspace=True, encoding="utf-8-sig")
-    except (pd.errors.ParserError, UnicodeDecodeError) as err:
-        raise ValueError(f"{file}: not a well-formed CSV file: {err}") from None
-    frame.columns = names
-    return frame
+        raise ValueError(f"{file}: names the column {', '.join(map(repr, duplicates))} more than once")
+    return frame.reset_index(drop=True), np.arange(1, len(frame) + 1)
 
 
-def _read_long(file: Path, columns) -> list[_Trial]:
-    import pandas as pd
-
-    if file.suffix.lower() == ".csv":
-        frame = _read_csv_frame(file)
-    else:
-        try:
-            frame = pd.read_parquet(file)
-        except ImportError:
-            raise ValueError(f"{file}: reading Parquet needs pyarrow (pip install pyarrow)") from None
-        except Exception as err:  # pyarrow's errors have no common base class that is not Exception
-            raise ValueError(f"{file}: not a readable Parquet file: {err}") from None
-        frame.columns = [str(c) for c in frame.columns]
+def _read_long(file: Path, columns, interleaved=False) -> list[_Trial]:
+    frame, file_rows = _read_csv_frame(file) if file.suffix.lower() == ".csv" else _read_parquet_frame(file)
     if "trial" not in frame.columns:
         raise ValueError(f"{file}: no 'trial' column; one file holds all trials in long form, each row saying "
                          "which trial it belongs to (or give a folder with one CSV file per trial)")
     if len(frame) == 0:
         raise ValueError(f"{file}: no data rows")
+    missing = frame["trial"].isna().to_numpy()
     trial_ids = frame["trial"].astype(str).str.strip()
-    missing = np.flatnonzero((trial_ids == "") | frame["trial"].isna().to_numpy())
+    missing = np.flatnonzero(missing | (trial_ids == "").to_numpy())
     if missing.size:
-        raise ValueError(f"{file}, row {missing[0] + 1}, column 'trial': empty")
+        raise ValueError(f"{file}, row {file_rows[missing[0]]}, column 'trial': empty")
+    ids = trial_ids.to_numpy()
+    if not interleaved:
+        _check_contiguous(file, ids, file_rows)
     trials = []
-    for name in dict.fromkeys(trial_ids):  # in order of first appearance
-        rows = np.flatnonzero((trial_ids == name).to_numpy())
+    for name in dict.fromkeys(ids):  # in order of first appearance
+        rows = np.flatnonzero(ids == name)
         part = frame.iloc[rows].drop(columns="trial")
-        trials.append(_trial_from_frame(part, file, name, columns, row_numbers=rows + 1))
+        trials.append(_trial_from_frame(part, file, name, columns, file_rows[rows], long_form=True))
     return trials
 
 
-def _trial_from_frame(frame, file, name, columns, *, row_offset=0, row_numbers=None) -> _Trial:
-    """Data, times and label of one trial; ``row_numbers`` are the file's data-row numbers of its rows."""
-    rows = np.arange(1, len(frame) + 1) + row_offset if row_numbers is None else np.asarray(row_numbers)
+def _check_contiguous(file, ids, rows) -> None:
+    """Refuse a trial whose rows are not one block (two sessions that reuse trial names would be joined)."""
+    starts = np.flatnonzero(np.r_[True, ids[1:] != ids[:-1]])
+    if len(starts) == len(set(ids)):
+        return
+    seen = {}
+    for k, i in enumerate(starts):
+        if ids[i] in seen:
+            first, end = seen[ids[i]]
+            before = f"row {rows[first]}" if first == end else f"rows {rows[first]}-{rows[end]}"
+            raise ValueError(f"{file}, row {rows[i]}, column 'trial': trial {ids[i]!r} again, after trial "
+                             f"{ids[i - 1]!r} (its {before} came before): a trial's rows must "
+                             "be contiguous; two sessions reusing trial names? name them apart (or read interleaved "
+                             "rows with --interleaved-trials)")
+        seen[ids[i]] = (i, (starts[k + 1] if k + 1 < len(starts) else len(ids)) - 1)
+
+
+def _trial_from_frame(frame, file, name, columns, rows, *, long_form) -> _Trial:
+    """Data, times and label of one trial; ``rows`` are the file's row numbers of its rows."""
+    rows = np.asarray(rows)
     available = [c for c in frame.columns if c not in RESERVED]
     if columns is None:
         data_columns = available
@@ -237,22 +288,20 @@ def _trial_from_frame(frame, file, name, columns, *, row_offset=0, row_numbers=N
             raise ValueError(f"{file}: no column {', '.join(map(repr, absent))} (it has "
                              f"{', '.join(map(repr, available))})")
         data_columns = list(columns)
-    where = f"{file}" if row_numbers is None else f"{file}, trial {name!r}"
+    where = f"{file}, trial {name!r}" if long_form else f"{file}"
     if not data_columns:
         raise ValueError(f"{where}: no data columns (only {', '.join(map(repr, frame.columns))})")
     if len(frame) < MIN_ROWS:
         raise ValueError(f"{where}: too few rows: {len(frame)}, at least {MIN_ROWS} needed")
     values = np.column_stack([_numeric(frame[c], file, c, rows) for c in data_columns])
-    times = _numeric(frame["time"], file, "time", rows) if "time" in frame.columns else None
+    times = _times(frame["time"], file, rows) if "time" in frame.columns else None
     if times is not None:
-        steps = np.diff(times)
-        bad = np.flatnonzero(steps <= 0)
-        if bad.size:
-            i = bad[0] + 1
-            raise ValueError(f"{file}, row {rows[i]}, column 'time': {times[i]:g} s does not increase (previous row "
-                             f"{rows[i - 1]}: {times[i - 1]:g} s)")
+        _check_steps(times, file, rows)
     label = None
     if "label" in frame.columns:
+        if frame["label"].isna().any():
+            raise ValueError(f"{file}, row {rows[np.flatnonzero(frame['label'].isna().to_numpy())[0]]}, column "
+                             "'label': empty")
         text = frame["label"].astype(str).str.strip().to_numpy()
         changed = np.flatnonzero(text != text[0])
         if changed.size:
@@ -264,26 +313,103 @@ def _trial_from_frame(frame, file, name, columns, *, row_offset=0, row_numbers=N
     return _Trial(name=str(name), source=str(file), values=values, columns=data_columns, times=times, label=label)
 
 
-def _numeric(series, file, column, rows) -> np.ndarray:
-    """A column as float64; the first missing, non-numeric or non-finite value is an error naming it."""
+def _check_steps(times, file, rows) -> None:
+    """Strictly increasing times, every step within :data:`MAX_STEP_RATIO` of the trial's median step."""
+    steps = np.diff(times)
+    bad = np.flatnonzero(~(steps > 0))
+    if bad.size:
+        i = bad[0] + 1
+        raise ValueError(f"{file}, row {rows[i]}, column 'time': {times[i]:g} s does not increase (previous row "
+                         f"{rows[i - 1]}: {times[i - 1]:g} s)")
+    median = float(np.median(steps))
+    far = np.flatnonzero((steps > MAX_STEP_RATIO * median) | (steps * MAX_STEP_RATIO < median))
+    if far.size:
+        i = far[0] + 1
+        how = "more" if steps[i - 1] > median else "less"
+        raise ValueError(f"{file}, row {rows[i]}, column 'time': a step of {steps[i - 1]:g} s after row {rows[i - 1]} "
+                         f"({times[i - 1]:g} s to {times[i]:g} s), {how} than {MAX_STEP_RATIO:g} times "
+                         f"{'' if how == 'more' else '1/'}the trial's median step {median:g} s (a clock jump, or two "
+                         "recordings in one trial? cut the trial there)")
+
+
+def _times(series, file, rows) -> np.ndarray:
+    """A ``time`` column as seconds (T,): numbers (s), date-times or durations (seconds from the first row)."""
+    import pandas as pd
+    from pandas.api import types
+
+    dtype = series.dtype
+    if types.is_datetime64_any_dtype(dtype) or types.is_timedelta64_dtype(dtype):
+        stamps = series
+    elif types.is_bool_dtype(dtype) or not (types.is_numeric_dtype(dtype) or types.is_object_dtype(dtype)
+                                           or types.is_string_dtype(dtype)):
+        raise ValueError(f"{file}, column 'time': values of type {dtype}; expected seconds (numbers), date-times or "
+                         "durations")
+    else:
+        numbers_ = _to_float(series)
+        if np.all(np.isfinite(numbers_)) or types.is_numeric_dtype(dtype):
+            return _numeric(series, file, "time", rows)
+        text = series.astype(str).str.strip()
+        if np.isfinite(numbers_).any() or not text.str.match(r"\d{4}-\d\d-\d\d").all():
+            return _numeric(series, file, "time", rows)  # names the first value that is not a number
+        stamps = pd.to_datetime(text, format="ISO8601", errors="coerce")
+        if stamps.isna().any():
+            i = int(np.flatnonzero(stamps.isna().to_numpy())[0])
+            raise ValueError(f"{file}, row {rows[i]}, column 'time': not a time: {text.iloc[i]!r} (seconds, or "
+                             "ISO 8601 date-times such as 2024-05-01T12:00:00.005)")
+    missing = np.flatnonzero(stamps.isna().to_numpy())
+    if missing.size:
+        raise ValueError(f"{file}, row {rows[missing[0]]}, column 'time': missing value (NaT)")
+    try:
+        offsets = stamps - stamps.iloc[0]
+    except (TypeError, ValueError) as err:  # e.g. date-times with and without a time zone
+        raise ValueError(f"{file}, column 'time': date-times that cannot be compared: {err}") from None
+    return (offsets.dt.total_seconds() if hasattr(offsets, "dt") else offsets.total_seconds()).to_numpy(float)
+
+
+def _to_float(series) -> np.ndarray:
+    """Every value as float64, NaN where it is not a number (any object a Parquet column may hold)."""
     import pandas as pd
 
-    numbers = pd.to_numeric(series, errors="coerce").to_numpy(dtype=float, na_value=np.nan)
-    bad = np.flatnonzero(~np.isfinite(numbers))
+    try:
+        return pd.to_numeric(series, errors="coerce").to_numpy(dtype=float, na_value=np.nan)
+    except (TypeError, ValueError):  # values pandas cannot even try (lists, bytes): not numbers
+        return np.array([float(v) if isinstance(v, (int, float, str)) and _is_number(v) else np.nan
+                         for v in series], dtype=float)
+
+
+def _is_number(value) -> bool:
+    try:
+        float(value)
+    except (TypeError, ValueError):
+        return False
+    return True
+
+
+def _numeric(series, file, column, rows) -> np.ndarray:
+    """A column as float64; the first missing, non-numeric or non-finite value is an error naming it."""
+    from pandas.api import types
+
+    dtype = series.dtype
+    if types.is_bool_dtype(dtype) or types.is_datetime64_any_dtype(dtype) or types.is_timedelta64_dtype(dtype) \
+            or types.is_complex_dtype(dtype) or not (types.is_numeric_dtype(dtype) or types.is_object_dtype(dtype)
+                                                    or types.is_string_dtype(dtype)):
+        raise ValueError(f"{file}, column {column!r}: values of type {dtype}, not real numbers")
+    numbers_ = _to_float(series)
+    bad = np.flatnonzero(~np.isfinite(numbers_))
     if bad.size:
         i = bad[0]
         raw = series.iloc[i]
         text = "" if raw is None or (isinstance(raw, float) and math.isnan(raw)) else str(raw).strip()
         if text == "":
             what = "missing value (empty)"
-        elif np.isinf(numbers[i]):
+        elif np.isinf(numbers_[i]):
             what = f"not a finite number: {text!r}"
-        elif text.lower() in ("nan", "na", "n/a", "null", "none"):
+        elif text.lower() in ("nan", "na", "n/a", "null", "none", "<na>"):
             what = f"missing value ({text})"
         else:
-            what = f"not a number: {text!r}"
+            what = f"not a number: {text!r:.60}"
         raise ValueError(f"{file}, row {rows[i]}, column {column!r}: {what}")
-    return numbers
+    return numbers_
 
 
 def _check_same_columns(trials, columns):
@@ -311,19 +437,17 @@ def _check_same_columns(trials, columns):
 
 # ------------------------------------------------------------------------------------------------- npz
 def _read_npz(file: Path, columns) -> list[_Trial]:
-    import zipfile
-
+    from balero.learn.npzfile import read_npz
     from balero.paths import not_a_zip_archive
 
-    kind = not_a_zip_archive(file)
+    try:
+        kind = not_a_zip_archive(file)
+    except OSError as err:
+        raise ValueError(f"{file}: cannot read it: {err.strerror or err}") from None
     if kind is not None:
         raise ValueError(f"{file}: not a readable .npz file: it is {kind}, not an .npz archive of arrays (nor "
                          "balero's dataset file that `balero demos` writes)")
-    try:
-        with np.load(file, allow_pickle=False) as z:
-            arrays = {k: z[k] for k in z.files}
-    except (OSError, ValueError, zipfile.BadZipFile, EOFError) as err:
-        raise ValueError(f"{file}: not a readable .npz file: {err}") from None
+    arrays = read_npz(file)  # every member a plain array, or a ValueError naming the file and the member
     if "format" in arrays:
         raise ValueError(f"{file}: a balero dataset file (format {str(arrays['format'])!r}); read it with "
                          "balero.demos.load")
@@ -333,6 +457,8 @@ def _read_npz(file: Path, columns) -> list[_Trial]:
         raise ValueError(f"{file}: no arrays")
     if len(arrays) == 1 and next(iter(arrays.values())).ndim == 3:
         key, stack = next(iter(arrays.items()))
+        if stack.shape[0] == 0:
+            raise ValueError(f"{file}, array {key!r}: shape {stack.shape} holds no trials")
         trial_arrays = {f"{key}[{n}]": stack[n] for n in range(stack.shape[0])}
     else:
         trial_arrays = arrays
@@ -343,6 +469,8 @@ def _read_npz(file: Path, columns) -> list[_Trial]:
                              "(N, T, D) array")
         if not np.issubdtype(a.dtype, np.number) or np.issubdtype(a.dtype, np.complexfloating):
             raise ValueError(f"{file}, array {key!r}: dtype {a.dtype} is not real numbers")
+        if a.shape[1] == 0:
+            raise ValueError(f"{file}, array {key!r}: shape {a.shape} has no columns")
         widths.add(a.shape[1])
     if len(widths) > 1:
         first = next(iter(trial_arrays))
@@ -353,11 +481,16 @@ def _read_npz(file: Path, columns) -> list[_Trial]:
     if names is None:
         names = [f"x{d}" for d in range(width)]
     else:
+        if names.ndim > 1 or names.dtype.kind not in "US":
+            raise ValueError(f"{file}, array 'columns': shape {names.shape}, dtype {names.dtype}; expected the "
+                             f"{width} column names as strings")
         names = [str(n) for n in np.atleast_1d(names)]
         if len(names) != width:
             raise ValueError(f"{file}, array 'columns': {len(names)} names for {width} columns")
     if labels is not None:
         labels = np.atleast_1d(labels)
+        if labels.dtype.kind not in "biuUS":
+            raise ValueError(f"{file}, array 'labels': dtype {labels.dtype}; expected integers or strings")
         if labels.shape != (len(trial_arrays),):
             raise ValueError(f"{file}, array 'labels': shape {labels.shape}, expected ({len(trial_arrays)},), one "
                              "label per trial")
@@ -371,7 +504,8 @@ def _read_npz(file: Path, columns) -> list[_Trial]:
         pick = list(range(width))
     trials = []
     for n, (key, a) in enumerate(trial_arrays.items()):
-        values = np.asarray(a, dtype=float)[:, pick]
+        with np.errstate(over="ignore"):  # float128 beyond float64: refused below as not finite
+            values = np.asarray(a, dtype=float)[:, pick]
         if len(values) < MIN_ROWS:
             raise ValueError(f"{file}, array {key!r}: too few rows: {len(values)}, at least {MIN_ROWS} needed")
         bad = np.argwhere(~np.isfinite(values))
@@ -389,13 +523,24 @@ def _assemble(trials, sample_rate, estimate_velocities) -> Recordings:
     with_time = [t for t in trials if t.times is not None]
     if with_time:
         # rounded to 6 decimals: times written to the millisecond give 99.99999999999991 Hz, not 100 Hz
-        rate = sample_rate or round(1.0 / float(np.median(np.concatenate([np.diff(t.times) for t in with_time]))), 6)
+        step = float(np.median(np.concatenate([np.diff(t.times) for t in with_time])))
+        rate = sample_rate or round(1.0 / step, 6)
+        low, high = SAMPLE_RATE_RANGE
+        if not low <= rate <= high:
+            raise ValueError(f"{with_time[0].source}: the 'time' column gives {1.0 / step:g} Hz (median step {step:g} "
+                             f"s), outside {low:g}-{high:g} Hz: are the times in seconds?")
     else:
         rate = float(sample_rate or DEFAULT_SAMPLE_RATE)
     sequences, resampled = [], []
     for t in trials:
         values = t.values
         if t.times is not None and not _uniform(t.times, rate):
+            n_frames = _n_frames(t.times, rate)
+            if n_frames > MAX_RESAMPLE_FACTOR * len(t.times):
+                own = 1.0 / float(np.median(np.diff(t.times)))
+                raise ValueError(f"{t.source}, trial {t.name!r}: resampling its {len(t.times)} rows to {rate:g} Hz "
+                                 f"would make {n_frames:,} frames, more than {MAX_RESAMPLE_FACTOR:g} times as many (its "
+                                 f"own rate is about {own:.6g} Hz; choose a --sample-rate nearer that)")
             values = _resample(t.times, values, rate)
             resampled.append(t.name)
             if len(values) < MIN_ROWS:
@@ -424,9 +569,14 @@ def _uniform(times, rate) -> bool:
     return bool(np.all(np.abs(np.diff(times) * rate - 1.0) <= UNIFORM_TOLERANCE))
 
 
+def _n_frames(times, rate) -> int:
+    """How many frames ``times[0] + k / rate`` fall within the trial (up to its last sample)."""
+    return int(math.floor((times[-1] - times[0]) * rate + 1e-9)) + 1
+
+
 def _resample(times, values, rate) -> np.ndarray:
     """Linear interpolation of ``values`` (T, D) at ``times[0] + k / rate`` up to ``times[-1]``."""
-    n = int(math.floor((times[-1] - times[0]) * rate + 1e-9)) + 1
+    n = _n_frames(times, rate)
     grid = times[0] + np.arange(n) / rate
     return np.column_stack([np.interp(grid, times, values[:, d]) for d in range(values.shape[1])])
 
@@ -471,12 +621,14 @@ def _label_codes(labels, trials):
 
 
 # ----------------------------------------------------------------------------------------- what uses them
-def load_training_data(path, *, columns=None, sample_rate=None, estimate_velocities=False):
+def load_training_data(path, *, columns=None, sample_rate=None, estimate_velocities=False,
+                       interleaved_trials=False):
     """What ``balero learn`` and ``balero run --data`` read: balero's dataset file, or plain recordings.
 
     Args:
         path: a balero dataset ``.npz`` (``balero.demos.dataset``), or any format of :func:`load_recordings`.
-        columns, sample_rate, estimate_velocities: as :func:`load_recordings`; for plain recordings only.
+        columns, sample_rate, estimate_velocities, interleaved_trials: as :func:`load_recordings`; for plain
+            recordings only.
 
     Returns:
         A ``balero.demos.Demonstrations`` for a dataset file, else a :class:`Recordings`.
@@ -488,24 +640,28 @@ def load_training_data(path, *, columns=None, sample_rate=None, estimate_velocit
     path = Path(path)
     if path.is_file() and path.suffix.lower() == ".npz" and _is_balero_dataset(path):
         given = [flag for flag, value in (("--columns", columns), ("--sample-rate", sample_rate),
-                                          ("--estimate-velocities", estimate_velocities or None)) if value is not None]
+                                          ("--estimate-velocities", estimate_velocities or None),
+                                          ("--interleaved-trials", interleaved_trials or None)) if value is not None]
         if given:
             raise ValueError(f"{path} is a balero dataset file (14 columns at its own rate); "
                              f"{', '.join(given)} apply to plain recordings only")
         from balero import demos
 
         return demos.load(path)
-    return load_recordings(path, columns=columns, sample_rate=sample_rate, estimate_velocities=estimate_velocities)
+    return load_recordings(path, columns=columns, sample_rate=sample_rate, estimate_velocities=estimate_velocities,
+                           interleaved_trials=interleaved_trials)
 
 
 def _is_balero_dataset(path: Path) -> bool:
+    """Whether the zip archive at ``path`` has a ``format`` member (balero's dataset file); the member list only:
+    whatever else is wrong with the file, :func:`load_recordings` or ``balero.demos.load`` reports it."""
     import zipfile
 
     try:
-        with np.load(path, allow_pickle=False) as z:
-            return "format" in z.files
-    except (OSError, ValueError, zipfile.BadZipFile, EOFError):
-        return False  # load_recordings reports what is wrong with it
+        with zipfile.ZipFile(path) as archive:
+            return "format.npy" in archive.namelist()
+    except (OSError, ValueError, zipfile.BadZipFile, zipfile.LargeZipFile, EOFError):
+        return False
 
 
 def missing_arm_columns(columns) -> str | None:

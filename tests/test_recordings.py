@@ -232,7 +232,8 @@ def test_a_label_that_changes_within_a_trial_is_refused(tmp_path):
 
 def test_long_form_rows_are_numbered_in_the_file(tmp_path):
     rows = [["A", 1], ["B", 1], ["A", 2], ["B", "oops"], ["A", 3], ["B", 3]]
-    refuse(write_csv(tmp_path / "long.csv", ["trial", "a"], rows), "long.csv, row 4, column 'a': not a number: 'oops'")
+    refuse(write_csv(tmp_path / "long.csv", ["trial", "a"], rows), "long.csv, row 4, column 'a': not a number: 'oops'",
+           interleaved_trials=True)
     refuse(write_csv(tmp_path / "wide.csv", ["a"], [[1], [2], [3]]), "wide.csv: no 'trial' column")
 
 
