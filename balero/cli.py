@@ -12,13 +12,20 @@ Heavy modules (Drake, the learner) are imported inside the commands, so ``--help
 Errors. A user error (bad input, a file that is missing, corrupt or cannot be written: ``ValueError``,
 ``OSError``) prints one line, ``balero: error: ...``, and exits with 2; anything else is an internal error: one
 line that says so, exit status 1. ``--debug`` shows the traceback of either. Output paths are checked before any
-long work (``balero.paths``).
+long work (``balero.paths``). Messages and warnings name the learner's settings by the flags that set them
+(``--seed``, not ``random_state``); a warning is one line, ``balero: warning: ...``. A reader that closes the
+output early (``balero show LIB | head``) ends the command quietly, exit status 0.
+
+Progress bars are drawn only when stderr is a terminal, unless ``--progress`` / ``--no-progress`` says otherwise.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
+import re
 import sys
+import warnings
 from pathlib import Path
 
 from balero.parallel import add_scheduler_argument, scheduler
@@ -61,11 +68,48 @@ def _add_recording_options(parser) -> None:
     group.add_argument("--estimate-velocities", action="store_true",
                        help="append Savitzky-Golay velocities of every column (55 ms window, as the presenter's "
                             "recording)")
+    group.add_argument("--interleaved-trials", action="store_true",
+                       help="long form: the rows of different trials may be interleaved (by default each trial's "
+                            "rows must be contiguous, so that two sessions reusing trial names are refused)")
 
 
 def _recording_options(args) -> dict:
     columns = None if args.columns is None else [c for part in args.columns for c in part.split(",") if c]
-    return {"columns": columns, "sample_rate": args.sample_rate, "estimate_velocities": args.estimate_velocities}
+    return {"columns": columns, "sample_rate": args.sample_rate, "estimate_velocities": args.estimate_velocities,
+            "interleaved_trials": args.interleaved_trials}
+
+
+def _add_progress_option(parser) -> None:
+    parser.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,
+                        help="draw progress bars (default: only when stderr is a terminal)")
+
+
+def _progress(args) -> bool:
+    """Progress bars: as ``--progress`` / ``--no-progress`` says, else only on a terminal (never carriage returns
+    in a redirected log)."""
+    if args.progress is not None:
+        return args.progress
+    try:
+        return sys.stderr.isatty()
+    except (AttributeError, ValueError):  # a closed or replaced stderr
+        return False
+
+
+def _loaded(dataset, data) -> str:
+    """The one line ``balero learn`` prints about what it read, before it learns."""
+    from balero.recordings import summary_line
+
+    columns = getattr(dataset, "columns", None)
+    if columns is None:  # balero's dataset file: the arm's 14 columns
+        from balero.arm import OBS_NAMES
+
+        columns = OBS_NAMES
+    labels = getattr(dataset, "labels", None)
+    n_labels = None if labels is None else len(getattr(dataset, "label_names", None)
+                                               or getattr(dataset, "style_names", None) or set(labels.tolist()))
+    line = summary_line(dataset.sequences, dataset.sample_rate, columns, n_labels,
+                        getattr(dataset, "resampled", ()))
+    return f"loaded {data or 'the shipped demonstrations'}: {line}"
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -111,7 +155,8 @@ def build_parser() -> argparse.ArgumentParser:
     learn.add_argument("--components", type=_positive_int, nargs="+", default=[20, 30, 40, 50],
                        help="initial component counts to restart from (default: 20 30 40 50)")
     learn.add_argument("--n-init", type=_positive_int, default=1, help="restarts per component count")
-    learn.add_argument("--max-iter", type=_positive_int, default=300, help="VB iterations (default: %(default)s)")
+    learn.add_argument("--max-iter", type=_positive_int, default=300,
+                       help="VB iterations choosing the templates (default: %(default)s); --mu-refine-iter follow")
     learn.add_argument("--jobs", type=_positive_int, default=2, help="parallel restarts (default: %(default)s)")
     learn.add_argument("--seed", type=int, default=0, help="seed (default: %(default)s)")
     _learner_argument(learn)
@@ -160,6 +205,8 @@ def build_parser() -> argparse.ArgumentParser:
     for command in (run, learn, ex, show, demos):  # --debug also after the sub-command; SUPPRESS keeps the top one
         command.add_argument("--debug", action="store_true", default=argparse.SUPPRESS,
                              help="show the traceback of an error")
+    for command in (run, learn):
+        _add_progress_option(command)
     return parser
 
 
@@ -173,6 +220,9 @@ def _learner_argument(parser) -> None:
     parser.add_argument("--likelihood-power", type=_power, default=None, metavar="B",
                         help="temper every sequence's likelihood to the power B in (0, 1] (default: the "
                              "learner's, 1): lower merges templates (docs/math.md §15.3, bound-analysis.md §11)")
+    parser.add_argument("--mu-refine-iter", type=_non_negative_int, default=None, metavar="N",
+                        help="time learner: VB iterations with mu_t free after the --max-iter ones that choose the "
+                             "templates (default: 50; run --quick: 20; 0: none)")
 
 
 def _power(text):
@@ -186,12 +236,14 @@ def _power(text):
 
 
 def _with_power(config, args):
-    """``config`` with ``--likelihood-power`` added to its learner options."""
+    """``config`` with ``--likelihood-power`` and ``--mu-refine-iter`` added to its learner options."""
     from dataclasses import replace
 
-    if args.likelihood_power is None:
+    given = {name: value for name, value in (("likelihood_power", args.likelihood_power),
+                                             ("mu_refine_iter", args.mu_refine_iter)) if value is not None}
+    if not given:
         return config
-    return replace(config, learner_options={**config.learner_options, "likelihood_power": args.likelihood_power})
+    return replace(config, learner_options={**config.learner_options, **given})
 
 
 def _fail(message) -> int:
@@ -210,6 +262,7 @@ def _cmd_run(args) -> int:
                  "learner": args.learner}
     if args.rollouts:
         overrides["n_rollouts"] = args.rollouts
+    overrides["progress"] = _progress(args)
     config = _with_power(StudyConfig.quick(**overrides) if args.quick else StudyConfig(**overrides), args)
     if args.data is not None and not Path(args.data).exists():
         return _fail(f"no dataset at {args.data}")
@@ -231,6 +284,7 @@ def _cmd_learn(args) -> int:
     if data is not None and not Path(data).exists():
         return _fail(f"no dataset at {data}")
     dataset = load_dataset(data, **_recording_options(args))
+    print(_loaded(dataset, data), flush=True)
     options = {"merge_moves": args.merge_moves}
     if args.init_from_labels:
         if getattr(dataset, "labels", None) is None:
@@ -239,7 +293,7 @@ def _cmd_learn(args) -> int:
     config = StudyConfig(data=data, hidden_dim=args.hidden_dim, n_components=tuple(args.components),
                          n_init=args.n_init, max_iter=args.max_iter, seed=args.seed, jobs=args.jobs,
                          learner=args.learner, learner_options=options)
-    library = learn_library(dataset, _with_power(config, args))
+    library = learn_library(dataset, _with_power(config, args), verbose=int(_progress(args)))
     library.save(args.out)
     print(library.describe())
     print(f"saved to {args.out}")
@@ -310,36 +364,86 @@ def _cmd_show(args) -> int:
 
 
 def _user_message(err: BaseException) -> str:
-    """One line for a user error; an OSError names its file."""
+    """One line for a user error; an OSError names its file; never advice to load a file with pickle."""
     if isinstance(err, OSError) and err.strerror:
         text = err.strerror + (f": {err.filename}" if err.filename else "")
     else:
         text = str(err) or type(err).__name__
-    return " ".join(text.split())
+    text = " ".join(text.split())
+    if "pickle" in text.lower():  # numpy's hint to load a damaged file "unsafely": never balero's advice
+        text = " ".join(part for part in re.split(r"(?<=[.;])\s+", text) if "pickle" not in part.lower()) or \
+            "a damaged file (not readable as numbers)"
+    return text
+
+
+# the learner's parameters as the flags of `balero learn` / `balero run` that set them
+_FLAG_NAMES = {"random_state": "--seed", "n_components": "--components", "max_iter": "--max-iter",
+               "hidden_dim": "--hidden-dim", "n_init": "--n-init", "mu_refine_iter": "--mu-refine-iter",
+               "likelihood_power": "--likelihood-power", "merge_moves": "--merge-moves", "n_jobs": "--jobs",
+               "init_params": "--init-from-labels"}
+_PARAMETER = re.compile(r"\b(" + "|".join(_FLAG_NAMES) + r")\b(=)?")
+
+
+def _cli_names(text: str) -> str:
+    """``text`` with the learner's parameter names replaced by the flags (``n_components=3`` -> ``--components 3``)."""
+    return _PARAMETER.sub(lambda m: _FLAG_NAMES[m.group(1)] + (" " if m.group(2) else ""), text)
+
+
+def _one_line_warnings(command):
+    """A ``warnings.showwarning`` that prints ``balero: warning: ...`` in one line (no source line)."""
+    def show(message, category, filename, lineno, file=None, line=None):
+        text = " ".join(str(message).split())
+        if command in ("learn", "run"):
+            text = _cli_names(text)
+        try:
+            print(f"balero: warning: {text}", file=sys.stderr if file is None else file)
+        except (OSError, ValueError):  # a closed stderr
+            pass
+    return show
+
+
+def _quiet_stdout() -> None:
+    """Point stdout at the null device, so that the interpreter's last flush does not fail again."""
+    try:
+        null = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(null, sys.stdout.fileno())
+        os.close(null)
+    except (OSError, ValueError, AttributeError):  # stdout without a descriptor (captured)
+        pass
 
 
 def main(argv=None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     debug = getattr(args, "debug", False)
-    try:
-        # --scheduler (run, learn, demos): every parallel step of the command on that Dask cluster
-        with scheduler(getattr(args, "scheduler", None)):
-            return int(args.func(args) or 0)
-    except KeyboardInterrupt:
-        if debug:
-            raise
-        return _fail("interrupted")
-    except (ValueError, OSError) as err:  # bad input, or a file missing, corrupt or not writable
-        if debug:
-            raise
-        return _fail(_user_message(err))
-    except Exception as err:  # noqa: BLE001 (anything else is balero's fault: say so, in one line)
-        if debug:
-            raise
-        print(f"balero: internal error: {type(err).__name__}: {_user_message(err)} (this is a bug in balero; run "
-              "again with --debug for the traceback)", file=sys.stderr)
-        return 1
+    command = getattr(args, "command", None)
+    with warnings.catch_warnings():
+        if not debug:
+            warnings.showwarning = _one_line_warnings(command)
+        try:
+            # --scheduler (run, learn, demos): every parallel step of the command on that Dask cluster
+            with scheduler(getattr(args, "scheduler", None)):
+                status = int(args.func(args) or 0)
+            sys.stdout.flush()  # a closed pipe is found here, not in the interpreter's last flush
+            return status
+        except KeyboardInterrupt:
+            if debug:
+                raise
+            return _fail("interrupted")
+        except BrokenPipeError:  # the reader closed the output early (`balero show LIB | head`): not an error
+            _quiet_stdout()
+            return 0
+        except (ValueError, OSError) as err:  # bad input, or a file missing, corrupt or not writable
+            if debug:
+                raise
+            text = _user_message(err)
+            return _fail(_cli_names(text) if command in ("learn", "run") else text)
+        except Exception as err:  # noqa: BLE001 (anything else is balero's fault: say so, in one line)
+            if debug:
+                raise
+            print(f"balero: internal error: {type(err).__name__}: {_user_message(err)} (this is a bug in balero; run "
+                  "again with --debug for the traceback)", file=sys.stderr)
+            return 1
 
 
 if __name__ == "__main__":  # pragma: no cover

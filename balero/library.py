@@ -174,6 +174,8 @@ class TemplateLibrary:
         for key in ("sample_rate", "obs_names", "members", "n_templates"):
             if key not in meta:
                 raise ValueError(f"{meta_file} is corrupt: missing {key!r}")
+        if model_bytes is None:
+            raise FileNotFoundError(f"no model file at {path / _MODEL_FILE}")
         model = load_mixture(BayesianLGSSMMixture, path / _MODEL_FILE, data=model_bytes)
         n_templates = meta["n_templates"]
         if not _is_int(n_templates) or int(model.n_templates_) != n_templates:
@@ -194,8 +196,7 @@ class TemplateLibrary:
                  f"sample rate {self.sample_rate:g} Hz"]
         lb = getattr(m, "lower_bound_", None)
         if lb is not None:
-            lines.append(f"lower bound {lb:.6g} after {getattr(m, 'n_iter_', '?')} iterations "
-                         f"(converged: {getattr(m, 'converged_', '?')})")
+            lines.append(f"lower bound {lb:.6g} after {_iterations(m)} (converged: {getattr(m, 'converged_', '?')})")
         weights = np.asarray(m.weights_)
         n_steps = np.broadcast_to(np.asarray(getattr(m, "n_timesteps_", 0)), (self.n_templates,))
         radius = _spectral_radii(m)
@@ -209,6 +210,19 @@ class TemplateLibrary:
             if key in self.info:
                 lines.append(f"{key}: {self.info[key]}")
         return "\n".join(lines)
+
+
+def _iterations(model) -> str:
+    """The fit's VB rounds, as its two phases when it had both: ``53 iterations (3 choosing the templates, then 50
+    with mu_t free)``; the second phase's rounds are those after the bound re-evaluated at the switch."""
+    n_iter = getattr(model, "n_iter_", None)
+    if not isinstance(n_iter, int):
+        return "? iterations"
+    switches, bounds = getattr(model, "phase_switches_", None) or [], getattr(model, "lower_bounds_", None) or []
+    if not switches or not isinstance(switches[0], int) or not 0 < switches[0] < len(bounds):
+        return f"{n_iter} iterations"
+    refine = len(bounds) - 1 - switches[0]
+    return f"{n_iter} iterations ({n_iter - refine} choosing the templates, then {refine} with mu_t free)"
 
 
 def is_library(path) -> bool:
@@ -247,8 +261,9 @@ _SNAPSHOT_TRIES = 20
 """Reads of a library's folder tried, while saves keep replacing it, before :func:`_read_snapshot` gives up."""
 
 
-def _read_snapshot(path: Path) -> tuple[bytes, bytes]:
-    """The bytes of ``library.json`` and ``model.npz`` of one and the same save of the library at ``path``.
+def _read_snapshot(path: Path) -> tuple[bytes, bytes | None]:
+    """The bytes of ``library.json`` and ``model.npz`` (None when it is missing) of one and the same save of the
+    library at ``path``.
 
     :meth:`TemplateLibrary.save` replaces the whole folder in one step (``_replace_dir``), so the folder is opened
     once and both files are read relative to that descriptor: they are the files of the folder the path named when
@@ -256,11 +271,12 @@ def _read_snapshot(path: Path) -> tuple[bytes, bytes]:
     before its files were opened is seen (the path names another folder by then) and the read starts again.
 
     Raises:
-        FileNotFoundError: nothing at ``path``, or no ``model.npz`` beside ``library.json``.
+        FileNotFoundError: nothing at ``path``.
         ValueError: ``path`` is not a folder with ``library.json``, or a file cannot be read.
     """
     if not _HAS_DIR_FD:  # (Windows: no descriptor-relative opens; save is not atomic there either)
-        return _read_file(path, path / _META_FILE), _read_file(path, path / _MODEL_FILE)
+        meta = _read_file(path, path / _META_FILE)
+        return meta, _read_file(path, path / _MODEL_FILE) if (path / _MODEL_FILE).exists() else None
     for _ in range(_SNAPSHOT_TRIES):
         try:
             folder = os.open(path, os.O_RDONLY | os.O_DIRECTORY)
@@ -284,7 +300,7 @@ def _read_snapshot(path: Path) -> tuple[bytes, bytes]:
                 if not opened:
                     raise ValueError(f"{path} is not a balero template library (expected a directory with "
                                      f"{_META_FILE})") from None
-                raise FileNotFoundError(f"no model file at {path / _MODEL_FILE}") from None
+                return _read_fd(path / _META_FILE, opened[0]), None  # load says so once library.json is checked
             except OSError as err:
                 raise ValueError(f"{path}: cannot open {name}: {err.strerror or err}") from None
             return _read_fd(path / _META_FILE, opened[0]), _read_fd(path / _MODEL_FILE, opened[1])
@@ -325,8 +341,6 @@ def _read_file(path: Path, name: Path) -> bytes:
         raise FileNotFoundError(f"no template library at {path}")
     if not path.is_dir() or not (path / _META_FILE).is_file():
         raise ValueError(f"{path} is not a balero template library (expected a directory with {_META_FILE})")
-    if not name.exists():
-        raise FileNotFoundError(f"no model file at {name}")
     fd = os.open(name, os.O_RDONLY)
     try:
         return _read_fd(name, fd)

@@ -94,12 +94,33 @@ class Recordings:
         return len(self.columns)
 
     def describe(self) -> str:
-        """One line: trials, columns, rate, lengths."""
-        seconds = np.array([len(s) for s in self.sequences]) / self.sample_rate
-        labels = f", {len(self.label_names)} labels" if self.labels is not None else ""
-        return (f"{len(self)} trials, {self.obs_dim} columns ({', '.join(self.columns)}), {self.sample_rate:g} Hz, "
-                f"{seconds.min():.2f}-{seconds.max():.2f} s long{labels}"
-                + (f"; {len(self.resampled)} resampled to the uniform rate" if self.resampled else ""))
+        """One line: trials, frames, rate, columns, labels and which trials were resampled."""
+        return summary_line(self.sequences, self.sample_rate, self.columns,
+                            None if self.labels is None else len(self.label_names), self.resampled)
+
+
+def summary_line(sequences, sample_rate, columns, n_labels=None, resampled=()) -> str:
+    """One line saying what was loaded: trials, frames (per trial and in seconds), rate, columns, labels and the
+    resampled trials (what ``balero learn`` prints before it learns).
+
+    Args:
+        sequences: N arrays (T_i, D).
+        sample_rate: (Hz).
+        columns: the D column names.
+        n_labels: how many distinct labels, or None without labels.
+        resampled: names of the trials resampled to ``sample_rate``.
+    """
+    frames = np.array([len(s) for s in sequences])
+    shown = ", ".join(columns) if len(columns) <= 16 else ", ".join(list(columns[:14]) + ["...", columns[-1]])
+    line = (f"{len(frames)} trials, {frames.sum():,} frames ({frames.min()}-{frames.max()} per trial, "
+            f"{frames.min() / sample_rate:.3g}-{frames.max() / sample_rate:.3g} s) at {sample_rate:g} Hz, "
+            f"{len(columns)} columns ({shown})")
+    if n_labels is not None:
+        line += f", {n_labels} labels"
+    if resampled:
+        names = ", ".join(list(resampled)[:5]) + (", ..." if len(resampled) > 5 else "")
+        line += f"; {len(resampled)} resampled to {sample_rate:g} Hz ({names})"
+    return line
 
 
 # --------------------------------------------------------------------------------------------- entry point

@@ -93,7 +93,7 @@ def test_learn_can_start_from_the_datasets_labels(tmp_path, capsys):
     assert [r["init"] for r in restarts] == ["labels"]
     capsys.readouterr()
     assert main(args + ["--components", "1", "--out", str(tmp_path / "lib1")]) == 2  # labels 0 and 1 need 2
-    assert "labels go up to 1, but n_components=1" in capsys.readouterr().err
+    assert "--init-from-labels labels go up to 1, but --components 1 has" in capsys.readouterr().err  # the CLI's names
 
 
 def test_merge_moves_must_not_be_negative(capsys):
