@@ -132,7 +132,7 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--quick", action="store_true", help="a first look in a few minutes (one restart, "
                                                           "fewer iterations and rollouts)")
     run.add_argument("--jobs", type=_positive_int, default=2, help="worker processes (default: %(default)s)")
-    run.add_argument("--seed", type=int, default=0, help="master seed (default: %(default)s)")
+    run.add_argument("--seed", type=_non_negative_int, default=0, help="master seed (default: %(default)s)")
     run.add_argument("--rollouts", type=_positive_int, help="generated movements per template")
     run.add_argument("--no-replays", action="store_true", help="skip the Meshcat HTML replays")
     _learner_argument(run)
@@ -158,7 +158,7 @@ def build_parser() -> argparse.ArgumentParser:
     learn.add_argument("--max-iter", type=_positive_int, default=300,
                        help="VB iterations choosing the templates (default: %(default)s); --mu-refine-iter follow")
     learn.add_argument("--jobs", type=_positive_int, default=2, help="parallel restarts (default: %(default)s)")
-    learn.add_argument("--seed", type=int, default=0, help="seed (default: %(default)s)")
+    learn.add_argument("--seed", type=_non_negative_int, default=0, help="seed (default: %(default)s)")
     _learner_argument(learn)
     learn.add_argument("--merge-moves", type=_non_negative_int, default=0,
                        help="merge candidates tried per round at the end of template selection; a merge is kept "
@@ -175,7 +175,8 @@ def build_parser() -> argparse.ArgumentParser:
                                     "through template source -> inverse dynamics -> arm in Drake.")
     ex.add_argument("library", help="library directory (from `balero learn` or `balero run`)")
     ex.add_argument("--template", type=int, required=True, help="template index")
-    ex.add_argument("--seed", type=int, default=0, help="seed of the sampled movement (default: %(default)s)")
+    ex.add_argument("--seed", type=_non_negative_int, default=0,
+                    help="seed of the sampled movement (default: %(default)s)")
     kind = ex.add_mutually_exclusive_group()
     kind.add_argument("--mean", action="store_true", help="execute the noise-free mean movement")
     kind.add_argument("--catch-conditioned", action="store_true",

@@ -560,8 +560,8 @@ def _assemble(trials, sample_rate, estimate_velocities) -> Recordings:
             if n_frames > MAX_RESAMPLE_FACTOR * len(t.times):
                 own = 1.0 / float(np.median(np.diff(t.times)))
                 raise ValueError(f"{t.source}, trial {t.name!r}: resampling its {len(t.times)} rows to {rate:g} Hz "
-                                 f"would make {n_frames:,} frames, more than {MAX_RESAMPLE_FACTOR:g} times as many (its "
-                                 f"own rate is about {own:.6g} Hz; choose a --sample-rate nearer that)")
+                                 f"would make {n_frames:,} frames, more than {MAX_RESAMPLE_FACTOR:g} times as many "
+                                 f"(its own rate is about {own:.6g} Hz; choose a --sample-rate nearer that)")
             values = _resample(t.times, values, rate)
             resampled.append(t.name)
             if len(values) < MIN_ROWS:
