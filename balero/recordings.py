@@ -346,11 +346,10 @@ def _check_steps(times, file, rows) -> None:
     far = np.flatnonzero((steps > MAX_STEP_RATIO * median) | (steps * MAX_STEP_RATIO < median))
     if far.size:
         i = far[0] + 1
-        how = "more" if steps[i - 1] > median else "less"
+        how = f"more than {MAX_STEP_RATIO:g} times" if steps[i - 1] > median else f"less than 1/{MAX_STEP_RATIO:g} of"
         raise ValueError(f"{file}, row {rows[i]}, column 'time': a step of {steps[i - 1]:g} s after row {rows[i - 1]} "
-                         f"({times[i - 1]:g} s to {times[i]:g} s), {how} than {MAX_STEP_RATIO:g} times "
-                         f"{'' if how == 'more' else '1/'}the trial's median step {median:g} s (a clock jump, or two "
-                         "recordings in one trial? cut the trial there)")
+                         f"({times[i - 1]:g} s to {times[i]:g} s), {how} the trial's median step {median:g} s (a clock "
+                         "jump, or two recordings in one trial? cut the trial there)")
 
 
 def _times(series, file, rows) -> np.ndarray:

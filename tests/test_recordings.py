@@ -270,3 +270,156 @@ def test_velocity_columns_are_the_columns_named_as_another_ones_velocity():
     assert velocity_columns(OBS_NAMES) == list(range(7, 14))
     assert velocity_columns(["x", "v_y", "q_y", "v_x", "v_z"]) == [1, 3]  # v_z has no z beside it
     assert velocity_columns(["a", "b"]) == []
+
+
+# ------------------------------------------------------------- issue 21: read as meant, or refused
+def test_a_row_with_more_fields_than_the_header_is_refused_not_shifted(tmp_path):
+    (tmp_path / "csv").mkdir()
+    rows = [[i, 2 * i, 3 * i] for i in range(5)]
+    refuse(write_csv(tmp_path / "csv" / "t.csv", ["a", "b"], rows), "t.csv, row 1: 3 fields, but the header row "
+           "names 2 columns")
+    write_csv(tmp_path / "csv" / "t.csv", ["a", "b", "c"], rows[:2] + [[7, 8]] + rows[3:])
+    refuse(tmp_path / "csv", "t.csv, row 3: 2 fields, but the header row names 3 columns")
+
+
+def test_semicolons_with_decimal_commas_are_read_as_meant(tmp_path):
+    (tmp_path / "csv").mkdir()
+    (tmp_path / "csv" / "t.csv").write_text("time;a;b\n" + "".join(f"0,{i:02d};{i},5;-{i},25\n" for i in range(6)))
+    rec = load_recordings(tmp_path / "csv")
+    assert rec.columns == ("a", "b") and rec.sample_rate == 100.0
+    np.testing.assert_array_equal(rec.sequences[0], [[i + 0.5, -i - 0.25] for i in range(6)])
+    (tmp_path / "csv" / "t.csv").write_text("a\tb\n1.5\t2\n3\t4,5\n5\t6\n")
+    refuse(tmp_path / "csv", "row 2, column 'b': '4,5' has a decimal comma, but row 1, column 'a': '1.5' a decimal "
+           "point")
+    (tmp_path / "csv" / "t.csv").write_text("a;b,c\n1;2\n3;4\n5;6\n")
+    refuse(tmp_path / "csv", "t.csv: the header row holds both ',' and ';'")
+
+
+def test_nul_and_non_utf8_bytes_are_refused_where_they_are(tmp_path):
+    (tmp_path / "csv").mkdir()
+    file = tmp_path / "csv" / "t.csv"
+    file.write_bytes(b"a,b\n1,2\n3.\x0075,4\n5,6\n")
+    refuse(tmp_path / "csv", "t.csv, row 2, column 'a': a NUL byte")
+    file.write_bytes(b"a,b\n1,2\n3,4\n5,6\n" + b"\x00" * 64)  # a crash-zeroed tail
+    refuse(tmp_path / "csv", "t.csv, row 4, column 'a': a NUL byte")
+    file.write_bytes("a,b\n1,2\n3,4\n5,caf\xe9\n".encode("latin-1"))
+    refuse(tmp_path / "csv", "t.csv, row 3, column 'b': byte 0xE9 is not UTF-8")
+    file.write_bytes("a,\xe9\n1,2\n3,4\n5,6\n".encode("latin-1"))
+    refuse(tmp_path / "csv", "t.csv, header row, column 2: byte 0xE9 is not UTF-8")
+
+
+def test_rows_are_counted_in_the_file_blank_lines_included(tmp_path):
+    (tmp_path / "csv").mkdir()
+    (tmp_path / "csv" / "t.csv").write_text("a,b\n1,2\n\n3,4\n\n5,x\n")
+    refuse(tmp_path / "csv", "t.csv, row 5, column 'b': not a number: 'x'")
+    (tmp_path / "csv" / "t.csv").write_text("\ufeffa,b\r\n1,2\r\n\r\n3,4\r\n5,6\r\n\r\n")
+    np.testing.assert_array_equal(load_recordings(tmp_path / "csv").sequences[0], [[1, 2], [3, 4], [5, 6]])
+
+
+def test_time_columns_of_datetime_and_timedelta_type_are_seconds(tmp_path):
+    import pandas as pd
+
+    stamps = pd.Timestamp("2024-05-01 12:00") + pd.to_timedelta(np.arange(30) * 10, unit="ms")
+    x = np.sin(np.arange(30.0))
+    for name, time in (("dt", stamps), ("tz", stamps.tz_localize("Europe/Berlin")),
+                       ("td", pd.to_timedelta(np.arange(30) * 10, unit="ms"))):
+        pd.DataFrame({"trial": 1, "time": time, "a": x}).to_parquet(tmp_path / f"{name}.parquet")
+        rec = load_recordings(tmp_path / f"{name}.parquet")
+        assert rec.sample_rate == 100.0 and rec.resampled == []
+        np.testing.assert_array_equal(rec.sequences[0][:, 0], x)
+    write_csv(tmp_path / "iso.csv", ["trial", "time", "a"],
+              [["T", f"2024-05-01T12:00:00.{5 * i:03d}", i] for i in range(8)])
+    assert load_recordings(tmp_path / "iso.csv").sample_rate == 200.0
+    pd.DataFrame({"trial": 1, "time": [True, False, True], "a": [1.0, 2, 3]}).to_parquet(tmp_path / "b.parquet")
+    refuse(tmp_path / "b.parquet", "b.parquet, column 'time': values of type bool")
+    pd.DataFrame({"trial": 1, "time": np.arange(30) * 10_000_000, "a": x}).to_parquet(tmp_path / "ns.parquet")
+    refuse(tmp_path / "ns.parquet", "ns.parquet: the 'time' column gives 1e-07 Hz", "are the times in seconds?")
+
+
+def test_a_clock_jump_is_refused_with_its_row(tmp_path):
+    times = np.arange(30) / 10.0
+    times[15:] += 1000.0
+    (tmp_path / "csv").mkdir()
+    write_csv(tmp_path / "csv" / "t.csv", ["time", "a"], [[repr(float(t)), i] for i, t in enumerate(times)])
+    refuse(tmp_path / "csv", "t.csv, row 16, column 'time': a step of 1000.1 s after row 15",
+           "more than 10 times the trial's median step 0.1 s")
+    times = np.arange(30) / 10.0
+    times[10] = times[9] + 0.001
+    write_csv(tmp_path / "csv" / "t.csv", ["time", "a"], [[repr(float(t)), i] for i, t in enumerate(times)])
+    refuse(tmp_path / "csv", "t.csv, row 11, column 'time'", "less than 1/10 of the trial's median step 0.1 s")
+    times = np.arange(30) / 10.0
+    times[10:] += 0.5  # a gap of 6 steps: within the rule, resampled
+    write_csv(tmp_path / "csv" / "t.csv", ["time", "a"], [[repr(float(t)), i] for i, t in enumerate(times)])
+    assert load_recordings(tmp_path / "csv").resampled == ["t"]
+
+
+def test_resampling_to_many_times_the_frames_is_refused(tmp_path):
+    folder = write_folder(tmp_path / "csv", trials(), rate=200.0)
+    refuse(folder, "trial00.csv, trial 'trial00': resampling its 20 rows to 1e+06 Hz would make 95,001 frames, more "
+           "than 10 times as many", sample_rate=1e6)
+    assert len(load_recordings(folder, sample_rate=1000.0).sequences[0]) == 96  # 4.75x: allowed
+    for rate in (1e-300, 2e6, 0.0, float("nan")):
+        refuse(folder, "--sample-rate must be a number of Hz from 0.001 to 1e+06", sample_rate=rate)
+
+
+def test_long_form_trials_must_be_contiguous_unless_told(tmp_path):
+    session = [["x", i] for i in range(4)] + [["y", i] for i in range(4)]
+    file = write_csv(tmp_path / "long.csv", ["trial", "a"], session + session)
+    refuse(file, "long.csv, row 9, column 'trial': trial 'x' again, after trial 'y' (its rows 1-4 came before)",
+           "--interleaved-trials")
+    rec = load_recordings(file, interleaved_trials=True)
+    assert rec.trial_names == ["x", "y"] and [len(s) for s in rec.sequences] == [8, 8]
+    file.write_text("trial,a\n" + "".join(f"x,{i}\n" for i in range(4)) + "trial,a\n" + "".join(f"y,{i}\n"
+                                                                                              for i in range(4)))
+    refuse(file, "long.csv, row 5: the header row again")
+
+
+def test_links_that_do_not_resolve_are_named(tmp_path):
+    import os
+
+    folder = write_folder(tmp_path / "csv", trials(1))
+    os.symlink(tmp_path / "nowhere.csv", folder / "trial01.csv")
+    refuse(folder, "trial01.csv: a link that does not resolve")
+    os.unlink(folder / "trial01.csv")
+    os.symlink(folder / "loop.csv", folder / "loop.csv")
+    refuse(folder, "loop.csv: a link that does not resolve")
+    os.unlink(folder / "loop.csv")
+    (folder / "sub.csv").mkdir()
+    refuse(folder, "sub.csv: not a file")
+    os.symlink(tmp_path / "nothing", tmp_path / "dangling")
+    with pytest.raises(FileNotFoundError, match="a link that does not resolve"):
+        load_recordings(tmp_path / "dangling")
+
+
+def test_an_io_error_names_the_file(tmp_path, monkeypatch):
+    from pathlib import Path
+
+    folder = write_folder(tmp_path / "csv", trials(1))
+
+    def failing(self):
+        raise OSError(5, "Input/output error")
+    monkeypatch.setattr(Path, "read_bytes", failing)
+    refuse(folder, "trial00.csv: cannot read it: Input/output error")
+
+
+def test_npz_files_of_any_make_are_read_or_refused(tmp_path):
+    import zipfile
+
+    np.save(tmp_path / "one.npy", np.zeros((5, 3)))
+    (tmp_path / "one.npy").rename(tmp_path / "one.npz")
+    refuse(tmp_path / "one.npz", "one.npz: not a readable .npz file: it is a single .npy array")
+    with pytest.raises(ValueError, match="a single .npy array"):
+        load_training_data(tmp_path / "one.npz")
+    np.savez(tmp_path / "notes.npz", a=np.zeros((5, 2)))
+    with zipfile.ZipFile(tmp_path / "notes.npz", "a") as archive:
+        archive.writestr("notes.txt", "hello")
+    refuse(tmp_path / "notes.npz", "notes.npz: member 'notes.txt' is not a numpy array")
+    np.savez(tmp_path / "none.npz", x=np.zeros((0, 5, 2)))
+    refuse(tmp_path / "none.npz", "none.npz, array 'x': shape (0, 5, 2) holds no trials")
+    np.savez(tmp_path / "wide0.npz", x=np.zeros((5, 0)))
+    refuse(tmp_path / "wide0.npz", "wide0.npz, array 'x': shape (5, 0) has no columns")
+    np.savez(tmp_path / "objects.npz", x=np.array([[1, None]] * 4, dtype=object))
+    message = refuse(tmp_path / "objects.npz", "objects.npz, member 'x.npy': holds Python objects")
+    assert "pickle" not in message
+    np.savez(tmp_path / "names.npz", x=np.zeros((4, 2)), columns=np.array([1.0, 2.0]))
+    refuse(tmp_path / "names.npz", "names.npz, array 'columns'", "as strings")
