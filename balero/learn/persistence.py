@@ -203,7 +203,6 @@ def _check_arrays(path, meta, arrays) -> None:
     missing = [name for name in _SHAPES if name not in arrays]
     if missing:
         raise ValueError(f"{path} lacks a field of format version {FORMAT_VERSION}: array {missing[0]!r}")
-    sizes = {}
     for name, letters in _SHAPES.items():
         arr = arrays[name]
         if arr.dtype.kind not in "biuf":
@@ -211,16 +210,22 @@ def _check_arrays(path, meta, arrays) -> None:
         if arr.ndim != len(letters):
             raise ValueError(f"{path}: array {name!r} has shape {arr.shape}, expected {len(letters)} dimensions "
                              f"({', '.join(letters)}) (corrupt file)")
-        for letter, size in zip(letters, arr.shape):
-            first = sizes.setdefault(letter, (size, name))
-            if first[0] != size:
-                raise ValueError(f"{path}: array {name!r} has shape {arr.shape}, which disagrees with "
-                                 f"{first[1]!r} {arrays[first[1]].shape} ({letter} = {first[0]} there) "
+    votes = {}  # letter -> {size: arrays giving it}; the size most arrays agree on is the model's
+    for name, letters in _SHAPES.items():
+        for letter, size in zip(letters, arrays[name].shape):
+            votes.setdefault(letter, {}).setdefault(size, []).append(name)
+    sizes = {letter: max(by_size, key=lambda n: len(by_size[n])) for letter, by_size in votes.items()}
+    for name, letters in _SHAPES.items():
+        for letter, size in zip(letters, arrays[name].shape):
+            if size != sizes[letter]:
+                other = votes[letter][sizes[letter]][0]
+                raise ValueError(f"{path}: array {name!r} has shape {arrays[name].shape}, which disagrees with the "
+                                 f"other arrays ({letter} = {sizes[letter]}, as in {other!r} {arrays[other].shape}) "
                                  "(corrupt file)")
-        if arr.dtype.kind == "f" and not np.all(np.isfinite(arr)):
+        if arrays[name].dtype.kind == "f" and not np.all(np.isfinite(arrays[name])):
             raise ValueError(f"{path}: array {name!r} holds NaN or infinity (corrupt file)")
-    K, H = sizes["K"][0], sizes["H"][0]
-    if K < 1 or H < 1 or sizes["V"][0] < 1:
+    K, H = sizes["K"], sizes["H"]
+    if K < 1 or H < 1 or sizes["V"] < 1:
         raise ValueError(f"{path}: arrays with no templates, hidden or observed dimensions (corrupt file)")
     law = arrays.get("duration_law_")
     if law is not None and (law.ndim != 2 or law.shape[1] != 4 or law.shape[0] not in (0, K)

@@ -180,3 +180,56 @@ def test_a_version_2_file_loads_without_velocity_columns(tmp_path, model_and_dat
     loaded = BayesianLGSSMMixture.load(path)
     assert loaded.velocity_columns is None and loaded.likelihood_power == 1.0
     np.testing.assert_array_equal(loaded.predict_proba(seqs), model.predict_proba(seqs))
+
+
+def _rewrite(path, edit):
+    """Rewrites a saved model with ``edit(arrays)`` applied and every checksum recomputed (a deliberate edit)."""
+    with np.load(path) as npz:
+        arrays = {k: npz[k] for k in npz.files}
+    edit(arrays)
+    meta = json.loads(arrays["__metadata__"].tobytes())
+    meta["arrays"] = {k: dict(shape=list(v.shape), dtype=str(v.dtype), sha256=persistence._sha256(v))
+                      for k, v in arrays.items() if k != "__metadata__"}
+    arrays["__metadata__"] = np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8)
+    with open(path, "wb") as fh:
+        np.savez(fh, **arrays)
+
+
+@pytest.mark.parametrize("edit, message", [
+    (lambda a: a.update({"post.A": a["post.A"][:, :1]}), r"'post.A' has shape \(\d, 1, 2\), which disagrees with the other arrays \(H = 2"),
+    (lambda a: a.update({"post.B": a["post.B"][:, :2]}), r"'post.B' has shape \(\d, 2, 2\), which disagrees with the other arrays \(V = 3"),
+    (lambda a: a.update({"weights_": a["weights_"][:1]}), r"'weights_' has shape \(1,\), which disagrees"),
+    (lambda a: a.update({"hyper.mu": a["hyper.mu"][0]}), r"'hyper.mu' has shape .* expected 3 dimensions"),
+    (lambda a: a["post.B"].flat.__setitem__(0, np.nan), "array 'post.B' holds NaN or infinity"),
+    (lambda a: a.update({"scale_": a["scale_"].astype(complex)}), "'scale_' has dtype complex128, not numbers"),
+    (lambda a: a.pop("post.kappa"), "array 'post.kappa'"),
+])
+def test_arrays_that_disagree_with_each_other_are_refused_naming_the_field(tmp_path, model_and_data, edit, message):
+    model, _ = model_and_data
+    path = tmp_path / "m.npz"
+    model.save(path)
+    _rewrite(path, edit)
+    with pytest.raises(ValueError, match=message) as info:
+        BayesianLGSSMMixture.load(path)
+    assert str(info.value).startswith(str(path))
+
+
+def test_a_member_of_python_objects_is_refused_without_pickle_advice(tmp_path, model_and_data):
+    model, _ = model_and_data
+    path = tmp_path / "m.npz"
+    model.save(path)
+    with np.load(path) as npz:
+        arrays = {k: npz[k] for k in npz.files}
+    arrays["post.A"] = np.array([None, 1], dtype=object)
+    with open(path, "wb") as fh:
+        np.savez(fh, **arrays)
+    with pytest.raises(ValueError) as info:
+        BayesianLGSSMMixture.load(path)
+    assert "holds Python objects" in str(info.value) and "pickle" not in str(info.value)
+    raw = bytearray(tmp_path.joinpath("m.npz").read_bytes())
+    header = raw.index(b"'descr': '<f8'")  # the first array's dtype, made 'O' in its header
+    raw[header:header + 14] = b"'descr': '|O' "
+    path.write_bytes(bytes(raw))
+    with pytest.raises(ValueError) as info:
+        BayesianLGSSMMixture.load(path)
+    assert str(info.value).startswith(str(path)) and "pickle" not in str(info.value)
