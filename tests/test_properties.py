@@ -255,3 +255,243 @@ def test_simulate_episode_accepts_or_refuses_any_reference(monkeypatch, referenc
 
     monkeypatch.setattr(episode, "_cached_runner", lambda config, correction: _DoorOnly())
     _result_or_value_error(lambda: episode.simulate_episode(reference, correction=False))
+
+
+# ------------------------------------------------------------------------- plain recordings (issue 21)
+def _one_line_refusal(path, call):
+    """Runs ``call``: a result, or a ValueError of one line naming ``path`` and never advising pickle."""
+    result = _result_or_value_error(call)
+    if isinstance(result, ValueError):
+        message = str(result)
+        assert "\n" not in message and str(path) in message, message
+        assert "pickle" not in message.lower(), message
+    return result
+
+
+_BENIGN = ("none", "bom_crlf", "blank_lines", "semicolon_decimal_comma", "quoted", "spaces")
+_DEFECTS = ("extra_field", "missing_field", "nul", "latin1", "clock_jump", "repeated_header", "text_value")
+
+
+@st.composite
+def _csv_cases(draw):
+    """(values (T, D), with a time column, defect, the data row it is in (1-based), the column it is in)."""
+    n_rows, n_cols = draw(st.integers(4, 12)), draw(st.integers(1, 4))
+    values = draw(hnp.arrays(np.float64, (n_rows, n_cols),
+                             elements=st.floats(-1e6, 1e6, allow_nan=False, allow_infinity=False, width=64)))
+    with_time = draw(st.booleans())
+    defect = draw(st.sampled_from(_BENIGN + _DEFECTS))
+    if defect == "clock_jump" and not with_time:
+        defect = "none"
+    if defect == "missing_field" and n_cols + with_time < 2:
+        defect = "extra_field"
+    row = draw(st.integers(2 if defect == "clock_jump" else 1, n_rows))
+    return values, with_time, defect, row, draw(st.integers(0, n_cols - 1)), draw(st.integers(0, 10 ** 6))
+
+
+def _write_case(path, values, with_time, defect, row, column, where):
+    """Writes the table with its defect; returns the expected (values, rate) for benign cases."""
+    names = (["time"] if with_time else []) + [f"c{d}" for d in range(values.shape[1])]
+    delimiter, newline = (";", "\n") if defect == "semicolon_decimal_comma" else (",", "\r\n" if defect == "bom_crlf"
+                                                                                  else "\n")
+    times = np.arange(len(values)) / 100.0
+    if defect == "clock_jump":
+        times[row - 1:] += 1000.0
+    lines = [names]
+    for t, x in zip(times, values):
+        fields = ([repr(float(t))] if with_time else []) + [repr(float(v)) for v in x]
+        if defect == "semicolon_decimal_comma":
+            fields = [f.replace(".", ",") for f in fields]
+        lines.append(fields)
+    k = row  # lines[k] is data row `row`
+    if defect == "extra_field":
+        lines[k] = lines[k] + ["0"]
+    elif defect == "missing_field":
+        lines[k] = lines[k][:-1]
+    elif defect == "text_value":
+        lines[k][column + with_time] = "abc"
+    quote = '"' if defect == "quoted" else ""
+    space = " " if defect == "spaces" else ""
+    text = [(delimiter + space).join(f"{quote}{f}{quote}" for f in fields) for fields in lines]
+    if defect == "repeated_header":
+        text.insert(k, text[0])
+    if defect == "blank_lines":
+        text.insert(k, "")
+    data = (newline.join(text) + newline).encode()
+    if defect == "bom_crlf":
+        data = b"\xef\xbb\xbf" + data
+    if defect in ("nul", "latin1"):
+        lines_b = data.split(b"\n")
+        line = lines_b[k]
+        at = where % (len(line) + 1)
+        lines_b[k] = line[:at] + (b"\x00" if defect == "nul" else b"\xe9") + line[at:]
+        data = b"\n".join(lines_b)
+    path.write_bytes(data)
+    return values, 100.0 if with_time else 200.0
+
+
+@settings(max_examples=150, **SETTINGS)
+@given(_csv_cases())
+def test_a_csv_file_is_read_exactly_or_refused_at_its_row(tmp_path, case):
+    from balero.recordings import load_recordings
+
+    values, with_time, defect, row, column, where = case
+    folder = tmp_path / "csv"
+    shutil.rmtree(folder, ignore_errors=True)
+    folder.mkdir()
+    expected, rate = _write_case(folder / "t.csv", values, with_time, defect, row, column, where)
+    result = _one_line_refusal(folder / "t.csv", lambda: load_recordings(folder))
+    if defect in _BENIGN:
+        assert not isinstance(result, ValueError), result
+        np.testing.assert_array_equal(result.sequences[0], expected)  # exactly what was written
+        assert result.sample_rate == rate and result.columns == tuple(f"c{d}" for d in range(values.shape[1]))
+        return
+    assert isinstance(result, ValueError), f"{defect} was read: {result.describe()}"
+    message = str(result)
+    assert f"row {row}" in message, message
+    if defect == "text_value":
+        assert f"column 'c{column}': not a number: 'abc'" in message
+    elif defect == "clock_jump":
+        assert "column 'time'" in message and "median step" in message
+    elif defect == "nul":
+        assert "NUL" in message
+    elif defect == "latin1":
+        assert "0xE9" in message
+
+
+@st.composite
+def _parquet_cases(draw):
+    n = draw(st.integers(3, 10))
+    time_kind = draw(st.sampled_from(["none", "float", "datetime", "datetime_tz", "timedelta", "int_s", "string_s",
+                                      "bool", "text", "nat"]))
+    data_kind = draw(st.sampled_from(["float64", "float32", "int64", "uint8", "Float64", "string_number", "bool",
+                                      "category", "datetime", "list", "text", "missing"]))
+    return n, time_kind, data_kind, draw(st.integers(0, 2 ** 16))
+
+
+@settings(max_examples=100, **SETTINGS)
+@given(_parquet_cases())
+def test_a_parquet_file_is_read_exactly_or_refused(tmp_path, case):
+    import pandas as pd
+
+    from balero.recordings import load_recordings
+
+    n, time_kind, data_kind, seed = case
+    rng = np.random.default_rng(seed)
+    x = np.round(rng.normal(size=n), 3)
+    data = {"float64": x, "float32": x.astype(np.float32), "int64": (100 * x).astype(np.int64),
+            "uint8": np.abs(10 * x).astype(np.uint8), "Float64": pd.array(x, dtype="Float64"),
+            "string_number": [repr(float(v)) for v in x], "bool": x > 0, "category": pd.Categorical(x > 0),
+            "datetime": pd.Timestamp("2024-01-01") + pd.to_timedelta(np.arange(n), unit="s"), "list": [[v] for v in x],
+            "text": ["a"] * n, "missing": np.r_[x[:-1], np.nan]}[data_kind]
+    stamps = pd.Timestamp("2024-05-01 12:00") + pd.to_timedelta(np.arange(n) * 10, unit="ms")
+    time = {"float": np.arange(n) / 100.0, "datetime": stamps, "datetime_tz": stamps.tz_localize("UTC"),
+            "timedelta": pd.to_timedelta(np.arange(n) * 10, unit="ms"), "int_s": np.arange(n),
+            "string_s": [repr(k / 100.0) for k in range(n)], "bool": np.arange(n) % 2 == 0, "text": ["x"] * n,
+            "nat": pd.Series(stamps).where(np.arange(n) != 1)}.get(time_kind)
+    frame = pd.DataFrame({"trial": "T", **({} if time is None else {"time": time}), "a": data})
+    path = tmp_path / "long.parquet"
+    frame.to_parquet(path)
+    result = _one_line_refusal(path, lambda: load_recordings(path))
+    readable = time_kind in ("none", "float", "datetime", "datetime_tz", "timedelta", "int_s", "string_s") and \
+        data_kind in ("float64", "float32", "int64", "uint8", "Float64", "string_number")
+    assert isinstance(result, ValueError) != readable, result if isinstance(result, ValueError) else data_kind
+    if readable:
+        want = np.asarray(pd.Series(data).astype(float))
+        np.testing.assert_array_equal(result.sequences[0][:, 0], want)
+        assert result.sample_rate == {"none": 200.0, "int_s": 1.0}.get(time_kind, 100.0)
+
+
+_member_arrays = st.sampled_from(["float64", "float32", "int16", "bool", "complex", "U3", "object", "datetime64"])
+
+
+@st.composite
+def _npz_cases(draw):
+    members = {}
+    for i in range(draw(st.integers(0, 3))):
+        shape = draw(st.sampled_from([(draw(st.integers(0, 6)), draw(st.integers(0, 3))), (4,), (),
+                                      (draw(st.integers(0, 3)), draw(st.integers(0, 5)), draw(st.integers(0, 3)))]))
+        members[f"m{i}"] = (draw(_member_arrays), shape)
+    extras = draw(st.lists(st.sampled_from(["columns", "labels", "text member", "format"]), max_size=2, unique=True))
+    damage = draw(st.one_of(st.none(), _damage(400)))
+    return members, extras, damage, draw(st.integers(0, 2 ** 16))
+
+
+@settings(max_examples=120, **SETTINGS)
+@given(_npz_cases())
+def test_an_npz_of_any_members_is_read_exactly_or_refused(tmp_path, case):
+    import zipfile
+
+    from balero.recordings import load_training_data
+
+    members, extras, damage, seed = case
+    rng = np.random.default_rng(seed)
+    arrays = {}
+    for name, (dtype, shape) in members.items():
+        a = rng.normal(size=shape)
+        arrays[name] = (a.astype(object) if dtype == "object" else a.astype("U3") if dtype == "U3" else
+                        (a * 1e9).astype("datetime64[ns]") if dtype == "datetime64" else a.astype(dtype))
+    if "columns" in extras:
+        arrays["columns"] = np.array(["a", "b"]) if rng.random() < 0.5 else np.zeros(2)
+    if "labels" in extras:
+        arrays["labels"] = np.arange(len(members))
+    if "format" in extras:
+        arrays["format"] = np.array("something")
+    path = tmp_path / "data.npz"
+    np.savez(path, **arrays)
+    if "text member" in extras:
+        with zipfile.ZipFile(path, "a") as archive:
+            archive.writestr("notes.txt", "hello")
+    if damage is not None:
+        path.write_bytes(_apply(path.read_bytes(), damage))
+    result = _one_line_refusal(path, lambda: load_training_data(path))
+    if isinstance(result, ValueError) or damage is not None or "format" in extras:
+        return
+    trials = [a for k, a in arrays.items() if k not in ("columns", "labels")]
+    if len(trials) == 1 and trials[0].ndim == 3:
+        trials = list(trials[0])
+    assert len(result.sequences) == len(trials)
+    for got, want in zip(result.sequences, trials):
+        np.testing.assert_array_equal(got, want.astype(float))  # exactly the arrays
+
+
+@st.composite
+def _array_edits(draw):
+    """An edit of one model.npz array whose checksum is then recomputed: what a hand edit or another tool does."""
+    name = draw(st.sampled_from(["post.A", "post.A_cov", "post.B", "post.a_V", "post.kappa", "hyper.mu",
+                                 "hyper.alpha", "mean_", "scale_", "weights_", "responsibilities_", "n_timesteps_",
+                                 "active_components_", "duration_law_"]))
+    how = draw(st.sampled_from(["drop_row", "add_row", "drop_axis", "add_axis", "nan", "inf", "int", "bool",
+                                "complex", "text", "empty"]))
+    return name, how
+
+
+@settings(max_examples=80, **SETTINGS)
+@given(_array_edits())
+def test_a_model_with_edited_arrays_loads_and_works_or_is_refused(saved_library, tmp_path, edit):
+    from balero.learn import persistence
+
+    path = _copy(saved_library, tmp_path)
+    name, how = edit
+    with np.load(path / "model.npz") as npz:
+        arrays = {k: npz[k] for k in npz.files}
+    a = arrays[name]
+    arrays[name] = {
+        "drop_row": lambda: a[:-1] if a.ndim else a, "add_row": lambda: np.concatenate([a, a[:1]]) if a.ndim else a,
+        "drop_axis": lambda: a[0] if a.ndim and len(a) else a, "add_axis": lambda: a[None],
+        "nan": lambda: np.full(a.shape, np.nan), "inf": lambda: np.full(a.shape, np.inf),
+        "int": lambda: a.astype(np.int64), "bool": lambda: a.astype(bool), "complex": lambda: a.astype(complex),
+        "text": lambda: a.astype("U4"), "empty": lambda: np.zeros((0,) + a.shape[1:], a.dtype)}[how]()
+    meta = json.loads(arrays["__metadata__"].tobytes())
+    meta["arrays"] = {k: dict(shape=list(v.shape), dtype=str(v.dtype), sha256=persistence._sha256(v))
+                      for k, v in arrays.items() if k != "__metadata__"}
+    arrays["__metadata__"] = np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8)
+    with open(path / "model.npz", "wb") as fh:
+        np.savez(fh, **arrays)
+    rng = np.random.default_rng(0)
+
+    def load_and_use():
+        library = TemplateLibrary.load(path)
+        library.describe()
+        seqs = [np.cumsum(rng.normal(size=(8, 2)), axis=0) for _ in range(2)]
+        return library.model.predict(seqs), library.sample(1, random_state=0)
+    _one_line_refusal(path, load_and_use)
