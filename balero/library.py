@@ -15,9 +15,12 @@ On-disk format (``FORMAT_VERSION`` 1) is a directory::
 The directory is written next to its final place and renamed over it, so an interrupted save never leaves a
 half-written library behind, and an existing library is only replaced once the new one is complete: at every
 instant the path holds the complete old or the complete new library (see ``_replace_dir``). A path that exists and
-is not a balero library (no ``library.json`` with the format tag) is never replaced: ``save`` refuses it.
+is not a balero library (no ``library.json`` with the format tag) is never replaced: ``save`` refuses it. ``load``
+opens the directory once and reads both files relative to that descriptor (``_read_snapshot``), so a load beside a
+process saving over the path returns one save's ``library.json`` with the same save's ``model.npz``, never a mix.
 
-``load`` and ``from_fit`` check the metadata against the model: ``sample_rate`` > 0 and finite, ``obs_names`` as
+``load`` refuses a ``model.npz`` whose arrays disagree with each other (shapes) or hold NaN, naming the file and
+the field (``balero.learn.persistence``). ``load`` and ``from_fit`` check the metadata against the model: ``sample_rate`` > 0 and finite, ``obs_names`` as
 many strings as the model has observed dimensions, ``members`` a list (one per template, or empty) of lists of
 distinct non-negative sequence indices.
 

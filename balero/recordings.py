@@ -10,12 +10,20 @@
 Reserved columns: ``time`` (s; gives the sample times), ``label`` (a class per trial, for scoring only) and, in
 long form, ``trial``. Every other column is data unless ``columns`` picks and orders them.
 
+**Read exactly, or refused.** A CSV file is read by :func:`balero.csvfile.read_csv_table` (UTF-8 without NUL
+bytes, the delimiter and decimal mark found from the file, every row as many fields as the header, rows counted in
+the file); a folder's ``*.csv`` link that does not resolve is named; a long-form trial's rows must be contiguous
+(unless ``interleaved_trials``); Parquet data columns must hold numbers; every ``.npz`` member is checked
+(:func:`balero.learn.npzfile.read_npz`).
+
 **Sample times.** Without a ``time`` column the rows are taken as uniformly sampled at ``sample_rate`` (default
-:data:`DEFAULT_SAMPLE_RATE`). With one, the times must strictly increase within a trial; the rate is
-``sample_rate`` if given, else 1 / (the median time step over all trials). A trial whose every step is within
+:data:`DEFAULT_SAMPLE_RATE`). With one (seconds; Parquet date-times and durations, CSV ISO 8601 date-times: seconds
+from the trial's first row), the times must strictly increase within a trial, every step within
+:data:`MAX_STEP_RATIO` of the trial's median step either way; the rate is ``sample_rate`` if given, else 1 / (the
+median time step over all trials), and must lie in :data:`SAMPLE_RATE_RANGE`. A trial whose every step is within
 :data:`UNIFORM_TOLERANCE` of that period is kept as recorded; any other is resampled by linear interpolation,
 per column, at ``t_0 + k / rate`` for every such time up to its last sample (linear: it never overshoots the
-recorded values; a gap is bridged by a straight line).
+recorded values; a gap is bridged by a straight line), to at most :data:`MAX_RESAMPLE_FACTOR` times its rows.
 
 **Velocities.** ``estimate_velocities=True`` appends, for each data column ``c``, its Savitzky-Golay derivative
 (``scipy.signal.savgol_filter``, quadratic, ``deriv=1``) named ``v_<c>`` (``q_<j>`` becomes ``v_<j>``, so the
@@ -23,8 +31,8 @@ arm's 7 angle columns give its 14), the way the presenter's recording estimates 
 (``balero.demos.recording``: 11 samples at 200 Hz, a 55 ms window). At another rate the window keeps its 55 ms:
 the odd number of samples nearest ``0.055 * rate``, at least 5.
 
-Every problem is a ``ValueError`` naming the file, and where it applies the row (1 = the first data row), the
-column and the value.
+Every problem is a ``ValueError`` of one line naming the file, and where it applies the row (row R = the R-th
+line after the header row, blank lines included; in Parquet the R-th row), the column and the value.
 """
 
 from __future__ import annotations
