@@ -253,7 +253,7 @@ def _fail(message) -> int:
 
 
 def _cmd_run(args) -> int:
-    from balero.study import StudyConfig, check_output_folder, run_study
+    from balero.study import StudyConfig, check_output_folder, load_dataset, run_study
 
     check_output_folder(args.out)  # before the learning: never write into someone else's folder
 
@@ -267,7 +267,9 @@ def _cmd_run(args) -> int:
     config = _with_power(StudyConfig.quick(**overrides) if args.quick else StudyConfig(**overrides), args)
     if args.data is not None and not Path(args.data).exists():
         return _fail(f"no dataset at {args.data}")
-    report = run_study(config)
+    dataset = load_dataset(args.data, **config.recordings)
+    print(_loaded(dataset, args.data), flush=True)
+    report = run_study(config, dataset=dataset)
     agreement = f"ARI {report['ari']:.3f}, NMI {report['nmi']:.3f}" if report["ari"] is not None else "no labels"
     print(f"{report['n_templates']} templates, {agreement}, catch rate "
           f"{report['catch_rate_with_correction_mean']:.2f} with / {report['catch_rate_without_correction_mean']:.2f}"
