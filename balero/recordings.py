@@ -118,13 +118,16 @@ def summary_line(sequences, sample_rate, columns, n_labels=None, resampled=()) -
         n_labels: how many distinct labels, or None without labels.
         resampled: names of the trials resampled to ``sample_rate``.
     """
+    def count(n, word):
+        return f"{n:,} {word}" + ("" if n == 1 else "s")
+
     frames = np.array([len(s) for s in sequences])
     shown = ", ".join(columns) if len(columns) <= 16 else ", ".join(list(columns[:14]) + ["...", columns[-1]])
-    line = (f"{len(frames)} trials, {frames.sum():,} frames ({frames.min()}-{frames.max()} per trial, "
-            f"{frames.min() / sample_rate:.3g}-{frames.max() / sample_rate:.3g} s) at {sample_rate:g} Hz, "
-            f"{len(columns)} columns ({shown})")
+    line = (f"{count(len(frames), 'trial')}, {count(int(frames.sum()), 'frame')} ({frames.min()}-{frames.max()} per "
+            f"trial, {frames.min() / sample_rate:.3g}-{frames.max() / sample_rate:.3g} s) at {sample_rate:g} Hz, "
+            f"{count(len(columns), 'column')} ({shown})")
     if n_labels is not None:
-        line += f", {n_labels} labels"
+        line += f", {count(n_labels, 'label')}"
     if resampled:
         names = ", ".join(list(resampled)[:5]) + (", ..." if len(resampled) > 5 else "")
         line += f"; {len(resampled)} resampled to {sample_rate:g} Hz ({names})"
