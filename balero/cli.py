@@ -156,7 +156,8 @@ def build_parser() -> argparse.ArgumentParser:
                        help="initial component counts to restart from (default: 20 30 40 50)")
     learn.add_argument("--n-init", type=_positive_int, default=1, help="restarts per component count")
     learn.add_argument("--max-iter", type=_positive_int, default=300,
-                       help="VB iterations choosing the templates (default: %(default)s); --mu-refine-iter follow")
+                       help="VB iterations choosing the templates (default: %(default)s); --mu-refine-iter more "
+                            "follow")
     learn.add_argument("--jobs", type=_positive_int, default=2, help="parallel restarts (default: %(default)s)")
     learn.add_argument("--seed", type=_non_negative_int, default=0, help="seed (default: %(default)s)")
     _learner_argument(learn)
@@ -419,34 +420,38 @@ def main(argv=None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     debug = getattr(args, "debug", False)
-    command = getattr(args, "command", None)
     with warnings.catch_warnings():
         if not debug:
-            warnings.showwarning = _one_line_warnings(command)
-        try:
-            # --scheduler (run, learn, demos): every parallel step of the command on that Dask cluster
-            with scheduler(getattr(args, "scheduler", None)):
-                status = int(args.func(args) or 0)
-            sys.stdout.flush()  # a closed pipe is found here, not in the interpreter's last flush
-            return status
-        except KeyboardInterrupt:
-            if debug:
-                raise
-            return _fail("interrupted")
-        except BrokenPipeError:  # the reader closed the output early (`balero show LIB | head`): not an error
-            _quiet_stdout()
-            return 0
-        except (ValueError, OSError) as err:  # bad input, or a file missing, corrupt or not writable
-            if debug:
-                raise
-            text = _user_message(err)
-            return _fail(_cli_names(text) if command in ("learn", "run") else text)
-        except Exception as err:  # noqa: BLE001 (anything else is balero's fault: say so, in one line)
-            if debug:
-                raise
-            print(f"balero: internal error: {type(err).__name__}: {_user_message(err)} (this is a bug in balero; run "
-                  "again with --debug for the traceback)", file=sys.stderr)
-            return 1
+            warnings.showwarning = _one_line_warnings(args.command)
+        return _main(args, debug)
+
+
+def _main(args, debug) -> int:
+    """Runs the command; a user error, an internal error or a closed stdout is ended as the module docstring says."""
+    try:
+        # --scheduler (run, learn, demos): every parallel step of the command on that Dask cluster
+        with scheduler(getattr(args, "scheduler", None)):
+            status = int(args.func(args) or 0)
+        sys.stdout.flush()  # a closed pipe is found here, not in the interpreter's last flush
+        return status
+    except KeyboardInterrupt:
+        if debug:
+            raise
+        return _fail("interrupted")
+    except BrokenPipeError:  # the reader closed the output early (`balero show LIB | head`): not an error
+        _quiet_stdout()
+        return 0
+    except (ValueError, OSError) as err:  # bad input, or a file missing, corrupt or not writable
+        if debug:
+            raise
+        text = _user_message(err)
+        return _fail(_cli_names(text) if args.command in ("learn", "run") else text)
+    except Exception as err:  # noqa: BLE001 (anything else is balero's fault: say so, in one line)
+        if debug:
+            raise
+        print(f"balero: internal error: {type(err).__name__}: {_user_message(err)} (this is a bug in balero; run "
+              "again with --debug for the traceback)", file=sys.stderr)
+        return 1
 
 
 if __name__ == "__main__":  # pragma: no cover
