@@ -17,10 +17,11 @@ half-written library behind, and an existing library is only replaced once the n
 instant the path holds the complete old or the complete new library (see ``_replace_dir``). A path that exists and
 is not a balero library (no ``library.json`` with the format tag) is never replaced: ``save`` refuses it. ``load``
 opens the directory once and reads both files relative to that descriptor (``_read_snapshot``), so a load beside a
-process saving over the path returns one save's ``library.json`` with the same save's ``model.npz``, never a mix.
+process saving over the path returns one save's ``library.json`` with the same save's ``model.npz``, never a mix;
+a ``model.npz`` whose arrays disagree with each other (shapes) or hold NaN is refused naming the file and the field
+(``balero.learn.persistence``).
 
-``load`` refuses a ``model.npz`` whose arrays disagree with each other (shapes) or hold NaN, naming the file and
-the field (``balero.learn.persistence``). ``load`` and ``from_fit`` check the metadata against the model: ``sample_rate`` > 0 and finite, ``obs_names`` as
+``load`` and ``from_fit`` check the metadata against the model: ``sample_rate`` > 0 and finite, ``obs_names`` as
 many strings as the model has observed dimensions, ``members`` a list (one per template, or empty) of lists of
 distinct non-negative sequence indices.
 

@@ -196,8 +196,10 @@ def _rewrite(path, edit):
 
 
 @pytest.mark.parametrize("edit, message", [
-    (lambda a: a.update({"post.A": a["post.A"][:, :1]}), r"'post.A' has shape \(\d, 1, 2\), which disagrees with the other arrays \(H = 2"),
-    (lambda a: a.update({"post.B": a["post.B"][:, :2]}), r"'post.B' has shape \(\d, 2, 2\), which disagrees with the other arrays \(V = 3"),
+    (lambda a: a.update({"post.A": a["post.A"][:, :1]}),
+     r"'post.A' has shape \(\d, 1, 2\), which disagrees with the other arrays \(H = 2"),
+    (lambda a: a.update({"post.B": a["post.B"][:, :2]}),
+     r"'post.B' has shape \(\d, 2, 2\), which disagrees with the other arrays \(V = 3"),
     (lambda a: a.update({"weights_": a["weights_"][:1]}), r"'weights_' has shape \(1,\), which disagrees"),
     (lambda a: a.update({"hyper.mu": a["hyper.mu"][0]}), r"'hyper.mu' has shape .* expected 3 dimensions"),
     (lambda a: a["post.B"].flat.__setitem__(0, np.nan), "array 'post.B' holds NaN or infinity"),
