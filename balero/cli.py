@@ -374,10 +374,20 @@ def _user_message(err: BaseException) -> str:
     else:
         text = str(err) or type(err).__name__
     text = " ".join(text.split())
-    if "pickle" in text.lower():  # numpy's hint to load a damaged file "unsafely": never balero's advice
-        text = " ".join(part for part in re.split(r"(?<=[.;])\s+", text) if "pickle" not in part.lower()) or \
-            "a damaged file (not readable as numbers)"
-    return text
+    return _without_pickle_advice(text) if "pickle" in text.lower() else text
+
+
+def _without_pickle_advice(text: str) -> str:
+    """``text`` less numpy's hint to load a damaged file "unsafely" with pickle (never balero's advice): each
+    sentence that mentions pickle is dropped, or cut at its last ``": "`` before the mention."""
+    kept = []
+    for sentence in re.split(r"(?<=\.)\s+", text):
+        at = sentence.lower().find("pickle")
+        if at < 0:
+            kept.append(sentence)
+        elif ": " in sentence[:at]:
+            kept.append(sentence[: sentence.rindex(": ", 0, at)])
+    return " ".join(kept).rstrip(" :;,") or "a damaged file (not readable as numbers)"
 
 
 # the learner's parameters as the flags of `balero learn` / `balero run` that set them

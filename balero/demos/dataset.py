@@ -33,8 +33,6 @@ import dataclasses
 import hashlib
 import json
 import os
-import zipfile
-import zlib
 from importlib import resources
 
 import numpy as np
@@ -339,12 +337,13 @@ def load(path: str | os.PathLike) -> Demonstrations:
     if not os.path.exists(path):
         raise FileNotFoundError(f"no dataset at {path!r}")
     _check_is_npz(path)
-    try:
-        with np.load(path, allow_pickle=False) as f:
-            arrays = {k: f[k] for k in f.files}
-    except (zipfile.BadZipFile, zlib.error, NotImplementedError, OSError, EOFError, ValueError, KeyError) as err:
-        # (zlib.error: a damaged compressed member; NotImplementedError: a damaged compression-method field)
-        raise ValueError(f"{path!r} is not a readable balero dataset (truncated or damaged?): {err}") from err
+    from balero.learn.npzfile import read_npz
+
+    try:  # every member checked: plain arrays only, never numpy's advice to load a damaged file with pickle
+        arrays = read_npz(path, name=repr(path))
+    except ValueError as err:
+        raise ValueError(f"{path!r} is not a readable balero dataset (truncated or damaged?): "
+                         f"{str(err).removeprefix(repr(path)).lstrip(',: ')}") from err
     if str(arrays.get("format", "")) != FORMAT_NAME:
         raise ValueError(f"{path!r} is not a balero demonstrations dataset (format {arrays.get('format')!r})")
     version = int(arrays.get("version", -1))
