@@ -12,7 +12,7 @@ What a spreadsheet or a logger exports varies; what is read never does:
   both: a file with both is refused, naming a value of each.
 * **One header**: a data row that repeats the header row (two exports joined with ``cat``) is refused.
 * **Rows**: row R is the R-th line after the header row (row 1 the first data row), counted in the file as a text
-  editor counts lines, blank lines included; blank lines hold no data and are skipped.
+  editor counts lines, blank lines included; blank lines hold no data and are skipped (before the header too).
 """
 
 from __future__ import annotations
@@ -86,7 +86,11 @@ def read_csv_table(file, *, text_columns=()) -> CsvTable:
         for fields in reader:
             start, last_line = last_line + 1, reader.line_num
             if header is None:
+                if not fields or all(not f.strip() for f in fields):
+                    continue  # blank lines before the header
                 header, header_end = fields, last_line
+                names = [h.strip() for h in header]
+                first_name = names[0] if names else None
                 if suspect:
                     _check_text(file, "header row", [f"column {i + 1}" for i in range(len(fields))], fields)
                 continue
@@ -95,7 +99,7 @@ def read_csv_table(file, *, text_columns=()) -> CsvTable:
             row = start - header_end
             if suspect:
                 _check_text(file, f"row {row}", [_column(header, i) for i in range(len(fields))], fields)
-            if [f.strip() for f in fields] == [h.strip() for h in header]:
+            if fields[0].strip() == first_name and [f.strip() for f in fields] == names:
                 raise ValueError(f"{file}, row {row}: the header row again (two files joined into one? keep one "
                                  "header row, at the top)")
             if len(fields) != len(header):
@@ -107,7 +111,6 @@ def read_csv_table(file, *, text_columns=()) -> CsvTable:
         raise ValueError(f"{file}, row {max(last_line - header_end, 1)}: not well-formed CSV: {err}") from None
     if not header or all(not h.strip() for h in header):
         raise ValueError(f"{file}: empty, or no header row naming the columns")
-    names = [h.strip() for h in header]
     if "" in names:
         raise ValueError(f"{file}: header row has an empty column name (column {names.index('') + 1})")
     duplicates = sorted({n for n in names if names.count(n) > 1})
