@@ -382,7 +382,11 @@ def _times(series, file, rows) -> np.ndarray:
         text = series.astype(str).str.strip()
         if np.isfinite(numbers_).any() or not text.str.match(r"\d{4}-\d\d-\d\d").all():
             return _numeric(series, file, "time", rows)  # names the first value that is not a number
-        stamps = pd.to_datetime(text, format="ISO8601", errors="coerce")
+        try:
+            stamps = pd.to_datetime(text, format="ISO8601", errors="coerce")
+        except (TypeError, ValueError):  # e.g. date-times with different time zones
+            raise ValueError(f"{file}, column 'time': date-times that cannot be put on one clock (some with a time "
+                             "zone or offset, some with another or none?)") from None
         if stamps.isna().any():
             i = int(np.flatnonzero(stamps.isna().to_numpy())[0])
             raise ValueError(f"{file}, row {rows[i]}, column 'time': not a time: {text.iloc[i]!r} (seconds, or "
@@ -392,8 +396,9 @@ def _times(series, file, rows) -> np.ndarray:
         raise ValueError(f"{file}, row {rows[missing[0]]}, column 'time': missing value (NaT)")
     try:
         offsets = stamps - stamps.iloc[0]
-    except (TypeError, ValueError) as err:  # e.g. date-times with and without a time zone
-        raise ValueError(f"{file}, column 'time': date-times that cannot be compared: {err}") from None
+    except (TypeError, ValueError):  # e.g. date-times with and without a time zone
+        raise ValueError(f"{file}, column 'time': date-times that cannot be put on one clock (some with a time zone "
+                         "or offset, some with another or none?)") from None
     return (offsets.dt.total_seconds() if hasattr(offsets, "dt") else offsets.total_seconds()).to_numpy(float)
 
 
@@ -520,8 +525,9 @@ def _read_npz(file: Path, columns) -> list[_Trial]:
             raise ValueError(f"{file}, array 'columns': {len(names)} names for {width} columns")
     if labels is not None:
         labels = np.atleast_1d(labels)
-        if labels.dtype.kind not in "biuUS":
-            raise ValueError(f"{file}, array 'labels': dtype {labels.dtype}; expected integers or strings")
+        if labels.dtype.kind not in "biufUS" or (labels.dtype.kind == "f" and not np.all(np.isfinite(labels))):
+            raise ValueError(f"{file}, array 'labels': dtype {labels.dtype}{', not finite' * (labels.dtype.kind == 'f')}"
+                             "; expected integers, strings or finite numbers")
         if labels.shape != (len(trial_arrays),):
             raise ValueError(f"{file}, array 'labels': shape {labels.shape}, expected ({len(trial_arrays)},), one "
                              "label per trial")
