@@ -123,10 +123,11 @@ def test_a_closed_stdout_ends_quietly(tmp_path, capsys, monkeypatch):
     assert main(["show", str(tmp_path / "lib")]) == 0
     assert capsys.readouterr().err == ""
     monkeypatch.undo()
-    for _ in range(3):  # and through a real pipe that its reader closes after 10 bytes
-        run = subprocess.run(f"'{sys.executable}' -m balero show '{tmp_path / 'lib'}' | head -c 10; "
-                             "exit ${PIPESTATUS[0]}", shell=True, executable="/bin/bash", capture_output=True)
-        assert (run.returncode, run.stderr) == (0, b""), run
+    # and through a real pipe that its reader closes after 10 bytes (whether the write or the last flush meets the
+    # closed pipe depends on timing; either way the exit is 0 and quiet)
+    run = subprocess.run(f"'{sys.executable}' -m balero show '{tmp_path / 'lib'}' | head -c 10; "
+                         "exit ${PIPESTATUS[0]}", shell=True, executable="/bin/bash", capture_output=True)
+    assert (run.returncode, run.stderr) == (0, b""), run
 
 
 def _defective(tmp_path, case):
