@@ -81,7 +81,8 @@ def _recording_options(args) -> dict:
 
 def _add_progress_option(parser) -> None:
     parser.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,
-                        help="draw progress bars (default: only when stderr is a terminal)")
+                        help="draw progress bars, and print run's stage messages (default: only when stderr is a "
+                             "terminal)")
 
 
 def _progress(args) -> bool:
