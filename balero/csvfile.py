@@ -112,7 +112,9 @@ def read_csv_table(file, *, text_columns=()) -> CsvTable:
     if not header or all(not h.strip() for h in header):
         raise ValueError(f"{file}: empty, or no header row naming the columns")
     if "" in names:
-        raise ValueError(f"{file}: header row has an empty column name (column {names.index('') + 1})")
+        where = names.index("")
+        hint = " (a row-number column exported without a name? export without the index)" if where == 0 else ""
+        raise ValueError(f"{file}: header row has an empty column name (column {where + 1}){hint}")
     duplicates = sorted({n for n in names if names.count(n) > 1})
     if duplicates:
         raise ValueError(f"{file}: header row names {', '.join(map(repr, duplicates))} more than once")
