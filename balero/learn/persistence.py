@@ -25,8 +25,10 @@ One ``.npz`` (zip) file, written atomically (temporary file in the same folder, 
   separations, :meth:`~balero.learn.templates.MergeTree.as_array`). An older file holds components only and loads
   with each component a template (``template_rule="components"``).
 
-``load`` refuses, with a ``ValueError`` naming the problem, a file that is not a zip, is truncated, fails a zip CRC
-or a SHA-256 check, lacks a field, or has another format or version.
+``load`` refuses, with a ``ValueError`` naming the file and the problem, a file that is not a zip, is truncated, fails
+a zip CRC or a SHA-256 check, holds a member that is not a plain array (:func:`balero.learn.npzfile.read_npz`),
+lacks a field, has another format or version, or whose arrays disagree with each other (shapes: every ``post.*``,
+``hyper.*`` and top array against the K components, H hidden and V observed dimensions) or hold NaN or infinity.
 """
 
 from __future__ import annotations
@@ -34,13 +36,12 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-import zipfile
-import zlib
 
 import numpy as np
 
 from balero.atomic import atomic_write
 from balero.learn.parameters import Hyperparameters, ParameterPosterior
+from balero.learn.npzfile import read_npz
 from balero.learn.phase import DurationLaw
 from balero.learn.templates import MergeTree, identity_tree
 
@@ -118,50 +119,57 @@ def save_mixture(model, path) -> None:
         np.savez(fh, **arrays)
 
 
-def load_mixture(cls, path):
+def load_mixture(cls, path, *, data=None):
     """Read a model written by :func:`save_mixture`.
 
     Args:
         cls: the estimator class.
         path: the file.
+        data: the file's bytes, already read (``balero.library`` reads a library's two files through one
+            snapshot of its folder); ``path`` then only names the file in messages.
 
     Returns:
         The fitted estimator.
 
     Raises:
         FileNotFoundError: if ``path`` does not exist.
-        ValueError: if the file is corrupt, truncated, of another format or of another version.
+        ValueError: naming the file (and the field): corrupt, truncated, of another format or version, or arrays
+            that disagree with each other or hold NaN or infinity.
     """
     path = os.fspath(path)
-    if not os.path.exists(path):
+    if data is None and not os.path.exists(path):
         raise FileNotFoundError(f"no model file at {path}")
     try:
-        with np.load(path, allow_pickle=False) as npz:
-            if "__metadata__" not in npz.files:
-                raise ValueError(f"{path} is not a balero model file (no __metadata__ entry)")
-            meta = json.loads(npz["__metadata__"].tobytes().decode("utf-8"))
-            if not isinstance(meta, dict) or meta.get("format") != FORMAT_NAME:
-                raise ValueError(f"{path} is not a {FORMAT_NAME} file (format {meta.get('format')!r})")
-            if meta.get("version") not in READABLE_VERSIONS:
-                raise ValueError(
-                    f"{path} has format version {meta.get('version')!r}; this balero reads versions "
-                    f"{', '.join(map(str, READABLE_VERSIONS))}"
-                )
-            arrays = {}
-            for name, info in meta["arrays"].items():
-                if name not in npz.files:
-                    raise ValueError(f"{path} is missing the array {name!r}")
-                arr = npz[name]
-                if list(arr.shape) != info["shape"] or _sha256(arr) != info["sha256"]:
-                    raise ValueError(f"{path}: array {name!r} does not match its checksum (corrupt file)")
-                arrays[name] = arr
-    except (zipfile.BadZipFile, zlib.error, NotImplementedError, EOFError, OSError, KeyError, UnicodeDecodeError,
-            json.JSONDecodeError) as err:
-        raise ValueError(f"{path} is not a readable balero model file (corrupt or truncated): {err}") from None
+        npz = read_npz(path if data is None else data, name=path)
     except ValueError as err:
-        if str(err).startswith(path):
-            raise
+        raise ValueError(f"{path} is not a readable balero model file (corrupt or truncated): "
+                         f"{str(err).removeprefix(path).lstrip(',: ')}") from None
+    if "__metadata__" not in npz:
+        raise ValueError(f"{path} is not a balero model file (no __metadata__ entry)")
+    try:
+        meta = json.loads(npz["__metadata__"].tobytes().decode("utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError, ValueError) as err:
         raise ValueError(f"{path} is not a readable balero model file (corrupt or truncated): {err}") from None
+    if not isinstance(meta, dict) or meta.get("format") != FORMAT_NAME:
+        raise ValueError(f"{path} is not a {FORMAT_NAME} file (format "
+                         f"{meta.get('format') if isinstance(meta, dict) else meta!r:.80})")
+    if meta.get("version") not in READABLE_VERSIONS:
+        raise ValueError(
+            f"{path} has format version {meta.get('version')!r}; this balero reads versions "
+            f"{', '.join(map(str, READABLE_VERSIONS))}"
+        )
+    if not isinstance(meta.get("arrays"), dict) or not isinstance(meta.get("params"), dict) or \
+            not isinstance(meta.get("fitted"), dict):
+        raise ValueError(f"{path} is corrupt: its metadata lacks 'arrays', 'params' or 'fitted'")
+    arrays = {}
+    for name, info in meta["arrays"].items():
+        if name not in npz:
+            raise ValueError(f"{path} is missing the array {name!r}")
+        arr = npz[name]
+        if not isinstance(info, dict) or list(arr.shape) != info.get("shape") or _sha256(arr) != info.get("sha256"):
+            raise ValueError(f"{path}: array {name!r} does not match its checksum (corrupt file)")
+        arrays[name] = arr
+    _check_arrays(path, meta, arrays)
     try:
         params = dict(meta["params"])
         if meta["version"] == 1:
@@ -195,6 +203,9 @@ def _load_templates(model, version, arrays, path):
         model.template_tree_ = identity_tree(model.n_components_)
         model._set_templates(model.n_components_)
         return
+    n = model.n_templates_
+    if not isinstance(n, int) or isinstance(n, bool):
+        raise ValueError(f"{path}: n_templates_ is {n!r}, not an integer (corrupt file)")
     tree = MergeTree.from_array(arrays["template_tree_"])
     if tree.n_components != int(model.n_components_) or not 1 <= int(model.n_templates_) <= tree.n_components:
         raise ValueError(f"{path} is inconsistent: a merge tree over {tree.n_components} components for "
@@ -204,3 +215,76 @@ def _load_templates(model, version, arrays, path):
     if not np.array_equal(model.template_of_, arrays["template_of_"]):
         raise ValueError(f"{path} is inconsistent: 'template_of_' is not the merge tree's cut into "
                          f"{model.n_templates_} templates")
+
+
+# every array's shape in the letters K (components), H (hidden), V (observed), N (training sequences), T (frames)
+_SHAPES = {
+    "post.A": "KHH", "post.A_cov": "KHHH", "post.A_logdet": "KH", "post.a_H": "KH", "post.b_H": "KH",
+    "post.B": "KVH", "post.B_cov": "KHH", "post.B_logdet": "K", "post.a_V": "KV", "post.b_V": "KV",
+    "post.m1": "KH", "post.kappa": "K", "post.a_1": "KH", "post.b_1": "KH",
+    "hyper.alpha": "KHH", "hyper.beta": "KH", "hyper.omega": "K", "hyper.mu": "KTH", "hyper.mu_var": "KTH",
+    "hyper.mu_precision": "K",
+    "mean_": "V", "scale_": "V", "weights_": "K", "responsibilities_": "NK", "n_timesteps_": "K",
+    "active_components_": "K",
+}
+
+
+def _check_arrays(path, meta, arrays) -> None:
+    """Refuse arrays that disagree with each other or with the metadata (shapes), or hold NaN or infinity.
+
+    A file whose arrays were edited and their checksums recomputed passes the checksums; this catches what
+    would otherwise fail deep inside inference.
+    """
+    missing = [name for name in _SHAPES if name not in arrays]
+    if missing:
+        raise ValueError(f"{path} lacks a field of format version {FORMAT_VERSION}: array {missing[0]!r}")
+    for name, letters in _SHAPES.items():
+        arr = arrays[name]
+        if arr.dtype.kind not in "biuf":
+            raise ValueError(f"{path}: array {name!r} has dtype {arr.dtype}, not numbers (corrupt file)")
+        if arr.ndim != len(letters):
+            raise ValueError(f"{path}: array {name!r} has shape {arr.shape}, expected {len(letters)} dimensions "
+                             f"({', '.join(letters)}) (corrupt file)")
+    votes = {}  # letter -> {size: arrays giving it}; the size most arrays agree on is the model's
+    for name, letters in _SHAPES.items():
+        for letter, size in zip(letters, arrays[name].shape):
+            votes.setdefault(letter, {}).setdefault(size, []).append(name)
+    sizes = {letter: max(by_size, key=lambda n: len(by_size[n])) for letter, by_size in votes.items()}
+    for name, letters in _SHAPES.items():
+        for letter, size in zip(letters, arrays[name].shape):
+            if size != sizes[letter]:
+                other = votes[letter][sizes[letter]][0]
+                raise ValueError(f"{path}: array {name!r} has shape {arrays[name].shape}, which disagrees with the "
+                                 f"other arrays ({letter} = {sizes[letter]}, as in {other!r} {arrays[other].shape}) "
+                                 "(corrupt file)")
+        if arrays[name].dtype.kind == "f" and not np.all(np.isfinite(arrays[name])):
+            raise ValueError(f"{path}: array {name!r} holds NaN or infinity (corrupt file)")
+    K, H = sizes["K"], sizes["H"]
+    if K < 1 or H < 1 or sizes["V"] < 1:
+        raise ValueError(f"{path}: arrays with no components, hidden or observed dimensions (corrupt file)")
+    law = arrays.get("duration_law_")
+    if law is not None and (law.ndim != 2 or law.shape[1] != 4 or law.shape[0] not in (0, K)
+                            or law.dtype.kind != "f" or not np.all(np.isfinite(law))):
+        raise ValueError(f"{path}: array 'duration_law_' has shape {law.shape}, expected ({K}, 4) or (0, 4), "
+                         "finite (corrupt file)")
+    fitted, params = meta["fitted"], meta["params"]
+    # K counts components; before version 4 every component was a template and n_templates_ counted them
+    count_name = "n_components_" if meta["version"] >= 4 else "n_templates_"
+    n_components = fitted.get(count_name)
+    if not isinstance(n_components, int) or isinstance(n_components, bool) or n_components != K:
+        raise ValueError(f"{path}: {count_name} is {n_components!r}, but the arrays hold {K} components (corrupt "
+                         "file)")
+    if meta["version"] >= 4:
+        of, tree = arrays.get("template_of_"), arrays.get("template_tree_")
+        if of is None or tree is None:
+            raise ValueError(f"{path} lacks a field of format version {FORMAT_VERSION}: the templates' arrays")
+        if of.shape != (K,) or of.dtype.kind not in "iu":
+            raise ValueError(f"{path}: array 'template_of_' has shape {of.shape} and dtype {of.dtype}, expected "
+                             f"({K},) integers (corrupt file)")
+        if tree.shape != (K - 1, 7) or tree.dtype.kind != "f" or np.any(np.isnan(tree)):
+            raise ValueError(f"{path}: array 'template_tree_' has shape {tree.shape}, expected ({K - 1}, 7) without "
+                             "NaN (corrupt file)")
+    hidden_dim = params.get("hidden_dim")
+    if hidden_dim is not None and hidden_dim != H:
+        raise ValueError(f"{path}: hidden_dim is {hidden_dim!r}, but the arrays have {H} hidden dimensions "
+                         "(corrupt file)")
