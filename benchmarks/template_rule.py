@@ -133,6 +133,32 @@ def leave_one_out(table: dict):
     return rows, choose(table, names)
 
 
+def shipped_table(measurements: dict):
+    """Per data set, under the shipped constants: [(name, true K, components, templates found, ARI, NMI,
+    homogeneity, completeness, ARI of the tree cut at the true K or None)]."""
+    from sklearn.metrics import completeness_score, homogeneity_score, normalized_mutual_info_score
+
+    from balero.learn.templates import DYNAMICS_THRESHOLD, MOVEMENT_THRESHOLD, cut_at, merge_tree_from_summaries
+
+    rows = []
+    for name in sorted(measurements):
+        m = measurements[name]
+        truth = m["truth"]
+        K_true, n_comp = len(np.unique(truth)), int(m["n_components"])
+        pred = automatic_labels(m, DYNAMICS_THRESHOLD, MOVEMENT_THRESHOLD)
+        told = None
+        if 1 < n_comp and K_true <= n_comp:
+            tree = merge_tree_from_summaries(m["L"], m["frames"], int(m["obs_dim"]), m["weights"], m["labels"],
+                                             m["means"], m["sums_of_squares"])
+            told = adjusted_rand_score(truth, cut_at(tree, K_true)[m["labels"]])
+        elif K_true == n_comp:
+            told = adjusted_rand_score(truth, np.zeros_like(truth))
+        rows.append((name, K_true, n_comp, len(np.unique(pred)), adjusted_rand_score(truth, pred),
+                     normalized_mutual_info_score(truth, pred), homogeneity_score(truth, pred),
+                     completeness_score(truth, pred), told))
+    return rows
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--measure", action="store_true", help="fit the data sets and store the tree's inputs")
@@ -161,6 +187,13 @@ def main(argv=None):
     for held, dh, vh, ari in rows:
         print(f"{held:22s} {dh:9.4g} {vh:9.4g} {ari:12.3f} {table[held][i0, j0]:18.3f}")
     print(f"leave-one-data-set-out mean ARI: {np.mean([r[3] for r in rows]):.3f}")
+    print()
+    print(f"{'under the shipped constants':22s} {'K true':>6s} {'comps':>5s} {'K found':>7s} {'ARI':>6s} {'NMI':>6s} "
+          f"{'hom':>6s} {'compl':>6s} {'ARI told K':>10s}")
+    for name, k_true, n_comp, k_found, ari, nmi, hom, comp, told in shipped_table(measurements):
+        told_text = "n/a" if told is None else f"{told:.3f}"
+        print(f"{name:22s} {k_true:6d} {n_comp:5d} {k_found:7d} {ari:6.3f} {nmi:6.3f} {hom:6.3f} {comp:6.3f} "
+              f"{told_text:>10s}")
     print(f"chosen on all {len(rows)} data sets: DYNAMICS_THRESHOLD = {d:g}, MOVEMENT_THRESHOLD = {v:g} "
           f"(mean ARI {mean:.3f}); shipped: {DYNAMICS_THRESHOLD:g}, {MOVEMENT_THRESHOLD:g}")
 

@@ -118,7 +118,7 @@ def test_show_of_a_good_library_works(saved_library, capsys):
 
 
 def test_an_internal_error_says_so_and_debug_shows_the_traceback(saved_library, capsys, monkeypatch):
-    def broken(self):
+    def broken(self, tree=False):
         raise RuntimeError("an internal mistake")
     monkeypatch.setattr(TemplateLibrary, "describe", broken)
     assert main(["show", str(saved_library)]) == 1
@@ -137,7 +137,7 @@ def test_debug_also_shows_a_user_errors_traceback(tmp_path):
 
 
 def test_an_os_error_is_one_line_naming_the_file(saved_library, capsys, monkeypatch):
-    def denied(self):
+    def denied(self, tree=False):
         raise PermissionError(13, "Permission denied", "/some/where/library.json")
     monkeypatch.setattr(TemplateLibrary, "describe", denied)
     assert main(["show", str(saved_library)]) == 2
