@@ -151,3 +151,36 @@ def plot_confusion(confusion, path, *, style_names=None):
     ax.set_xlabel("template")
     ax.set_ylabel("presenter style")
     return _save(fig, path)
+
+
+def plot_recognition(posteriors, path, *, sample_rate, titles=None, template_names=None, max_templates=6):
+    """The posterior over templates against time while each movement unfolds (``model.recognizer()``).
+
+    Args:
+        posteriors: list of (T_i, n_templates) arrays, the posterior after every frame of one recording each.
+        path: the PNG to write.
+        sample_rate: the recordings' rate (Hz), for the time axis (s).
+        titles: optional title per recording (its style, say).
+        template_names: optional name per template for the legend (default "T<k>").
+        max_templates: the templates drawn per recording: those of highest peak posterior.
+    """
+    n = len(posteriors)
+    rows, cols = _grid(n)
+    fig, axes = plt.subplots(rows, cols, figsize=(3.6 * cols, 2.4 * rows), squeeze=False, sharey=True)
+    for i, P in enumerate(posteriors):
+        ax = axes.flat[i]
+        P = np.asarray(P)
+        t = np.arange(1, P.shape[0] + 1) / float(sample_rate)
+        for k in np.argsort(-P.max(axis=0))[:max_templates]:
+            name = template_names[k] if template_names is not None else f"T{k}"
+            ax.plot(t, P[:, k], lw=1.2, label=name)
+        ax.set_ylim(-0.03, 1.03)
+        ax.set_xlabel("time (s)", fontsize=8)
+        if titles is not None:
+            ax.set_title(str(titles[i]), fontsize=8)
+        ax.legend(fontsize=6, loc="center right")
+        ax.tick_params(labelsize=7)
+    for ax in list(axes.flat)[n:]:
+        ax.axis("off")
+    axes[0, 0].set_ylabel("posterior", fontsize=8)
+    return _save(fig, path)

@@ -647,6 +647,15 @@ class BayesianLGSSMMixture(BaseEstimator):
         """Most probable template of each sequence, (n_sequences,) ints in 0..n_templates_-1."""
         return np.argmax(self._log_weighted(sequences), axis=1)
 
+    def recognizer(self, **kwargs):
+        """A :class:`~balero.learn.streaming.TemplateRecognizer` of this model: the posterior over templates of a
+        movement in progress, updated frame by frame (``update(frame)``), and the predicted rest of the movement
+        under each template (docs/math.md §16). Keyword arguments go to the recogniser (``n_durations``,
+        ``durations``, ``max_frames``)."""
+        from balero.learn.streaming import TemplateRecognizer
+
+        return TemplateRecognizer(self, **kwargs)
+
     def fit_predict(self, sequences) -> np.ndarray:
         """Fit, then :meth:`predict` the same sequences (equal to ``fit(X).predict(X)`` by construction)."""
         return self.fit(sequences).predict(sequences)

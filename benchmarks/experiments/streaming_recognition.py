@@ -1,0 +1,132 @@
+"""An experiment: the streaming recogniser (``model.recognizer()``, docs/math.md §16) on held-out demonstrations.
+
+The split is that of ``prefix_recognition.py``: a seeded permutation of the shipped demonstrations, fitted on its
+first two thirds. Every held-out recording is streamed frame by frame through the recogniser; after 10 %, 20 %,
+... of its frames the script prints how often the most probable template's training members' majority style is
+the recording's style (the "style recognised" rate), and how often the template equals the one chosen from the
+whole recording. For a phase-indexed model the last rows also give the posterior once the end is known
+(``finish()``, which is ``predict_proba`` of the whole recording). Then, from 50 % of each recording, it compares
+the predicted rest of the movement under the most probable template (the conditional mean of the remaining
+frames) with that template's unconditioned mean (``sample(noise=False)``, at its own duration, the last posture
+held), by RMS error against the true rest in recorded units. Run::
+
+    python benchmarks/experiments/streaming_recognition.py                          # time-indexed, quick fit
+    python benchmarks/experiments/streaming_recognition.py --learner phase
+    python benchmarks/experiments/streaming_recognition.py --mu-refine-iter 0
+    python benchmarks/experiments/streaming_recognition.py --model saved.npz        # a model fitted on the split
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from bench_clustering import load  # noqa: E402
+
+
+def split(n, seed):
+    """(train, test) indices of ``prefix_recognition.py``'s split."""
+    order = np.random.default_rng(seed).permutation(n)
+    return order[: 2 * n // 3], order[2 * n // 3:]
+
+
+def fit(seqs, learner, max_iter, mu_refine_iter, seed):
+    from balero.learn import LEARNERS, BayesianLGSSMMixture
+
+    extra = dict(velocity_columns=range(7, 14)) if learner == "phase" else {}  # as `balero learn` passes them
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return BayesianLGSSMMixture(n_components=20, max_iter=max_iter, mu_refine_iter=mu_refine_iter,
+                                    random_state=seed, **LEARNERS[learner], **extra).fit(seqs)
+
+
+def stream(model, seq, fractions):
+    """(posteriors (len(fractions), n_templates) after each fraction, the full (T, n_templates) path,
+    the recogniser at 50 % of the frames... returned as the predicted rest there (T - t50, V) and t50)."""
+    rec = model.recognizer()
+    T = len(seq)
+    stops = {max(1, int(round(f * T))): i for i, f in enumerate(fractions)}
+    out = np.zeros((len(fractions), rec.n_templates))
+    path = np.zeros((T, rec.n_templates))
+    t_half = max(1, int(round(0.5 * T)))
+    rest = None
+    for t in range(T):
+        path[t] = rec.update(seq[t])
+        if t + 1 in stops:
+            out[stops[t + 1]] = path[t]
+        if t + 1 == t_half:
+            k = rec.most_likely_template()
+            rest = (k, rec.predict_rest(T - t_half)[k])
+    finished = rec.finish()
+    return out, path, finished, t_half, rest
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--fractions", type=float, nargs="+", default=[0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8,
+                                                                       0.9, 1.0])
+    parser.add_argument("--learner", default="time")
+    parser.add_argument("--max-iter", type=int, default=40)
+    parser.add_argument("--mu-refine-iter", type=int, default=20)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--model", help="a model saved by BayesianLGSSMMixture.save, fitted on this split's training "
+                        "part (skips the fit)")
+    parser.add_argument("--figure", help="write the posterior over templates against time for six held-out "
+                        "recordings to this PNG")
+    args = parser.parse_args(argv)
+    from balero.learn import BayesianLGSSMMixture
+
+    seqs, labels = load("demos")
+    train, test = split(len(seqs), args.seed)
+    if args.model:
+        model = BayesianLGSSMMixture.load(args.model)
+    else:
+        model = fit([seqs[i] for i in train], args.learner, args.max_iter, args.mu_refine_iter, args.seed)
+    fitted = model.predict([seqs[i] for i in train])
+    K = len(model.weights_)
+    majority = np.array([np.bincount(labels[train][fitted == k], minlength=labels.max() + 1).argmax()
+                         if np.any(fitted == k) else -1 for k in range(K)])
+    template_of = getattr(model, "template_of_", np.arange(K))
+    # a template's style: the majority style of its components' training members
+    t_major = np.array([np.bincount(labels[train][np.isin(fitted, np.nonzero(template_of == j)[0])],
+                                    minlength=labels.max() + 1).argmax() for j in range(template_of.max() + 1)])
+    print(f"{model.time_base}-indexed model: {K} components, {template_of.max() + 1} templates, from {len(train)} "
+          f"recordings; {len(test)} held out")
+    results = [stream(model, seqs[i], args.fractions) for i in test]
+    P = np.stack([r[0] for r in results])  # (n_test, n_fractions, n_templates)
+    whole = P[:, -1].argmax(axis=1)
+    print(f"{'prefix':>7s} {'same template as at 100 %':>26s} {'style recognised':>17s}")
+    for j, f in enumerate(args.fractions):
+        pred = P[:, j].argmax(axis=1)
+        print(f"{f:7.0%} {np.mean(pred == whole):26.1%} {np.mean(t_major[pred] == labels[test]):17.1%}")
+    fin = np.stack([r[2] for r in results]).argmax(axis=1)
+    print(f"{'ended':>7s} {np.mean(fin == whole):26.1%} {np.mean(t_major[fin] == labels[test]):17.1%}"
+          "   (finish(): the end known, = predict_proba of the whole recording)")
+    better, ratios = [], []
+    for i, (_, _, _, t_half, (k, rest)) in zip(test, results):
+        true_rest = seqs[i][t_half:]
+        mean, _ = model.sample(1, component=int(np.nonzero(template_of == k)[0][0]), noise=False)
+        mean = mean[0]
+        idx = np.minimum(np.arange(t_half, len(seqs[i])), len(mean) - 1)  # the last posture held
+        rms_cond = np.sqrt(np.mean((rest - true_rest) ** 2))
+        rms_mean = np.sqrt(np.mean((mean[idx] - true_rest) ** 2))
+        better.append(rms_cond < rms_mean)
+        ratios.append(rms_cond / rms_mean)
+    print(f"rest of the movement from 50 %: the conditional mean is closer (RMS) than the template's mean for "
+          f"{np.mean(better):.1%} of the held-out recordings (median RMS ratio {np.median(ratios):.2f})")
+    if args.figure:
+        from balero.plots import plot_recognition
+
+        shown = range(min(6, len(test)))
+        names = [f"T{j} ({t_major[j]})" for j in range(t_major.size)]
+        plot_recognition([results[n][1] for n in shown], args.figure, sample_rate=200.0, template_names=names,
+                         titles=[f"held-out recording of style {labels[test[n]]}" for n in shown])
+        print(f"wrote {args.figure}")
+
+if __name__ == "__main__":
+    main()
