@@ -394,6 +394,16 @@ def phase_candidate_loglik(bank: FilterBank, grid: DurationGrid, state: PhaseSta
     return np.where(alive[None], out, -np.inf)
 
 
+def _take(tup, idx):
+    """The components ``idx`` of a :class:`FilterBank`, :class:`TimeState` or :class:`PhaseState`."""
+    if isinstance(tup, FilterBank):
+        return tup._replace(
+            A=tup.A[idx], BR=tup.BR[idx], R=tup.R[idx], m1=tup.m1[idx], mu=tup.mu[idx], P_inv=tup.P_inv[:, idx],
+            F_mid=tup.F_mid[:, idx], F_end=tup.F_end[:, idx], c_mid=tup.c_mid[:, idx], c_end=tup.c_end[:, idx],
+            offsets=tuple(x[idx] for x in tup.offsets), mu_term=tup.mu_term[idx])
+    return tup._replace(f=tup.f[idx], ell=tup.ell[idx], log_z=tup.log_z[idx])
+
+
 class Recognition(NamedTuple):
     """The recogniser's answer after ``t`` frames.
 
@@ -538,28 +548,38 @@ class TemplateRecognizer:
             return np.maximum(np.asarray(self.model.n_timesteps_, dtype=float), state.t)
         return self.duration_posterior_of(state) @ self._grid.T.astype(float)
 
-    def predict_rest_of(self, state, n_frames: int) -> np.ndarray:
+    def predict_rest_of(self, state, n_frames: int, components=None) -> np.ndarray:
         """(n_components, n_frames, V) E[frames t .. t + n_frames - 1 | frames seen] under each component, in
         recorded units (docs/math.md §16.4). A phase-indexed component mixes its candidate durations by their
-        posterior and holds the last posture once a candidate's movement has ended."""
+        posterior and holds the last posture once a candidate's movement has ended.
+
+        Args:
+            state: the stream's state.
+            n_frames: frames ahead (>= 0).
+            components: optional indices of the components to predict under (default all); the rows follow them.
+        """
         from balero.learn.settings import as_int
 
         n_frames = as_int("n_frames", n_frames, 0)
         m = self.model
-        B = m.post_.B
+        idx = np.arange(self.n_components) if components is None else np.asarray(components, dtype=np.int64)
+        bank, state = _take(self._bank, idx), _take(state, idx)
+        B = m.post_.B[idx]
         if self._grid is None:
-            Z = time_rest(self._bank, state, B, n_frames)
-            return Z * m.scale_ + m.mean_
-        return self._phase_rest(state, B, n_frames)
+            return time_rest(bank, state, B, n_frames) * m.scale_ + m.mean_
+        grid = self._grid._replace(log_prior=self._grid.log_prior[idx])
+        beta = engine.likelihood_power(np.maximum(state.J, 1), m.evidence_frames, m.likelihood_power)
+        c = phase_candidate_loglik(bank, grid, state, beta)
+        w = np.exp(c - logsumexp(c, axis=1, keepdims=True))
+        return self._phase_rest(bank, grid, state, B, n_frames, w)
 
-    def _phase_rest(self, state, B, n_frames):
-        m, bank, grid = self.model, self._bank, self._grid
+    def _phase_rest(self, bank, grid, state, B, n_frames, w):
+        m = self.model
         K, H = bank.m1.shape
         V, M = self.obs_dim, self._phase_frames
         out = np.zeros((K, n_frames, V))
         if n_frames == 0:
             return out
-        w = self.duration_posterior_of(state)  # (K, D)
         keep = np.nonzero(np.max(w, axis=0) > 1e-8)[0]
         J = np.maximum(state.J[keep], 1)
         if state.t == 0:
