@@ -5,6 +5,7 @@ Sub-commands:
     learn     learn a template library from a dataset file
     execute   execute one template of a library on the simulated arm (optionally in Meshcat / to HTML)
     show      summarise a saved library
+    recognize the posterior over a library's templates while a recording unfolds (10 %, 20 %, ... of it)
     demos     generate demonstrations with the simulated presenter (see ``balero demos --help``)
 
 Heavy modules (Drake, the learner) are imported inside the commands, so ``--help`` answers at once.
@@ -145,6 +146,19 @@ def build_parser() -> argparse.ArgumentParser:
     show.add_argument("library", help="library directory")
     show.set_defaults(func=_cmd_show)
 
+    rec = sub.add_parser("recognize", help="which template a recording belongs to, while it unfolds",
+                         description="Stream a recording through the library's recogniser (docs/math.md §16) and "
+                                     "print the posterior over templates after every --every per cent of it.")
+    rec.add_argument("library", help="library directory")
+    rec.add_argument("recording", help="a recording file or folder (docs/formats.md); read at the library's rate, "
+                                       "its columns named as the library's")
+    rec.add_argument("--trial", type=_non_negative_int, default=0,
+                     help="which trial of a file holding several (default: %(default)s)")
+    rec.add_argument("--every", type=_positive_int, default=10, metavar="PERCENT",
+                     help="print after every this many per cent of the frames (default: %(default)s)")
+    rec.add_argument("--top", type=_positive_int, default=3, help="templates printed per line (default: %(default)s)")
+    rec.set_defaults(func=_cmd_recognize)
+
     demos = sub.add_parser("demos", help="generate demonstrations with the simulated presenter",
                            description="The simulated presenter: nine Balero styles performed with human "
                                        "variability, recorded at 200 Hz like a motion-capture pipeline.")
@@ -157,7 +171,7 @@ def build_parser() -> argparse.ArgumentParser:
         demos.set_defaults(func=demos_cli.run)
     else:
         demos.set_defaults(func=lambda args: _fail("the presenter (balero.demos) is not available"))
-    for command in (run, learn, ex, show, demos):  # --debug also after the sub-command; SUPPRESS keeps the top one
+    for command in (run, learn, ex, show, rec, demos):  # --debug also after the sub-command; SUPPRESS keeps the top one
         command.add_argument("--debug", action="store_true", default=argparse.SUPPRESS,
                              help="show the traceback of an error")
     return parser
@@ -306,6 +320,34 @@ def _cmd_show(args) -> int:
     from balero.library import TemplateLibrary
 
     print(TemplateLibrary.load(args.library).describe())
+    return 0
+
+
+def _cmd_recognize(args) -> int:
+    import numpy as np
+
+    from balero.library import TemplateLibrary
+    from balero.recordings import load_recordings
+
+    library = TemplateLibrary.load(args.library)
+    recordings = load_recordings(args.recording, columns=list(library.obs_names), sample_rate=library.sample_rate)
+    if args.trial >= len(recordings):
+        return _fail(f"--trial {args.trial}: {args.recording} holds {len(recordings)} trial(s)")
+    x = recordings.sequences[args.trial]
+    recognizer = library.model.recognizer()
+    n = len(x)
+    stops = {max(1, int(round(n * p / 100))): p for p in range(args.every, 100, args.every)} | {n: 100}
+    print(f"{recordings.trial_names[args.trial]}: {n} frames ({n / library.sample_rate:.2f} s) at "
+          f"{library.sample_rate:g} Hz, {recognizer.n_templates} templates")
+    for t in range(n):
+        posterior = recognizer.update(x[t])
+        if t + 1 in stops:
+            best = np.argsort(-posterior)[: args.top]
+            shown = "  ".join(f"T{k} {posterior[k]:.3f}" for k in best)
+            print(f"{stops[t + 1]:>4d} % ({t + 1:>5d} frames, {(t + 1) / library.sample_rate:6.2f} s): {shown}")
+    if recognizer.is_phase:
+        final = recognizer.finish()
+        print(f"ended ({n} frames known to be the whole movement): T{int(np.argmax(final))} {final.max():.3f}")
     return 0
 
 

@@ -7,7 +7,7 @@ import pytest
 
 from balero.cli import main
 
-SUBCOMMANDS = ["run", "learn", "execute", "show", "demos"]
+SUBCOMMANDS = ["run", "learn", "execute", "show", "recognize", "demos"]
 
 
 @pytest.mark.parametrize("command", SUBCOMMANDS)
