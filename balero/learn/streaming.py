@@ -13,7 +13,7 @@ evidence of the prefix *as if it ended here* comes from the same step with the e
 
 Phase-indexed templates (docs/math.md §15) do not know the phase of a prefix: for every candidate duration T_d
 of a grid the prefix covers the first J_d phase steps, each filtered as it becomes available
-(:func:`phase_step`), and the evidence is marginalised over T_d under the duration law (docs/math.md §16.3).
+(:func:`phase_step`), and the evidence is marginalised over T_d under the duration law (docs/math.md §16.2).
 
 Everything here is a pure function of (bank, state, frame) returning a new state NamedTuple, so a Drake system can
 keep the state in its context (:mod:`balero.sim.recognizer_system`); :class:`TemplateRecognizer` is the
@@ -31,7 +31,7 @@ from scipy import stats
 from balero.learn import engine, parameters
 from balero.learn.smoother import LOG_2PI, _converged, _spd_inverse_logdet
 
-DEFAULT_N_DURATIONS = 48  # candidate durations of a phase-indexed recogniser (docs/math.md §16.3)
+DEFAULT_N_DURATIONS = 48  # candidate durations of a phase-indexed recogniser (docs/math.md §16.2)
 DURATION_TAIL = 5e-4  # the grid spans the predictive quantiles DURATION_TAIL .. 1 - DURATION_TAIL,
 DURATION_SPAN = 2.5  # but at most this factor below the shortest and above the longest nominal duration
 
@@ -242,7 +242,7 @@ def time_loglik(bank: FilterBank, state: TimeState) -> np.ndarray:
 
 def time_rest(bank: FilterBank, state: TimeState, B: np.ndarray, n_frames: int) -> np.ndarray:
     """(K, n_frames, V) E[v_s | frames seen] for the next ``n_frames`` frames (standardised): the filtered mean
-    rolled forward through h_s = A h_{s-1} + mu_s, v_s = B h_s (docs/math.md §16.4)."""
+    rolled forward through h_s = A h_{s-1} + mu_s, v_s = B h_s (docs/math.md §16.3)."""
     K, H = bank.m1.shape
     out = np.zeros((K, n_frames, B.shape[1]))
     h = state.f
@@ -257,7 +257,7 @@ def time_rest(bank: FilterBank, state: TimeState, B: np.ndarray, n_frames: int) 
 
 
 class DurationGrid(NamedTuple):
-    """Candidate durations of a phase-indexed recogniser and what each implies (docs/math.md §16.3).
+    """Candidate durations of a phase-indexed recogniser and what each implies (docs/math.md §16.2).
 
     Attributes:
         T: (D,) candidate durations in frames, ascending.
@@ -353,7 +353,7 @@ def phase_initial_state(bank: FilterBank, grid: DurationGrid) -> PhaseState:
 
 def phase_step(bank: FilterBank, grid: DurationGrid, state: PhaseState, y: np.ndarray, velocity_index,
                mean: np.ndarray, scale: np.ndarray) -> PhaseState:
-    """The state after one more recorded frame ``y`` (V,), in recorded units (docs/math.md §16.3).
+    """The state after one more recorded frame ``y`` (V,), in recorded units (docs/math.md §16.2).
 
     Every candidate duration whose next phase step needs no later frame takes it now (at most a few per frame):
     the step's value is interpolated between the last two frames, its velocities scaled by T_d - 1 and
@@ -426,7 +426,7 @@ class TemplateRecognizer:
     Built by :meth:`BayesianLGSSMMixture.recognizer`. Each :meth:`update` takes one recorded frame (the units the
     model was fitted in) and costs one filter step per component (docs/math.md §16), not a re-run of the prefix.
     After ``t`` frames of a time-indexed model the posterior over components equals ``model.predict_proba`` of
-    those ``t`` frames; a phase-indexed model marginalises the unknown duration (docs/math.md §16.3), and
+    those ``t`` frames; a phase-indexed model marginalises the unknown duration (docs/math.md §16.2), and
     :meth:`finish` gives ``predict_proba`` of the whole recording once it is known to have ended.
 
     The pure methods (:meth:`initial_state`, :meth:`advance`, :meth:`component_posterior_of`,
@@ -550,7 +550,7 @@ class TemplateRecognizer:
 
     def predict_rest_of(self, state, n_frames: int, components=None) -> np.ndarray:
         """(n_components, n_frames, V) E[frames t .. t + n_frames - 1 | frames seen] under each component, in
-        recorded units (docs/math.md §16.4). A phase-indexed component mixes its candidate durations by their
+        recorded units (docs/math.md §16.3). A phase-indexed component mixes its candidate durations by their
         posterior and holds the last posture once a candidate's movement has ended.
 
         Args:
@@ -672,7 +672,7 @@ class TemplateRecognizer:
 
     def predict_rest(self, n_frames=None) -> np.ndarray:
         """(n_templates, n_frames, V) the conditional mean of the next ``n_frames`` frames given the frames seen,
-        under each template, in recorded units (docs/math.md §16.4).
+        under each template, in recorded units (docs/math.md §16.3).
 
         Args:
             n_frames: how many frames ahead; None: the most likely template's expected remaining frames.

@@ -1,0 +1,98 @@
+"""Speed of the streaming recogniser (``model.recognizer()``, docs/math.md §16; prints figures, not a test).
+
+Sizes (issue 24): K = 10 components, H = 35, V = 14 (the shipped demonstrations' joint angles and velocities). A
+short fit on the shipped demonstrations from 10 components gives the model (``--fit-iterations`` rounds; the
+number of components that survive is printed). Prints, measured in the same run:
+
+- the time of one ``update(frame)`` (one filter step per component plus the posterior over templates), median
+  and 95th percentile over every frame of ``--recordings`` recordings, and the rate that allows;
+- the batch alternative, ``predict_proba`` of the prefix re-run at every frame, at 25 %, 50 % and 100 % of a
+  median-length recording, and its ratio to the streaming update;
+- the same update for a phase-indexed model (its own short fit, 48 candidate durations);
+- one ``predict_rest(100)`` under every template.
+
+Usage: ``python benchmarks/bench_recognizer.py [--fit-iterations 3] [--recordings 4]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+import warnings
+
+import numpy as np
+
+
+def fit(seqs, K, iterations, **kw):
+    from balero.learn import BayesianLGSSMMixture
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return BayesianLGSSMMixture(n_components=K, hidden_dim=35, max_iter=iterations, mu_refine_iter=0,
+                                    init_params="kmeans", random_state=0, **kw).fit(seqs)
+
+
+def update_times(model, seqs):
+    """(per-frame update times in s, the recogniser after the last recording)."""
+    times = []
+    for x in seqs:
+        rec = model.recognizer()
+        for y in x:
+            t0 = time.perf_counter()
+            rec.update(y)
+            times.append(time.perf_counter() - t0)
+    return np.array(times), rec
+
+
+def batch_time(model, x, repeats=3):
+    best = np.inf
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        model.predict_proba([x])
+        best = min(best, time.perf_counter() - t0)
+    return best
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--fit-iterations", type=int, default=3)
+    parser.add_argument("--recordings", type=int, default=4)
+    parser.add_argument("--K", type=int, default=10)
+    args = parser.parse_args(argv)
+    from balero import demos
+
+    data = demos.load_default()
+    seqs = list(data.sequences)
+    model = fit(seqs, args.K, args.fit_iterations)
+    K, H, V = len(model.weights_), model.post_.m1.shape[1], model.mean_.size
+    print(f"time-indexed model: K = {K} components, H = {H}, V = {V}")
+    t, rec = update_times(model, seqs[: args.recordings])
+    med = float(np.median(t))
+    print(f"  update(frame): median {1e6 * med:.0f} us, 95th percentile {1e6 * np.percentile(t, 95):.0f} us over "
+          f"{t.size} frames: {1.0 / med:.0f} frames/s ({1.0 / med / 200.0:.1f}x the recordings' 200 Hz)")
+    x = seqs[int(np.argsort([len(s) for s in seqs])[len(seqs) // 2])]
+    for f in (0.25, 0.5, 1.0):
+        prefix = x[: int(round(f * len(x)))]
+        b = batch_time(model, prefix)
+        print(f"  predict_proba of the {len(prefix)}-frame prefix ({f:.0%}), re-run per frame: {1e3 * b:.1f} ms, "
+              f"{b / med:.0f}x the streaming update")
+    t0 = time.perf_counter()
+    rec.predict_rest(100)
+    print(f"  predict_rest(100) under all {rec.n_templates} templates: {1e3 * (time.perf_counter() - t0):.1f} ms")
+
+    from balero.learn import LEARNERS
+
+    phase = fit(seqs, args.K, args.fit_iterations, **{**LEARNERS["phase"], "mu_mode": "free"},
+                velocity_columns=range(7, 14))
+    t, rec = update_times(phase, seqs[: args.recordings])
+    med = float(np.median(t))
+    print(f"phase-indexed model: K = {len(phase.weights_)} components, {rec.durations.size} candidate durations")
+    print(f"  update(frame): median {1e6 * med:.0f} us, 95th percentile {1e6 * np.percentile(t, 95):.0f} us: "
+          f"{1.0 / med:.0f} frames/s ({1.0 / med / 200.0:.1f}x 200 Hz)")
+    t0 = time.perf_counter()
+    rec.predict_rest(100)
+    print(f"  predict_rest(100) under all {rec.n_templates} templates: {1e3 * (time.perf_counter() - t0):.1f} ms")
+
+
+if __name__ == "__main__":
+    main()
