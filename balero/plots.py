@@ -183,4 +183,5 @@ def plot_recognition(posteriors, path, *, sample_rate, titles=None, template_nam
     for ax in list(axes.flat)[n:]:
         ax.axis("off")
     axes[0, 0].set_ylabel("posterior", fontsize=8)
+    fig.tight_layout()
     return _save(fig, path)
