@@ -310,8 +310,13 @@ def _cmd_execute(args) -> int:
 
         how = "noise-free mean" if args.mean else "catch-conditioned sample" if args.catch_conditioned else \
             f"sampled (seed {args.seed})"
+        from balero.sim.recognizer_system import recognition_caption, recognize_movement
+
+        recognised = recognition_caption(recognize_movement(library.model, x[0]), library.sample_rate,
+                                         start_time=float(times[0]))
         set_caption(args.record, replay_caption(result, template=args.template,
-                                                generation=how + (", correction off" if args.no_correction else "")))
+                                                generation=how + (", correction off" if args.no_correction else ""),
+                                                recognition=recognised))
         print(f"replay saved to {args.record}")
     return 0
 

@@ -92,7 +92,7 @@ _HOW_TO_PLAY = ("The replay plays once on opening. Play it again with the Replay
                 "&gt; Animations &gt; default (play, pause, reset, time). Drag to orbit, scroll to zoom.")
 
 
-def replay_caption(result, *, template=None, generation=None) -> str:
+def replay_caption(result, *, template=None, generation=None, recognition=None) -> str:
     """A one-line caption of an episode for its replay page.
 
     Args:
@@ -100,13 +100,16 @@ def replay_caption(result, *, template=None, generation=None) -> str:
             ``correction_active_time``).
         template: the template index the movement came from, if any.
         generation: how the movement was made, e.g. "catch-conditioned sample", "sampled", "noise-free mean".
+        recognition: the recognised template as the movement unfolds
+            (``balero.sim.recognizer_system.recognition_caption``), appended if given.
 
     Returns:
         e.g. "template 3, catch-conditioned sample: CAUGHT at 1.76 s; correction active 0.13 s".
     """
     what = ", ".join(part for part in (None if template is None else f"template {int(template)}", generation) if part)
     outcome = f"CAUGHT at {result.catch_time:.2f} s" if result.caught else "missed"
-    return f"{what + ': ' if what else ''}{outcome}; correction active {result.correction_active_time:.2f} s"
+    line = f"{what + ': ' if what else ''}{outcome}; correction active {result.correction_active_time:.2f} s"
+    return line + (f"; {recognition}" if recognition else "")
 
 
 def _caption_block(caption: str | None) -> str:

@@ -132,6 +132,13 @@ class TemplateRecognizerSystem(LeafSystem):
         output.SetFromVector(np.einsum("k,knv->nv", w, rest).ravel())
 
 
+def recognize_movement(model, movement) -> np.ndarray:
+    """(T, n_templates) the posterior over templates after every frame of ``movement`` (T, obs_dim), in the
+    model's recorded units (``model.recognizer()``)."""
+    recognizer = model.recognizer()
+    return np.array([recognizer.update(frame) for frame in np.asarray(movement, dtype=float)])
+
+
 def recognition_caption(template_posterior: np.ndarray, sample_rate: float = DEFAULT_SAMPLE_RATE, *,
                         names=None, start_time: float = 0.0) -> str:
     """A replay caption naming the recognised template as it changes, e.g. "recognised: T3 from 0.00 s, T1 from

@@ -187,9 +187,16 @@ def replay_stage(config: StudyConfig, learned: Learned, generated: Generated, ou
     shown = [generated.executed[k][0] if config.catch_conditioning else generated.means[k]
              for k in range(n_templates)]
     label = "catch-conditioned sample" if config.catch_conditioning else "noise-free mean"
-    replay_tasks = [(_times_of(config, library, shown[k]), shown[k], True, 0,
-                     str(out / "replays" / f"template_{k}.html"), {"template": k, "generation": label})
-                    for k in range(n_templates)]
+    from balero.sim.recognizer_system import recognition_caption, recognize_movement
+
+    replay_tasks = []
+    for k in range(n_templates):
+        times = _times_of(config, library, shown[k])
+        # the caption names the template the recogniser (docs/math.md §16) sees in the movement as it unfolds
+        recognised = recognition_caption(recognize_movement(library.model, shown[k]), library.sample_rate,
+                                         start_time=float(times[0]))
+        replay_tasks.append((times, shown[k], True, 0, str(out / "replays" / f"template_{k}.html"),
+                             {"template": k, "generation": label, "recognition": recognised}))
     (out / "replays").mkdir(exist_ok=True)
     execute(replay_tasks, config.jobs, progress=config.progress, desc="meshcat replays")
     return [t[4] for t in replay_tasks]

@@ -71,10 +71,35 @@ def write_figures(out, dataset, library, demo_templates, generated, templates, a
     files["lower_bound"] = plots.plot_lower_bound(library.model.lower_bounds_, fig_dir / "lower_bound.png",
                                                   restarts=library.info.get("restarts") or None,
                                                   phase_switches=list(getattr(library.model, "phase_switches_", [])))
+    posteriors, shown_titles = _recognition_paths(dataset, library)
+    files["recognition"] = plots.plot_recognition(posteriors, fig_dir / "recognition.png",
+                                                  sample_rate=library.sample_rate, titles=shown_titles)
     if agreement is not None:
         files["confusion"] = plots.plot_confusion(agreement.confusion, fig_dir / "confusion.png",
                                                   style_names=list(dataset.style_names))
     return files
+
+
+def _recognition_paths(dataset, library, n_shown=6):
+    """(posteriors, titles) of the streaming recogniser (docs/math.md §16) over the first recording of up to
+    ``n_shown`` styles (the first recordings if unlabelled). The study fits every recording, so these are training
+    recordings; ``benchmarks/experiments/streaming_recognition.py`` draws held-out ones."""
+    import numpy as np
+
+    labels = getattr(dataset, "labels", None)
+    if labels is not None:
+        shown = [int(np.flatnonzero(np.asarray(labels) == s)[0]) for s in np.unique(labels)][:n_shown]
+        names = list(getattr(dataset, "style_names", []) or [])
+        titles = [(names[labels[i]] if labels[i] < len(names) else f"style {labels[i]}") + " (training recording)"
+                  for i in shown]
+    else:
+        shown = list(range(min(n_shown, len(dataset.sequences))))
+        titles = [f"recording {i} (training)" for i in shown]
+    posteriors = []
+    for i in shown:
+        recognizer = library.model.recognizer()
+        posteriors.append(np.array([recognizer.update(frame) for frame in dataset.sequences[i]]))
+    return posteriors, titles
 
 
 def summary_markdown(report, confusion_table) -> str:
@@ -127,6 +152,10 @@ def summary_markdown(report, confusion_table) -> str:
         "acts only while the ball is within 3 cm of the opening (\"corr. active s\").",
         "",
         "![catch rates](figures/catch_rates.png) ![lower bound](figures/lower_bound.png)",
+        "",
+        "The posterior over templates while recordings unfold (`model.recognizer()`, docs/math.md §16):",
+        "",
+        "![recognition](figures/recognition.png)",
         "",
         "## Bars",
         "",
