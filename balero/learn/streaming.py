@@ -262,7 +262,6 @@ class DurationGrid(NamedTuple):
     Attributes:
         T: (D,) candidate durations in frames, ascending.
         log_prior: (K, D) log p(T_d | k): the duration law's predictive on log T, on the grid, normalised.
-        weight: (D,) the power of candidate d's phase-step evidence, (T_d - 1) / (T_ref - 1).
         lo: (D, M) the recorded frame below each phase step u_j = j (T_d - 1) / (M - 1) (as
             :func:`balero.learn.phase.resampling_matrix`).
         frac: (D, M) the interpolation weight of the frame above.
@@ -272,20 +271,18 @@ class DurationGrid(NamedTuple):
 
     T: np.ndarray
     log_prior: np.ndarray
-    weight: np.ndarray
     lo: np.ndarray
     frac: np.ndarray
     need: np.ndarray
     velocity_factor: np.ndarray
 
 
-def duration_grid(law, weights, phase_frames: int, n_durations: int = DEFAULT_N_DURATIONS,
+def duration_grid(law, phase_frames: int, n_durations: int = DEFAULT_N_DURATIONS,
                   per_movement_velocities: bool = False, durations=None) -> DurationGrid:
     """The grid of candidate durations (log-spaced over every template's predictive) and its interpolation.
 
     Args:
         law: the model's :class:`~balero.learn.phase.DurationLaw` (K components).
-        weights: (K,) the mixture weights, which set the reference duration T_ref = exp(sum_k w_k m_k).
         phase_frames: M.
         n_durations: D, the number of candidates (when ``durations`` is None). Default 48.
         per_movement_velocities: whether the model has ``velocity_columns`` (velocities times T - 1).
@@ -310,7 +307,6 @@ def duration_grid(law, weights, phase_frames: int, n_durations: int = DEFAULT_N_
                             [x[-1] + 0.5 * (x[-1] - x[-2]) if x.size > 1 else x[0] + 0.5]])
     log_prior = law.log_predictive(x).T + np.log(np.diff(edges))[None]
     log_prior = log_prior - logsumexp(log_prior, axis=1, keepdims=True)
-    T_ref = float(np.exp(np.sum(np.asarray(weights) * law.m)))
     M = int(phase_frames)
     lo = np.empty((T.size, M), dtype=np.int64)
     frac = np.empty((T.size, M))
@@ -320,7 +316,7 @@ def duration_grid(law, weights, phase_frames: int, n_durations: int = DEFAULT_N_
         frac[d] = u - lo[d]
     need = np.where(frac > 0, lo + 1, lo)
     factor = (T - 1).astype(float) if per_movement_velocities else np.ones(T.size)
-    return DurationGrid(T=T, log_prior=log_prior, weight=(T - 1.0) / max(T_ref - 1.0, 1.0), lo=lo, frac=frac,
+    return DurationGrid(T=T, log_prior=log_prior, lo=lo, frac=frac,
                         need=need, velocity_factor=factor)
 
 
@@ -382,12 +378,18 @@ def phase_step(bank: FilterBank, grid: DurationGrid, state: PhaseState, y: np.nd
     return PhaseState(t=s + 1, J=J, f=f, ell=ell, log_z=log_z, last=last)
 
 
-def phase_candidate_loglik(bank: FilterBank, grid: DurationGrid, state: PhaseState, beta) -> np.ndarray:
-    """(K, D) log p(T_d | k) + w_d beta_d L_{k,d}: each live candidate duration's share of the prefix's evidence
-    (-inf for durations shorter than the frames seen; if all are, the longest stays live)."""
+def phase_candidate_loglik(bank: FilterBank, grid: DurationGrid, state: PhaseState, beta,
+                           log_weights: np.ndarray) -> np.ndarray:
+    """(K, D) log p(T_d | k) + log q(k | x_d) - log w_k: each candidate duration's share of the prefix's evidence
+    (docs/math.md §16.2), with x_d the prefix resampled as a movement of T_d frames and q(k | x_d) the posterior
+    over components given it (weights w, tempered by ``beta`` (D,)). -inf for durations shorter than the frames
+    seen; if all are, the longest stays live."""
     J = np.maximum(state.J, 1)
-    L = bank.bound(state.log_z, J) * np.where(state.J > 0, 1.0, 0.0)
-    out = grid.log_prior + grid.weight * np.asarray(beta) * L
+    L = bank.bound(state.log_z, J) * np.where(state.J > 0, 1.0, 0.0) * np.asarray(beta)  # (K, D) beta_d L_kd
+    # the evidence at each candidate against the mixture's at that same candidate: a Bayes factor, comparable
+    # across candidates that resample the prefix differently
+    marginal = logsumexp(L + log_weights[:, None], axis=0)  # (D,)
+    out = grid.log_prior + L - marginal
     alive = grid.T >= state.t
     if not np.any(alive):
         alive = grid.T == grid.T[-1]
@@ -464,7 +466,7 @@ class TemplateRecognizer:
             self._velocity_index = np.zeros(0, dtype=np.int64)
         else:
             n_steps = self._phase_frames
-            self._grid = duration_grid(model.duration_law_, model.weights_, self._phase_frames,
+            self._grid = duration_grid(model.duration_law_, self._phase_frames,
                                        as_int("n_durations", n_durations, 2), model._velocity_index(self.obs_dim).size > 0,
                                        durations)
             self._velocity_index = model._velocity_index(self.obs_dim)
@@ -521,7 +523,7 @@ class TemplateRecognizer:
             beta = engine.likelihood_power(np.array([state.t]), m.evidence_frames, m.likelihood_power)[0]
             return beta * time_loglik(self._bank, state)
         beta = engine.likelihood_power(np.maximum(state.J, 1), m.evidence_frames, m.likelihood_power)
-        return logsumexp(phase_candidate_loglik(self._bank, self._grid, state, beta), axis=1)
+        return logsumexp(phase_candidate_loglik(self._bank, self._grid, state, beta, self._log_weights), axis=1)
 
     def component_posterior_of(self, state) -> np.ndarray:
         """(n_components,) q(component | frames seen); the mixture weights before any frame."""
@@ -538,7 +540,7 @@ class TemplateRecognizer:
             return None
         m = self.model
         beta = engine.likelihood_power(np.maximum(state.J, 1), m.evidence_frames, m.likelihood_power)
-        c = phase_candidate_loglik(self._bank, self._grid, state, beta)
+        c = phase_candidate_loglik(self._bank, self._grid, state, beta, self._log_weights)
         return np.exp(c - logsumexp(c, axis=1, keepdims=True))
 
     def expected_duration_of(self, state) -> np.ndarray:
@@ -563,15 +565,12 @@ class TemplateRecognizer:
         n_frames = as_int("n_frames", n_frames, 0)
         m = self.model
         idx = np.arange(self.n_components) if components is None else np.asarray(components, dtype=np.int64)
+        w = None if self._grid is None else self.duration_posterior_of(state)[idx]  # (k, D), against all components
         bank, state = _take(self._bank, idx), _take(state, idx)
         B = m.post_.B[idx]
         if self._grid is None:
             return time_rest(bank, state, B, n_frames) * m.scale_ + m.mean_
-        grid = self._grid._replace(log_prior=self._grid.log_prior[idx])
-        beta = engine.likelihood_power(np.maximum(state.J, 1), m.evidence_frames, m.likelihood_power)
-        c = phase_candidate_loglik(bank, grid, state, beta)
-        w = np.exp(c - logsumexp(c, axis=1, keepdims=True))
-        return self._phase_rest(bank, grid, state, B, n_frames, w)
+        return self._phase_rest(bank, self._grid, state, B, n_frames, w)
 
     def _phase_rest(self, bank, grid, state, B, n_frames, w):
         m = self.model

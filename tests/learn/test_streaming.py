@@ -135,7 +135,9 @@ def _phase_brute_force(model, rec, prefix):
         L, _ = engine.e_step(packed, model.post_, model.hyper_, 8, (model.merge_tol, model.steady_state_tol),
                              keep_covariances=False)
         beta = engine.likelihood_power(np.array([J]), model.evidence_frames, model.likelihood_power)[0]
-        out[:, d] = grid.log_prior[:, d] + grid.weight[d] * beta * L[0]
+        # docs/math.md §16.2: the candidate's evidence against the mixture's at the same candidate
+        lw = np.log(model.weights_)
+        out[:, d] = grid.log_prior[:, d] + beta * L[0] - logsumexp(beta * L[0] + lw)
     return out
 
 
@@ -149,7 +151,7 @@ def test_phase_stream_is_the_brute_force_marginal_over_durations(phase_model, da
             lw = logsumexp(terms, axis=1) + np.log(phase_model.weights_)
             np.testing.assert_allclose(rec.component_posterior(), np.exp(lw - logsumexp(lw)), atol=1e-8)
             beta = engine.likelihood_power(np.maximum(rec.state.J, 1), None, 1.0)
-            streamed = phase_candidate_loglik(rec._bank, rec._grid, rec.state, beta)
+            streamed = phase_candidate_loglik(rec._bank, rec._grid, rec.state, beta, np.log(phase_model.weights_))
             np.testing.assert_array_equal(np.isfinite(streamed), np.isfinite(terms))
             np.testing.assert_allclose(streamed[np.isfinite(terms)], terms[np.isfinite(terms)], rtol=1e-10)
     with warnings.catch_warnings():
