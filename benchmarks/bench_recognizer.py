@@ -2,7 +2,7 @@
 
 Sizes (issue 24): K = 10 components, H = 35, V = 14 (the shipped demonstrations' joint angles and velocities). A
 short fit on the shipped demonstrations from 10 components gives the model (``--fit-iterations`` rounds; the
-number of components that survive is printed). Prints, measured in the same run:
+number of components that survive is printed; it starts from more components until K survive). Prints, measured in the same run:
 
 - the time of one ``update(frame)`` (one filter step per component plus the posterior over templates), median
   and 95th percentile over every frame of ``--recordings`` recordings, and the rate that allows;
@@ -24,12 +24,17 @@ import numpy as np
 
 
 def fit(seqs, K, iterations, **kw):
+    """A short fit that keeps K components: starts from K, K + 1, ... components until K survive."""
     from balero.learn import BayesianLGSSMMixture
 
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        return BayesianLGSSMMixture(n_components=K, hidden_dim=35, max_iter=iterations, mu_refine_iter=0,
-                                    init_params="kmeans", random_state=0, **kw).fit(seqs)
+    for K0 in range(K, 3 * K):
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            model = BayesianLGSSMMixture(n_components=K0, hidden_dim=35, max_iter=iterations, mu_refine_iter=0,
+                                         init_params="kmeans", random_state=0, **kw).fit(seqs)
+        if len(model.weights_) >= K:
+            return model
+    return model
 
 
 def update_times(model, seqs):

@@ -12,6 +12,7 @@ held), by RMS error against the true rest in recorded units. Run::
 
     python benchmarks/experiments/streaming_recognition.py                          # time-indexed, quick fit
     python benchmarks/experiments/streaming_recognition.py --learner phase
+    python benchmarks/experiments/streaming_recognition.py --learner phase --no-velocity-columns
     python benchmarks/experiments/streaming_recognition.py --mu-refine-iter 0
     python benchmarks/experiments/streaming_recognition.py --model saved.npz        # a model fitted on the split
 """
@@ -35,10 +36,11 @@ def split(n, seed):
     return order[: 2 * n // 3], order[2 * n // 3:]
 
 
-def fit(seqs, learner, max_iter, mu_refine_iter, seed):
+def fit(seqs, learner, max_iter, mu_refine_iter, seed, velocities_per_movement=True):
     from balero.learn import LEARNERS, BayesianLGSSMMixture
 
-    extra = dict(velocity_columns=range(7, 14)) if learner == "phase" else {}  # as `balero learn` passes them
+    # the phase learner as `balero learn` runs it, velocities per movement (or, as prefix_recognition.py, not)
+    extra = dict(velocity_columns=range(7, 14)) if learner == "phase" and velocities_per_movement else {}
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         return BayesianLGSSMMixture(n_components=20, max_iter=max_iter, mu_refine_iter=mu_refine_iter,
@@ -74,6 +76,8 @@ def main(argv=None):
     parser.add_argument("--max-iter", type=int, default=40)
     parser.add_argument("--mu-refine-iter", type=int, default=20)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--no-velocity-columns", action="store_true",
+                        help="fit the phase learner without velocity_columns (as prefix_recognition.py does)")
     parser.add_argument("--model", help="a model saved by BayesianLGSSMMixture.save, fitted on this split's training "
                         "part (skips the fit)")
     parser.add_argument("--figure", help="write the posterior over templates against time for six held-out "
@@ -86,7 +90,8 @@ def main(argv=None):
     if args.model:
         model = BayesianLGSSMMixture.load(args.model)
     else:
-        model = fit([seqs[i] for i in train], args.learner, args.max_iter, args.mu_refine_iter, args.seed)
+        model = fit([seqs[i] for i in train], args.learner, args.max_iter, args.mu_refine_iter, args.seed,
+                    not args.no_velocity_columns)
     fitted = model.predict([seqs[i] for i in train])
     K = len(model.weights_)
     majority = np.array([np.bincount(labels[train][fitted == k], minlength=labels.max() + 1).argmax()
