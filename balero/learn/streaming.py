@@ -406,22 +406,6 @@ def _take(tup, idx):
     return tup._replace(f=tup.f[idx], ell=tup.ell[idx], log_z=tup.log_z[idx])
 
 
-class Recognition(NamedTuple):
-    """The recogniser's answer after ``t`` frames.
-
-    Attributes:
-        t: frames seen.
-        component_posterior: (n_components,) q(component | frames seen).
-        template_posterior: (n_templates,) q(template | frames seen), the sum over each template's components.
-        template: the most probable template.
-    """
-
-    t: int
-    component_posterior: np.ndarray
-    template_posterior: np.ndarray
-    template: int
-
-
 class TemplateRecognizer:
     """Recognise a movement while it unfolds: the posterior over a fitted model's templates after every frame.
 
@@ -510,6 +494,9 @@ class TemplateRecognizer:
         if self._grid is None:
             with np.errstate(over="ignore"):
                 v = (y - m.mean_) / m.scale_
+            if not np.all(np.isfinite(v)):
+                raise ValueError(f"frame overflows once standardised with the fitted mean and scale (column "
+                                 f"{int(np.nonzero(~np.isfinite(v))[0][0])})")
             return time_step(self._bank, state, v)
         return phase_step(self._bank, self._grid, state, y, self._velocity_index, m.mean_, m.scale_)
 
