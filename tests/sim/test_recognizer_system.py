@@ -92,3 +92,24 @@ def test_caption_names_each_change_of_the_recognised_template():
     assert caption == "recognised: overhand from 0.10 s, swing from 0.30 s (final posterior 0.80)"
     with pytest.raises(ValueError, match="template_posterior"):
         recognition_caption(np.zeros(3))
+
+
+def test_a_phase_library_streams_in_the_system_as_in_the_api(model_and_data):
+    from balero.learn import LEARNERS
+
+    _, seqs = model_and_data
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        model = BayesianLGSSMMixture(n_components=2, hidden_dim=3, max_iter=10, random_state=0,
+                                     **{**LEARNERS["phase"], "phase_frames": 12}, velocity_columns=[2, 3]).fit(seqs)
+    dut = TemplateRecognizerSystem(model, horizon=4, durations=[25, 35, 50])
+    x = seqs[2][:20]
+    context = _feed(dut, x)
+    rec = model.recognizer(durations=[25, 35, 50])
+    for y in x:
+        rec.update(y)
+    np.testing.assert_allclose(dut.get_template_posterior_output_port().Eval(context), rec.template_posterior(),
+                               atol=1e-12)
+    k = rec.most_likely_template()
+    np.testing.assert_allclose(dut.get_predicted_rest_output_port().Eval(context).reshape(4, 4),
+                               rec.predict_rest(4)[k], atol=1e-12)
