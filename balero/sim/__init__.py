@@ -26,6 +26,9 @@ Public names
         ``smooth_joint_trajectory(times, X)``  the smoothing spline the source uses on (T, 7) or (T, 14) samples.
         ``JacobianTransposeCorrection``     plant_state, ball_position -> generalized_force (7, N m).
         ``CatchDetector``                   plant_state, ball_position -> caught, catch_time.
+        ``TemplateRecognizerSystem``        observed_state -> template_posterior, predicted_rest: which template a
+                                            watched movement belongs to, updated at the recording rate
+                                            (``recognition_caption`` names it in a replay caption).
         ``StringVisualizer``                draws the string in Meshcat.
     Diagram and episodes
         ``MakeBaleroDiagram(config, template, *, correction, meshcat, seed, log, catch_detector) -> BaleroDiagram``
@@ -82,6 +85,7 @@ from balero.sim.scene import AddBaleroScene, BaleroScene, MakeControlPlant, SetB
 from balero.sim.template_source import TemplateSource, smooth_joint_trajectory
 from balero.sim.correction import JacobianTransposeCorrection
 from balero.sim.catch_detector import CatchDetector
+from balero.sim.recognizer_system import TemplateRecognizerSystem, recognition_caption
 from balero.sim.meshcat_tools import StringVisualizer, write_html
 from balero.sim.diagram import BaleroDiagram, MakeBaleroDiagram
 from balero.sim.scripted import scripted_catch
@@ -92,7 +96,8 @@ __all__ = [
     "CUP_OFFSET_FROM_SHOULDER", "DEFAULT_Q0", "HAND_FRAME_NAME", "JOINT_NAMES", "POSITION_LOWER_LIMITS",
     "POSITION_UPPER_LIMITS", "SHOULDER_POSITION", "TORQUE_LIMITS", "VELOCITY_LIMITS", "BaleroConfig",
     "AddBaleroScene", "BaleroScene", "MakeControlPlant", "SetBaleroInitialState", "TemplateSource",
-    "smooth_joint_trajectory", "JacobianTransposeCorrection", "CatchDetector", "StringVisualizer", "write_html",
+    "smooth_joint_trajectory", "JacobianTransposeCorrection", "CatchDetector", "TemplateRecognizerSystem",
+    "recognition_caption", "StringVisualizer", "write_html",
     "BaleroDiagram", "MakeBaleroDiagram", "scripted_catch", "EpisodeResult", "EpisodeRunner",
     "EpisodeTrajectories", "simulate_episode",
 ]
