@@ -183,6 +183,8 @@ def test_bad_frames_and_unfitted_models_are_named(time_model):
         rec.update(np.zeros(3))
     with pytest.raises(ValueError, match="non-finite value .* column 2"):
         rec.update(np.array([0.0, 0.0, np.nan, 0.0]))
+    with pytest.raises(ValueError, match="overflows once standardised .*column 0"):
+        rec.update(np.array([-1.7e308, 0.0, 0.0, 0.0]))
     assert rec.n_frames_seen == 0  # a refused frame leaves the stream as it was
     with pytest.raises(ValueError, match="n_frames"):
         rec.predict_rest(-1)
