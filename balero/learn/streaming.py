@@ -674,9 +674,10 @@ class TemplateRecognizer:
 
     def finish(self) -> np.ndarray:
         """(n_templates,) the posterior over templates once the movement is known to have ended after the frames
-        seen: ``model.predict_proba`` of them, summed over each template's components. For a time-indexed model
+        seen: ``model.predict_proba`` of them (over components), summed over each template's components. For a time-indexed model
         it equals :meth:`template_posterior`; a phase-indexed one then knows the duration."""
         if self._state.t < 2:
             raise ValueError(f"finish needs at least 2 frames, got {self._state.t}")
-        p = self.model.predict_proba([self.frames()])[0]
-        return np.bincount(self.template_of, weights=p, minlength=self.n_templates)
+        # the model's own per-component terms, as predict_proba forms them, then summed over each template
+        lw = self.model._loglik([self.frames()])[0] + self._log_weights
+        return np.bincount(self.template_of, weights=np.exp(lw - logsumexp(lw)), minlength=self.n_templates)

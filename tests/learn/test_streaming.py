@@ -52,6 +52,13 @@ def phase_model(data):
     return _fit(data[0], **{**LEARNERS["phase"], "phase_frames": 12}, velocity_columns=[2, 3])
 
 
+def _batch_component_posterior(model, seq):
+    """q(component | seq) as predict_proba forms it: the model's per-component L plus log weights, normalised (on a
+    model without templates grouping components it is predict_proba itself, which the first test checks)."""
+    lw = model._loglik([seq])[0] + np.log(model.weights_)
+    return np.exp(lw - logsumexp(lw))
+
+
 def _assert_stream_matches_batch(model, seq, checks):
     rec = model.recognizer()
     for t in range(len(seq)):
@@ -59,7 +66,7 @@ def _assert_stream_matches_batch(model, seq, checks):
         if t + 1 in checks:
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")
-                batch = model.predict_proba([seq[: t + 1]])[0]
+                batch = _batch_component_posterior(model, seq[: t + 1])
                 L = model._loglik([seq[: t + 1]])[0]
             np.testing.assert_allclose(rec.component_posterior(), batch, rtol=0, atol=1e-8)
             np.testing.assert_allclose(rec.component_loglik_of(rec.state), L, rtol=1e-10, atol=1e-8)
@@ -68,6 +75,11 @@ def _assert_stream_matches_batch(model, seq, checks):
 def test_the_streaming_posterior_is_predict_proba_of_every_prefix(time_model, data):
     seq = data[0][7]
     _assert_stream_matches_batch(time_model, seq, set(range(1, len(seq) + 1)))
+    if not hasattr(time_model, "template_of_"):  # one component per template: predict_proba is over components
+        rec = time_model.recognizer()
+        for t, y in enumerate(seq):
+            posterior = rec.update(y)
+            np.testing.assert_allclose(posterior, time_model.predict_proba([seq[: t + 1]])[0], atol=1e-8)
 
 
 @pytest.mark.parametrize("kw", [dict(likelihood_power=0.3), dict(evidence_frames=10.0), dict(mu_mode="bayes")])
@@ -156,7 +168,8 @@ def test_phase_stream_is_the_brute_force_marginal_over_durations(phase_model, da
             np.testing.assert_allclose(streamed[np.isfinite(terms)], terms[np.isfinite(terms)], rtol=1e-10)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        np.testing.assert_allclose(rec.finish(), phase_model.predict_proba([seq])[0], atol=1e-12)
+        np.testing.assert_allclose(rec.finish(), np.bincount(rec.template_of, _batch_component_posterior(
+            phase_model, seq), minlength=rec.n_templates), atol=1e-12)
 
 
 def test_templates_sum_their_components(time_model, data):

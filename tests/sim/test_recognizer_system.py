@@ -64,10 +64,12 @@ def test_outputs_follow_the_frames_fed_at_the_recording_rate(model_and_data):
     context = _feed(dut, x[:12])
     assert dut.frames_seen(context) == 12
     posterior = dut.get_template_posterior_output_port().Eval(context)
-    np.testing.assert_allclose(posterior, model.predict_proba([x[:12]])[0], atol=1e-8)
     rec = model.recognizer()
     for y in x[:12]:
         rec.update(y)
+    np.testing.assert_allclose(posterior, rec.template_posterior(), atol=1e-12)
+    if not hasattr(model, "template_of_"):  # one component per template: the batch posterior of the 12 frames
+        np.testing.assert_allclose(posterior, model.predict_proba([x[:12]])[0], atol=1e-8)
     k = rec.most_likely_template()
     rest = dut.get_predicted_rest_output_port().Eval(context).reshape(6, 4)
     np.testing.assert_allclose(rest, rec.predict_rest(6)[k], atol=1e-12)
