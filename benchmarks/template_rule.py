@@ -126,7 +126,7 @@ def leave_one_out(table: dict):
     """[(held-out set, dynamics, movement, its ARI under them)] and the choice on all sets."""
     names = sorted(table)
     rows = []
-    for held in names:
+    for held in names if len(names) > 1 else []:  # leaving out the only data set leaves nothing to choose on
         d, v, _ = choose(table, [n for n in names if n != held])
         i, j = int(np.flatnonzero(DYNAMICS_GRID == d)[0]), int(np.flatnonzero(MOVEMENT_GRID == v)[0])
         rows.append((held, d, v, float(table[held][i, j])))
@@ -186,7 +186,8 @@ def main(argv=None):
     j0 = int(np.argmin(np.abs(MOVEMENT_GRID - MOVEMENT_THRESHOLD)))
     for held, dh, vh, ari in rows:
         print(f"{held:22s} {dh:9.4g} {vh:9.4g} {ari:12.3f} {table[held][i0, j0]:18.3f}")
-    print(f"leave-one-data-set-out mean ARI: {np.mean([r[3] for r in rows]):.3f}")
+    if rows:
+        print(f"leave-one-data-set-out mean ARI: {np.mean([r[3] for r in rows]):.3f}")
     print()
     print(f"{'under the shipped constants':22s} {'K true':>6s} {'comps':>5s} {'K found':>7s} {'ARI':>6s} {'NMI':>6s} "
           f"{'hom':>6s} {'compl':>6s} {'ARI told K':>10s}")

@@ -37,10 +37,10 @@ from typing import NamedTuple
 import numpy as np
 from scipy.special import logsumexp
 
-DYNAMICS_THRESHOLD = 0.6
+DYNAMICS_THRESHOLD = 0.4466
 """Dynamics separation (nats per frame per observed dimension) at which two groups are two templates."""
 
-MOVEMENT_THRESHOLD = 1.15
+MOVEMENT_THRESHOLD = 2.5198
 """Movement separation (mean movements' RMS distance over the members' RMS spread) at which two groups are two
 templates."""
 

@@ -18,6 +18,7 @@ docstring for why and how).
 
 from __future__ import annotations
 
+import inspect
 from dataclasses import dataclass
 from typing import Any
 
@@ -187,7 +188,10 @@ def sample_template(template, *, random_state, sample_rate: float = 200.0, noise
     """
     model, component = _unpack_template(template)
     rng = np.random.default_rng(random_state)
-    X, _ = model.sample(1, template=component, n_timesteps=n_timesteps, random_state=rng, noise=noise)
+    # balero's models and libraries take the template as ``template=``; a model of the older contract (or a user's
+    # stand-in) that knows only ``component=`` gets it there
+    which = "template" if "template" in inspect.signature(model.sample).parameters else "component"
+    X, _ = model.sample(1, n_timesteps=n_timesteps, random_state=rng, noise=noise, **{which: component})
     X = np.asarray(X, dtype=float)
     if X.ndim != 3 or X.shape[0] != 1 or X.shape[2] != 14:
         raise ValueError(f"template sample must have shape (1, T, 14), got {X.shape}")
