@@ -159,11 +159,37 @@ def shipped_table(measurements: dict):
     return rows
 
 
+def print_trees(measurements: dict):
+    """Each data set's merge tree under the shipped constants: per merge, the two views, and whether the members of
+    the two groups it joins are mostly of one class ("same") or not."""
+    from balero.learn.templates import merge_tree_from_summaries
+
+    for name in sorted(measurements):
+        m = measurements[name]
+        K = int(m["n_components"])
+        if K == 1:
+            print(f"{name}: one component")
+            continue
+        truth, members = m["truth"], m["labels"]
+        tree = merge_tree_from_summaries(m["L"], m["frames"], int(m["obs_dim"]), m["weights"], members, m["means"],
+                                         m["sums_of_squares"])
+        print(f"{name}: {K} components with {', '.join(map(str, np.bincount(members, minlength=K)))} members")
+        nodes = {k: [k] for k in range(K)}
+        for i, (a, b) in enumerate(tree.linkage[:, :2].astype(int)):
+            majority = [np.bincount(truth[np.isin(members, nodes[n])]).argmax() if np.isin(members, nodes[n]).any()
+                        else -1 for n in (a, b)]
+            nodes[K + i] = nodes[a] + nodes[b]
+            same = "same" if majority[0] == majority[1] else "    "
+            print(f"  merge {i + 1:2d} -> {K - i - 1:2d} templates  {same}  dynamics {tree.dynamics[i]:7.3f}  "
+                  f"movement {tree.movement[i]:6.3f}  separation {tree.separations[i]:6.3f}")
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--measure", action="store_true", help="fit the data sets and store the tree's inputs")
     parser.add_argument("--datasets", nargs="+", default=list(DATASETS))
     parser.add_argument("--jobs", type=int, default=1)
+    parser.add_argument("--trees", action="store_true", help="also print each data set's merges and their views")
     parser.add_argument("--measurements", type=Path, default=MEASUREMENTS,
                         help="the measurements file (default: the committed one beside this script)")
     parser.add_argument("--merge", type=Path, nargs="+", default=[],
@@ -179,6 +205,9 @@ def main(argv=None):
     from balero.learn.templates import DYNAMICS_THRESHOLD, MOVEMENT_THRESHOLD
 
     measurements = load_measurements(args.measurements)
+    if args.trees:
+        print_trees(measurements)
+        print()
     table = ari_table(measurements)
     rows, (d, v, mean) = leave_one_out(table)
     print(f"{'held-out data set':22s} {'dynamics':>9s} {'movement':>9s} {'held-out ARI':>12s} {'ARI at the shipped':>18s}")
