@@ -29,3 +29,19 @@ def test_all_figures_render(tmp_path):
     for f in files:
         assert f.exists() and _is_png_with_ink(f), f
     assert not list(tmp_path.glob(".*"))  # no temp files left behind
+
+
+def test_the_merge_tree_draws_as_a_dendrogram_coloured_by_template(tmp_path):
+    from types import SimpleNamespace
+
+    from balero.learn.templates import cut_at, identity_tree, merge_tree
+
+    rng = np.random.default_rng(0)
+    labels = np.repeat(np.arange(4), 5)
+    L = -np.abs(rng.normal(size=(20, 4))) * 100 - 1000 * (labels[:, None] // 2 != np.arange(4)[None] // 2)
+    shapes = (labels // 2)[:, None] * 3.0 + rng.normal(size=(20, 30))
+    tree = merge_tree(L, np.full(20, 50), 2, np.full(4, 0.25), labels, shapes)
+    model = SimpleNamespace(template_tree_=tree, template_of_=cut_at(tree, 2), n_templates_=2)
+    assert _is_png_with_ink(plots.plot_template_tree(model, tmp_path / "tree.png"))
+    flat = SimpleNamespace(template_tree_=identity_tree(3), template_of_=np.arange(3), n_templates_=3)
+    assert plots.plot_template_tree(flat, tmp_path / "none.png").exists()
