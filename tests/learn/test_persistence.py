@@ -1,6 +1,5 @@
 """save / load: exact round trip, atomic write, refusal of corrupt, truncated and wrong-version files."""
 
-import hashlib
 import json
 import os
 import zipfile
@@ -213,20 +212,12 @@ def test_a_template_map_that_is_not_the_trees_cut_is_refused(tmp_path, model_and
     model, _ = model_and_data
     path = tmp_path / "m.npz"
     model.save(path)
-    with np.load(path) as npz:
-        arrays = {k: npz[k] for k in npz.files}
-    meta = json.loads(arrays["__metadata__"].tobytes())
-    bad = np.asarray(arrays["template_of_"]).copy()
-    if bad.size < 2:
-        pytest.skip("one component: no other template map")
-    bad[:] = np.arange(bad.size)[::-1] % max(int(meta["fitted"]["n_templates_"]), 1)
-    if np.array_equal(bad, arrays["template_of_"]):
-        bad = (bad + 1) % max(int(meta["fitted"]["n_templates_"]), 2)
-    arrays["template_of_"] = bad
-    meta["arrays"]["template_of_"]["sha256"] = hashlib.sha256(bad.tobytes()).hexdigest()
-    arrays["__metadata__"] = np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8)
-    with open(path, "wb") as fh:
-        np.savez(fh, **arrays)
+
+    def another_map(arrays):  # every component moved to the next template: a valid array, not the tree's cut
+        of = arrays["template_of_"]
+        arrays["template_of_"] = (of + 1) % max(int(of.max()) + 1, 2)
+
+    _rewrite(path, another_map)
     with pytest.raises(ValueError, match="template_of_"):
         BayesianLGSSMMixture.load(path)
 
