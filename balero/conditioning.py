@@ -140,15 +140,21 @@ class CatchConditionedSampler:
     Args:
         model: a fitted ``balero.learn.BayesianLGSSMMixture`` (or a ``TemplateLibrary``'s ``model``) whose
             observations are balero's 7 joint angles then 7 velocities.
-        component: the template.
+        component: one of the model's components (:class:`TemplateCatchSampler` searches a template).
         sample_rate: the template's frame rate (Hz). Default 200.
         config: the search settings.
+        n_timesteps: the frames the movement is played over (default the component's ``n_timesteps_``).
     """
 
     def __init__(self, model, component: int, *, sample_rate: float = 200.0,
-                 config: ConditioningConfig = ConditioningConfig()):
+                 config: ConditioningConfig = ConditioningConfig(), n_timesteps: int | None = None):
         self._smooth = smooth_joint_trajectory
         self.params = model.generative_parameters(component)
+        if n_timesteps is not None and self.params.get("time_map") is not None:
+            # a phase-indexed component played over another duration: its time map and per-movement velocities
+            scale, mean = model._played_units(int(n_timesteps))
+            self.params = dict(self.params, time_map=model.time_map(component, int(n_timesteps)), scale=scale,
+                               mean=mean)
         if self.params["B"].shape[0] != 14:
             raise ValueError(f"catch conditioning needs 14 observations (7 angles, 7 velocities), the model has "
                              f"{self.params['B'].shape[0]}")
@@ -157,7 +163,7 @@ class CatchConditionedSampler:
         self.config = config
         self.geometry = config.geometry or ballistics.SIM_GEOMETRY
         self.sample_rate = float(sample_rate)
-        self.n_timesteps = int(model.n_timesteps_[component])
+        self.n_timesteps = int(model.n_timesteps_[component] if n_timesteps is None else n_timesteps)
         self.times = np.arange(self.n_timesteps) / self.sample_rate
         p = self.params
         H = p["A"].shape[0]
@@ -312,7 +318,10 @@ class TemplateCatchSampler:
         self.components = model.template_components(template)
         weights = model.weights_[self.components]
         self.probabilities = weights / weights.sum()
-        self.samplers = [CatchConditionedSampler(model, int(k), sample_rate=sample_rate, config=config)
+        # every movement of the template is played over the template's length, whichever component it comes from
+        self.n_timesteps = int(model.template_n_timesteps_[template])
+        self.samplers = [CatchConditionedSampler(model, int(k), sample_rate=sample_rate, config=config,
+                                                 n_timesteps=self.n_timesteps)
                          for k in self.components]
 
     def sample_many(self, random_states) -> list[ConditionedMovement]:

@@ -252,16 +252,17 @@ def describe_tree(model) -> list[str]:
     if not np.all(np.isfinite(t.separations)):
         return ["merge tree: none (every component is a template: template_rule='components' or an older model)"]
     lines = [f"merge tree over {K} components (separation: max of dynamics / {DYNAMICS_THRESHOLD:g} nats per frame "
-             f"per dimension and movement / {MOVEMENT_THRESHOLD:g} member spreads; the automatic cut stops before "
+             f"per dimension and movement / {MOVEMENT_THRESHOLD:g} standard errors; the automatic cut stops before "
              "the first merge at 1 or more)",
              f"{'merge':>5} {'joins':>15} {'separation':>10} {'dynamics':>9} {'movement':>9} {'templates after':>15}"]
     names = {k: str(k) for k in range(K)}
     for i, row in enumerate(t.linkage):
         a, b = int(row[0]), int(row[1])
         names[K + i] = f"({names[a]} {names[b]})"
-        cut = "  <- cut" if K - i == model.n_templates_ else ""
+        if K - i == model.n_templates_:
+            lines.append(f"{'':>5} --- the library is cut here: {model.n_templates_} templates ---")
         lines.append(f"{i + 1:>5} {names[a] + ' + ' + names[b]:>15} {t.separations[i]:>10.3f} {t.dynamics[i]:>9.3f} "
-                     f"{t.movement[i]:>9.3f} {K - i - 1:>15d}" + cut)
+                     f"{t.movement[i]:>9.3f} {K - i - 1:>15d}")
     if model.n_templates_ == K:
         lines.append("(cut before the first merge: every component is a template)")
     return lines

@@ -184,3 +184,36 @@ def test_an_entry_into_a_tilted_cup_is_no_catch_and_has_no_miss_distance(catch_m
     sampler._evaluate = all_tilted
     m = sampler.sample(0)
     assert not m.predicted_catch and np.isnan(m.predicted_miss_distance)
+
+
+def test_a_template_of_two_components_searches_each_and_plays_them_at_its_length():
+    from balero.conditioning import TemplateCatchSampler
+    from balero.learn import BayesianLGSSMMixture
+    from balero.sim import scripted_catch
+
+    sequences = []
+    for i, (speed, back) in enumerate([(3.7, 0.60), (3.8, 0.62), (3.75, 0.61), (3.9, 0.74), (3.85, 0.76),
+                                       (3.95, 0.75)]):
+        t, q = scripted_catch(launch_speed=speed, return_time=back)
+        x = np.hstack([q, np.gradient(q, t, axis=0)])
+        sequences.append(x if i < 3 else x[:-25])  # the second component's recordings end earlier
+    model = BayesianLGSSMMixture(n_components=2, hidden_dim=6, max_iter=20, random_state=0,
+                                 init_params=np.array([0, 0, 0, 1, 1, 1]), n_templates=1).fit(sequences)
+    assert model.n_components_ == 2 and model.n_templates_ == 1
+    assert model.n_timesteps_[0] != model.n_timesteps_[1]  # the two components' own lengths differ
+    config = ConditioningConfig(max_generations=2, noise_scales=(1.0,), popsize=6)
+    sampler = TemplateCatchSampler(model, 0, config=config)
+    seeds = list(range(8))
+    found = sampler.sample_many(seeds)
+    assert {m.movement.shape for m in found} == {(int(model.template_n_timesteps_[0]), 14)}
+    picks = [int(np.random.default_rng(s).choice(2, p=sampler.probabilities)) for s in seeds]
+    assert set(picks) == {0, 1}  # both components searched
+    # each movement is its component's search on the template's length, drawing on from the same generator
+    alone = []
+    for p, s in zip(picks, seeds):
+        rng = np.random.default_rng(s)
+        rng.choice(2, p=sampler.probabilities)
+        alone.append(CatchConditionedSampler(model, int(sampler.components[p]), config=config,
+                                             n_timesteps=sampler.n_timesteps).sample_many([rng])[0])
+    for a, b in zip(found, alone):
+        np.testing.assert_array_equal(a.movement, b.movement)
