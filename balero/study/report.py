@@ -72,9 +72,6 @@ def write_figures(out, dataset, library, demo_templates, generated, templates, a
                                                   restarts=library.info.get("restarts") or None,
                                                   phase_switches=list(getattr(library.model, "phase_switches_", [])))
     files["template_tree"] = plots.plot_template_tree(library.model, fig_dir / "template_tree.png")
-    return _save(fig, path)
-
-
     posteriors, shown_titles = _recognition_paths(dataset, library)
     files["recognition"] = plots.plot_recognition(posteriors, fig_dir / "recognition.png",
                                                   sample_rate=library.sample_rate, titles=shown_titles)
