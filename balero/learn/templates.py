@@ -6,18 +6,19 @@ component model it splits a movement along a continuous variation of its members
 
 Two groups G and G' are compared in two views, each scale-free:
 
-- **dynamics**, :func:`dynamics_separation`: the members' symmetrised log-likelihood ratio between the two groups'
-  mixtures, in nats per frame and per observed dimension: an empirical divergence rate between the templates'
-  predictive laws. Responsibilities of long sequences are 0 or 1 and see nothing of it; the per-frame ratio still
-  grades it.
+- **dynamics**, :func:`dynamics_separation`: how much better each group explains its own members than the other
+  does, the smaller direction, in nats per frame and per observed dimension (an empirical divergence rate between
+  the templates' predictive laws). Responsibilities of long sequences are 0 or 1 and see nothing of it; the
+  per-frame ratio still grades it. Between groups not both fitted to two or more recordings it is 0: a component
+  fitted to one recording explains it better than anything else does, whatever it is.
 - **movement**, :func:`movement_separation`: the RMS distance between the groups' mean movements on a common phase
-  grid (members standardised per dimension and resampled to :data:`MOVEMENT_FRAMES` frames), in units of the RMS
-  spread of the members around their own component's mean movement.
+  grid (members standardised per dimension and resampled to :data:`MOVEMENT_FRAMES` frames), in standard errors of
+  that difference (the members' pooled spread times sqrt(1/n + 1/n')).
 
 The bound's likelihood alone does not tell a movement split along a continuous variation from two movements
 (docs/bound-analysis.md §2-§11): on the shipped demonstrations two halves of one style differ as much per frame as
-two styles do, while their mean movements differ less than their members vary; on BasicMotions' activities the
-mean movements say nothing (random-phase oscillations) and the dynamics separate them by an order of magnitude.
+two styles do, while their mean movements are a few standard errors apart against many; on BasicMotions'
+activities the mean movements say little (random-phase oscillations) and the dynamics separate them.
 So two groups are one template when they are close in *both* views: their *separation* is
 max(dynamics / :data:`DYNAMICS_THRESHOLD`, movement / :data:`MOVEMENT_THRESHOLD`). The merge tree joins the least
 separated pair first, recomputing the separations of the new group; the automatic cut (:func:`automatic_n_templates`)
@@ -38,11 +39,12 @@ import numpy as np
 from scipy.special import logsumexp
 
 DYNAMICS_THRESHOLD = 0.4466
-"""Dynamics separation (nats per frame per observed dimension) at which two groups are two templates."""
+"""Dynamics separation (nats per frame per observed dimension) at which two groups are two templates; chosen by
+leave-one-data-set-out (``benchmarks/template_rule.py``, recomputed by ``tests/learn/test_templates.py``)."""
 
 MOVEMENT_THRESHOLD = 2.5198
-"""Movement separation (mean movements' RMS distance over the members' RMS spread) at which two groups are two
-templates."""
+"""Movement separation (standard errors of the difference of the mean movements) at which two groups are two
+templates; chosen with :data:`DYNAMICS_THRESHOLD`."""
 
 MOVEMENT_FRAMES = 100
 """Frames of the phase grid on which mean movements are compared."""
