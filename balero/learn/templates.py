@@ -61,7 +61,7 @@ class MergeTree(NamedTuple):
         separations: (n_components - 1,) the separation of the pair merged at each step, as measured then
             (max of the two views over their thresholds; the automatic cut reads these).
         dynamics: (n_components - 1,) that pair's dynamics separation (nats per frame per dimension).
-        movement: (n_components - 1,) that pair's movement separation (member spreads).
+        movement: (n_components - 1,) that pair's movement separation (standard errors).
     """
 
     linkage: np.ndarray
