@@ -132,7 +132,7 @@ def plot_lower_bound(lower_bounds, path, *, restarts=None, phase_switches=None):
             ax.annotate(str(r["n_templates"]), (k, f), fontsize=7)
         ax.set_xlabel("initial components K")
         ax.set_ylabel("F at the end of template selection")
-        ax.set_title("restarts (label: templates found)")
+        ax.set_title("restarts (label: components kept)")
     return _save(fig, path)
 
 
