@@ -282,7 +282,7 @@ def _templates(text):
     return values[0] if len(values) == 1 else tuple(values)
 
 
-def _with_power(config, args):
+def _with_learner_options(config, args):
     """``config`` with ``--likelihood-power``, ``--mu-refine-iter``, ``--templates`` and ``--template-rule`` added
     to its learner options."""
     from dataclasses import replace
@@ -315,7 +315,7 @@ def _cmd_run(args) -> int:
     if args.rollouts:
         overrides["n_rollouts"] = args.rollouts
     overrides["progress"] = _progress(args)
-    config = _with_power(StudyConfig.quick(**overrides) if args.quick else StudyConfig(**overrides), args)
+    config = _with_learner_options(StudyConfig.quick(**overrides) if args.quick else StudyConfig(**overrides), args)
     if args.data is not None and not Path(args.data).exists():
         return _fail(f"no dataset at {args.data}")
     dataset = load_dataset(args.data, **config.recordings)
@@ -347,7 +347,7 @@ def _cmd_learn(args) -> int:
     config = StudyConfig(data=data, hidden_dim=args.hidden_dim, n_components=tuple(args.components),
                          n_init=args.n_init, max_iter=args.max_iter, seed=args.seed, jobs=args.jobs,
                          learner=args.learner, learner_options=options)
-    library = learn_library(dataset, _with_power(config, args), verbose=int(_progress(args)))
+    library = learn_library(dataset, _with_learner_options(config, args), verbose=int(_progress(args)))
     library.save(args.out)
     print(library.describe())
     print(f"saved to {args.out}")

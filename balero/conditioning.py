@@ -149,12 +149,7 @@ class CatchConditionedSampler:
     def __init__(self, model, component: int, *, sample_rate: float = 200.0,
                  config: ConditioningConfig = ConditioningConfig(), n_timesteps: int | None = None):
         self._smooth = smooth_joint_trajectory
-        self.params = model.generative_parameters(component)
-        if n_timesteps is not None and self.params.get("time_map") is not None:
-            # a phase-indexed component played over another duration: its time map and per-movement velocities
-            scale, mean = model._played_units(int(n_timesteps))
-            self.params = dict(self.params, time_map=model.time_map(component, int(n_timesteps)), scale=scale,
-                               mean=mean)
+        self.params = model.generative_parameters(component, n_timesteps)
         if self.params["B"].shape[0] != 14:
             raise ValueError(f"catch conditioning needs 14 observations (7 angles, 7 velocities), the model has "
                              f"{self.params['B'].shape[0]}")

@@ -249,7 +249,7 @@ def describe_tree(model) -> list[str]:
     K = t.n_components
     if K == 1:
         return ["merge tree: one component, nothing to merge"]
-    if not np.all(np.isfinite(t.separations)):
+    if not t.grouped:
         return ["merge tree: none (every component is a template: template_rule='components' or an older model)"]
     lines = [f"merge tree over {K} components (separation: max of dynamics / {DYNAMICS_THRESHOLD:g} nats per frame "
              f"per dimension and movement / {MOVEMENT_THRESHOLD:g} standard errors; the automatic cut stops before "

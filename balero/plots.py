@@ -161,7 +161,7 @@ def plot_template_tree(model, path, *, component_labels=None):
     tree = model.template_tree_
     K = tree.n_components
     fig, ax = plt.subplots(figsize=(max(4.0, 0.45 * K + 2), 3.2))
-    if K == 1 or not np.all(np.isfinite(tree.linkage[:, 2])):
+    if K == 1 or not tree.grouped:
         ax.text(0.5, 0.5, "every component is a template (no merge tree)" if K > 1 else "one component",
                 ha="center", va="center", transform=ax.transAxes)
         ax.set_axis_off()

@@ -94,15 +94,21 @@ def load_measurements(path=MEASUREMENTS) -> dict:
     return out
 
 
+def stored_tree(m: dict, **thresholds):
+    """The merge tree of one data set's stored inputs (``thresholds``: the two constants, default the shipped)."""
+    from balero.learn.templates import merge_tree_from_summaries
+
+    return merge_tree_from_summaries(m["L"], m["frames"], int(m["obs_dim"]), m["weights"], m["labels"], m["means"],
+                                     m["sums_of_squares"], **thresholds)
+
+
 def automatic_labels(m: dict, dynamics_threshold: float, movement_threshold: float) -> np.ndarray:
     """Each sequence's template under the automatic cut with the given thresholds."""
-    from balero.learn.templates import automatic_n_templates, cut_at, merge_tree_from_summaries
+    from balero.learn.templates import automatic_n_templates, cut_at
 
     if int(m["n_components"]) == 1:
         return np.zeros(m["truth"].size, dtype=int)
-    tree = merge_tree_from_summaries(m["L"], m["frames"], int(m["obs_dim"]), m["weights"], m["labels"], m["means"],
-                                     m["sums_of_squares"], dynamics_threshold=dynamics_threshold,
-                                     movement_threshold=movement_threshold)
+    tree = stored_tree(m, dynamics_threshold=dynamics_threshold, movement_threshold=movement_threshold)
     return cut_at(tree, automatic_n_templates(tree))[m["labels"]]
 
 
@@ -138,7 +144,7 @@ def shipped_table(measurements: dict):
     homogeneity, completeness, ARI of the tree cut at the true K or None)]."""
     from sklearn.metrics import completeness_score, homogeneity_score, normalized_mutual_info_score
 
-    from balero.learn.templates import DYNAMICS_THRESHOLD, MOVEMENT_THRESHOLD, cut_at, merge_tree_from_summaries
+    from balero.learn.templates import DYNAMICS_THRESHOLD, MOVEMENT_THRESHOLD, cut_at
 
     rows = []
     for name in sorted(measurements):
@@ -148,8 +154,7 @@ def shipped_table(measurements: dict):
         pred = automatic_labels(m, DYNAMICS_THRESHOLD, MOVEMENT_THRESHOLD)
         told = None
         if 1 < n_comp and K_true <= n_comp:
-            tree = merge_tree_from_summaries(m["L"], m["frames"], int(m["obs_dim"]), m["weights"], m["labels"],
-                                             m["means"], m["sums_of_squares"])
+            tree = stored_tree(m)
             told = adjusted_rand_score(truth, cut_at(tree, K_true)[m["labels"]])
         elif K_true == n_comp:
             told = adjusted_rand_score(truth, np.zeros_like(truth))
@@ -162,8 +167,6 @@ def shipped_table(measurements: dict):
 def print_trees(measurements: dict):
     """Each data set's merge tree under the shipped constants: per merge, the two views, and whether the members of
     the two groups it joins are mostly of one class ("same") or not."""
-    from balero.learn.templates import merge_tree_from_summaries
-
     for name in sorted(measurements):
         m = measurements[name]
         K = int(m["n_components"])
@@ -171,8 +174,7 @@ def print_trees(measurements: dict):
             print(f"{name}: one component")
             continue
         truth, members = m["truth"], m["labels"]
-        tree = merge_tree_from_summaries(m["L"], m["frames"], int(m["obs_dim"]), m["weights"], members, m["means"],
-                                         m["sums_of_squares"])
+        tree = stored_tree(m)
         print(f"{name}: {K} components with {', '.join(map(str, np.bincount(members, minlength=K)))} members")
         nodes = {k: [k] for k in range(K)}
         for i, (a, b) in enumerate(tree.linkage[:, :2].astype(int)):

@@ -33,7 +33,7 @@ from balero.learn.templates import (
     automatic_n_templates,
     cut_at,
     identity_tree,
-    merge_tree,
+    merge_tree_from_summaries,
     movement_features,
     movement_summaries,
 )
@@ -727,9 +727,9 @@ class BayesianLGSSMMixture(BaseEstimator):
             labels = np.argmax(np.asarray(selected.r)[:, cols][inv], axis=1)
             lengths = data.lengths[inv]
             shapes = movement_features([data.v[: data.lengths[j], j] for j in inv])
-            tree = merge_tree(L, lengths, data.v.shape[2], self.weights_, labels, shapes)
-            # what the tree was built from, in the form benchmarks/template_rule.py stores (not saved with the model)
             means, ss = movement_summaries(shapes, labels, K)
+            tree = merge_tree_from_summaries(L, lengths, data.v.shape[2], self.weights_, labels, means, ss)
+            # what the tree was built from, in the form benchmarks/template_rule.py stores (not saved with the model)
             self._template_inputs = dict(L=L, frames=lengths, obs_dim=data.v.shape[2], weights=self.weights_.copy(),
                                          labels=labels, means=means, sums_of_squares=ss)
         self.template_tree_ = tree
@@ -782,7 +782,7 @@ class BayesianLGSSMMixture(BaseEstimator):
         K = self.n_components_
         if isinstance(n_templates, bool) or not isinstance(n_templates, numbers.Integral) or not 1 <= n_templates <= K:
             raise ValueError(f"n_templates must be an integer in 1..{K} (the fitted components), got {n_templates!r}")
-        if not np.all(np.isfinite(self.template_tree_.separations)) and n_templates != K:
+        if not self.template_tree_.grouped and n_templates != K:
             raise ValueError("this model's templates are its components (template_rule='components' or a model saved "
                              "before templates existed): it has no merge tree to re-cut")
         self._set_templates(int(n_templates))
@@ -799,30 +799,31 @@ class BayesianLGSSMMixture(BaseEstimator):
         p = self.post_
         return var(p.a_H[k], p.b_H[k]), var(p.a_V[k], p.b_V[k]), var(p.a_1[k], p.b_1[k])
 
-    def generative_parameters(self, component):
-        """The generative LGSSM of one template as the paper samples from it (docs/math.md §10), in standardised units.
+    def generative_parameters(self, component, n_timesteps=None):
+        """The generative LGSSM of one component as the paper samples from it (docs/math.md §10), in standardised
+        units, for a movement played over ``n_timesteps`` frames (default the component's ``n_timesteps_``).
 
         Returns:
             dict with ``A`` (H, H), ``B`` (V, H), ``mu`` (T_mu, H) (mu_t, zero rows where mu_mode="zero"),
             ``m1`` (H,) the initial-state mean, the diagonal variances ``var_1`` (H,), ``var_H`` (H,), ``var_V``
             (V,) (modes of their Gamma posteriors), and ``scale`` (V,), ``mean`` (V,): a standardised observation
             v maps to recorded units as ``v * scale + mean`` (with ``velocity_columns`` in phase, for the movement
-            played at the template's ``n_timesteps_``); ``time_map``: None for time-indexed templates, else
-            the (n_timesteps_[k], phase_frames) matrix that plays the rollout's phase frames back in time
-            (:meth:`time_map`).
+            played over ``n_timesteps``); ``time_map``: None for time-indexed components, else the
+            (n_timesteps, phase_frames) matrix that plays the rollout's phase frames back in time (:meth:`time_map`).
 
         Raises:
             ValueError: on a bad component.
         """
         self._check_fitted()
         k = component_index(component, self.n_components_)
+        T = int(self.n_timesteps_[k]) if n_timesteps is None else as_int("n_timesteps", n_timesteps, 1)
         var_H, var_V, var_1 = self._noise_covariances(k)
-        scale, mean = self._played_units(self.n_timesteps_[k])
+        scale, mean = self._played_units(T)
         return {"A": self.post_.A[k], "B": self.post_.B[k], "mu": self.hyper_.mu[k], "m1": self.post_.m1[k],
                 "var_1": np.broadcast_to(var_1, self.post_.m1[k].shape).copy(),
                 "var_H": np.broadcast_to(var_H, self.post_.m1[k].shape).copy(),
                 "var_V": np.broadcast_to(var_V, self.mean_.shape).copy(), "scale": scale, "mean": mean,
-                "time_map": self.time_map(k)}
+                "time_map": self.time_map(k, T)}
 
     def sample(self, n_samples=1, component=None, n_timesteps=None, random_state=None, noise=True,
                observation_noise=None, template=None):

@@ -73,6 +73,12 @@ class MergeTree(NamedTuple):
     def n_components(self) -> int:
         return int(self.linkage.shape[0]) + 1
 
+    @property
+    def grouped(self) -> bool:
+        """Whether the tree was built from the components (False for :func:`identity_tree`: every component its
+        own template, with no merge to cut)."""
+        return bool(np.all(np.isfinite(self.separations)))
+
     def as_array(self) -> np.ndarray:
         """(n_components - 1, 7): the linkage then the three separations (the on-disk form)."""
         return np.column_stack([self.linkage, self.separations, self.dynamics, self.movement]).reshape(-1, 7)
@@ -225,7 +231,7 @@ def merge_tree_from_summaries(L, frames, obs_dim, weights, labels, means, sums_o
             ss[node] = ss[a] + ss[b] + (size[a] * size[b] / size[node] * float(np.sum((mean[a] - mean[b]) ** 2))
                                         if size[a] and size[b] else 0.0)
         else:
-            mean[node], ss[node] = means[0] * 0, 0.0
+            mean[node], ss[node] = np.zeros(F), 0.0
         for gone in (a, b):
             for table in (score, member, size, mean, ss, fitted):
                 del table[gone]
