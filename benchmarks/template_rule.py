@@ -45,7 +45,17 @@ MOVEMENT_GRID = np.round(np.geomspace(0.25, 8.0, 16), 4)
 """Candidate movement thresholds (member spreads), log-spaced."""
 
 SUBSETS = {"demos-one-style": (0,), "demos-three-styles": (0, 3, 6), "demos-three-styles-b": (1, 4, 7)}
-DATASETS = ("demos", *SUBSETS, "basic_motions", "gunpoint", "japanese_vowels")
+SPLITS = {"demos-two-thirds": 0}
+"""Seeded two-thirds splits of the shipped demonstrations (the seed of the permutation): the training part of
+``benchmarks/experiments/prefix_recognition.py``'s held-out split, so that the rule is chosen with fewer recordings
+per style as well."""
+DATASETS = ("demos", *SUBSETS, *SPLITS, "basic_motions", "gunpoint", "japanese_vowels")
+
+
+def two_thirds_split(n: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """(train, test) indices of a seeded split of n recordings: the first two thirds of a permutation, the rest."""
+    order = np.random.default_rng(seed).permutation(n)
+    return order[: 2 * n // 3], order[2 * n // 3:]
 
 
 def load(name):
@@ -57,11 +67,16 @@ def load(name):
         seqs, labels = load_set("demos")
         keep = np.flatnonzero(np.isin(labels, SUBSETS[name]))
         return [seqs[i] for i in keep], labels[keep]
+    if name in SPLITS:
+        seqs, labels = load_set("demos")
+        keep, _ = two_thirds_split(len(seqs), SPLITS[name])
+        return [seqs[i] for i in keep], labels[keep]
     return load_set(name)
 
 
-def measure(names, path=MEASUREMENTS, jobs=1):
-    """Fit each data set's components with the frozen configuration and store the tree's inputs (module docstring)."""
+def measure(names, path=MEASUREMENTS, jobs=1, **options):
+    """Fit each data set's components with the frozen configuration (``options`` override the estimator's
+    defaults, e.g. ``hidden_dim``) and store the tree's inputs (module docstring)."""
     from balero.learn import BayesianLGSSMMixture
 
     stored = dict(np.load(path, allow_pickle=False)) if path.exists() else {}
@@ -69,7 +84,7 @@ def measure(names, path=MEASUREMENTS, jobs=1):
         seqs, labels = load(name)
         t0 = time.perf_counter()
         # the frozen configuration: the estimator's defaults; the refinement does not touch the tree's inputs
-        model = BayesianLGSSMMixture(random_state=0, n_jobs=jobs, mu_refine_iter=0).fit(seqs)
+        model = BayesianLGSSMMixture(random_state=0, n_jobs=jobs, mu_refine_iter=0, **options).fit(seqs)
         inputs = model._template_inputs if model.n_components_ > 1 else None
         seconds = time.perf_counter() - t0
         print(f"{name}: {len(seqs)} sequences, {model.n_components_} components, {seconds:.0f} s", flush=True)
@@ -191,6 +206,8 @@ def main(argv=None):
     parser.add_argument("--measure", action="store_true", help="fit the data sets and store the tree's inputs")
     parser.add_argument("--datasets", nargs="+", default=list(DATASETS))
     parser.add_argument("--jobs", type=int, default=1)
+    parser.add_argument("--hidden-dim", type=int, default=None,
+                        help="--measure with this hidden_dim instead of the estimator's default")
     parser.add_argument("--trees", action="store_true", help="also print each data set's merges and their views")
     parser.add_argument("--measurements", type=Path, default=MEASUREMENTS,
                         help="the measurements file (default: the committed one beside this script)")
@@ -198,7 +215,8 @@ def main(argv=None):
                         help="measurement files (from --measure --measurements FILE) to merge into --measurements")
     args = parser.parse_args(argv)
     if args.measure:
-        measure(args.datasets, path=args.measurements, jobs=args.jobs)
+        options = {} if args.hidden_dim is None else dict(hidden_dim=args.hidden_dim)
+        measure(args.datasets, path=args.measurements, jobs=args.jobs, **options)
     if args.merge:
         merged = dict(np.load(args.measurements, allow_pickle=False)) if args.measurements.exists() else {}
         for other in args.merge:

@@ -616,9 +616,30 @@ class BayesianLGSSMMixture(BaseEstimator):
 
     # -- inference on (new) sequences ---------------------------------------------------------------------------
 
-    def _loglik(self, sequences):
-        """L_nk (N, n_components_) of sequences under the fitted q(Theta)."""
+    def predictive_posterior(self):
+        """q(Theta) as the law of a *new* recording: ``post_`` with each component's hidden-noise variance widened
+        by (N_k + 1) / max(N_k - 1, 1), N_k its members (the responsibilities summed), where mu_t is a free point
+        estimate (docs/math.md §16.3).
+
+        A free mu_t is its N_k members' mean innovation, step by step, so their hidden noise is estimated around a
+        mean fitted to them (biased low by (N_k - 1) / N_k, as the variance of a sample around its own mean) and a
+        recording not among them deviates from that estimated mean by a further 1 / N_k of the noise. Without the
+        correction a component of few members explains its own recordings well and the next one of the same
+        movement badly, and new recordings go to the components of many members. ``predict``, ``predict_proba``,
+        ``score_samples`` and the recogniser use this law; the fit's bound and the merge tree use ``post_``.
+        """
         self._check_fitted()
+        if not getattr(self, "mu_refined_", False) or getattr(self, "responsibilities_", None) is None:
+            return self.post_
+        members = np.asarray(self.responsibilities_, float).sum(axis=0)
+        widen = (members + 1.0) / np.maximum(members - 1.0, 1.0)
+        return self.post_._replace(b_H=self.post_.b_H * widen[:, None])
+
+    def _loglik(self, sequences, law: str = "predictive"):
+        """L_nk (N, n_components_) of sequences under q(Theta): as new recordings (``law="predictive"``,
+        :meth:`predictive_posterior`) or under the fitted ``post_`` itself (``"fitted"``, the bound's L_nk)."""
+        self._check_fitted()
+        post = self.predictive_posterior() if law == "predictive" else self.post_
         phase = phase_grid(self) is not None
         seqs = validate_sequences(sequences, obs_dim=self.mean_.size, min_length=2 if phase else 1)
         standardisation = Standardisation(self.mean_, self.scale_)
@@ -642,7 +663,7 @@ class BayesianLGSSMMixture(BaseEstimator):
             mu_var[:, :T_mu] = hyper.mu_var
             hyper = hyper._replace(mu=mu, mu_var=mu_var)
         tols = (self.merge_tol, self.steady_state_tol)
-        L, _ = engine.e_step(data, self.post_, hyper, self.component_batch_size, tols, keep_covariances=False)
+        L, _ = engine.e_step(data, post, hyper, self.component_batch_size, tols, keep_covariances=False)
         L = L * engine.likelihood_power(data.lengths, self.evidence_frames, self.likelihood_power)[:, None]
         inv = np.empty_like(order)
         inv[order] = np.arange(order.size)
@@ -655,7 +676,8 @@ class BayesianLGSSMMixture(BaseEstimator):
         return self._loglik(sequences) + np.log(self.weights_)
 
     def score_samples(self, sequences) -> np.ndarray:
-        """Per-sequence lower bound on log p(v^n) (standardised units): logsumexp_k (L_nk + log weights_k).
+        """Per-sequence lower bound on log p(v^n) of a new recording (standardised units): logsumexp_k (L_nk + log
+        weights_k), L_nk under :meth:`predictive_posterior`.
 
         L_nk is the model's own: raised to the power beta_n of ``evidence_frames`` and, with
         ``time_base="phase"``, that of the sequence on the phase grid plus its duration's log-predictive

@@ -454,7 +454,7 @@ class TemplateRecognizer:
                                        as_int("n_durations", n_durations, 2), model._velocity_index(self.obs_dim).size > 0,
                                        durations)
             self._velocity_index = model._velocity_index(self.obs_dim)
-        self._bank = filter_bank(model.post_, model.hyper_, n_steps, model.steady_state_tol)
+        self._bank = filter_bank(model.predictive_posterior(), model.hyper_, n_steps, model.steady_state_tol)
         self._training_length = T_mu
         self.reset()
 

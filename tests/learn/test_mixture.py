@@ -1,9 +1,11 @@
 """The estimator: monotone bound, hyperparameter stationarity, explicit L_nk, sklearn contract, generation."""
 
+import copy
+
 import numpy as np
 import pytest
 from learn_helpers import lgssm_clusters
-from scipy.special import digamma
+from scipy.special import digamma, logsumexp
 
 from balero.learn import LEARNERS, BayesianLGSSMMixture
 from balero.learn import engine
@@ -244,12 +246,12 @@ def test_bound_terms_add_up_to_the_bound_and_match_a_recomputation(small_data, r
                                  **LEARNERS["time"])
     model.fit(seqs)
     terms = model.bound_terms_
-    assert len(terms["parameter_kl"]) == model.n_templates_ and min(terms["parameter_kl"]) > 0
+    assert len(terms["parameter_kl"]) == model.n_components_ and min(terms["parameter_kl"]) > 0
     total = terms["data_fit"] + terms["assignment_prior"] + terms["assignment_entropy"] - sum(terms["parameter_kl"])
     np.testing.assert_allclose([terms["total"], total], model.lower_bound_, rtol=1e-12)
     # Brute force from the fitted attributes: the data fit from L_nk of the training sequences, the KL per template
     # from the fitted posteriors (in the fitted templates' order).
-    L = model._loglik(seqs)
+    L = model._loglik(seqs, law="fitted")
     np.testing.assert_allclose(terms["data_fit"], np.sum(model.responsibilities_ * L), rtol=1e-9)
     priors = fit_settings(model).priors
     if refine:
@@ -411,3 +413,27 @@ def test_a_small_fit_reproduces_its_recorded_bounds(small_data):
     assert len(merged.merges_) == 1
     np.testing.assert_allclose([plain.lower_bound_, merged.lower_bound_], [-62.953699314275525, -105.3839923420167],
                                rtol=1e-9)
+
+
+def test_new_recordings_are_scored_under_the_predictive_law(fitted, small_data):
+    """docs/math.md §16.3: with a free mu_t each component's hidden-noise variance is widened for new recordings by
+    (N_k + 1) / max(N_k - 1, 1), N_k its members; nothing else changes, and the bound's own L_nk keeps post_."""
+    seqs, _ = small_data
+    assert fitted.mu_refined_
+    pred = fitted.predictive_posterior()
+    members = fitted.responsibilities_.sum(axis=0)
+    np.testing.assert_allclose(pred.b_H / fitted.post_.b_H,
+                               np.repeat(((members + 1) / np.maximum(members - 1, 1))[:, None], 3, axis=1), rtol=1e-12)
+    for field in pred._fields:
+        if field != "b_H":
+            np.testing.assert_array_equal(getattr(pred, field), getattr(fitted.post_, field))
+    # the widened law: by hand, through the engine, against predict_proba_components
+    widened = copy.deepcopy(fitted)
+    widened.post_ = pred
+    lw = widened._loglik(seqs, law="fitted") + np.log(fitted.weights_)
+    np.testing.assert_allclose(fitted.predict_proba_components(seqs), np.exp(lw - logsumexp(lw, axis=1, keepdims=True)),
+                               atol=1e-12)
+    assert not np.allclose(fitted._loglik(seqs), fitted._loglik(seqs, law="fitted"))
+    # without a free mu_t (no refinement), nothing is widened
+    plain = BayesianLGSSMMixture(n_components=3, hidden_dim=3, max_iter=10, mu_refine_iter=0, random_state=0).fit(seqs)
+    assert not plain.mu_refined_ and plain.predictive_posterior() is plain.post_

@@ -105,7 +105,7 @@ def test_filtered_mean_is_the_dense_joint_gaussians(time_model, data):
     rec = time_model.recognizer()
     for y in seq[:t]:
         rec.update(y)
-    aug = parameters.expected_model(time_model.post_, time_model.hyper_)
+    aug = parameters.expected_model(time_model.predictive_posterior(), time_model.hyper_)
     going_on = aug._replace(S_B=aug.S_B + aug.S_A)  # S_A on the last step too
     v = (seq[:t] - time_model.mean_) / time_model.scale_
     for k in range(len(time_model.weights_)):
@@ -144,7 +144,7 @@ def _phase_brute_force(model, rec, prefix):
         J = int(np.sum(np.linspace(0.0, Td - 1.0, M) <= t - 1))  # the phase steps within the prefix
         x = (resampling_matrix(Td, M) @ z)[:J]
         packed, _ = pack_sequences([x], Standardisation(np.zeros(y.shape[1]), np.ones(y.shape[1])))
-        L, _ = engine.e_step(packed, model.post_, model.hyper_, 8, (model.merge_tol, model.steady_state_tol),
+        L, _ = engine.e_step(packed, model.predictive_posterior(), model.hyper_, 8, (model.merge_tol, model.steady_state_tol),
                              keep_covariances=False)
         beta = engine.likelihood_power(np.array([J]), model.evidence_frames, model.likelihood_power)[0]
         # docs/math.md §17.2: the candidate's evidence against the mixture's at the same candidate
