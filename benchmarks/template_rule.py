@@ -154,6 +154,46 @@ def leave_one_out(table: dict):
     return rows, choose(table, names)
 
 
+def joint_leave_one_out(tables: dict):
+    """Leave-one-data-set-out over configurations and both constants at once. ``tables``: {configuration:
+    ari_table of its measurements}, on the same data sets. For each held-out set, the (configuration, dynamics,
+    movement) of the highest mean ARI on the other sets (ties: the configuration listed first, then
+    :func:`choose`'s rule), and the held-out set's ARI under it. Returns (rows, the choice on all sets)."""
+    names = sorted(set.intersection(*(set(t) for t in tables.values())))
+
+    def best(on):
+        choices = [(config, *choose(table, on)) for config, table in tables.items()]
+        return max(choices, key=lambda c: (c[3], -list(tables).index(c[0])))
+
+    rows = []
+    for held in names:
+        config, d, v, _ = best([n for n in names if n != held])
+        i, j = int(np.flatnonzero(DYNAMICS_GRID == d)[0]), int(np.flatnonzero(MOVEMENT_GRID == v)[0])
+        rows.append((held, config, d, v, float(tables[config][held][i, j])))
+    return rows, best(names)
+
+
+def print_configurations(specs):
+    """--configurations NAME=FILE ...: each configuration's own leave-one-data-set-out, then the joint one."""
+    tables = {}
+    for spec in specs:
+        name, _, path = spec.partition("=")
+        tables[name] = ari_table(load_measurements(Path(path)))
+    common = sorted(set.intersection(*(set(t) for t in tables.values())))
+    tables = {c: {n: t[n] for n in common} for c, t in tables.items()}
+    print(f"data sets measured in every configuration: {', '.join(common)}")
+    for config, table in tables.items():
+        rows, (d, v, mean) = leave_one_out(table)
+        print(f"{config:>12s}: leave-one-data-set-out mean ARI {np.mean([r[3] for r in rows]):.3f}; on all sets "
+              f"{mean:.3f} at dynamics {d:.4g}, movement {v:.4g}")
+    rows, (config, d, v, mean) = joint_leave_one_out(tables)
+    print(f"{'held-out data set':22s} {'configuration':>13s} {'dynamics':>9s} {'movement':>9s} {'held-out ARI':>12s}")
+    for held, c, dh, vh, ari in rows:
+        print(f"{held:22s} {c:>13s} {dh:9.4g} {vh:9.4g} {ari:12.3f}")
+    print(f"joint leave-one-data-set-out mean ARI: {np.mean([r[4] for r in rows]):.3f}; chosen on all sets: {config}, "
+          f"dynamics {d:.4g}, movement {v:.4g} (mean ARI {mean:.3f})")
+
+
 def shipped_table(measurements: dict):
     """Per data set, under the shipped constants: [(name, true K, components, templates found, ARI, NMI,
     homogeneity, completeness, ARI of the tree cut at the true K or None)]."""
@@ -213,7 +253,13 @@ def main(argv=None):
                         help="the measurements file (default: the committed one beside this script)")
     parser.add_argument("--merge", type=Path, nargs="+", default=[],
                         help="measurement files (from --measure --measurements FILE) to merge into --measurements")
+    parser.add_argument("--configurations", nargs="+", default=[], metavar="NAME=FILE",
+                        help="compare fitting configurations (measurement files, e.g. one per --hidden-dim) by a joint "
+                        "leave-one-data-set-out over the configuration and both constants, and stop")
     args = parser.parse_args(argv)
+    if args.configurations:
+        print_configurations(args.configurations)
+        return
     if args.measure:
         options = {} if args.hidden_dim is None else dict(hidden_dim=args.hidden_dim)
         measure(args.datasets, path=args.measurements, jobs=args.jobs, **options)
