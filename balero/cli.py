@@ -257,6 +257,9 @@ def _learner_argument(parser) -> None:
     parser.add_argument("--mu-refine-iter", type=_non_negative_int, default=None, metavar="N",
                         help="time learner: VB iterations with mu_t free after the --max-iter ones that choose the "
                              "templates (default: 50; run --quick: 20; 0: none)")
+    parser.add_argument("--hold-assignments", type=_non_negative_int, default=None, metavar="N",
+                        help="VB iterations, from a k-means start, in which the assignments stay put and every "
+                             "starting component fits its own cluster (default: 30; 0: none; docs/math.md §9.5)")
 
 
 def _power(text):
@@ -283,12 +286,13 @@ def _templates(text):
 
 
 def _with_learner_options(config, args):
-    """``config`` with ``--likelihood-power``, ``--mu-refine-iter``, ``--templates`` and ``--template-rule`` added
-    to its learner options."""
+    """``config`` with ``--likelihood-power``, ``--mu-refine-iter``, ``--hold-assignments``, ``--templates`` and
+    ``--template-rule`` added to its learner options."""
     from dataclasses import replace
 
     options = {name: value for name, value in (("likelihood_power", args.likelihood_power),
                                                ("mu_refine_iter", args.mu_refine_iter),
+                                               ("hold_assignments", args.hold_assignments),
                                                ("n_templates", args.templates),
                                                ("template_rule", args.template_rule)) if value is not None}
     if args.templates is not None and args.template_rule == "components":
@@ -487,7 +491,8 @@ def _without_pickle_advice(text: str) -> str:
 # the learner's parameters as the flags of `balero learn` / `balero run` that set them
 _FLAG_NAMES = {"random_state": "--seed", "n_components": "--components", "max_iter": "--max-iter",
                "hidden_dim": "--hidden-dim", "n_init": "--n-init", "mu_refine_iter": "--mu-refine-iter",
-               "likelihood_power": "--likelihood-power", "merge_moves": "--merge-moves", "n_jobs": "--jobs",
+               "hold_assignments": "--hold-assignments", "likelihood_power": "--likelihood-power",
+               "merge_moves": "--merge-moves", "n_jobs": "--jobs",
                "init_params": "--init-from-labels"}
 _PARAMETER = re.compile(r"\b(" + "|".join(_FLAG_NAMES) + r")\b(=)?")
 

@@ -114,7 +114,8 @@ def stored_tree(m: dict, **thresholds):
     from balero.learn.templates import merge_tree_from_summaries
 
     return merge_tree_from_summaries(m["L"], m["frames"], int(m["obs_dim"]), m["weights"], m["labels"], m["means"],
-                                     m["sums_of_squares"], **thresholds)
+                                     m["sums_of_squares"], movement_scale=m.get("movement_scale", "standard_error"),
+                                     **thresholds)
 
 
 def automatic_labels(m: dict, dynamics_threshold: float, movement_threshold: float) -> np.ndarray:
@@ -178,14 +179,23 @@ def print_configurations(specs):
     tables = {}
     for spec in specs:
         name, _, path = spec.partition("=")
-        tables[name] = ari_table(load_measurements(Path(path)))
+        path, _, scale = path.partition(":")  # FILE:spread judges movements by effect size
+        measurements = load_measurements(Path(path))
+        for m in measurements.values():
+            m["movement_scale"] = scale or "standard_error"
+        tables[name] = ari_table(measurements)
     common = sorted(set.intersection(*(set(t) for t in tables.values())))
     tables = {c: {n: t[n] for n in common} for c, t in tables.items()}
     print(f"data sets measured in every configuration: {', '.join(common)}")
+    own = {}
     for config, table in tables.items():
         rows, (d, v, mean) = leave_one_out(table)
-        print(f"{config:>12s}: leave-one-data-set-out mean ARI {np.mean([r[3] for r in rows]):.3f}; on all sets "
+        own[config] = float(np.mean([r[3] for r in rows]))
+        print(f"{config:>12s}: leave-one-data-set-out mean ARI {own[config]:.3f}; on all sets "
               f"{mean:.3f} at dynamics {d:.4g}, movement {v:.4g}")
+    # the configuration is judged as the constants are: by how its rule does on data sets it was not chosen on
+    print(f"the configuration whose rule generalises best (its own leave-one-data-set-out): "
+          f"{max(own, key=own.get)}")
     rows, (config, d, v, mean) = joint_leave_one_out(tables)
     print(f"{'held-out data set':22s} {'configuration':>13s} {'dynamics':>9s} {'movement':>9s} {'held-out ARI':>12s}")
     for held, c, dh, vh, ari in rows:
@@ -248,6 +258,8 @@ def main(argv=None):
     parser.add_argument("--jobs", type=int, default=1)
     parser.add_argument("--hidden-dim", type=int, default=None,
                         help="--measure with this hidden_dim instead of the estimator's default")
+    parser.add_argument("--hold-assignments", type=int, default=None,
+                        help="--measure with this hold_assignments instead of the estimator's default")
     parser.add_argument("--trees", action="store_true", help="also print each data set's merges and their views")
     parser.add_argument("--measurements", type=Path, default=MEASUREMENTS,
                         help="the measurements file (default: the committed one beside this script)")
@@ -261,7 +273,8 @@ def main(argv=None):
         print_configurations(args.configurations)
         return
     if args.measure:
-        options = {} if args.hidden_dim is None else dict(hidden_dim=args.hidden_dim)
+        options = {name: value for name, value in (("hidden_dim", args.hidden_dim),
+                                                   ("hold_assignments", args.hold_assignments)) if value is not None}
         measure(args.datasets, path=args.measurements, jobs=args.jobs, **options)
     if args.merge:
         merged = dict(np.load(args.measurements, allow_pickle=False)) if args.measurements.exists() else {}

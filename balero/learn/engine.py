@@ -73,6 +73,7 @@ class Settings(NamedTuple):
     steady_state_tol: float
     evidence_frames: float | None = None  # docs/math.md §15.3: the coarsened likelihood; None is the paper's
     power: float = 1.0  # docs/math.md §15.3: the tempered likelihood; 1 is the paper's
+    hold_assignments: int = 0  # docs/math.md §9.5: rounds with q(z) held at a k-means or label start (mu_t not free)
 
 
 def likelihood_power(lengths: np.ndarray, evidence_frames: float | None, power: float = 1.0) -> np.ndarray:
@@ -318,7 +319,13 @@ def run_restart(data: SequenceData, settings: Settings, state: RestartState, max
         if progress is not None:
             progress.update(1)
             progress.set_postfix(bound=f"{F:.6g}", templates=K, phase=phase + 1)
-        met_tol = rounds > 0 and abs(F - bounds[-2]) <= settings.tol * abs(F)
+        # docs/math.md §9.5: the next q(z) sweep is held while fewer than hold_assignments rounds are done, and a
+        # restart does not stop on tol before a free sweep has followed the held ones
+        held_start = priors.mu_mode != "free" and not (
+            isinstance(settings.init_params, str) and settings.init_params == "random")
+        holding = held_start and it0 + n_iter < settings.hold_assignments
+        settled = not held_start or it0 + n_iter > settings.hold_assignments
+        met_tol = rounds > 0 and abs(F - bounds[-2]) <= settings.tol * abs(F) and settled
         if met_tol or rounds == budgets[phase]:
             if phase == 0:
                 converged = met_tol
@@ -355,8 +362,10 @@ def run_restart(data: SequenceData, settings: Settings, state: RestartState, max
             bounds.append(F)
         n_iter += 1
         rounds += 1
-        # docs/math.md §5: sequential q(z) sweep
-        r = assignments.update_responsibilities(L, r, gamma, K0, settings.assignment_update).r
+        # docs/math.md §5: sequential q(z) sweep; docs/math.md §9.5: held at a k-means or label start for the first
+        # rounds, so that every starting component first fits its own cluster (skipping a coordinate keeps the ascent)
+        if not holding:
+            r = assignments.update_responsibilities(L, r, gamma, K0, settings.assignment_update).r
         after_z = lower_bound(L, r, post, hyper, gamma, K0, priors)
         # docs/math.md §8: prune dead components
         keep = np.nonzero(r.sum(axis=0) >= DEAD_COMPONENT_MASS)[0]

@@ -103,6 +103,13 @@ class BayesianLGSSMMixture(BaseEstimator):
             model), so that noise-free template means follow their members' mean trajectory; 0 keeps the
             ``mu_mode`` model. The surplus components are pruned by then, so this cannot split clusters. Default
             50.
+        hold_assignments: rounds, from a k-means or label start, during which q(z) stays at its start and only
+            q(Theta) and the hyperparameters are updated, so that every starting component first fits its own
+            cluster (docs/math.md §9.5). Without it, where movements have few recordings each, one component that
+            explains several movements through different initial states takes their recordings over in the first
+            rounds, and the tree of §16 cannot undo a component that mixes movements. Random starts, and fits
+            with ``mu_mode="free"`` (whose components follow their members' mean movement and do not take others
+            over), are not held. 0 updates q(z) from the first round (the earlier default). Default 30.
         refine_restarts: ``"kept"`` (default) refines only the restart kept, after the restarts, since they are
             compared by ``selection_bound_`` before the refinement (this saves the other restarts'
             ``mu_refine_iter`` rounds; the result equals refining all of them, up to rounding); ``"all"`` refines
@@ -238,6 +245,7 @@ class BayesianLGSSMMixture(BaseEstimator):
         learn_mu_precision=True,
         mu_burn_in=20,
         mu_refine_iter=50,
+        hold_assignments=30,
         refine_restarts="kept",
         hidden_noise_prior=(1e-3, 1e-3),
         obs_noise_prior=(1e-3, 1e-3),
@@ -275,6 +283,7 @@ class BayesianLGSSMMixture(BaseEstimator):
         self.mu_precision = mu_precision
         self.learn_mu_precision = learn_mu_precision
         self.mu_burn_in = mu_burn_in
+        self.hold_assignments = hold_assignments
         self.mu_refine_iter = mu_refine_iter
         self.refine_restarts = refine_restarts
         self.hidden_noise_prior = hidden_noise_prior

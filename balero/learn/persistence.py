@@ -178,6 +178,8 @@ def load_mixture(cls, path, *, data=None):
             params.setdefault("likelihood_power", 1.0)
         if meta["version"] < 4:  # fitted before templates were groups: every component is a template
             params.update(n_templates=None, template_rule="components")
+        # fitted before hold_assignments existed: q(z) was updated from the first round
+        params.setdefault("hold_assignments", 0)
         model = cls(**params)
         model.post_ = ParameterPosterior(**{f: arrays[f"post.{f}"] for f in ParameterPosterior._fields})
         model.hyper_ = Hyperparameters(**{f: arrays[f"hyper.{f}"] for f in Hyperparameters._fields})

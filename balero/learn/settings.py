@@ -103,6 +103,7 @@ def fit_settings(est) -> engine.Settings:
         steady_state_tol=as_float("steady_state_tol", est.steady_state_tol, 0.0, strict=False),
         evidence_frames=None if est.evidence_frames is None else as_float("evidence_frames", est.evidence_frames, 0.0),
         power=_power(est.likelihood_power),
+        hold_assignments=as_int("hold_assignments", est.hold_assignments, 0),
     )
 
 

@@ -38,7 +38,7 @@ from typing import NamedTuple
 import numpy as np
 from scipy.special import logsumexp
 
-DYNAMICS_THRESHOLD = 0.4466
+DYNAMICS_THRESHOLD = 0.2239
 """Dynamics separation (nats per frame per observed dimension) at which two groups are two templates; chosen by
 leave-one-data-set-out (``benchmarks/template_rule.py``, recomputed by ``tests/learn/test_templates.py``)."""
 
@@ -172,7 +172,7 @@ def merge_tree(L, frames, obs_dim, weights, labels, shapes, *, dynamics_threshol
 
 def merge_tree_from_summaries(L, frames, obs_dim, weights, labels, means, sums_of_squares, *,
                               dynamics_threshold=DYNAMICS_THRESHOLD,
-                              movement_threshold=MOVEMENT_THRESHOLD) -> MergeTree:
+                              movement_threshold=MOVEMENT_THRESHOLD, movement_scale="standard_error") -> MergeTree:
     """:func:`merge_tree` from the components' mean movements (K, F) and their members' sums of squared deviations
     (K,) (:func:`movement_summaries`) instead of every sequence's movement: what ``benchmarks/template_rule.py``
     stores per data set."""
@@ -212,7 +212,10 @@ def merge_tree_from_summaries(L, frames, obs_dim, weights, labels, means, sums_o
         spread = float(np.sqrt((ss[a] + ss[b]) / (dof_ab * F))) if dof_ab > 0 and ss[a] + ss[b] > 0 else overall
         # in units of the standard error of the difference of the two means: an unusual recording alone is far
         # from its movement's mean by about the spread, two movements' means by many standard errors
-        mov = movement_separation(mean[a], mean[b], spread * np.sqrt(1.0 / size[a] + 1.0 / size[b]))
+        se2 = 1.0 / size[a] + 1.0 / size[b]
+        mov = movement_separation(mean[a], mean[b], spread * np.sqrt(se2))
+        if movement_scale == "spread":  # the effect size, its sampling part removed: ~0 for two halves of one group
+            mov = float(np.sqrt(max(mov ** 2 - 1.0, 0.0) * se2))
         return max(dyn / dynamics_threshold, mov / movement_threshold), dyn, mov
 
     pair = {(a, b): views(a, b) for a in range(K) for b in range(a + 1, K)}

@@ -7,8 +7,8 @@ demonstrations (a seeded split), then, for every held-out recording and each pre
 the template chosen from the prefix is the one chosen from the whole recording, and how often its members'
 majority style is the recording's style. Run::
 
-    python benchmarks/experiments/prefix_recognition.py                    # the quick study's fit, about 2 min
-    python benchmarks/experiments/prefix_recognition.py --max-iter 150 --mu-refine-iter 50
+    python benchmarks/experiments/prefix_recognition.py                    # the estimator's defaults
+    python benchmarks/experiments/prefix_recognition.py --max-iter 40 --mu-refine-iter 20   # the quick study's
 """
 
 from __future__ import annotations
@@ -22,31 +22,41 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from bench_clustering import load  # noqa: E402
+from template_rule import two_thirds_split  # noqa: E402
 
 
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--fractions", type=float, nargs="+", default=[0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.8, 1.0])
-    parser.add_argument("--max-iter", type=int, default=40)
-    parser.add_argument("--mu-refine-iter", type=int, default=20)
+    parser.add_argument("--max-iter", type=int, default=None, help="default: the estimator's")
+    parser.add_argument("--mu-refine-iter", type=int, default=None, help="default: the estimator's")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--learner", default="time", help="one of balero.learn.LEARNERS; a phase-indexed one scores "
                         "whole movements only (docs/math.md §15.2), so it prints the whole recording's row")
     args = parser.parse_args(argv)
+    from sklearn.metrics import homogeneity_score
+
     from balero.learn import LEARNERS, BayesianLGSSMMixture
 
     seqs, labels = load("demos")
-    rng = np.random.default_rng(args.seed)
-    order = rng.permutation(len(seqs))
-    train, test = order[: 2 * len(seqs) // 3], order[2 * len(seqs) // 3:]
+    train, test = two_thirds_split(len(seqs), args.seed)  # the split template_rule.py measures as demos-two-thirds
+    rounds = {name: value for name, value in (("max_iter", args.max_iter), ("mu_refine_iter", args.mu_refine_iter))
+              if value is not None}
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        model = BayesianLGSSMMixture(n_components=20, max_iter=args.max_iter, mu_refine_iter=args.mu_refine_iter,
-                                     random_state=args.seed, **LEARNERS[args.learner]).fit([seqs[i] for i in train])
+        model = BayesianLGSSMMixture(n_components=20, random_state=args.seed, **rounds,
+                                     **LEARNERS[args.learner]).fit([seqs[i] for i in train])
     fitted = model.predict([seqs[i] for i in train])
     majority = np.array([np.bincount(labels[train][fitted == k], minlength=labels.max() + 1).argmax()
                          if np.any(fitted == k) else -1 for k in range(model.n_templates_)])
     whole = model.predict([seqs[i] for i in test])
+    comp_fitted = model.predict_components([seqs[i] for i in train])
+    comp_major = np.array([np.bincount(labels[train][comp_fitted == k], minlength=labels.max() + 1).argmax()
+                           if np.any(comp_fitted == k) else -1 for k in range(model.n_components_)])
+    comp_whole = model.predict_components([seqs[i] for i in test])
+    print(f"{model.n_components_} components (homogeneity on the fitted recordings "
+          f"{homogeneity_score(labels[train], comp_fitted):.3f}); {np.mean(comp_major[comp_whole] == labels[test]):.0%} "
+          f"of the held-out recordings go to a component of their style's majority")
     print(f"{model.n_templates_} templates from {len(train)} recordings, {np.mean(majority[fitted] == labels[train]):.0%} "
           f"of which are in a template of their own style's majority; {len(test)} held out "
           f"({np.mean(majority[whole] == labels[test]):.0%} of them recognised as their style from the whole "

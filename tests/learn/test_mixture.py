@@ -406,10 +406,13 @@ def test_a_small_fit_reproduces_its_recorded_bounds(small_data):
     """Final bounds recorded before the engine left mixture.py (equal there to the last digit on this machine's
     OpenBLAS; the tolerance allows for another BLAS's rounding): a refactoring that changes the arithmetic fails."""
     seqs, _ = small_data
-    plain = BayesianLGSSMMixture(n_components=3, hidden_dim=3, max_iter=40, random_state=0, **LEARNERS["time"]).fit(seqs)
+    # as fitted then: q(z) updated from the first round
+    plain = BayesianLGSSMMixture(n_components=3, hidden_dim=3, max_iter=40, random_state=0, hold_assignments=0,
+                                 **LEARNERS["time"]).fit(seqs)
     merged = BayesianLGSSMMixture(n_components=6, hidden_dim=3, max_iter=1, merge_moves=3, merge_iter=5,
                                   random_state=0, init_params="random", tol=0.0, concentration=50.0,
-                                  learn_concentration=False, mu_refine_iter=3, **LEARNERS["time"]).fit(seqs)
+                                  learn_concentration=False, mu_refine_iter=3, hold_assignments=0,
+                                  **LEARNERS["time"]).fit(seqs)
     assert len(merged.merges_) == 1
     np.testing.assert_allclose([plain.lower_bound_, merged.lower_bound_], [-62.953699314275525, -105.3839923420167],
                                rtol=1e-9)
@@ -437,3 +440,26 @@ def test_new_recordings_are_scored_under_the_predictive_law(fitted, small_data):
     # without a free mu_t (no refinement), nothing is widened
     plain = BayesianLGSSMMixture(n_components=3, hidden_dim=3, max_iter=10, mu_refine_iter=0, random_state=0).fit(seqs)
     assert not plain.mu_refined_ and plain.predictive_posterior() is plain.post_
+
+
+def test_held_assignments_stay_at_their_start_and_the_bound_still_rises(small_data):
+    """docs/math.md §9.5: for hold_assignments rounds q(z) stays where a label (or k-means) start put it, while
+    q(Theta) is updated (the bound rises); a random start is never held."""
+    from balero.learn.initialization import LABEL_INIT_WEIGHT
+
+    seqs, truth = small_data
+    labels = np.array([0, 1, 2] * 4)[: len(seqs)]  # deliberately not the truth, so that free q(z) moves
+    kw = dict(n_components=3, hidden_dim=2, max_iter=6, tol=0.0, mu_refine_iter=0, init_params=labels,
+              random_state=0)
+    held = BayesianLGSSMMixture(hold_assignments=6, **kw).fit(seqs)
+    start = np.full((len(seqs), 3), (1 - LABEL_INIT_WEIGHT) / 3)
+    start[np.arange(len(seqs)), labels] += LABEL_INIT_WEIGHT
+    assert held.n_components_ == 3  # (stored by decreasing weight: compare each row's values, sorted)
+    np.testing.assert_allclose(np.sort(held.responsibilities_, axis=1), np.sort(start, axis=1), rtol=1e-12)
+    assert np.all(np.diff(held.lower_bounds_) >= -1e-9 * np.abs(np.asarray(held.lower_bounds_[1:])))
+    free = BayesianLGSSMMixture(hold_assignments=0, **kw).fit(seqs)
+    moved = free.responsibilities_.shape != start.shape or not np.allclose(
+        np.sort(free.responsibilities_, axis=1), np.sort(start, axis=1), atol=1e-3)
+    assert moved
+    with pytest.raises(ValueError, match="hold_assignments"):
+        BayesianLGSSMMixture(hold_assignments=-1, **kw).fit(seqs)

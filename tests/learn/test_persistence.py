@@ -159,12 +159,16 @@ def test_a_version_1_file_loads_as_the_time_indexed_model_it_was(tmp_path, model
     for name in ("time_base", "phase_frames", "evidence_frames"):
         del meta["params"][name]
     del meta["arrays"]["duration_law_"]
+    # nor templates as groups: every component was a template
+    meta["fitted"]["n_templates_"] = meta["fitted"].pop("n_components_")
+    for name in ("template_of_", "template_tree_"):
+        del meta["arrays"][name], arrays[name]
     arrays["__metadata__"] = np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8)
     with open(path, "wb") as fh:
         np.savez(fh, **arrays)
     loaded = BayesianLGSSMMixture.load(path)
     assert loaded.time_base == "time" and loaded.evidence_frames is None and loaded.duration_law_ is None
-    np.testing.assert_array_equal(loaded.predict_proba(seqs), model.predict_proba(seqs))
+    np.testing.assert_array_equal(loaded.predict_proba(seqs), model.predict_proba_components(seqs))
 
 
 def test_a_version_2_file_loads_without_velocity_columns(tmp_path, model_and_data):

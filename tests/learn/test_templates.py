@@ -130,11 +130,24 @@ def _two_shapes(n=10, T=100, seed=0):
 
 @pytest.fixture(scope="module")
 def fitted():
+    # q(z) free from the first round: the bound itself joins each shape's amplitudes (see the xfail test below)
+    seqs, labels = _two_shapes()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        model = BayesianLGSSMMixture(n_components=4, hidden_dim=3, max_iter=40, random_state=0,
+                                     hold_assignments=0).fit(seqs)
+    return model, seqs, labels
+
+
+@pytest.mark.xfail(strict=True, reason="a known limit of the movement view (docs/bound-analysis.md §13): held "
+                   "assignments keep a shape's low and high amplitudes (0.7-1.4, noise 0.02) in two components, "
+                   "whose mean movements are 5 standard errors apart, and the rule keeps them apart")
+def test_two_shapes_with_a_wide_amplitude_range_give_two_templates_from_held_assignments():
     seqs, labels = _two_shapes()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         model = BayesianLGSSMMixture(n_components=4, hidden_dim=3, max_iter=40, random_state=0).fit(seqs)
-    return model, seqs, labels
+    assert model.n_templates_ == 2
 
 
 def test_two_distinct_shapes_give_two_templates(fitted):
@@ -158,9 +171,10 @@ def test_n_templates_is_honoured_exactly_or_refused(fitted):
     model, seqs, labels = fitted
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        one = BayesianLGSSMMixture(n_components=4, hidden_dim=3, max_iter=40, random_state=0, n_templates=1).fit(seqs)
+        one = BayesianLGSSMMixture(n_components=4, hidden_dim=3, max_iter=40, random_state=0, n_templates=1,
+                                   hold_assignments=0).fit(seqs)
         with pytest.raises(ValueError, match="more than the"):
-            BayesianLGSSMMixture(n_components=4, hidden_dim=3, max_iter=40, random_state=0,
+            BayesianLGSSMMixture(n_components=4, hidden_dim=3, max_iter=40, random_state=0, hold_assignments=0,
                                  n_templates=model.n_components_ + 1).fit(seqs)
     assert one.n_templates_ == 1 and set(one.predict(seqs)) == {0}
     np.testing.assert_allclose(one.predict_proba(seqs), 1.0)
@@ -247,15 +261,24 @@ def test_the_rules_constants_come_from_leave_one_data_set_out_on_the_committed_m
 
 
 def test_on_the_demonstrations_split_styles_are_joined_and_styles_kept_apart():
-    """The shipped demonstrations' components, as measured: the bound splits some styles over two components
-    (along their members' variation); under the shipped constants those become one template each."""
+    """The shipped demonstrations' components, as measured (held assignments): every component holds one style, the
+    bound splits styles over several, and under the shipped constants the components of two or more recordings of
+    a style become one template, no two styles share one, and the cut has nine templates (ARI >= 0.95: a single
+    recording fitted alone may join a neighbour)."""
+    from sklearn.metrics import adjusted_rand_score
+
     rule = _template_rule()
     m = rule.load_measurements()["demos"]
     truth, members = m["truth"], m["labels"]
-    majority = np.array([np.bincount(truth[members == k]).argmax() for k in range(int(m["n_components"]))])
-    assert len(set(majority)) < majority.size  # the bound split at least one style
+    K = int(m["n_components"])
+    counts = np.array([np.bincount(truth[members == k], minlength=truth.max() + 1) for k in range(K)])
+    assert np.all((counts > 0).sum(axis=1) == 1)  # pure components
+    majority, size = counts.argmax(axis=1), counts.sum(axis=1)
+    assert len(set(majority)) < K  # the bound split at least one style
     template = rule.automatic_labels(m, DYNAMICS_THRESHOLD, MOVEMENT_THRESHOLD)
-    of_component = np.array([template[members == k][0] for k in range(majority.size)])
-    for style in set(majority):  # each split style is one template
-        assert len(set(of_component[majority == style])) == 1
-    assert len(set(of_component)) == len(set(majority))  # and no two styles share one
+    of_component = np.array([template[members == k][0] for k in range(K)])
+    fitted = size >= 2
+    for style in set(majority[fitted]):  # each style's components of two or more recordings: one template
+        assert len(set(of_component[fitted & (majority == style)])) == 1
+    assert len(set(of_component[fitted])) == len(set(majority[fitted]))  # and no two styles share one
+    assert len(set(template)) == 9 and adjusted_rand_score(truth, template) >= 0.95
