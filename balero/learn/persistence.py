@@ -269,6 +269,10 @@ def _check_arrays(path, meta, arrays) -> None:
                             or law.dtype.kind != "f" or not np.all(np.isfinite(law))):
         raise ValueError(f"{path}: array 'duration_law_' has shape {law.shape}, expected ({K}, 4) or (0, 4), "
                          "finite (corrupt file)")
+    weights = arrays["weights_"]
+    if weights.dtype.kind != "f" or np.any(weights <= 0) or abs(float(weights.sum()) - 1.0) > 1e-6:
+        raise ValueError(f"{path}: array 'weights_' must hold positive mixture weights summing to 1, got dtype "
+                         f"{weights.dtype} and sum {float(weights.sum()):.6g} (corrupt file)")
     fitted, params = meta["fitted"], meta["params"]
     # K counts components; before version 4 every component was a template and n_templates_ counted them
     count_name = "n_components_" if meta["version"] >= 4 else "n_templates_"
