@@ -80,6 +80,8 @@ class Prediction:
         ball_path: (P, S, 3) ball centre (m) with ``trace=True``, else None.
         hit_depth: (P,) m, how far inside the cup's footprint (outer radius + ball radius) the ball was at its
             deepest overlap with the cup's solid (0 without a hit).
+        final_velocity: (P, 3) m/s, the ball's velocity at the last sample (with ``fast=True``, else None): with
+            the last sample of ``ball_path``, the state a later prediction can continue from.
     """
 
     caught: np.ndarray
@@ -92,6 +94,7 @@ class Prediction:
     clearance: float
     ball_path: np.ndarray | None = None
     hit_depth: np.ndarray | None = None
+    final_velocity: np.ndarray | None = None
 
     def select(self, index) -> "Prediction":
         """The prediction of the paths ``index`` (a slice, integer or boolean array) only."""
@@ -113,23 +116,29 @@ class Prediction:
 
 
 def predict(cup_positions: np.ndarray, dt: float, geometry: CupBallGeometry = CupBallGeometry(),
-            start_time: float = 0.0, trace: bool = False) -> Prediction:
+            start_time: float = 0.0, trace: bool = False, ball_start=None, fast: bool = False) -> Prediction:
     """Simulates the ball for a batch of cup paths.
 
     Args:
         cup_positions: (P, S, 3) world positions (m) of the cup's inner bottom centre, sampled every `dt`;
-            the ball starts hanging at rest below the first sample.
+            the ball starts hanging at rest below the first sample unless ``ball_start`` is given.
         dt: sample period and integration step (s); 1e-3 or smaller for accuracy.
         geometry: sizes.
         start_time: time of sample 0 (s), only shifts the reported times.
         trace: also return the ball's path in ``Prediction.ball_path`` (P, S, 3), m; a caught ball is frozen
             at its entry point.
+        ball_start: ``(position, velocity)`` of the ball centre at sample 0 (m, m/s; world), each (3,) for
+            every path or (P, 3): the ball as it was observed (a robot re-planning in flight), instead of
+            hanging at rest. A position beyond the string's reach is pulled back onto it at the first step.
+        fast: integrate with fewer NumPy calls a step (:func:`_fly_fast`): the same scheme, so the same flight
+            up to rounding, at about half the cost where strings are slack (a re-planner's time budget is what it
+            buys; the searches keep the exact default). Default False.
 
     Returns:
         The :class:`Prediction` for each path.
 
     Raises:
-        ValueError: on a wrong shape or a non-positive dt.
+        ValueError: on a wrong shape, a non-finite ball start or a non-positive dt.
     """
     cup = np.asarray(cup_positions, dtype=float)
     if cup.ndim == 2:
@@ -138,8 +147,14 @@ def predict(cup_positions: np.ndarray, dt: float, geometry: CupBallGeometry = Cu
         raise ValueError(f"cup_positions has shape {cup.shape}, expected (P, S, 3)")
     if not dt > 0:
         raise ValueError(f"dt must be > 0, got {dt}")
-    ball, taut = _fly(cup, dt, geometry)
+    start = None if ball_start is None else _ball_start(ball_start, cup.shape[0])
+    final_velocity = None
+    if fast:
+        ball, taut, final_velocity = _fly_fast(cup, dt, geometry, start)
+    else:
+        ball, taut = _fly(cup, dt, geometry, start)
     pred, entry_step = _score(ball, taut, cup, dt, geometry, start_time)
+    pred.final_velocity = final_velocity
     if trace:
         for p in np.nonzero(pred.caught)[0]:
             ball[entry_step[p] + 1:, p] = ball[entry_step[p], p]  # a caught ball is frozen at its entry point
@@ -147,27 +162,42 @@ def predict(cup_positions: np.ndarray, dt: float, geometry: CupBallGeometry = Cu
     return pred
 
 
-def _fly(cup: np.ndarray, dt: float, g: CupBallGeometry) -> tuple[np.ndarray, np.ndarray]:
+def _ball_start(ball_start, n_paths: int) -> tuple[np.ndarray, np.ndarray]:
+    """``(position, velocity)`` broadcast to (P, 3) each, checked."""
+    try:
+        position, velocity = ball_start
+    except (TypeError, ValueError):
+        raise ValueError("ball_start must be a pair (position, velocity)") from None
+    out = []
+    for name, value in (("position", position), ("velocity", velocity)):
+        value = np.asarray(value, dtype=float)
+        if value.shape not in ((3,), (n_paths, 3)):
+            raise ValueError(f"ball_start's {name} has shape {value.shape}, expected (3,) or ({n_paths}, 3)")
+        if not np.all(np.isfinite(value)):
+            raise ValueError(f"ball_start's {name} must be finite, got {value}")
+        out.append(np.array(np.broadcast_to(value, (n_paths, 3))))
+    return out[0], out[1]
+
+
+_JUMP = 64
+"""Most steps taken at once in free flight (``free_flight_jumps``)."""
+
+
+def _fly(cup: np.ndarray, dt: float, g: CupBallGeometry, start=None) -> tuple[np.ndarray, np.ndarray]:
     """The ball's flight on the string for every path and step, ignoring the cup.
 
     Only the dynamics are stepped here, all paths at once (a few NumPy calls a step, which is what a step
     costs); whether and when the ball is caught or meets the cup is read off the whole flight afterwards
     (:func:`_score`). A caught ball's flight is simply followed on: nothing after its entry is reported.
 
+    ``start`` is the ball's (position, velocity) at step 0, each (P, 3); default hanging at rest on a taut string.
+
     Returns:
         (ball (S, P, 3): ball centre, m; taut (S, P): the string was taut in that step).
     """
-    n_paths, n_steps, _ = cup.shape
-    # time-major copies, so that each step reads contiguous rows
-    anchors = np.ascontiguousarray((cup + np.array([0.0, 0.0, -g.anchor_below_bottom])).transpose(1, 0, 2))
-    cup_vel = np.ascontiguousarray(np.gradient(cup, dt, axis=1).transpose(1, 0, 2))
+    anchors, cup_vel, ball, vel, gvec, balls, taut_steps = _flight_setup(cup, dt, g, start)
     length = g.string_length
-    ball = anchors[0] - np.array([0.0, 0.0, length])
-    vel = np.zeros((n_paths, 3))
-    gvec = np.array([0.0, 0.0, -GRAVITY * dt])
-    balls = np.empty((n_steps, n_paths, 3))
-    taut_steps = np.zeros((n_steps, n_paths), bool)
-    balls[0] = ball
+    n_steps = cup.shape[1]
     with np.errstate(invalid="ignore", divide="ignore"):  # a ball exactly at its anchor is never taut
         for s in range(1, n_steps):
             vel = vel + gvec
@@ -192,6 +222,86 @@ def _fly(cup: np.ndarray, dt: float, g: CupBallGeometry) -> tuple[np.ndarray, np
             taut_steps[s] = taut | over
             balls[s] = ball
     return balls, taut_steps
+
+
+def _flight_setup(cup, dt, g: CupBallGeometry, start):
+    """What both integrators start from: anchors and cup velocities (S, P, 3, time-major, so that each step reads
+    contiguous rows), the ball's position and velocity (P, 3), gravity's velocity step, and the output arrays."""
+    n_paths, n_steps, _ = cup.shape
+    anchors = np.ascontiguousarray((cup + np.array([0.0, 0.0, -g.anchor_below_bottom])).transpose(1, 0, 2))
+    cup_vel = np.ascontiguousarray(np.gradient(cup, dt, axis=1).transpose(1, 0, 2))
+    if start is None:
+        ball = anchors[0] - np.array([0.0, 0.0, g.string_length])
+        vel = np.zeros((n_paths, 3))
+    else:
+        ball, vel = start[0].copy(), start[1].copy()
+    gvec = np.array([0.0, 0.0, -GRAVITY * dt])
+    balls = np.empty((n_steps, n_paths, 3))
+    taut_steps = np.zeros((n_steps, n_paths), bool)
+    balls[0] = ball
+    return anchors, cup_vel, ball, vel, gvec, balls, taut_steps
+
+
+_JUMP = 64
+"""Most steps :func:`_fly_fast` takes at once in free flight."""
+
+
+def _fly_fast(cup: np.ndarray, dt: float, g: CupBallGeometry, start=None) -> tuple[np.ndarray, np.ndarray,
+                                                                                   np.ndarray]:
+    """:func:`_fly`'s scheme with fewer NumPy calls a step (the same flight up to rounding); also returns the
+    ball's final velocity (P, 3).
+
+    A step's projections are skipped where no string is taut (a sum of squares decides, no square root), and
+    while every string stays slack the steps are taken in closed form, up to ``_JUMP`` at once: with gravity
+    only, k steps give v_k = v_0 + k g dt and x_k = x_0 + dt (k v_0 + g dt k (k + 1) / 2).
+    """
+    anchors, cup_vel, ball, vel, gvec, balls, taut_steps = _flight_setup(cup, dt, g, start)
+    length = g.string_length
+    taut_sq, over_sq = (length - 1e-6) ** 2, length ** 2
+    n_steps = cup.shape[1]
+    steps = np.arange(1, _JUMP + 1)[:, None, None]
+    slack = False  # no string was taut in the last step taken one at a time
+    s = 1
+    while s < n_steps:
+        if slack:
+            k = steps[:min(_JUMP, n_steps - s)]
+            flight = ball + dt * (k * vel + gvec * (k * (k + 1) / 2))                # (K, P, 3)
+            before = np.concatenate([ball[None], flight[:-1]]) - anchors[s - 1:s - 1 + len(k)]
+            after = flight - anchors[s:s + len(k)]
+            tight = ((np.einsum("kpi,kpi->kp", before, before) >= taut_sq)
+                     | (np.einsum("kpi,kpi->kp", after, after) > over_sq)).any(axis=1)
+            free = int(np.argmax(tight)) if tight.any() else len(k)
+            if free:
+                balls[s:s + free] = flight[:free]
+                ball, vel = flight[free - 1], vel + free * gvec
+                s += free
+                continue
+        vel = vel + gvec
+        d = ball - anchors[s - 1]
+        sq = np.einsum("ij,ij->i", d, d)
+        taut = sq >= taut_sq
+        any_taut = taut.any()
+        if any_taut:
+            n = d / np.sqrt(np.maximum(sq, 1e-18))[:, None]
+            radial = np.einsum("ij,ij->i", vel - cup_vel[s], n)
+            vel = vel - (np.maximum(radial, 0.0) * taut)[:, None] * n
+        ball = ball + vel * dt
+        d = ball - anchors[s]
+        sq = np.einsum("ij,ij->i", d, d)
+        over = sq > over_sq
+        if over.any():
+            n = d / np.sqrt(np.maximum(sq, 1e-18))[:, None]
+            ball = np.where(over[:, None], anchors[s] + n * length, ball)
+            radial = np.einsum("ij,ij->i", vel - cup_vel[s], n)
+            vel = vel - (np.maximum(radial, 0.0) * over)[:, None] * n
+            taut_steps[s] = taut | over
+            slack = False
+        else:
+            taut_steps[s] = taut
+            slack = not any_taut
+        balls[s] = ball
+        s += 1
+    return balls, taut_steps, vel
 
 
 def _norm(x: np.ndarray, axis: int) -> np.ndarray:

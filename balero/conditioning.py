@@ -114,6 +114,11 @@ class ConditionedMovement:
         attempts: fresh draws used.
         noise_scale: the state-noise scale of the draw that was kept.
         rollouts: forward-model rollouts evaluated.
+        base: (T, V) X_0, the movement for eps = 0 with the kept draw's state noise: ``movement = base +
+            sum_j eps_j G_j`` (what a re-planner, ``balero.replanning``, changes eps of).
+        eps: (H,) the whitened initial state found.
+        component: the model component searched (set by :class:`TemplateCatchSampler`; None from a
+            :class:`CatchConditionedSampler` alone).
     """
 
     movement: np.ndarray
@@ -125,6 +130,9 @@ class ConditionedMovement:
     attempts: int
     rollouts: int
     noise_scale: float
+    base: np.ndarray | None = None
+    eps: np.ndarray | None = None
+    component: int | None = None
 
 
 def _limit_excess(Q: np.ndarray) -> np.ndarray:
@@ -293,7 +301,20 @@ class CatchConditionedSampler:
                                    predicted_entry_time=entry if caught else float("nan"),
                                    predicted_miss_distance=0.0 if caught else miss,
                                    eps_norm=float(np.linalg.norm(eps)), eps0_norm=float(np.linalg.norm(eps0)),
-                                   attempts=attempts, rollouts=rollouts, noise_scale=noise_scale)
+                                   attempts=attempts, rollouts=rollouts, noise_scale=noise_scale, base=X0,
+                                   eps=eps.copy())
+
+    def paper_draw(self, random_state=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """A movement drawn the paper's way (h_1 and the state noise from their distributions, no observation
+        noise, as conditioning leaves it out), split by the linear structure.
+
+        Returns:
+            (movement (T, V), base X_0 (T, V), eps (H,)) with movement = X_0 + sum_j eps_j G_j.
+        """
+        rng = np.random.default_rng(random_state)
+        X0 = self._base(rng, 1.0)
+        eps = rng.standard_normal(self.hidden_dim)
+        return X0 + np.einsum("h,htv->tv", eps, self.G), X0, eps
 
 
 class TemplateCatchSampler:
@@ -329,8 +350,30 @@ class TemplateCatchSampler:
             mine = [i for i, pick in enumerate(picks) if pick == j]
             if mine:
                 for i, found in zip(mine, sampler.sample_many([rngs[i] for i in mine])):
+                    found.component = int(self.components[j])
                     results[i] = found
         return results
+
+    def paper_draws(self, random_states) -> list[tuple[int, np.ndarray, np.ndarray, np.ndarray]]:
+        """One movement drawn the paper's way per entry of ``random_states`` (see
+        :meth:`CatchConditionedSampler.paper_draw`), its component drawn by weight as for ``sample_many``.
+
+        Returns:
+            per draw, (component, movement, base X_0, eps).
+        """
+        out = []
+        for state in random_states:
+            rng = np.random.default_rng(state)
+            j = 0 if len(self.samplers) == 1 else int(rng.choice(len(self.samplers), p=self.probabilities))
+            out.append((int(self.components[j]), *self.samplers[j].paper_draw(rng)))
+        return out
+
+    def sampler_of(self, component: int) -> CatchConditionedSampler:
+        """The search of one of the template's components."""
+        try:
+            return self.samplers[[int(c) for c in self.components].index(int(component))]
+        except ValueError:
+            raise ValueError(f"component {component} is not one of the template's {list(self.components)}") from None
 
 
 def sample_catching(model, template: int, n_samples: int = 1, *, random_state=None, sample_rate: float = 200.0,

@@ -10,6 +10,8 @@ import numpy as np
 
 from balero import arm
 from balero.models import generate_models as _models
+from balero.sim.ball_sensor import BallSensorConfig
+from balero.sim.push import BallPushConfig
 
 JOINT_NAMES = arm.JOINT_NAMES
 """The arm's 7 joints (:data:`balero.arm.JOINT_NAMES`)."""
@@ -89,6 +91,11 @@ class BaleroConfig:
         stop_after_catch: ``simulate_episode`` stops this long after a catch is declared (s); None runs the whole
             episode. Default 0.3. Stopping never changes ``caught`` or ``catch_time``.
         q0: default arm posture (rad), 7 values. Default ``DEFAULT_Q0``.
+        control_mass_scale: the controller's arm model (``MakeControlPlant``: the inverse dynamics and the
+            correction's mass matrix) has its link masses and inertias scaled by this, a robot whose model of
+            itself is wrong (e.g. 1.05). Default 1 (exact).
+        ball_sensor: how a re-planner sees the ball (``balero.sim.ball_sensor``). Default ideal.
+        ball_push: a push on the ball during the episode (``balero.sim.push``), or None. Default None.
     """
 
     time_step: float = 1e-3
@@ -107,6 +114,9 @@ class BaleroConfig:
     settle_time: float = 1.0
     stop_after_catch: float | None = 0.3
     q0: tuple[float, ...] = field(default=DEFAULT_Q0)
+    control_mass_scale: float = 1.0
+    ball_sensor: BallSensorConfig = field(default_factory=BallSensorConfig.ideal)
+    ball_push: BallPushConfig | None = None
 
     def __post_init__(self):
         set_ = lambda k, v: object.__setattr__(self, k, v)  # noqa: E731 (frozen dataclass normalisation)
@@ -123,6 +133,12 @@ class BaleroConfig:
         for name in ("string_damping", "correction_gain", "settle_time"):
             if not (getattr(self, name) >= 0 and math.isfinite(getattr(self, name))):
                 raise ValueError(f"{name} must be >= 0 and finite, got {getattr(self, name)}")
+        if not (math.isfinite(self.control_mass_scale) and self.control_mass_scale > 0):
+            raise ValueError(f"control_mass_scale must be > 0, got {self.control_mass_scale}")
+        if not isinstance(self.ball_sensor, BallSensorConfig):
+            raise ValueError(f"ball_sensor must be a BallSensorConfig, got {type(self.ball_sensor).__name__}")
+        if self.ball_push is not None and not isinstance(self.ball_push, BallPushConfig):
+            raise ValueError(f"ball_push must be a BallPushConfig or None, got {type(self.ball_push).__name__}")
         if self.stop_after_catch is not None and not self.stop_after_catch >= 0:
             raise ValueError(f"stop_after_catch must be None or >= 0, got {self.stop_after_catch}")
         if self.time_step > 5e-3:

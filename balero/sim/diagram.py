@@ -12,10 +12,12 @@ from pydrake.systems.controllers import InverseDynamicsController
 from pydrake.systems.framework import Diagram, DiagramBuilder, System
 from pydrake.systems.primitives import Adder, MatrixGain, Saturation, VectorLogSink
 
+from balero.sim.ball_sensor import BallSensor
 from balero.sim.catch_detector import CatchDetector
 from balero.sim.config import TORQUE_LIMITS, BaleroConfig
 from balero.sim.correction import JacobianTransposeCorrection
 from balero.sim.meshcat_tools import StringVisualizer, frame_scene
+from balero.sim.push import BallPush
 from balero.sim.scene import AddBaleroScene, BaleroScene, MakeControlPlant
 from balero.sim.template_source import TemplateSource
 
@@ -30,8 +32,9 @@ class BaleroDiagram:
     Attributes:
         diagram: the Diagram; subsystems named "plant", "scene_graph", "template_source", "controller",
             "correction" (if any), "torque_adder" (if correction), "torque_saturation" (if saturating),
-            "ball_position", "catch_detector", "log_<signal>" for each of ``LOGGED_SIGNALS``, and "meshcat_visualizer"
-            / "string_visualizer" with a Meshcat.
+            "ball_position", "catch_detector", "log_<signal>" for each of ``LOGGED_SIGNALS``,
+            "meshcat_visualizer" / "string_visualizer" with a Meshcat, "ball_state" and "ball_sensor" with a source
+            that observes the ball (a ``CatchReplanner``), "ball_push" with ``config.ball_push``.
         scene: the scene's handles (plant, model instances, string joints).
         control_plant: the controller's arm + cup plant.
         source: the template source (as given, when ``template`` was a source system of its own).
@@ -41,6 +44,7 @@ class BaleroDiagram:
         loggers: ``{signal: VectorLogSink}`` for ``LOGGED_SIGNALS`` (empty without logging).
         visualizer: the MeshcatVisualizer, or None.
         meshcat: the Meshcat, or None.
+        sensor: the BallSensor feeding a re-planning source, or None.
     """
 
     diagram: Diagram
@@ -53,6 +57,7 @@ class BaleroDiagram:
     loggers: dict = field(default_factory=dict)
     visualizer: MeshcatVisualizer | None = None
     meshcat: Meshcat | None = None
+    sensor: BallSensor | None = None
 
     @property
     def config(self) -> BaleroConfig:
@@ -88,13 +93,18 @@ def MakeBaleroDiagram(config: BaleroConfig | None = None, template=None, *, corr
         plant --arm state--> controller, correction, catch_detector            ^
         plant --string state--> ball_position --> correction ------------------+
                                               \\--> catch_detector
+        plant --string state--> ball_state --> ball_sensor --> template_source  (a re-planning source only)
+        plant --arm state--> template_source                                    (a re-planning source only)
+        ball_push --> plant's applied spatial force                              (with config.ball_push)
 
     Args:
         config: the configuration; default ``BaleroConfig()``.
         template: the reference: a TemplateSource, a PiecewisePolynomial of 7 angles (rad), ``(times, q)`` with q
             of shape (T, 7) or (T, 14), or a learned ``(model, component)`` pair. Default ``scripted_catch()``.
             Any other System with ``get_desired_state_output_port()`` (14) and
-            ``get_desired_acceleration_output_port()`` (7) is wired in as given.
+            ``get_desired_acceleration_output_port()`` (7) is wired in as given; one that also has
+            ``get_observed_ball_state_input_port()`` (a ``balero.sim.replanner.CatchReplanner``) gets the ball
+            through a ``BallSensor`` of ``config.ball_sensor`` and the arm's state.
         correction: include the Jacobian-transpose correction. Default True.
         meshcat: draw live in this Meshcat (and allow recording). Default None (no visualisation).
         seed: seeds a learned template's sample. Default 0.
@@ -130,6 +140,22 @@ def MakeBaleroDiagram(config: BaleroConfig | None = None, template=None, *, corr
     selector[np.arange(3), scene.ball_position_indices] = 1.0
     ball_position = builder.AddNamedSystem("ball_position", MatrixGain(selector))
     builder.Connect(string_state, ball_position.get_input_port())
+
+    sensor = None
+    if hasattr(source, "get_observed_ball_state_input_port"):
+        # the ball's position and velocity, for a source that re-plans from what it sees
+        ball_rows = np.zeros((6, string_state.size()))
+        ball_rows[np.arange(6), np.concatenate([scene.ball_position_indices, scene.ball_velocity_indices])] = 1.0
+        ball_state = builder.AddNamedSystem("ball_state", MatrixGain(ball_rows))
+        builder.Connect(string_state, ball_state.get_input_port())
+        sensor = builder.AddNamedSystem("ball_sensor", BallSensor(config.ball_sensor))
+        builder.Connect(ball_state.get_output_port(), sensor.get_ball_state_input_port())
+        builder.Connect(sensor.get_observed_ball_state_output_port(), source.get_observed_ball_state_input_port())
+        builder.Connect(sensor.get_capture_time_output_port(), source.get_capture_time_input_port())
+        builder.Connect(arm_state, source.get_arm_state_input_port())
+    if config.ball_push is not None:
+        push = builder.AddNamedSystem("ball_push", BallPush(plant.GetBodyByName("ball"), config.ball_push))
+        builder.Connect(push.get_output_port(), plant.get_applied_spatial_force_input_port())
 
     torque = controller.get_output_port_control()
     corrector = None
@@ -180,4 +206,4 @@ def MakeBaleroDiagram(config: BaleroConfig | None = None, template=None, *, corr
     diagram.set_name("balero")
     return BaleroDiagram(diagram=diagram, scene=scene, control_plant=control_plant, source=source,
                          controller=controller, correction=corrector, detector=detector, loggers=loggers,
-                         visualizer=visualizer, meshcat=meshcat)
+                         visualizer=visualizer, meshcat=meshcat, sensor=sensor)

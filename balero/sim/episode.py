@@ -19,6 +19,7 @@ Early termination (never changes ``caught`` or ``catch_time``; ``stop_reason`` s
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from dataclasses import dataclass
 
@@ -94,6 +95,7 @@ class EpisodeResult:
         reference_end_time: end of the reference (s).
         trajectories: per-step records with ``record``, else None.
         html_path: the replay written with ``record=<path>``, else None.
+        replan: with a re-planning source, ``CatchReplanner.summary`` of the episode, else None.
     """
 
     duration: float
@@ -114,6 +116,7 @@ class EpisodeResult:
     reference_end_time: float
     trajectories: EpisodeTrajectories | None = None
     html_path: str | None = None
+    replan: dict | None = None
 
 
 class EpisodeRunner:
@@ -123,14 +126,20 @@ class EpisodeRunner:
         config: the configuration; default ``BaleroConfig()``.
         correction: include the Jacobian-transpose correction. Default True.
         meshcat: visualise in this Meshcat. Default None.
+        replanner: a ``balero.sim.replanner.CatchReplanner`` as the source (it sees the ball through
+            ``config.ball_sensor``); its episodes take a ``PlannedMovement``. Default None (a TemplateSource).
     """
 
-    def __init__(self, config: BaleroConfig | None = None, correction: bool = True, meshcat: Meshcat | None = None):
+    def __init__(self, config: BaleroConfig | None = None, correction: bool = True, meshcat: Meshcat | None = None,
+                 replanner=None):
         self.config = config or BaleroConfig()
-        q0 = np.asarray(self.config.q0).reshape(7, 1)
-        placeholder = PiecewisePolynomial.ZeroOrderHold([0.0, 1.0], np.hstack([q0, q0]))
-        self.parts: BaleroDiagram = MakeBaleroDiagram(self.config, TemplateSource(placeholder),
-                                                      correction=correction, meshcat=meshcat)
+        self.replanner = replanner
+        if replanner is None:
+            q0 = np.asarray(self.config.q0).reshape(7, 1)
+            source = TemplateSource(PiecewisePolynomial.ZeroOrderHold([0.0, 1.0], np.hstack([q0, q0])))
+        else:
+            source = replanner
+        self.parts: BaleroDiagram = MakeBaleroDiagram(self.config, source, correction=correction, meshcat=meshcat)
         self.simulator = self.parts.CreateSimulator()
         self._context = self.simulator.get_mutable_context()
         self._plant_context = self.parts.scene.plant.GetMyMutableContextFromRoot(self._context)
@@ -141,17 +150,26 @@ class EpisodeRunner:
 
     def run(self, reference, *, seed=0, record=None, check_interval: float = 0.05,
             duration: float | None = None, realtime_rate: float = 0.0) -> EpisodeResult:
-        """Runs one episode; see ``simulate_episode`` for the arguments."""
-        trajectory = joint_trajectory(reference, random_state=seed)[0]
+        """Runs one episode; see ``simulate_episode`` for the arguments (with a re-planner, ``reference`` is a
+        ``PlannedMovement`` and ``seed`` also seeds the ball sensor's noise)."""
         parts, config = self.parts, self.config
         context = self._context
         parts.diagram.SetDefaultContext(context)
-        parts.source.SetTrajectory(self._source_context, trajectory)  # in the context: the built diagram is unchanged
         context.SetTime(0.0)
-        t_ref_end = float(trajectory.end_time())
-        q_start = trajectory.value(0.0).ravel()
-        # The source's velocity at t = 0 (zero when the reference starts later, since it then holds its start).
-        v_start = (trajectory.derivative(1).value(0.0).ravel() if trajectory.start_time() <= 0.0 else np.zeros(7))
+        if self.replanner is None:
+            trajectory = joint_trajectory(reference, random_state=seed)[0]
+            parts.source.SetTrajectory(self._source_context, trajectory)  # in the context: the diagram is unchanged
+            t_ref_end = float(trajectory.end_time())
+            q_start = trajectory.value(0.0).ravel()
+            # The source's velocity at t = 0 (zero when the reference starts later, since it then holds its start).
+            v_start = (trajectory.derivative(1).value(0.0).ravel() if trajectory.start_time() <= 0.0 else np.zeros(7))
+        else:
+            if not hasattr(reference, "eps"):
+                raise ValueError(f"a re-planning episode runs a PlannedMovement, got {type(reference).__name__}")
+            plan = self.replanner.SetPlan(self._source_context, reference.base, reference.eps, reference.start_time)
+            parts.sensor.SetSeed(parts.sensor.GetMyMutableContextFromRoot(context), seed)
+            t_ref_end = plan.end_time
+            q_start, v_start, _ = plan.reference(0.0)
         SetBaleroInitialState(parts.scene, self._plant_context, q_start, v_start)
         for logger in parts.loggers.values():
             logger.FindMutableLog(context).Clear()
@@ -184,6 +202,8 @@ class EpisodeRunner:
                 html_path = str(write_html(parts.meshcat, record))
         result = self._summarise(context.get_time(), t_ref_end, stop_reason, cpu_time, wall_time,
                                  record is not None and record is not False, html_path)
+        if self.replanner is not None:
+            result = dataclasses.replace(result, replan=self.replanner.summary(self._source_context))
         if html_path is not None:
             set_caption(html_path, replay_caption(result))  # the outcome is known only now
         return result

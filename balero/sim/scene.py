@@ -57,6 +57,8 @@ class BaleroScene:
         string_length_joint: PrismaticJoint with limits [0, L] (the string's length; the upper limit makes it taut).
         ball_position_indices: indices of the ball centre's world position (m) in the string instance's state,
             shape (3,).
+        ball_velocity_indices: indices of the ball centre's world velocity (m/s) in the string instance's state,
+            shape (3,).
     """
 
     plant: MultibodyPlant
@@ -67,6 +69,7 @@ class BaleroScene:
     string_direction_joint: UniversalJoint
     string_length_joint: PrismaticJoint
     ball_position_indices: np.ndarray
+    ball_velocity_indices: np.ndarray
 
 
 def AddBaleroScene(builder: DiagramBuilder, config: BaleroConfig | None = None) -> BaleroScene:
@@ -122,9 +125,15 @@ def AddBaleroScene(builder: DiagramBuilder, config: BaleroConfig | None = None) 
     marker[ball.floating_positions_start() + 4: ball.floating_positions_start() + 7] = [1.0, 2.0, 3.0]
     in_instance = plant.GetPositionsFromArray(string, marker)
     ball_position_indices = np.array([int(np.flatnonzero(in_instance == k)[0]) for k in (1.0, 2.0, 3.0)])
+    # Free-body velocities are [angular (3), translational (3)], after the instance's positions in its state.
+    marker = np.zeros(plant.num_velocities())
+    marker[ball.floating_velocities_start_in_v() + 3: ball.floating_velocities_start_in_v() + 6] = [1.0, 2.0, 3.0]
+    in_instance = plant.GetVelocitiesFromArray(string, marker)
+    ball_velocity_indices = plant.num_positions(string) + np.array(
+        [int(np.flatnonzero(in_instance == k)[0]) for k in (1.0, 2.0, 3.0)])
     scene = BaleroScene(plant=plant, scene_graph=scene_graph, arm=arm, string=string, config=config,
                         string_direction_joint=universal, string_length_joint=prismatic,
-                        ball_position_indices=ball_position_indices)
+                        ball_position_indices=ball_position_indices, ball_velocity_indices=ball_velocity_indices)
     _set_default_state(scene)
     return scene
 
@@ -203,6 +212,16 @@ def SetBaleroInitialState(scene: BaleroScene, plant_context: Context, q_arm, v_a
                                      plant.EvalBodySpatialVelocityInWorld(plant_context, bead))
 
 
+def _scaled_inertias(scale: float) -> str:
+    """The arm's SDF with every link's mass and rotational inertia times ``scale``: a controller whose model of
+    the arm is wrong by that factor (Drake sets a body's default inertia only when it is parsed)."""
+    import re
+
+    text = (MODELS_DIR / "arm.sdf").read_text()
+    tags = "mass|ixx|iyy|izz|ixy|ixz|iyz"
+    return re.sub(rf"<({tags})>([^<]+)</\1>", lambda m: f"<{m[1]}>{float(m[2]) * scale!r}</{m[1]}>", text)
+
+
 def MakeControlPlant(config: BaleroConfig | None = None) -> MultibodyPlant:
     """Builds the controller's plant: the arm and the cup welded to its hand, no string and no ball.
 
@@ -213,7 +232,8 @@ def MakeControlPlant(config: BaleroConfig | None = None) -> MultibodyPlant:
 
     Args:
         config: the configuration; default ``BaleroConfig()``. With ``config.lump_ball_mass`` the ball's and the
-            bead's mass is added as a point mass at the string anchor, where a hanging ball's weight acts.
+            bead's mass is added as a point mass at the string anchor, where a hanging ball's weight acts. With
+            ``config.control_mass_scale`` the arm's link masses and inertias are scaled (a wrong model of the arm).
 
     Returns:
         The finalized control plant.
@@ -221,7 +241,10 @@ def MakeControlPlant(config: BaleroConfig | None = None) -> MultibodyPlant:
     config = config or BaleroConfig()
     plant = MultibodyPlant(0.0)
     parser = _parser(plant)
-    (arm,) = parser.AddModels(url=ARM_MODEL_URL)
+    if config.control_mass_scale == 1.0:
+        (arm,) = parser.AddModels(url=ARM_MODEL_URL)
+    else:
+        (arm,) = parser.AddModelsFromString(_scaled_inertias(config.control_mass_scale), "sdf")
     cup = plant.GetBodyByName(CUP_FRAME_NAME, arm)
     plant.AddFrame(FixedOffsetFrame(ANCHOR_FRAME_NAME, cup.body_frame(), _anchor_pose()))
     if config.lump_ball_mass:

@@ -1,0 +1,505 @@
+"""Re-planning a template's catch from the ball it sees: a warm-started Gauss-Newton step per update.
+
+Catch conditioning (``balero.conditioning``) plans once, before the arm moves, from a ball hanging at rest; the
+Drake world then decides, and a plan a few millimetres off misses. The presenter re-plans its catch to its own
+swing; this module lets the robot do the same while it moves (docs/conditioning.md §5):
+
+* The movement stays the template's own: with the drawn state noise fixed, the planned angles are
+  ``Q(t) = Q_0(t) + sum_j eps_j QG_j(t)`` (``CatchConditionedSampler``'s linear structure), so a plan is its
+  whitened initial state ``eps`` and its norm says how typical it is, as for conditioning.
+* An update at time t_u changes ``eps`` by ``d``, blended in over ``blend_time`` by a quintic smooth step that
+  starts at t_u: the part already executed is untouched and the reference's angles, velocities and accelerations
+  stay continuous. Only the rest of the movement changes.
+* The forward model (``balero.ballistics.predict``) starts at the *observed* ball state, at its capture time,
+  along the cup path of the current plan, and along the same plan moved by a small step in each of the H
+  directions (one batch; a batch of 36 paths costs about 1.4x one path).
+* The catch residual r (m) is the ball's offset from the cup axis where it comes down through the rim plane
+  (linearised along its relative velocity at the base plan's crossing), or, without a crossing, its position
+  relative to a point above the rim at its highest. Its finite-difference Jacobian J (3 x H) gives a Gauss-Newton
+  step, in J's row space only (the change that moves the catch, nothing else), that minimises
+  ``|r + J d|^2 / (2 sigma^2) + |eps + d|^2 / 2``, the second term the template's prior; sigma grows with how
+  far ahead the catch is and how noisy the sensor (a far, uncertain prediction moves the plan less). The step is
+  capped at ``max_step`` whitened units.
+* A plan predicted to catch, well centred, is kept as it is.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+
+import numpy as np
+from pydrake.trajectories import PiecewisePolynomial
+
+from balero import ballistics
+from balero.arm import POSITION_LOWER_LIMITS, POSITION_UPPER_LIMITS
+from balero.sim.kinematics import cup_poses
+from balero.sim.reference_checks import LIMIT_MARGIN
+from balero.sim.template_source import smooth_joint_trajectory
+
+_JOINT_STEP = 1e-6
+"""Finite-difference step of the arm's kinematics (rad)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class ReplanConfig:
+    """Settings of the re-planner.
+
+    Attributes:
+        period: time between updates (s). Default 0.1.
+        blend_time: how long an update's change takes to blend in (s); at most ``period``, so that each update
+            starts from a settled plan. Default 0.1.
+        prediction_step: the forward model's step (s). Default 2e-3 (half the cost of 1 ms; an error the next
+            updates see and correct).
+        max_horizon: the forward model looks this far past the observation (s). Default 4, the whole of a
+            movement (the longest demonstrations last 3 s) from its start, so that the first updates, while the
+            first posture is held and the ball hangs still, can re-plan the whole throw.
+        tail: and at most this long past the movement's end, while the final posture is held (s). Default 0.3.
+        fd_step: finite-difference step of the Jacobian (whitened units). Default 0.1.
+        max_step: largest change of eps per update (whitened units). Default 1.0.
+        residual_noise: sigma of the catch residual for a catch seen at once (m). Default 0.003.
+        model_error_rate: growth of the forward model's own error with the time to the catch (m/s). Default 0.01.
+        position_noise, velocity_noise: the sensor's errors (m, m/s) the re-planner allows for (they add to sigma);
+            the diagram sets them from its ball sensor. Default 0.
+        centring: a predicted catch entering within this fraction of the clearance of the cup axis is kept.
+            Default 0.5.
+        max_tilt: a predicted catch with the cup tilted more than this at entry (rad) is not one. Default 0.25.
+        apex_margin: without a crossing of the rim plane, the residual aims the ball's highest point this far
+            above the rim (m). Default 0.03.
+        confirm_tolerance: after an update that kept the plan for a well-centred catch, later updates skip the
+            prediction while the observed ball's deviation from the predicted one, carried to the entry time
+            (dp + dv * time to entry), stays below this (m) and below twice what the sensor's noise explains.
+            Default 0.004.
+        crossing_radius: a crossing of the rim plane this near the cup axis (m) is the catch event; a ball that
+            comes down only farther away is aimed by its highest point instead. Default 0.1.
+        event_margin: once a catch event is predicted, the next update looks this far past it (s). Default 0.25.
+        geometry: the forward model's sizes; default the Drake world's.
+    """
+
+    period: float = 0.1
+    blend_time: float = 0.1
+    prediction_step: float = 2e-3
+    max_horizon: float = 4.0
+    tail: float = 0.3
+    fd_step: float = 0.1
+    max_step: float = 1.0
+    residual_noise: float = 0.003
+    model_error_rate: float = 0.01
+    position_noise: float = 0.0
+    velocity_noise: float = 0.0
+    centring: float = 0.5
+    max_tilt: float = 0.25
+    apex_margin: float = 0.03
+    confirm_tolerance: float = 0.004
+    crossing_radius: float = 0.1
+    event_margin: float = 0.25
+    geometry: ballistics.CupBallGeometry | None = None
+
+    def __post_init__(self):
+        for name in ("period", "blend_time", "crossing_radius", "prediction_step", "max_horizon", "fd_step", "max_step",
+                     "residual_noise", "centring", "max_tilt"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                raise ValueError(f"{name} must be > 0 and finite, got {value}")
+        for name in ("tail", "model_error_rate", "position_noise", "velocity_noise", "apex_margin",
+                     "confirm_tolerance", "event_margin"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value >= 0):
+                raise ValueError(f"{name} must be >= 0 and finite, got {value}")
+        if self.blend_time > self.period + 1e-12:
+            raise ValueError(f"blend_time ({self.blend_time} s) must not exceed period ({self.period} s): each "
+                             "update starts from a settled plan")
+
+
+def smooth_step(u):
+    """The quintic smooth step s(u) = 10u^3 - 15u^4 + 6u^5 on [0, 1] (0 before, 1 after) and its first two
+    derivatives in u: zero slope and curvature at both ends, so a change blended by it keeps the reference C^2."""
+    u = np.clip(u, 0.0, 1.0)
+    s = u ** 3 * (10.0 - 15.0 * u + 6.0 * u ** 2)
+    ds = 30.0 * u ** 2 * (1.0 - u) ** 2
+    dds = 60.0 * u * (1.0 - u) * (1.0 - 2.0 * u)
+    return s, ds, dds
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Plan:
+    """One plan of the rest of the movement, immutable (a re-planner's abstract state shares it, never copies).
+
+    The reference at time t is ``P(t) - (1 - s) D(t)`` with s the smooth step of ``(t - blend_start) /
+    blend_time``: the plan for ``eps`` once blended, the previous plan (``P - D``) before the blend started.
+    Outside [start_time, end_time] the posture at the nearer end is held (moving only while a blend runs).
+
+    Attributes:
+        eps: (H,) the whitened initial state the plan is for.
+        angles: (T, 7) the planned angles at the frame times (rad).
+        P, D: 7x1 cubic PiecewisePolynomials (rad) of the plan and of its last change; D is None before any
+            change. P_d, P_dd, D_d, D_dd: their derivatives.
+        blend_start: when the last change started to blend in (s), -inf before any.
+        blend_time: (s).
+        done: no further update changes the plan (the ball is in the cup or the movement is over).
+        history: one dict per update (see :meth:`CatchReplanningModel.update`).
+        confirmed: (capture time, predicted ball path (S, 3) on the prediction grid from it, entry time) of the
+            last update when it kept the plan for a well-centred catch, else None.
+        scan: (capture time, predicted ball path (S, 3), the ball's velocity at its end, end time) of the last
+            update that saw no catch event (and not the whole rest of the movement), else None.
+        event_time: when the last full update predicted the catch event (s), inf if none.
+        eps_initial: (H,) the plan's eps before any update.
+        base_angles, base_slopes: (T, 7) and (2, 7): the smoothed angles of X_0 at the frame times and the end
+            slopes of its spline (what every plan of this movement adds its eps to).
+    """
+
+    eps: np.ndarray
+    angles: np.ndarray
+    P: PiecewisePolynomial
+    P_d: PiecewisePolynomial
+    P_dd: PiecewisePolynomial
+    D: PiecewisePolynomial | None
+    D_d: PiecewisePolynomial | None
+    D_dd: PiecewisePolynomial | None
+    blend_start: float
+    blend_time: float
+    start_time: float
+    end_time: float
+    done: bool = False
+    history: tuple = ()
+    confirmed: tuple | None = None
+    scan: tuple | None = None
+    event_time: float = math.inf
+    eps_initial: np.ndarray | None = None
+    base_angles: np.ndarray | None = None
+    base_slopes: np.ndarray | None = None
+
+    def __deepcopy__(self, memo):
+        return self
+
+    def reference(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(q, v, a) of the reference at time t: angles (rad), velocities (rad/s), accelerations (rad/s^2), (7,)."""
+        q, v = self.state(t)
+        return q, v, self.acceleration(t)
+
+    def _blend(self, t: float):
+        """(clamped time, inside the movement, s, ds/dt, d2s/dt2), s None when no blend runs at t."""
+        inside = self.start_time <= t <= self.end_time
+        tc = min(max(t, self.start_time), self.end_time)
+        if self.D is None or t >= self.blend_start + self.blend_time:
+            return tc, inside, None, 0.0, 0.0
+        s, ds, dds = smooth_step((t - self.blend_start) / self.blend_time)
+        return tc, inside, float(s), float(ds) / self.blend_time, float(dds) / self.blend_time ** 2
+
+    def state(self, t: float) -> tuple[np.ndarray, np.ndarray]:
+        """(q, v) of the reference at time t (rad, rad/s), (7,) each."""
+        tc, inside, s, ds, _ = self._blend(t)
+        q = self.P.value(tc)[:, 0]
+        v = self.P_d.value(tc)[:, 0] if inside else np.zeros(7)
+        if s is not None:
+            Dq = self.D.value(tc)[:, 0]
+            Dv = self.D_d.value(tc)[:, 0] if inside else 0.0
+            q = q - (1.0 - s) * Dq
+            v = v - ((1.0 - s) * Dv - ds * Dq)
+        return q, v
+
+    def acceleration(self, t: float) -> np.ndarray:
+        """The reference's acceleration at time t (rad/s^2), (7,)."""
+        tc, inside, s, ds, dds = self._blend(t)
+        a = self.P_dd.value(tc)[:, 0] if inside else np.zeros(7)
+        if s is not None:
+            Dq = self.D.value(tc)[:, 0]
+            Dv = self.D_d.value(tc)[:, 0] if inside else 0.0
+            Da = self.D_dd.value(tc)[:, 0] if inside else 0.0
+            a = a - ((1.0 - s) * Da - 2.0 * ds * Dv - dds * Dq)
+        return a
+
+
+class CatchReplanningModel:
+    """The re-planner's computations for one template component (no Drake system; see ``balero.sim.replanner``).
+
+    Args:
+        sampler: the component's ``balero.conditioning.CatchConditionedSampler`` (its linear structure G, QG).
+        config: the re-planner's settings.
+    """
+
+    def __init__(self, sampler, config: ReplanConfig = ReplanConfig()):
+        self.sampler = sampler
+        self.config = config
+        self.geometry = config.geometry or sampler.geometry
+        self.sample_rate = sampler.sample_rate
+        self.frame_times = sampler.times                    # (T,) from 0
+        self.QG = sampler.QG                                # (H, T, 7) smoothed angles per direction
+        self.hidden_dim = sampler.hidden_dim
+        # End slopes of each direction's smoothing spline: with the values at the frame times they give the
+        # same clamped cubic that smooth_joint_trajectory returns, so a plan's spline is a linear combination.
+        slopes = []
+        for g in sampler.G:
+            velocity = smooth_joint_trajectory(self.frame_times, g).MakeDerivative(1)
+            slopes.append(np.stack([velocity.value(self.frame_times[0])[:, 0],
+                                    velocity.value(self.frame_times[-1])[:, 0]]))
+        self.QG_slopes = np.stack(slopes)                   # (H, 2, 7)
+
+    # ------------------------------------------------------------------------------------------- plans
+    def initial_plan(self, base_movement: np.ndarray, eps: np.ndarray, start_time: float) -> Plan:
+        """The plan of the movement ``base_movement + sum_j eps_j G_j`` started at ``start_time``.
+
+        Args:
+            base_movement: (T, 14) X_0, the template's movement for eps = 0 with the drawn noise (recorded units).
+            eps: (H,) the whitened initial state.
+            start_time: when the movement starts in the episode (s); its first posture is held before.
+        """
+        base = np.asarray(base_movement, dtype=float)
+        eps = np.asarray(eps, dtype=float)
+        T = len(self.frame_times)
+        if base.shape != (T, 14):
+            raise ValueError(f"base_movement must have shape ({T}, 14), got {base.shape}")
+        if eps.shape != (self.hidden_dim,) or not np.all(np.isfinite(eps)):
+            raise ValueError(f"eps must be {self.hidden_dim} finite values, got shape {eps.shape}")
+        spline = smooth_joint_trajectory(self.frame_times, base)
+        velocity = spline.MakeDerivative(1)
+        base_angles = spline.vector_values(self.frame_times).T   # (T, 7)
+        base_slopes = np.stack([velocity.value(self.frame_times[0])[:, 0],
+                                velocity.value(self.frame_times[-1])[:, 0]])
+        angles, P = self._spline(eps, start_time, base_angles, base_slopes)
+        return Plan(eps=eps.copy(), angles=angles, P=P, P_d=P.MakeDerivative(1), P_dd=P.MakeDerivative(2),
+                    D=None, D_d=None, D_dd=None, blend_start=-math.inf, blend_time=self.config.blend_time,
+                    start_time=float(start_time), end_time=float(start_time + self.frame_times[-1]),
+                    eps_initial=eps.copy(), base_angles=base_angles, base_slopes=base_slopes)
+
+    def _spline(self, eps, start_time, base_angles, base_slopes):
+        angles = base_angles + np.tensordot(eps, self.QG, axes=1)             # (T, 7)
+        slopes = base_slopes + np.tensordot(eps, self.QG_slopes, axes=1)      # (2, 7)
+        P = PiecewisePolynomial.CubicWithContinuousSecondDerivatives(
+            start_time + self.frame_times, angles.T, slopes[0].reshape(7, 1), slopes[1].reshape(7, 1))
+        return angles, P
+
+    # ------------------------------------------------------------------------------------------ update
+    def update(self, plan: Plan, t: float, ball_position, ball_velocity, capture_time: float,
+               ball_in_cup: bool = False) -> Plan:
+        """One re-planning update at time ``t`` from the ball observed at ``capture_time`` (<= t).
+
+        Returns the plan to follow. Each update appends to the plan's ``history`` a dict: t, kind, changed (bool),
+        step (|d|), eps_norm (after), seconds (CPU time of the update), and for a full update also
+        predicted_catch, entry_offset (m), entry_time (s), residual (|r|, m), sigma (m). ``kind`` is "confirmed"
+        (the ball is where the last update's prediction of a well-centred catch had it: nothing to do),
+        "scanned" (the last prediction, continued by one period, still shows no catch event: nothing to do),
+        "kept" (a full prediction, and the plan kept) or "step" (a full prediction and a Gauss-Newton step).
+        """
+        if plan.done:
+            return plan
+        cfg = self.config
+        t0_cpu = time.process_time()
+        full_end = min(capture_time + cfg.max_horizon, plan.end_time + cfg.tail)
+        if ball_in_cup or t > plan.end_time + cfg.tail or full_end - capture_time < 10 * cfg.prediction_step:
+            return dataclasses.replace(plan, done=True)
+        whole_rest = capture_time + cfg.max_horizon >= plan.end_time + cfg.tail
+
+        def finish(new_plan, kind, **fields):
+            record = {"t": float(t), "kind": kind, "changed": kind == "step", "step": 0.0,
+                      "eps_norm": float(np.linalg.norm(new_plan.eps)), **fields,
+                      "seconds": time.process_time() - t0_cpu}
+            return dataclasses.replace(new_plan, history=plan.history + (record,))
+
+        if self._still_confirmed(plan, ball_position, ball_velocity, capture_time):
+            return finish(plan, "confirmed", predicted_catch=True)
+        if not whole_rest and plan.scan is not None:
+            scan = self._continued_scan(plan, ball_position, ball_velocity, capture_time, full_end)
+            if scan is not None:
+                return finish(dataclasses.replace(plan, scan=scan), "scanned", predicted_catch=False)
+        # Once a catch event is known, predicting far past it buys nothing: look a little past it (and fall
+        # back to the whole horizon if the event has moved beyond).
+        end = full_end
+        if math.isfinite(plan.event_time):
+            end = min(full_end, max(plan.event_time + cfg.event_margin, capture_time + 20 * cfg.prediction_step))
+        pred, cup, axis0, residuals, event_step = self._predict(plan, t, capture_time, end, whole_rest,
+                                                                ball_position, ball_velocity)
+        if residuals is None and end < full_end:
+            end = full_end
+            pred, cup, axis0, residuals, event_step = self._predict(plan, t, capture_time, end, whole_rest,
+                                                                    ball_position, ball_velocity)
+        caught = bool(pred.caught[0])
+        if caught:
+            k = min(max(int(round((pred.entry_time[0] - capture_time) / cfg.prediction_step)), 0), len(axis0) - 1)
+            caught = math.acos(float(np.clip(axis0[k, 2], -1.0, 1.0))) <= cfg.max_tilt
+        fields = {"predicted_catch": caught, "entry_offset": float(pred.entry_offset[0]),
+                  "entry_time": float(pred.entry_time[0])}
+        event_time = capture_time + event_step * cfg.prediction_step if residuals is not None else math.inf
+        if residuals is None:
+            # no catch event in sight: remember the prediction, so that the next update can continue it
+            scan = None if whole_rest else (capture_time, pred.ball_path[0], pred.final_velocity[0], end)
+            return finish(dataclasses.replace(plan, scan=scan, confirmed=None, event_time=math.inf), "kept",
+                          residual=float("nan"), sigma=float("nan"), **fields)
+        ahead = event_step * cfg.prediction_step
+        sigma = math.sqrt(cfg.residual_noise ** 2 + cfg.position_noise ** 2 + (cfg.velocity_noise * ahead) ** 2
+                          + (cfg.model_error_rate * ahead) ** 2)
+        r0 = residuals[0]
+        # A catch predicted well centred, or centred within what the prediction can tell this far ahead, is kept.
+        if caught and pred.entry_offset[0] <= max(cfg.centring * pred.clearance, sigma):
+            well_centred = pred.entry_offset[0] <= cfg.centring * pred.clearance
+            confirmed = (capture_time, pred.ball_path[0], float(pred.entry_time[0])) if well_centred else None
+            return finish(dataclasses.replace(plan, scan=None, confirmed=confirmed, event_time=event_time), "kept",
+                          residual=float(np.linalg.norm(r0)), sigma=sigma, **fields)
+        J = (residuals[1:] - r0).T / cfg.fd_step                                   # (3, H)
+        d = self._gauss_newton_step(J, r0, plan.eps, sigma)
+        new = self._changed(plan, d, t) if np.any(d) else None
+        if new is None:  # no informative direction, or the step would leave the joint limits: keep the plan
+            return finish(dataclasses.replace(plan, scan=None, confirmed=None, event_time=event_time), "kept",
+                          residual=float(np.linalg.norm(r0)), sigma=sigma, limits=bool(np.any(d)), **fields)
+        return finish(dataclasses.replace(new, scan=None, confirmed=None, event_time=event_time), "step",
+                      residual=float(np.linalg.norm(r0)), sigma=sigma, step_norm=float(np.linalg.norm(d)), **fields)
+
+    def _predict(self, plan, t, capture_time, end, whole_rest, position, velocity):
+        """The forward model's batch over [capture_time, end): (prediction, cup paths, the plan's cup axis,
+        residuals (1 + H, 3) or None, event step)."""
+        cfg = self.config
+        grid = capture_time + np.arange(0.0, end - capture_time, cfg.prediction_step)
+        cup, axis0 = self._cup_paths(plan, t, grid)
+        pred = ballistics.predict(cup, cfg.prediction_step, self.geometry, start_time=capture_time, trace=True,
+                                  ball_start=(position, velocity), fast=True)
+        # Without a crossing of the rim plane the residual aims the ball's highest point over the rim; that is
+        # only right if the prediction saw the whole rest of the movement (not a swing of the pumping phase).
+        residuals, event_step = self._residuals(pred.ball_path - cup, apex=whole_rest)
+        return pred, cup, axis0, residuals, event_step
+
+    def _continued_scan(self, plan, position, velocity, capture_time, full_end):
+        """The last update's prediction without a catch event, continued to ``full_end`` along the plan, if the
+        ball observed now is where it predicted and the continuation shows no crossing either; else None."""
+        start, path, final_velocity, scan_end = plan.scan
+        cfg = self.config
+        k = int(round((capture_time - start) / cfg.prediction_step))
+        if not 1 <= k < len(path):
+            return None
+        ahead = max(scan_end - capture_time, 0.0)
+        predicted_velocity = (path[k] - path[k - 1]) / cfg.prediction_step
+        innovation = (np.asarray(position) - path[k]) + (np.asarray(velocity) - predicted_velocity) * ahead
+        if float(np.linalg.norm(innovation)) >= max(cfg.confirm_tolerance * 5.0,
+                                                    2.0 * math.hypot(cfg.position_noise, cfg.velocity_noise * ahead)):
+            return None
+        last = start + (len(path) - 1) * cfg.prediction_step
+        if full_end - last < 2 * cfg.prediction_step:
+            return plan.scan
+        grid = last + np.arange(0.0, full_end - last, cfg.prediction_step)
+        cup = self._plan_cup_path(plan, grid)
+        more = ballistics.predict(cup[None], cfg.prediction_step, self.geometry, start_time=last, trace=True,
+                                  ball_start=(path[-1], final_velocity), fast=True)
+        z = np.concatenate([path[-1:] - cup[:1], more.ball_path[0] - cup])[:, 2]
+        if np.any((z[:-1] >= self.geometry.depth) & (z[1:] < self.geometry.depth)):
+            return None  # an event came into sight: a full update
+        return (start, np.concatenate([path, more.ball_path[0][1:]]), more.final_velocity[0], full_end)
+
+    def _plan_cup_path(self, plan: Plan, grid: np.ndarray) -> np.ndarray:
+        """The plan's cup path (S, 3) on a grid of times, interpolated linearly between frames."""
+        u = np.clip((grid - plan.start_time) * self.sample_rate, 0.0, len(self.frame_times) - 1.0)
+        first, last = int(np.floor(u[0])), min(int(np.ceil(u[-1])) + 1, len(self.frame_times) - 1)
+        first = min(first, last - 1)
+        position, _ = cup_poses(plan.angles[first:last + 1])
+        index = np.minimum(np.floor(u).astype(int) - first, last - first - 1)
+        weight = (u - first - index)[:, None]
+        return position[index] * (1.0 - weight) + position[index + 1] * weight
+
+    def _still_confirmed(self, plan: Plan, position, velocity, capture_time: float) -> bool:
+        """Whether the ball observed now is where the last update, which kept the plan for a well-centred catch,
+        predicted it, within what the sensor's noise explains: then a new prediction would find the same."""
+        if plan.confirmed is None:
+            return False
+        start, path, entry_time = plan.confirmed
+        cfg = self.config
+        k = int(round((capture_time - start) / cfg.prediction_step))
+        if not 1 <= k < len(path) or not capture_time < entry_time:
+            return False
+        ahead = entry_time - capture_time
+        predicted_velocity = (path[k] - path[k - 1]) / cfg.prediction_step
+        innovation = (np.asarray(position) - path[k]) + (np.asarray(velocity) - predicted_velocity) * ahead
+        tolerance = max(cfg.confirm_tolerance,
+                        2.0 * math.hypot(cfg.position_noise, cfg.velocity_noise * ahead))
+        return float(np.linalg.norm(innovation)) < tolerance
+
+    def _cup_paths(self, plan: Plan, t: float, grid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Cup paths (1 + H, S, 3) on the prediction grid: the plan, then the plan with a change of ``fd_step``
+        in each direction blended in from ``t``; and the plan's cup axis (S, 3).
+
+        The changed paths use the arm's kinematics linearised at the plan (a change of 0.1 whitened units moves a
+        joint by millirads, whose second-order effect on the cup is far below a millimetre): 8 postures a frame
+        instead of 1 + H."""
+        cfg = self.config
+        u = np.clip((grid - plan.start_time) * self.sample_rate, 0.0, len(self.frame_times) - 1.0)
+        first, last = int(np.floor(u[0])), min(int(np.ceil(u[-1])) + 1, len(self.frame_times) - 1)
+        first = min(first, last - 1)
+        frames = np.arange(first, last + 1)
+        blend = smooth_step((plan.start_time + self.frame_times[frames] - t) / cfg.blend_time)[0]   # (F,)
+        Q = plan.angles[frames]                                                             # (F, 7)
+        postures = np.concatenate([Q[None], Q[None] + _JOINT_STEP * np.eye(7)[:, None, :]])  # (8, F, 7)
+        position, axis = cup_poses(postures)
+        jacobian = (position[1:] - position[0]) / _JOINT_STEP                               # (7, F, 3)
+        change = np.einsum("hfj,jfc->hfc", self.QG[:, frames], jacobian)                  # (H, F, 3)
+        paths = position[0][None] + np.concatenate(
+            [np.zeros((1, len(frames), 3)), cfg.fd_step * blend[None, :, None] * change])
+        index = np.minimum(np.floor(u).astype(int) - first, len(frames) - 2)
+        weight = (u - first - index)[None, :, None]
+        fine = paths[:, index] * (1.0 - weight) + paths[:, index + 1] * weight
+        axis0 = axis[0, index] * (1.0 - weight[0]) + axis[0, index + 1] * weight[0]
+        return fine, axis0
+
+    def _residuals(self, rel: np.ndarray, apex: bool = True):
+        """(1 + H, 3) catch residuals of the paths, ball relative to cup ``rel`` (P, S, 3), at the base path's
+        event, and the event's step on the grid; (None, 0) when the base path has no usable event."""
+        g, dt = self.geometry, self.config.prediction_step
+        z = rel[0, :, 2]
+        down = np.flatnonzero((z[:-1] >= g.depth) & (z[1:] < g.depth)) + 1
+        nearest = math.inf
+        if down.size:
+            # In a pumping swing the ball may come down past the rim's height beside the cup before the throw
+            # meant for the catch: the event is the crossing nearest the cup axis, the ball's best chance.
+            offsets = np.linalg.norm(self._crossing_offsets(rel[:1], down)[0], axis=1)
+            k, nearest = int(down[np.argmin(offsets)]), float(offsets.min())
+        if nearest <= self.config.crossing_radius:
+            r = np.zeros((len(rel), 3))
+            r[:, :2] = self._crossing_offsets(rel, np.array([k]))[:, 0]
+        else:
+            k = int(np.argmax(z))
+            if k == 0 or not apex:
+                return None, 0
+            r = rel[:, k] - np.array([0.0, 0.0, g.depth + self.config.apex_margin])
+        return r, k
+
+    def _crossing_offsets(self, rel: np.ndarray, steps: np.ndarray) -> np.ndarray:
+        """(P, len(steps), 2) where each path's ball, moving as at each of these steps, crosses the rim plane,
+        relative to the cup axis (m): its offset at the step, carried back along its relative velocity."""
+        g, dt = self.geometry, self.config.prediction_step
+        v = (rel[:, steps] - rel[:, steps - 1]) / dt
+        vz = np.where(v[..., 2] < -1e-6, v[..., 2], -1e-6)
+        lift = (rel[:, steps, 2] - g.depth) / vz                                       # time back to the plane
+        return rel[:, steps, :2] - v[..., :2] * lift[..., None]
+
+    def _gauss_newton_step(self, J, r0, eps, sigma) -> np.ndarray:
+        """d in the row space of J minimising |r0 + J d|^2 / (2 sigma^2) + |eps + d|^2 / 2, capped at max_step.
+
+        Only directions in which a full step moves the residual by a quarter of what needs removing count: in a
+        direction the catch hardly depends on, the prior term alone would pull eps towards the template's mean,
+        a change of the movement that buys no catch."""
+        U, S, Vt = np.linalg.svd(J, full_matrices=False)
+        keep = S * self.config.max_step >= 0.25 * max(float(np.linalg.norm(r0)), sigma)
+        U, S, Vt = U[:, keep], S[keep], Vt[keep]
+        if not S.size:
+            return np.zeros_like(eps)
+        c = -(S * (U.T @ r0) / sigma ** 2 + Vt @ eps) / (S ** 2 / sigma ** 2 + 1.0)
+        d = Vt.T @ c
+        norm = float(np.linalg.norm(d))
+        if norm > self.config.max_step:
+            d *= self.config.max_step / norm
+        return d
+
+    def _changed(self, plan: Plan, d: np.ndarray, t: float) -> Plan | None:
+        """The plan with ``d`` blended in from ``t``, or None if its remaining angles would leave the limits."""
+        eps = plan.eps + d
+        angles = plan.angles + np.tensordot(d, self.QG, axes=1)
+        rest = plan.start_time + self.frame_times >= t
+        rest[max(int(np.argmax(rest)) - 1, 0)] = True
+        Q = angles[rest]
+        if np.any(Q < POSITION_LOWER_LIMITS - LIMIT_MARGIN) or np.any(Q > POSITION_UPPER_LIMITS + LIMIT_MARGIN):
+            return None
+        D_angles = angles - plan.angles
+        D_slopes = np.tensordot(d, self.QG_slopes, axes=1)
+        D = PiecewisePolynomial.CubicWithContinuousSecondDerivatives(
+            plan.start_time + self.frame_times, D_angles.T, D_slopes[0].reshape(7, 1), D_slopes[1].reshape(7, 1))
+        D_d, D_dd = D.MakeDerivative(1), D.MakeDerivative(2)
+        # splines are linear in their data: the new plan's is the old one's plus the change's
+        return dataclasses.replace(plan, eps=eps, angles=angles, P=plan.P + D, P_d=plan.P_d + D_d,
+                                   P_dd=plan.P_dd + D_dd, D=D, D_d=D_d, D_dd=D_dd, blend_start=float(t))

@@ -1,0 +1,166 @@
+"""CatchReplanner: its ports, its output with the input ports fixed (a ball that would be missed changes the
+reference, one that would be caught keeps it), a continuous reference across a change, and an episode it saves."""
+
+import numpy as np
+import pytest
+from pydrake.systems.analysis import Simulator
+
+from balero.conditioning import CatchConditionedSampler
+from balero.replanning import ReplanConfig, smooth_step
+from balero.sim import BaleroConfig, TemplateSource
+from balero.sim.kinematics import cup_poses
+from balero.sim.replanner import CatchReplanner, PlannedMovement
+
+LEAD_IN = 0.5
+
+
+@pytest.fixture(scope="module")
+def catch_model():
+    """A one-template model of scripted catches with varied launch speed and return time (H = 6)."""
+    from balero.learn import BayesianLGSSMMixture
+    from balero.sim import scripted_catch
+
+    sequences = []
+    for speed, back in [(3.7, 0.68), (3.8, 0.70), (3.9, 0.71), (3.8, 0.69), (3.75, 0.70)]:
+        t, q = scripted_catch(launch_speed=speed, return_time=back)
+        sequences.append(np.hstack([q, np.gradient(q, t, axis=0)]))
+    model = BayesianLGSSMMixture(n_components=1, hidden_dim=6, max_iter=30, random_state=0, verbose=0)
+    return model.fit(sequences)
+
+
+@pytest.fixture(scope="module")
+def sampler(catch_model):
+    return CatchConditionedSampler(catch_model, 0)
+
+
+@pytest.fixture(scope="module")
+def conditioned(sampler):
+    """A catch-conditioned movement of the template (a predicted catch from a ball hanging at rest)."""
+    found = sampler.sample(np.random.default_rng(1))
+    assert found.predicted_catch
+    return found
+
+
+def _hanging_ball(angles):
+    """[p; v] of a ball hanging at rest below the cup at these angles (m, m/s)."""
+    position, _ = cup_poses(angles)
+    return np.concatenate([position + [0.0, 0.0, -0.01 - 0.40], np.zeros(3)])
+
+
+def _context_with_inputs(replanner, movement, ball_state, capture_time=0.0):
+    context = replanner.CreateDefaultContext()
+    replanner.SetPlan(context, movement.base, movement.eps, LEAD_IN)
+    replanner.get_observed_ball_state_input_port().FixValue(context, ball_state)
+    replanner.get_capture_time_input_port().FixValue(context, [capture_time])
+    q = replanner.GetPlan(context).state(0.0)[0]
+    replanner.get_arm_state_input_port().FixValue(context, np.concatenate([q, np.zeros(7)]))
+    return context
+
+
+def _outputs(replanner, context, times):
+    state, acceleration = [], []
+    for t in times:
+        context.SetTime(t)
+        state.append(replanner.get_desired_state_output_port().Eval(context).copy())
+        acceleration.append(replanner.get_desired_acceleration_output_port().Eval(context).copy())
+    return np.array(state), np.array(acceleration)
+
+
+def test_replanner_ports_are_named_and_sized(sampler):
+    replanner = CatchReplanner(sampler)
+    assert [replanner.get_input_port(i).get_name() for i in range(replanner.num_input_ports())] == [
+        "observed_ball_state", "capture_time", "arm_state"]
+    assert [replanner.get_input_port(i).size() for i in range(3)] == [6, 1, 14]
+    assert [replanner.get_output_port(i).get_name() for i in range(replanner.num_output_ports())] == [
+        "desired_state", "desired_acceleration"]
+    assert [replanner.get_output_port(i).size() for i in range(2)] == [14, 7]
+
+
+def test_an_unchanged_plan_is_the_template_source_of_the_same_movement(sampler, conditioned):
+    replanner = CatchReplanner(sampler, enabled=False)
+    context = replanner.CreateDefaultContext()
+    replanner.SetPlan(context, conditioned.base, conditioned.eps, LEAD_IN)
+    times = LEAD_IN + sampler.times
+    source = TemplateSource(samples=(times, conditioned.movement))
+    source_context = source.CreateDefaultContext()
+    probe = np.concatenate([[0.0, 0.3], np.linspace(LEAD_IN, times[-1], 57), [times[-1] + 0.2]])
+    ours = _outputs(replanner, context, probe)
+    theirs = _outputs(source, source_context, probe)
+    np.testing.assert_allclose(ours[0], theirs[0], atol=1e-8)
+    np.testing.assert_allclose(ours[1], theirs[1], atol=1e-6)
+
+
+def test_a_ball_that_would_be_caught_keeps_the_reference(sampler, conditioned):
+    replanner = CatchReplanner(sampler)
+    plan = replanner.model.initial_plan(conditioned.base, conditioned.eps, LEAD_IN)
+    context = _context_with_inputs(replanner, conditioned, _hanging_ball(plan.angles[0]))
+    probe = np.linspace(LEAD_IN, LEAD_IN + sampler.times[-1], 80)
+    before = _outputs(replanner, context, probe)[0]
+    context.SetTime(0.0)
+    Simulator(replanner, context).AdvanceTo(0.05)  # the update at t = 0
+    history = replanner.GetPlan(context).history
+    assert len(history) == 1 and history[0]["kind"] in ("kept", "confirmed") and history[0]["predicted_catch"]
+    np.testing.assert_allclose(_outputs(replanner, context, probe)[0], before, atol=1e-12)
+
+
+def test_a_ball_that_would_be_missed_changes_the_reference_towards_a_catch(sampler, conditioned):
+    replanner = CatchReplanner(sampler)
+    plan = replanner.model.initial_plan(conditioned.base, conditioned.eps, LEAD_IN)
+    # the ball is seen swinging sideways at 0.4 m/s: the planned movement would miss it
+    ball = _hanging_ball(plan.angles[0]) + np.array([0, 0, 0, 0.0, 0.4, 0.0])
+    context = _context_with_inputs(replanner, conditioned, ball)
+    probe = np.linspace(LEAD_IN, LEAD_IN + sampler.times[-1], 80)
+    before = _outputs(replanner, context, probe)[0]
+    context.SetTime(0.0)
+    Simulator(replanner, context).AdvanceTo(0.35)  # updates at 0, 0.1, 0.2 and 0.3 s, the ball still as seen at 0
+    history = replanner.GetPlan(context).history
+    assert history[0]["kind"] == "step" and not history[0]["predicted_catch"]
+    after = _outputs(replanner, context, probe)[0]
+    assert np.abs(after - before)[:, :7].max() > 0.01  # rad: a changed reference
+    # Gauss-Newton steps on the same observation bring the predicted catch in
+    residuals = [h["residual"] for h in history if h["kind"] == "step"]
+    assert history[-1]["predicted_catch"] or residuals[-1] < 0.5 * residuals[0]
+
+
+def test_a_change_is_blended_in_without_a_jump(sampler, conditioned):
+    replanner = CatchReplanner(sampler, ReplanConfig(blend_time=0.1))
+    plan = replanner.model.initial_plan(conditioned.base, conditioned.eps, LEAD_IN)
+    t_u = LEAD_IN + 0.2
+    d = np.full(sampler.hidden_dim, 0.5)
+    new = replanner.model._changed(plan, d, t_u)
+    # at the blend's start the new reference is the old one, with the same velocity and acceleration
+    for x_old, x_new in zip(plan.reference(t_u), new.reference(t_u)):
+        np.testing.assert_allclose(x_new, x_old, atol=1e-9)
+    # across the blend's end it is continuous, and afterwards it is the new plan for eps + d
+    for x_before, x_after in zip(new.reference(t_u + 0.1 - 1e-6), new.reference(t_u + 0.1 + 1e-6)):
+        np.testing.assert_allclose(x_before, x_after, atol=1e-3)
+    later = t_u + 0.3
+    np.testing.assert_allclose(new.state(later)[0], new.P.value(later)[:, 0], atol=1e-12)
+    assert np.abs(new.state(later)[0] - plan.state(later)[0]).max() > 1e-3
+    # before the update the executed part is untouched
+    np.testing.assert_allclose(new.state(t_u - 0.05)[0], plan.state(t_u - 0.05)[0], atol=1e-12)
+
+
+def test_smooth_step_has_flat_ends():
+    s, ds, dds = smooth_step(np.array([-0.5, 0.0, 0.5, 1.0, 1.5]))
+    np.testing.assert_allclose(s, [0, 0, 0.5, 1, 1])
+    np.testing.assert_allclose(ds[[0, 1, 3, 4]], 0)
+    np.testing.assert_allclose(dds[[0, 1, 3, 4]], 0)
+
+
+@pytest.mark.parametrize("field, value", [("period", 0.0), ("blend_time", 0.2), ("max_step", -1.0),
+                                          ("velocity_noise", float("nan"))])
+def test_bad_replan_settings_are_refused(field, value):
+    with pytest.raises(ValueError, match=field):
+        ReplanConfig(**{field: value})
+
+
+def test_a_plan_of_the_wrong_shape_is_refused(sampler, conditioned):
+    replanner = CatchReplanner(sampler)
+    context = replanner.CreateDefaultContext()
+    with pytest.raises(ValueError, match="base_movement"):
+        replanner.SetPlan(context, conditioned.base[:-1], conditioned.eps, LEAD_IN)
+    with pytest.raises(ValueError, match="eps"):
+        replanner.SetPlan(context, conditioned.base, conditioned.eps[:-1], LEAD_IN)
+    with pytest.raises(ValueError, match="no plan"):
+        replanner.GetPlan(replanner.CreateDefaultContext())
