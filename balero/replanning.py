@@ -50,8 +50,8 @@ class ReplanConfig:
         period: time between updates (s). Default 0.1.
         blend_time: how long an update's change takes to blend in (s); at most ``period``, so that each update
             starts from a settled plan. Default 0.1.
-        prediction_step: the forward model's step (s). Default 2e-3 (half the cost of 1 ms; an error the next
-            updates see and correct).
+        prediction_step: the forward model's step (s). Default 1e-3, the Drake world's: at 2 ms the predicted
+            outcome of 3 of 4 catch-conditioned movements of a quick library changed (their swings last 1-2 s).
         max_horizon: the forward model looks this far past the observation (s). Default 4, the whole of a
             movement (the longest demonstrations last 3 s) from its start, so that the first updates, while the
             first posture is held and the ball hangs still, can re-plan the whole throw.
@@ -74,12 +74,17 @@ class ReplanConfig:
         crossing_radius: a crossing of the rim plane this near the cup axis (m) is the catch event; a ball that
             comes down only farther away is aimed by its highest point instead. Default 0.1.
         event_margin: once a catch event is predicted, the next update looks this far past it (s). Default 0.25.
+        run_down: once the ball is seen in the cup, the arm keeps its joint velocity and runs it down to rest over
+            this long (s), instead of the template's rest of the movement (a person's follow-through, timed to the
+            person's own catch, which can throw the ball out again): at 0.5 s a cup moving at 2 m/s slows by at
+            most 7.5 m/s^2, less than g, so the ball stays pressed to the bottom. None plays the template's rest
+            as planned. Default 0.5.
         geometry: the forward model's sizes; default the Drake world's.
     """
 
     period: float = 0.1
     blend_time: float = 0.1
-    prediction_step: float = 2e-3
+    prediction_step: float = 1e-3
     max_horizon: float = 4.0
     tail: float = 0.3
     fd_step: float = 0.1
@@ -94,6 +99,7 @@ class ReplanConfig:
     confirm_tolerance: float = 0.004
     crossing_radius: float = 0.1
     event_margin: float = 0.25
+    run_down: float | None = 0.5
     geometry: ballistics.CupBallGeometry | None = None
 
     def __post_init__(self):
@@ -107,6 +113,8 @@ class ReplanConfig:
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0):
                 raise ValueError(f"{name} must be >= 0 and finite, got {value}")
+        if self.run_down is not None and not (math.isfinite(self.run_down) and self.run_down > 0):
+            raise ValueError(f"run_down must be > 0 s or None, got {self.run_down}")
         if self.blend_time > self.period + 1e-12:
             raise ValueError(f"blend_time ({self.blend_time} s) must not exceed period ({self.period} s): each "
                              "update starts from a settled plan")
@@ -147,6 +155,11 @@ class Plan:
         eps_initial: (H,) the plan's eps before any update.
         base_angles, base_slopes: (T, 7) and (2, 7): the smoothed angles of X_0 at the frame times and the end
             slopes of its spline (what every plan of this movement adds its eps to).
+        run_down_start: when the ball was seen in the cup (s), inf before: from then on the reference keeps the
+            joint velocity it had then, run down to rest by the smooth step over ``run_down`` seconds (the position
+            and velocity stay continuous; the acceleration steps to the run-down's, which starts at 0).
+        run_down: (s).
+        run_down_from: (q, v) of the reference at ``run_down_start``.
     """
 
     eps: np.ndarray
@@ -169,6 +182,9 @@ class Plan:
     eps_initial: np.ndarray | None = None
     base_angles: np.ndarray | None = None
     base_slopes: np.ndarray | None = None
+    run_down_start: float = math.inf
+    run_down: float = 0.5
+    run_down_from: tuple | None = None
 
     def __deepcopy__(self, memo):
         return self
@@ -187,8 +203,7 @@ class Plan:
         s, ds, dds = smooth_step((t - self.blend_start) / self.blend_time)
         return tc, inside, float(s), float(ds) / self.blend_time, float(dds) / self.blend_time ** 2
 
-    def state(self, t: float) -> tuple[np.ndarray, np.ndarray]:
-        """(q, v) of the reference at time t (rad, rad/s), (7,) each."""
+    def _position_velocity(self, t: float) -> tuple[np.ndarray, np.ndarray]:
         tc, inside, s, ds, _ = self._blend(t)
         q = self.P.value(tc)[:, 0]
         v = self.P_d.value(tc)[:, 0] if inside else np.zeros(7)
@@ -199,8 +214,7 @@ class Plan:
             v = v - ((1.0 - s) * Dv - ds * Dq)
         return q, v
 
-    def acceleration(self, t: float) -> np.ndarray:
-        """The reference's acceleration at time t (rad/s^2), (7,)."""
+    def _acceleration(self, t: float) -> np.ndarray:
         tc, inside, s, ds, dds = self._blend(t)
         a = self.P_dd.value(tc)[:, 0] if inside else np.zeros(7)
         if s is not None:
@@ -209,6 +223,22 @@ class Plan:
             Da = self.D_dd.value(tc)[:, 0] if inside else 0.0
             a = a - ((1.0 - s) * Da - 2.0 * ds * Dv - dds * Dq)
         return a
+
+    def state(self, t: float) -> tuple[np.ndarray, np.ndarray]:
+        """(q, v) of the reference at time t (rad, rad/s), (7,) each."""
+        if t > self.run_down_start:
+            u = min((t - self.run_down_start) / self.run_down, 1.0)
+            q, v = self.run_down_from
+            # the velocity at the catch, run down to rest by the smooth step: q = q_h + v_h T integral_0^u (1 - s)
+            return q + v * (self.run_down * float(u - u ** 4 * (2.5 - 3.0 * u + u ** 2))), v * (1.0 - smooth_step(u)[0])
+        return self._position_velocity(t)
+
+    def acceleration(self, t: float) -> np.ndarray:
+        """The reference's acceleration at time t (rad/s^2), (7,)."""
+        if t > self.run_down_start:
+            u = min((t - self.run_down_start) / self.run_down, 1.0)
+            return -self.run_down_from[1] * (float(smooth_step(u)[1]) / self.run_down)
+        return self._acceleration(t)
 
 
 class CatchReplanningModel:
@@ -287,7 +317,12 @@ class CatchReplanningModel:
         cfg = self.config
         t0_cpu = time.process_time()
         full_end = min(capture_time + cfg.max_horizon, plan.end_time + cfg.tail)
-        if ball_in_cup or t > plan.end_time + cfg.tail or full_end - capture_time < 10 * cfg.prediction_step:
+        if ball_in_cup:
+            # A caught ball is kept by a cup that comes to rest gently (see ReplanConfig.run_down).
+            run_down = {} if cfg.run_down is None else {"run_down_start": float(t), "run_down": cfg.run_down,
+                                                          "run_down_from": plan.state(t)}
+            return dataclasses.replace(plan, done=True, **run_down)
+        if t > plan.end_time + cfg.tail or full_end - capture_time < 10 * cfg.prediction_step:
             return dataclasses.replace(plan, done=True)
         whole_rest = capture_time + cfg.max_horizon >= plan.end_time + cfg.tail
 

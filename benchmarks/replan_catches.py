@@ -68,6 +68,10 @@ def load_or_draw(library, templates, kinds, n, seed, cache):
 _RUNNERS: dict = {}
 
 
+REPLAN = {}
+"""Settings of the re-planner over its defaults (``--run-down``)."""
+
+
 def _runner(config, sampler=None, component=None):
     """A cached EpisodeRunner: open loop (no sampler) or re-planning the given component."""
     key = (config, None if sampler is None else (id(sampler), component))
@@ -75,7 +79,8 @@ def _runner(config, sampler=None, component=None):
         replanner = None
         if sampler is not None:
             replanner = CatchReplanner(sampler.sampler_of(component), ReplanConfig(
-                position_noise=config.ball_sensor.position_noise, velocity_noise=config.ball_sensor.velocity_noise))
+                position_noise=config.ball_sensor.position_noise, velocity_noise=config.ball_sensor.velocity_noise,
+                **REPLAN))
         _RUNNERS[key] = EpisodeRunner(config, replanner=replanner)
     return _RUNNERS[key]
 
@@ -84,13 +89,14 @@ def run_world(library, templates, kinds, stored, world, label):
     """``world(movement_duration) -> BaleroConfig``: the world an episode of a movement that long runs in."""
     print(f"\n== {label}")
     print("| template | kind | open loop | re-planned | median |eps| planned / re-planned / prior draw | "
-          "median change rad | updates' CPU ms median / max | re-planned RTF median |")
-    print("|---|---|---|---|---|---|---|---|")
+          "median change rad | updates' CPU ms median / max | re-planned RTF median | re-planned misses that entered |")
+    print("|---|---|---|---|---|---|---|---|---|")
     totals = {}
     for k in templates:
         sampler = TemplateCatchSampler(library.model, k, sample_rate=library.sample_rate)
         for kind in kinds:
             open_caught, re_caught, eps0, eps1, change, secs, secs_max, rtf = [], [], [], [], [], [], [], []
+            lost = []
             for i, (component, movement, base, eps) in enumerate(stored[(k, kind)]):
                 times = LEAD_IN + np.arange(len(movement)) / library.sample_rate
                 config = world(times[-1] - LEAD_IN)
@@ -104,6 +110,9 @@ def run_world(library, templates, kinds, stored, world, label):
                     re_caught.append(False)
                     continue
                 re_caught.append(result.caught)
+                if not result.caught:
+                    # entered and lost (the ball reached the cup's bottom) or missed
+                    lost.append(result.min_ball_cup_distance < 0.02)
                 s = result.replan
                 eps0.append(s["eps_norm_initial"])
                 eps1.append(s["eps_norm_final"])
@@ -117,7 +126,7 @@ def run_world(library, templates, kinds, stored, world, label):
             f = (lambda x, scale=1.0, digits=2: f"{scale * np.median(x):.{digits}f}" if len(x) else "-")
             print(f"| T{k} | {kind} | {sum(open_caught)}/{len(open_caught)} | {sum(re_caught)}/{len(re_caught)} | "
                   f"{f(eps0)} / {f(eps1)} / {prior:.2f} | {f(change, digits=3)} | "
-                  f"{f(secs, 1e3, 1)} / {f(secs_max and [max(secs_max)], 1e3, 1)} | {f(rtf)} |", flush=True)
+                  f"{f(secs, 1e3, 1)} / {f(secs_max and [max(secs_max)], 1e3, 1)} | {f(rtf)} | {sum(lost)} |", flush=True)
     for kind, rows in totals.items():
         o, r, n = (sum(x[i] for x in rows) for i in range(3))
         print(f"{label}, {kind}: open loop {o}/{n} ({o / n:.0%}), re-planned {r}/{n} ({r / n:.0%})", flush=True)
@@ -134,7 +143,9 @@ def main():
     parser.add_argument("--push", action="store_true")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--draws", help="an .npz to keep the draws in (re-used when it holds enough)")
+    parser.add_argument("--run-down", default="0.5", help="ReplanConfig.run_down in s, or none")
     args = parser.parse_args()
+    REPLAN["run_down"] = None if args.run_down == "none" else float(args.run_down)
     library = TemplateLibrary.load(args.library)
     templates = args.templates if args.templates is not None else list(range(library.n_templates))
     stored = load_or_draw(library, templates, args.kind, args.n, args.seed, args.draws)
