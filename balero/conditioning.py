@@ -208,8 +208,10 @@ class CatchConditionedSampler:
             noise = noise_scale * np.sqrt(p["var_H"]) * rng.standard_normal((self._steps, self.hidden_dim))
         return self._in_time(rollout(p["A"], p["B"], p["mu"], p["m1"], self._steps, noise)) * p["scale"] + p["mean"]
 
-    def _evaluate(self, batches: list[tuple[np.ndarray, np.ndarray]]) -> list[tuple]:
-        """Scores candidate batches [(Q0 (T, 7), E (P_i, H)), ...] of one or more searches in one forward-model run.
+    def _evaluate(self, batches: list[tuple]) -> list[tuple]:
+        """Scores candidate batches [(Q0 (T, 7), E (P_i, H)[, A0 (T, 7)]), ...] of one or more searches in one
+        forward-model run. Q0 are the smoothed angles of the base movement X_0; A0, when given, its raw angles,
+        which ``balero.sim`` checks against the joint limits too (``check_reference_samples``).
 
         Every candidate is computed exactly as it would be alone (its own tensordot; the kinematics and the
         forward model treat paths independently), so searching together changes no result, only the time: a
@@ -218,7 +220,7 @@ class CatchConditionedSampler:
         Returns:
             per batch, (cost (P_i,), predicted catch (P_i,), the forward model's Prediction of those paths).
         """
-        Q = np.concatenate([Q0[None] + np.tensordot(E, self.QG, axes=1) for Q0, E in batches])
+        Q = np.concatenate([batch[0][None] + np.tensordot(batch[1], self.QG, axes=1) for batch in batches])
         position, axis = cup_poses(Q)
         pred = ballistics.predict(self._fine(position), self.config.prediction_step, self.geometry)
         cost = pred.cost()
@@ -229,13 +231,17 @@ class CatchConditionedSampler:
         cost = np.where(tilted, 0.01 + tilt - self.config.max_tilt, cost)
         # A movement past the joint limits would be refused by simulate_episode: never a catch, and steered back.
         excess = _limit_excess(Q)
+        # the samples themselves, noise and all, must pass the door too, not only their smoothing spline
+        raw = [_limit_excess(batch[2][None] + np.tensordot(batch[1], self.G[:, :, :7], axes=1)) if len(batch) > 2
+               else np.zeros(len(batch[1])) for batch in batches]
+        excess = np.maximum(excess, np.concatenate(raw))
         caught &= excess == 0.0
         cost = np.where(excess > 0.0, np.maximum(cost, 0.0) + 1.0 + excess, cost)
-        E_all = np.concatenate([E for _, E in batches])
+        E_all = np.concatenate([batch[1] for batch in batches])
         cost = cost + self.config.prior_weight * 0.5 * np.sum(E_all ** 2, axis=1)
         out, start = [], 0
-        for _, E in batches:
-            sl = slice(start, start + len(E))
+        for batch in batches:
+            sl = slice(start, start + len(batch[1]))
             out.append((cost[sl], caught[sl], pred.select(sl)))
             start = sl.stop
         return out
@@ -279,7 +285,7 @@ class CatchConditionedSampler:
             attempt_best = None
             while not es.stop():
                 E = np.asarray(es.ask())
-                cost, caught, pred = yield Q0, E
+                cost, caught, pred = yield Q0, E, X0[:, :7]
                 rollouts += len(E)
                 es.tell(list(E), cost.tolist())
                 i = int(np.argmin(cost))
