@@ -166,3 +166,23 @@ def test_a_plan_of_the_wrong_shape_is_refused(sampler, conditioned):
         replanner.SetPlan(context, conditioned.base, conditioned.eps[:-1], LEAD_IN)
     with pytest.raises(ValueError, match="no plan"):
         replanner.GetPlan(replanner.CreateDefaultContext())
+
+
+@pytest.mark.parametrize("push_time, impulse", [(1.0, -0.003), (1.1, -0.006)])
+def test_a_pushed_ball_missed_open_loop_is_caught_re_planned(sampler, conditioned, push_time, impulse):
+    """The ball is pushed down in flight (N s): the planned movement misses it, the re-planner sees it and
+    catches it (the template's variation of its launch and return timing is what it can answer with)."""
+    from balero.sim import simulate_episode
+    from balero.sim.episode import EpisodeRunner
+    from balero.sim.push import BallPushConfig
+
+    config = BaleroConfig(ball_push=BallPushConfig(time=push_time, impulse=(0.0, 0.0, impulse)))
+    times = LEAD_IN + sampler.times
+    assert simulate_episode((times, conditioned.movement)).caught  # unpushed, the plan catches
+    assert not simulate_episode((times, conditioned.movement), config=config).caught
+    runner = EpisodeRunner(config, replanner=CatchReplanner(sampler))
+    result = runner.run(PlannedMovement(conditioned.base, conditioned.eps, LEAD_IN))
+    assert result.caught
+    assert result.replan["changes"] >= 1
+    # the re-planned movement stays one of the template's: its whitened norm moved by less than one unit
+    assert abs(result.replan["eps_norm_final"] - result.replan["eps_norm_initial"]) < 1.0
