@@ -162,6 +162,28 @@ def predict(cup_positions: np.ndarray, dt: float, geometry: CupBallGeometry = Cu
     return pred
 
 
+def fly(cup_positions: np.ndarray, dt: float, geometry: CupBallGeometry = CupBallGeometry(),
+        ball_start=None) -> tuple[np.ndarray, np.ndarray]:
+    """The ball's flight on the string alone, ignoring the cup (no catch, no hit): what a state estimator
+    predicts from frame to frame. Integrated as ``predict(..., fast=True)`` does.
+
+    Args:
+        cup_positions: (P, S, 3) as for :func:`predict`. dt: (s). geometry: sizes.
+        ball_start: (position, velocity) at sample 0 as for :func:`predict`; default hanging at rest.
+
+    Returns:
+        (ball path (P, S, 3), m; the ball's velocity at the last sample (P, 3), m/s).
+    """
+    cup = np.asarray(cup_positions, dtype=float)
+    if cup.ndim != 3 or cup.shape[2] != 3:
+        raise ValueError(f"cup_positions has shape {cup.shape}, expected (P, S, 3)")
+    if not dt > 0:
+        raise ValueError(f"dt must be > 0, got {dt}")
+    start = None if ball_start is None else _ball_start(ball_start, cup.shape[0])
+    balls, _, velocity = _fly_fast(cup, dt, geometry, start)
+    return balls.transpose(1, 0, 2), velocity
+
+
 def _ball_start(ball_start, n_paths: int) -> tuple[np.ndarray, np.ndarray]:
     """``(position, velocity)`` broadcast to (P, 3) each, checked."""
     try:

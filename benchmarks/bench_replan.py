@@ -24,7 +24,7 @@ from balero.replanning import ReplanConfig
 from balero.sim import BaleroConfig
 from balero.sim.ball_sensor import BallSensorConfig
 from balero.sim.episode import EpisodeRunner
-from balero.sim.replanner import CatchReplanner, PlannedMovement
+from balero.sim.replanner import CatchReplanner, PlannedMovement, replan_config_for
 
 LEAD_IN = 0.5
 NOISY = BallSensorConfig(position_noise=0.004, velocity_noise=0.05, latency=0.025, frame_rate=100.0)
@@ -51,8 +51,7 @@ def main() -> None:
         for i, m in enumerate(found):
             if m.component not in replanners:
                 replanners[m.component] = EpisodeRunner(config, replanner=CatchReplanner(
-                    sampler.sampler_of(m.component),
-                    ReplanConfig(position_noise=sensor.position_noise, velocity_noise=sensor.velocity_noise)))
+                    sampler.sampler_of(m.component), replan_config_for(config)))
             times = LEAD_IN + np.arange(len(m.movement)) / library.sample_rate
             duration = float(times[-1] + 0.5)
             best_plain, best_replan, result = np.inf, np.inf, None

@@ -30,7 +30,7 @@ from balero.sim.ball_sensor import BallSensorConfig
 from balero.sim.episode import EpisodeRunner
 from balero.sim.push import BallPushConfig
 from balero.sim.reference_checks import ImplausibleReferenceError
-from balero.sim.replanner import CatchReplanner, PlannedMovement
+from balero.sim.replanner import CatchReplanner, PlannedMovement, replan_config_for
 
 LEAD_IN = 0.5
 """As the study: the first posture is held this long (s) before the movement starts."""
@@ -78,9 +78,7 @@ def _runner(config, sampler=None, component=None):
     if key not in _RUNNERS:
         replanner = None
         if sampler is not None:
-            replanner = CatchReplanner(sampler.sampler_of(component), ReplanConfig(
-                position_noise=config.ball_sensor.position_noise, velocity_noise=config.ball_sensor.velocity_noise,
-                **REPLAN))
+            replanner = CatchReplanner(sampler.sampler_of(component), replan_config_for(config, **REPLAN))
         _RUNNERS[key] = EpisodeRunner(config, replanner=replanner)
     return _RUNNERS[key]
 

@@ -12,6 +12,7 @@ from pydrake.systems.controllers import InverseDynamicsController
 from pydrake.systems.framework import Diagram, DiagramBuilder, System
 from pydrake.systems.primitives import Adder, MatrixGain, Saturation, VectorLogSink
 
+from balero.sim.ball_estimator import BallStateEstimator
 from balero.sim.ball_sensor import BallSensor
 from balero.sim.catch_detector import CatchDetector
 from balero.sim.config import TORQUE_LIMITS, BaleroConfig
@@ -34,7 +35,8 @@ class BaleroDiagram:
             "correction" (if any), "torque_adder" (if correction), "torque_saturation" (if saturating),
             "ball_position", "catch_detector", "log_<signal>" for each of ``LOGGED_SIGNALS``,
             "meshcat_visualizer" / "string_visualizer" with a Meshcat, "ball_state" and "ball_sensor" with a source
-            that observes the ball (a ``CatchReplanner``), "ball_push" with ``config.ball_push``.
+            that observes the ball (a ``CatchReplanner``), and "ball_estimator" if that sensor is not ideal,
+            "ball_push" with ``config.ball_push``.
         scene: the scene's handles (plant, model instances, string joints).
         control_plant: the controller's arm + cup plant.
         source: the template source (as given, when ``template`` was a source system of its own).
@@ -93,7 +95,9 @@ def MakeBaleroDiagram(config: BaleroConfig | None = None, template=None, *, corr
         plant --arm state--> controller, correction, catch_detector            ^
         plant --string state--> ball_position --> correction ------------------+
                                               \\--> catch_detector
-        plant --string state--> ball_state --> ball_sensor --> template_source  (a re-planning source only)
+        plant --string state--> ball_state --> ball_sensor [--> ball_estimator] --> template_source
+                                                                    (a re-planning source only; the estimator
+                                                                     with a sensor that is not ideal)
         plant --arm state--> template_source                                    (a re-planning source only)
         ball_push --> plant's applied spatial force                              (with config.ball_push)
 
@@ -104,7 +108,8 @@ def MakeBaleroDiagram(config: BaleroConfig | None = None, template=None, *, corr
             Any other System with ``get_desired_state_output_port()`` (14) and
             ``get_desired_acceleration_output_port()`` (7) is wired in as given; one that also has
             ``get_observed_ball_state_input_port()`` (a ``balero.sim.replanner.CatchReplanner``) gets the ball
-            through a ``BallSensor`` of ``config.ball_sensor`` and the arm's state.
+            through a ``BallSensor`` of ``config.ball_sensor`` (and a ``BallStateEstimator``, unless the sensor
+            is ideal) and the arm's state.
         correction: include the Jacobian-transpose correction. Default True.
         meshcat: draw live in this Meshcat (and allow recording). Default None (no visualisation).
         seed: seeds a learned template's sample. Default 0.
@@ -150,8 +155,16 @@ def MakeBaleroDiagram(config: BaleroConfig | None = None, template=None, *, corr
         builder.Connect(string_state, ball_state.get_input_port())
         sensor = builder.AddNamedSystem("ball_sensor", BallSensor(config.ball_sensor))
         builder.Connect(ball_state.get_output_port(), sensor.get_ball_state_input_port())
-        builder.Connect(sensor.get_observed_ball_state_output_port(), source.get_observed_ball_state_input_port())
-        builder.Connect(sensor.get_capture_time_output_port(), source.get_capture_time_input_port())
+        seen, seen_at = sensor.get_observed_ball_state_output_port(), sensor.get_capture_time_output_port()
+        if not config.ball_sensor.is_ideal:
+            # a real sensor's frames are fused into one estimate before anything acts on them
+            estimator = builder.AddNamedSystem("ball_estimator", BallStateEstimator(1.0 / config.ball_sensor.frame_rate))
+            builder.Connect(seen, estimator.get_observed_ball_state_input_port())
+            builder.Connect(seen_at, estimator.get_capture_time_input_port())
+            builder.Connect(arm_state, estimator.get_arm_state_input_port())
+            seen, seen_at = estimator.get_estimated_ball_state_output_port(), estimator.get_estimate_time_output_port()
+        builder.Connect(seen, source.get_observed_ball_state_input_port())
+        builder.Connect(seen_at, source.get_capture_time_input_port())
         builder.Connect(arm_state, source.get_arm_state_input_port())
     if config.ball_push is not None:
         push = builder.AddNamedSystem("ball_push", BallPush(plant.GetBodyByName("ball"), config.ball_push))

@@ -29,6 +29,16 @@ class PlannedMovement:
     start_time: float = 0.0
 
 
+def replan_config_for(config, **settings) -> ReplanConfig:
+    """The re-planner's settings for a world ``config`` (a ``BaleroConfig``): ``settings`` over the defaults, with
+    the noise of what the re-planner will see, the ``BallStateEstimator``'s estimate of ``config.ball_sensor``."""
+    from balero.sim.ball_estimator import DEFAULT_GAIN, estimate_noise
+
+    sensor = config.ball_sensor
+    return ReplanConfig(**{"position_noise": estimate_noise(sensor.position_noise, DEFAULT_GAIN),
+                           "velocity_noise": estimate_noise(sensor.velocity_noise, DEFAULT_GAIN), **settings})
+
+
 class _PlanValue:
     """The plan in the context's abstract state; plans are immutable, so a context's clone shares them."""
 
