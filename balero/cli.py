@@ -186,6 +186,14 @@ def build_parser() -> argparse.ArgumentParser:
                       help="search the template's movements for one the ball's forward model predicts to catch "
                            "(balero.conditioning) and execute that")
     ex.add_argument("--no-correction", action="store_true", help="switch the Jacobian-transpose correction off")
+    ex.add_argument("--replan", action="store_true",
+                    help="re-plan the movement's catch from the ball it sees while it moves (balero.replanning): "
+                         "the catch-conditioned movement with --catch-conditioned, the noise-free mean with --mean, "
+                         "else one drawn the paper's way (h_1 and the state noise)")
+    ex.add_argument("--noisy-sensor", action="store_true",
+                    help="with --replan: see the ball 4 mm and 0.05 m/s off, 25 ms late, at 100 Hz")
+    ex.add_argument("--arm-mass-scale", type=_positive_float, default=1.0, metavar="S",
+                    help="the controller's model of the arm has its link masses times S (default: %(default)s)")
     ex.add_argument("--meshcat", action="store_true", help="visualise live in Meshcat (prints the URL)")
     ex.add_argument("--record", metavar="FILE.html", help="save a standalone Meshcat HTML replay")
     ex.set_defaults(func=_cmd_execute)
@@ -374,6 +382,10 @@ def _cmd_execute(args) -> int:
         from balero.sim.meshcat_tools import check_replay_target
 
         check_replay_target(args.record)  # before the episode: never over someone else's file
+    if args.noisy_sensor and not args.replan:
+        return _fail("--noisy-sensor is how the re-planner sees the ball: give --replan too")
+    if args.replan:
+        return _execute_replanned(args, library)
     if args.catch_conditioned:
         from balero.conditioning import sample_catching
 
@@ -392,8 +404,11 @@ def _cmd_execute(args) -> int:
 
         meshcat = StartMeshcat()
         print(f"Meshcat: {meshcat.web_url()}")
+    from balero.sim import BaleroConfig
+
     result = simulate_episode((times, x[0]), correction=not args.no_correction, meshcat=meshcat,
-                              record=args.record, seed=args.seed)
+                              record=args.record, seed=args.seed,
+                              config=BaleroConfig(control_mass_scale=args.arm_mass_scale))
     print(f"template {args.template}: {'CAUGHT' if result.caught else 'missed'}"
           + (f" at {result.catch_time:.2f} s" if result.caught else "")
           + f"; closest ball-cup distance {100 * result.min_ball_cup_distance:.1f} cm, "
@@ -411,6 +426,61 @@ def _cmd_execute(args) -> int:
         set_caption(args.record, replay_caption(result, template=args.template,
                                                 generation=how + (", correction off" if args.no_correction else ""),
                                                 recognition=recognised))
+        print(f"replay saved to {args.record}")
+    return 0
+
+
+def _execute_replanned(args, library) -> int:
+    """``balero execute --replan``: the movement as a plan that a CatchReplanner re-plans from the ball it sees."""
+    import numpy as np
+
+    from balero.conditioning import TemplateCatchSampler
+    from balero.sim import BaleroConfig
+    from balero.sim.ball_sensor import BallSensorConfig
+    from balero.sim.episode import EpisodeRunner
+    from balero.sim.replanner import CatchReplanner, PlannedMovement, replan_config_for
+
+    sampler = TemplateCatchSampler(library.model, args.template, sample_rate=library.sample_rate)
+    if args.catch_conditioned:
+        (found,) = sampler.sample_many([args.seed])
+        component, base, eps = found.component, found.base, found.eps
+        how = "catch-conditioned sample"
+        print(f"template {args.template}: {'a catch predicted' if found.predicted_catch else 'no catch predicted'} "
+              f"after {found.rollouts} forward-model rollouts (|eps| = {found.eps_norm:.1f})")
+    elif args.mean:
+        component = int(sampler.components[int(np.argmax(sampler.probabilities))])
+        _, base, eps = sampler.sampler_of(component).noise_free_mean()
+        how = "noise-free mean"
+    else:
+        ((component, _, base, eps),) = sampler.paper_draws([args.seed])
+        how = f"drawn the paper's way (seed {args.seed})"
+    sensor = (BallSensorConfig(position_noise=0.004, velocity_noise=0.05, latency=0.025, frame_rate=100.0)
+              if args.noisy_sensor else BallSensorConfig.ideal())
+    config = BaleroConfig(ball_sensor=sensor, control_mass_scale=args.arm_mass_scale)
+    meshcat = None
+    if args.meshcat or args.record:
+        from pydrake.geometry import StartMeshcat
+
+        meshcat = StartMeshcat()
+        print(f"Meshcat: {meshcat.web_url()}")
+    replanner = CatchReplanner(sampler.sampler_of(component), replan_config_for(config))
+    runner = EpisodeRunner(config, correction=not args.no_correction, meshcat=meshcat, replanner=replanner)
+    if meshcat is not None:
+        runner.simulator.set_target_realtime_rate(0.0 if args.record else 1.0)
+    result = runner.run(PlannedMovement(base, eps, 0.5), seed=args.seed, record=args.record,
+                        realtime_rate=0.0 if args.record or meshcat is None else 1.0)
+    r = result.replan
+    print(f"template {args.template}: {'CAUGHT' if result.caught else 'missed'}"
+          + (f" at {result.catch_time:.2f} s" if result.caught else "")
+          + f"; closest ball-cup distance {100 * result.min_ball_cup_distance:.1f} cm; re-planned {r['changes']} of "
+            f"{r['updates']} updates, |eps| {r['eps_norm_initial']:.2f} -> {r['eps_norm_final']:.2f}, angles moved "
+            f"{r['angle_change_rms']:.3f} rad RMS, slowest update {1e3 * r['update_seconds_max']:.0f} ms; "
+            f"{'noisy' if args.noisy_sensor else 'ideal'} sensor, arm model masses x{args.arm_mass_scale:g}")
+    if args.record:
+        from balero.sim.meshcat_tools import replay_caption, set_caption
+
+        set_caption(args.record, replay_caption(result, template=args.template, generation=how + ", re-planned"
+                                                + (", correction off" if args.no_correction else "")))
         print(f"replay saved to {args.record}")
     return 0
 

@@ -310,6 +310,12 @@ class CatchConditionedSampler:
                                    attempts=attempts, rollouts=rollouts, noise_scale=noise_scale, base=X0,
                                    eps=eps.copy())
 
+    def noise_free_mean(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The component's noise-free mean movement split as :meth:`paper_draw` splits a draw: (movement, base,
+        eps), with eps = 0 and base = movement."""
+        X0 = self._base(np.random.default_rng(0), 0.0)
+        return X0, X0, np.zeros(self.hidden_dim)
+
     def paper_draw(self, random_state=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """A movement drawn the paper's way (h_1 and the state noise from their distributions, no observation
         noise, as conditioning leaves it out), split by the linear structure.

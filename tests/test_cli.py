@@ -75,6 +75,13 @@ def test_execute_a_catch_conditioned_movement(tmp_path, capsys):
     assert "a catch predicted" in out and "CAUGHT" in out
     with pytest.raises(SystemExit):  # a mean movement cannot also be conditioned
         main(["execute", str(tmp_path / "lib"), "--template", "0", "--catch-conditioned", "--mean"])
+    # re-planned from the ball it sees, through a noisy sensor, with a wrong model of the arm
+    assert main(["execute", str(tmp_path / "lib"), "--template", "0", "--catch-conditioned", "--replan",
+                 "--noisy-sensor", "--arm-mass-scale", "1.05"]) == 0
+    out = capsys.readouterr().out
+    assert "re-planned" in out and "noisy sensor" in out and "x1.05" in out and "|eps|" in out
+    assert main(["execute", str(tmp_path / "lib"), "--template", "0", "--noisy-sensor"]) == 2
+    assert "give --replan" in capsys.readouterr().err
 
 
 def test_learn_can_start_from_the_datasets_labels(tmp_path, capsys):

@@ -72,10 +72,25 @@ def test_report_has_every_promised_field(tiny_report):
         assert 0.0 <= cond["predicted_catch_rate"] <= 1.0 and cond["forward_rollouts_median"] > 0
         if cond["predicted_catch_rate"] < 1.0 and t["catch_rate_with_correction"] < 0.8:
             assert "predicted to catch" in t["diagnosis"]
+        # the same draws open loop and re-planned, in each world, and the paper's draws re-planned
+        replanning = t["replanning"]
+        assert replanning["n_rollouts"] == 2 and replanning["paper"]["n_rollouts"] == 2
+        for rate in (replanning["open_loop_catch_rate"], replanning["replanned_catch_rate"],
+                     replanning["replanned_without_correction_catch_rate"],
+                     replanning["noisy_sensor_wrong_arm"]["replanned_catch_rate"],
+                     replanning["push"]["open_loop_catch_rate"], replanning["paper"]["replanned_catch_rate"]):
+            assert 0.0 <= rate <= 1.0
+        # the open-loop episodes of the study's own conditioned movements are the same episodes
+        assert replanning["open_loop_catch_rate"] == t["catch_rate_with_correction"]
+        if replanning["refused"] < 2:
+            assert replanning["eps_norm_prior_median"] == pytest.approx(np.sqrt(4 - 2 / 3))
+            assert replanning["eps_norm_replanned_median"] > 0 and replanning["update_seconds_max"] > 0
     assert report["generation"] == "catch-conditioned"
+    assert 0.0 <= report["replanning"]["replanned_catch_rate_mean"] <= 1.0
+    assert "replanned_catch_rate_at_least_0.95" in report["bars"]
     assert 0.0 <= report["paper_sampling_catch_rate_with_correction_mean"] <= 1.0
     summary = (out / "summary.md").read_text()
-    assert "closest cm" in summary and "paper sampling" in summary
+    assert "closest cm" in summary and "paper sampling" in summary and "Re-planned from the ball seen" in summary
     assert {"load", "learn", "generate", "execute", "report", "total"} <= set(report["timings"])
 
 
@@ -186,12 +201,21 @@ def test_condition_movements_is_reproducible_and_accepts_list_options(tiny_repor
 
     _, out = tiny_report
     options = {"noise_scales": [1.0], "max_generations": 2, "popsize": 6}
-    a, infos = condition_movements(out / "library", 1, 2, seed=3, options=options, jobs=1, progress=False)
-    b, _ = condition_movements(out / "library", 1, 2, seed=3, options=options, jobs=1, progress=False)
+    a, infos, plans = condition_movements(out / "library", 1, 2, seed=3, options=options, jobs=1, progress=False)
+    b, _, _ = condition_movements(out / "library", 1, 2, seed=3, options=options, jobs=1, progress=False)
     assert len(a) == 1 and len(a[0]) == 2 and a[0][0].shape[1] == 14
     np.testing.assert_array_equal(a[0][0], b[0][0])
     assert not np.array_equal(a[0][0], a[0][1])
     assert all(i["noise_scale"] == 1.0 and i["rollouts"] > 0 for i in infos[0])
+    # what a re-planner starts from is the same movement, split by its linear structure
+    from balero.conditioning import TemplateCatchSampler
+    from balero.library import TemplateLibrary
+
+    library = TemplateLibrary.load(out / "library")
+    sampler = TemplateCatchSampler(library.model, 0, sample_rate=library.sample_rate)
+    for movement, plan in zip(a[0], plans[0]):
+        G = sampler.sampler_of(plan["component"]).G
+        np.testing.assert_allclose(plan["base"] + np.einsum("h,htv->tv", plan["eps"], G), movement, atol=1e-9)
 
 
 def test_the_summary_marks_the_kept_restart_and_its_time():

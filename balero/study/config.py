@@ -66,6 +66,11 @@ class StudyConfig:
         catch_conditioning: condition the executed movements on a catch predicted by the internal forward model
             (``balero.conditioning``); False executes only the paper's plain samples.
         conditioning: keyword arguments for ``balero.conditioning.ConditioningConfig``.
+        replanning: also execute every catch-conditioned movement re-planned from the ball it sees
+            (``balero.replanning``), beside open loop on the same draws, in the worlds of
+            ``balero.study.replanning.WORLDS`` and without the correction, and as many of the paper's samples
+            re-planned (only with ``catch_conditioning``).
+        replan: keyword arguments for ``balero.replanning.ReplanConfig``.
         n_member_replays: member recordings per template replayed on the arm (diagnosis).
         lead_in: the arm holds a movement's first posture this long before the movement starts (s). The
             recordings begin only 0.1-0.3 s before movement onset; started from rest that late, the hanging ball
@@ -94,6 +99,8 @@ class StudyConfig:
     n_rollouts: int = 10
     catch_conditioning: bool = True
     conditioning: dict = field(default_factory=dict)
+    replanning: bool = True
+    replan: dict = field(default_factory=dict)
     n_member_replays: int = 2
     lead_in: float = 0.5
     seed: int = 0

@@ -13,8 +13,13 @@ def run_episode(task):
     """One episode (a worker of ``execute``) of a 14-dim joint trajectory. Returns the result fields as plain values.
 
     ``task`` is ``(times, x, correction, seed, record)``, optionally followed by the keyword arguments of
-    ``balero.sim.meshcat_tools.replay_caption`` (template, generation) for the caption of the replay at ``record``.
+    ``balero.sim.meshcat_tools.replay_caption`` (template, generation) for the caption of the replay at ``record``;
+    or a dict, a re-planning task (``balero.study.replanning.run_replan_episode``).
     """
+    if isinstance(task, dict):
+        from balero.study.replanning import run_replan_episode
+
+        return run_replan_episode(task)
     from balero.sim import simulate_episode
     from balero.sim.reference_checks import ImplausibleReferenceError
 

@@ -67,7 +67,8 @@ def _condition_task(task):
     seconds = (time.perf_counter() - t0) / len(seeds)  # searched together: the time is shared evenly
     names = ("predicted_catch", "predicted_entry_time", "predicted_miss_distance", "eps_norm", "eps0_norm", "attempts",
              "rollouts", "noise_scale")
-    return [(m.movement, {**{name: getattr(m, name) for name in names}, "seconds": seconds}) for m in found]
+    return [(m.movement, {**{name: getattr(m, name) for name in names}, "seconds": seconds},
+             {"component": m.component, "base": m.base, "eps": m.eps}) for m in found]
 
 
 def conditioning_config(options):
@@ -84,9 +85,10 @@ def condition_movements(library_dir, n_templates, n, seed, *, options=None, jobs
     (or on the active joblib backend, :mod:`balero.parallel`).
 
     Returns:
-        (movements, infos): per template a list of ``n`` (T, 14) arrays and a list of ``n`` dicts (predicted
+        (movements, infos, plans): per template a list of ``n`` (T, 14) arrays, a list of ``n`` dicts (predicted
         catch, entry time, miss distance, |eps|, attempts, rollouts, seconds: the wall time of the searches run
-        together, :data:`SEARCHES_TOGETHER` at a time, shared evenly among them).
+        together, :data:`SEARCHES_TOGETHER` at a time, shared evenly among them), and a list of ``n`` dicts of
+        what a re-planner starts from (component, base X_0 (T, 14), eps (H,); ``balero.replanning``).
     """
     fingerprint = _library_fingerprint(library_dir)
     seeds = np.random.SeedSequence([seed, 1]).spawn(n_templates)
@@ -100,4 +102,5 @@ def condition_movements(library_dir, n_templates, n, seed, *, options=None, jobs
     flat = [found for batch in results for found in batch]  # tasks are in template order, n movements each
     movements = [[flat[k * n + i][0] for i in range(n)] for k in range(n_templates)]
     infos = [[flat[k * n + i][1] for i in range(n)] for k in range(n_templates)]
-    return movements, infos
+    plans = [[flat[k * n + i][2] for i in range(n)] for k in range(n_templates)]
+    return movements, infos, plans

@@ -17,6 +17,7 @@ from balero.study.diagnosis import diagnose
 from balero.study.episodes import execute
 from balero.study.learning import learn_library
 from balero.study.movements import condition_movements, conditioning_config, generate_movements
+from balero.study.replanning import replanning_summary
 from balero.study.report import (
     REPORT_FORMAT,
     REPORT_VERSION,
@@ -25,6 +26,7 @@ from balero.study.report import (
     conditioning_summary,
     pass_bars,
     plain_config,
+    replanning_means,
     summary_markdown,
     write_figures,
     write_text,
@@ -59,6 +61,10 @@ class Generated:
         recognition_plain: the same for ``paper``.
         resemblances: ``balero.evaluation.resemblance`` of ``executed`` to the demonstrations.
         spreads: ``balero.evaluation.spread`` of ``paper`` against the members (None for a template without).
+        plans: per template, what a re-planner starts each catch-conditioned movement from (component, base,
+            eps; ``condition_movements``), or None without conditioning.
+        paper_plans: per template, movements drawn the paper's way split the same way, for re-planning
+            (``balero.study.replanning.paper_plans``), or None without re-planning.
     """
 
     paper: list
@@ -69,15 +75,26 @@ class Generated:
     recognition_plain: list
     resemblances: list
     spreads: list
+    plans: list | None = None
+    paper_plans: list | None = None
 
 
 @dataclass
 class Executed:
     """The execution stage's result: ``results[i]`` (a ``run_episode`` dict) is the episode of ``index[i]``, a
-    (template, kind, correction) triple with kind one of "sample", "paper", "mean", "member"."""
+    (template, kind, correction) triple with kind one of "sample", "paper", "mean", "member"; ``replan_results[i]``
+    the re-planning episode of ``replan_index[i]``, a (template, kind, world, replanned, correction) tuple
+    (``balero.study.replanning.replan_tasks``)."""
 
     index: list
     results: list
+    replan_index: list = None
+    replan_results: list = None
+
+    def pick_replanned(self, template, kind, world, replanned, correction) -> list:
+        """The results of one template's re-planning episodes of that kind, world, re-planning and correction."""
+        key = (template, kind, world, replanned, correction)
+        return [r for i, r in zip(self.replan_index or [], self.replan_results or []) if i == key]
 
     def pick(self, template, kind, correction=None) -> list:
         """The results of one template's episodes of ``kind`` (with ``correction`` if given)."""
@@ -127,12 +144,16 @@ def generate_stage(config: StudyConfig, dataset, learned: Learned, out: Path) ->
         g, m = generate_movements(library, k, config.n_rollouts, int(rng_seeds[k].generate_state(1)[0]))
         paper.append(g)
         means.append(m)
-    conditioning = None
+    conditioning = plans = paper_plans = None
     executed = paper
     if config.catch_conditioning:
-        executed, conditioning = condition_movements(out / "library", n_templates, config.n_rollouts, config.seed,
-                                                     options=config.conditioning, jobs=config.jobs,
-                                                     progress=config.progress)
+        executed, conditioning, plans = condition_movements(out / "library", n_templates, config.n_rollouts,
+                                                            config.seed, options=config.conditioning,
+                                                            jobs=config.jobs, progress=config.progress)
+        if config.replanning:
+            from balero.study.replanning import paper_plans as draw_paper_plans
+
+            paper_plans = [draw_paper_plans(library, k, config.n_rollouts, config.seed) for k in range(n_templates)]
     scale = np.std(np.concatenate(dataset.sequences), axis=0)
     recognition, resemblances, recognition_plain = [], [], []
     for k in range(n_templates):
@@ -144,7 +165,7 @@ def generate_stage(config: StudyConfig, dataset, learned: Learned, out: Path) ->
                if library.members[k] else None for k in range(n_templates)]
     return Generated(paper=paper, means=means, executed=executed, conditioning=conditioning,
                      recognition=recognition, recognition_plain=recognition_plain, resemblances=resemblances,
-                     spreads=spreads)
+                     spreads=spreads, plans=plans, paper_plans=paper_plans)
 
 
 def _times_of(config: StudyConfig, library, x):
@@ -152,9 +173,12 @@ def _times_of(config: StudyConfig, library, x):
     return config.lead_in + np.arange(len(x)) * (1.0 / library.sample_rate)
 
 
-def execute_stage(config: StudyConfig, dataset, learned: Learned, generated: Generated) -> Executed:
+def execute_stage(config: StudyConfig, dataset, learned: Learned, generated: Generated,
+                  out: Path | None = None) -> Executed:
     """Every movement on the arm in Drake, with and without the correction: the executed ones, the paper's
-    samples too when conditioning, the noise-free means, and a few member recordings (with the correction)."""
+    samples too when conditioning, the noise-free means, and a few member recordings (with the correction); and,
+    when re-planning, the re-planning episodes of ``balero.study.replanning.replan_tasks`` (of the library saved
+    under ``out``)."""
     library = learned.library
     tasks, index = [], []
 
@@ -174,7 +198,22 @@ def execute_stage(config: StudyConfig, dataset, learned: Learned, generated: Gen
         # these miss, the recordings themselves are not precise enough to catch open loop (a diagnosis).
         for n in library.members[k][: config.n_member_replays]:
             add(k, "member", dataset.sequences[n], 0, corrections=(True,))
-    return Executed(index=index, results=execute(tasks, config.jobs, progress=config.progress))
+    replan_index = []
+    if generated.plans is not None and generated.paper_plans is not None:
+        from balero.study.movements import _library_fingerprint
+        from balero.study.replanning import replan_tasks
+
+        fingerprint = _library_fingerprint(out / "library")
+        for k in range(library.n_templates):
+            for kind, plans in (("conditioned", generated.plans[k]), ("paper", generated.paper_plans[k])):
+                more, more_index = replan_tasks(out / "library", fingerprint, k, plans, kind, config.lead_in,
+                                                config.replan, seed=0)
+                tasks += more
+                replan_index += more_index
+    results = execute(tasks, config.jobs, progress=config.progress)
+    n_plain = len(index)
+    return Executed(index=index, results=results[:n_plain], replan_index=replan_index,
+                    replan_results=results[n_plain:])
 
 
 def replay_stage(config: StudyConfig, learned: Learned, generated: Generated, out: Path) -> list[str]:
@@ -187,6 +226,9 @@ def replay_stage(config: StudyConfig, learned: Learned, generated: Generated, ou
     shown = [generated.executed[k][0] if config.catch_conditioning else generated.means[k]
              for k in range(n_templates)]
     label = "catch-conditioned sample" if config.catch_conditioning else "noise-free mean"
+    replanned = generated.plans is not None and generated.paper_plans is not None
+    if replanned:
+        label = "catch-conditioned sample, re-planned from the ball seen"
     from balero.sim.recognizer_system import recognition_caption, recognize_movement
 
     replay_tasks = []
@@ -195,11 +237,21 @@ def replay_stage(config: StudyConfig, learned: Learned, generated: Generated, ou
         # the caption names the template the recogniser (docs/math.md §17) sees in the movement as it unfolds
         recognised = recognition_caption(recognize_movement(library.model, shown[k]), library.sample_rate,
                                          start_time=float(times[0]))
-        replay_tasks.append((times, shown[k], True, 0, str(out / "replays" / f"template_{k}.html"),
-                             {"template": k, "generation": label, "recognition": recognised}))
+        path = str(out / "replays" / f"template_{k}.html")
+        caption = {"template": k, "generation": label, "recognition": recognised}
+        if replanned:
+            from balero.study.movements import _library_fingerprint
+            from balero.study.replanning import replan_tasks
+
+            tasks, _ = replan_tasks(out / "library", _library_fingerprint(out / "library"), k,
+                                    generated.plans[k][:1], "conditioned", config.lead_in, config.replan, seed=0)
+            task = next(t for t in tasks if t["replanned"] and t["world"] == "ideal" and t["correction"])
+            replay_tasks.append({**task, "record": path, "caption": caption})
+        else:
+            replay_tasks.append((times, shown[k], True, 0, path, caption))
     (out / "replays").mkdir(exist_ok=True)
     execute(replay_tasks, config.jobs, progress=config.progress, desc="meshcat replays")
-    return [t[4] for t in replay_tasks]
+    return [t["record"] if isinstance(t, dict) else t[4] for t in replay_tasks]
 
 
 def _template_entry(k, config: StudyConfig, dataset, learned: Learned, generated: Generated, executed: Executed,
@@ -251,6 +303,8 @@ def _template_entry(k, config: StudyConfig, dataset, learned: Learned, generated
             "closest_ball_cup_distance_median_m": closest_distance(paper_with),
         },
         "conditioning": conditioning_summary(conditioning, with_c) if conditioning else None,
+        "replanning": (replanning_summary(executed.pick_replanned, k, int(np.size(generated.plans[k][0]["eps"])))
+                       if executed.replan_index else None),
         "diagnosis": diagnose(with_c, mean_with, members, rate_with, spread, conditioning=conditioning),
         "replay": os.path.relpath(replay_files[k], out) if replay_files else None,
     }
@@ -296,6 +350,7 @@ def report_stage(config: StudyConfig, dataset, learned: Learned, generated: Gene
         "paper_sampling_catch_rate_without_correction_mean": float(np.mean(
             [t["paper_sampling"]["catch_rate_without_correction"] for t in templates])),
         "recognition_rate_mean": float(np.mean(generated.recognition)),
+        "replanning": replanning_means(templates),
         "figures": {k: os.path.relpath(v, out) for k, v in figures.items()},
         "timings": timings,
     }
@@ -336,7 +391,7 @@ def run_study(config: StudyConfig, dataset=None) -> dict:
     with _timed(timings, "generate"):
         generated = generate_stage(config, dataset, learned, out)
     with _timed(timings, "execute"):
-        executed = execute_stage(config, dataset, learned, generated)
+        executed = execute_stage(config, dataset, learned, generated, out)
     with _timed(timings, "replays"):
         replay_files = replay_stage(config, learned, generated, out)
     report = report_stage(config, dataset, learned, generated, executed, replay_files, out, timings)

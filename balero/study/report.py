@@ -37,6 +37,39 @@ def conditioning_summary(infos, rollouts_with):
     }
 
 
+def replanning_means(templates):
+    """Means over templates of the re-planning figures (``balero.study.replanning.replanning_summary``), or None
+    without re-planning."""
+    entries = [t["replanning"] for t in templates if t.get("replanning")]
+    if not entries:
+        return None
+
+    def mean(*keys):
+        values = []
+        for e in entries:
+            for key in keys:
+                e = e[key]
+            values.append(e)
+        return float(np.nanmean(values)) if np.isfinite(values).any() else float("nan")
+
+    return {
+        "open_loop_catch_rate_mean": mean("open_loop_catch_rate"),
+        "replanned_catch_rate_mean": mean("replanned_catch_rate"),
+        "replanned_without_correction_catch_rate_mean": mean("replanned_without_correction_catch_rate"),
+        "noisy_sensor_wrong_arm_open_loop_catch_rate_mean": mean("noisy_sensor_wrong_arm", "open_loop_catch_rate"),
+        "noisy_sensor_wrong_arm_replanned_catch_rate_mean": mean("noisy_sensor_wrong_arm", "replanned_catch_rate"),
+        "push_open_loop_catch_rate_mean": mean("push", "open_loop_catch_rate"),
+        "push_replanned_catch_rate_mean": mean("push", "replanned_catch_rate"),
+        "paper_open_loop_catch_rate_mean": mean("paper", "open_loop_catch_rate"),
+        "paper_replanned_catch_rate_mean": mean("paper", "replanned_catch_rate"),
+        # how typical the re-planned movements stay: the median over templates of their median |eps| against
+        # a prior draw's
+        "eps_norm_replanned_to_prior": float(np.nanmedian([e["eps_norm_replanned_median"] / e["eps_norm_prior_median"]
+                                                           for e in entries])),
+        "update_seconds_max": float(np.nanmax([e["update_seconds_max"] for e in entries])),
+    }
+
+
 def pass_bars(report):
     """The issue's pass bars, evaluated on this run (those about the styles only when there are labels)."""
     labelled = report["n_styles"] is not None
@@ -47,6 +80,18 @@ def pass_bars(report):
         # a tolerance for the float mean: 88 catches of 110 rollouts is 0.8, summed as 0.7999999999999999
         "catch_rate_with_correction_at_least_0.8": report["catch_rate_with_correction_mean"] >= 0.8 - 1e-9,
         "total_time_at_most_30_min": report["timings"]["total"] <= 1800,
+        **(replanning_bars(report["replanning"]) if report.get("replanning") else {}),
+    }
+
+
+def replanning_bars(means):
+    """Issue 23's bars on the re-planned movements (the real-time bars are measured by benchmarks/bench_replan.py)."""
+    return {
+        "replanned_catch_rate_at_least_0.95": means["replanned_catch_rate_mean"] >= 0.95 - 1e-9,
+        "replanned_noisy_sensor_wrong_arm_at_least_0.85":
+            means["noisy_sensor_wrong_arm_replanned_catch_rate_mean"] >= 0.85 - 1e-9,
+        "paper_samples_replanned_at_least_0.5": means["paper_replanned_catch_rate_mean"] >= 0.5 - 1e-9,
+        "replanned_eps_norm_within_20_percent_of_prior": abs(means["eps_norm_replanned_to_prior"] - 1.0) <= 0.2,
     }
 
 
@@ -161,6 +206,7 @@ def summary_markdown(report, confusion_table) -> str:
         "",
         "![recognition](figures/recognition.png)",
         "",
+        *replanning_table(report),
         "## Bars",
         "",
         *[f"- {name}: {'PASS' if ok else 'FAIL'}" for name, ok in report["bars"].items()],
@@ -172,6 +218,45 @@ def summary_markdown(report, confusion_table) -> str:
         "",
     ]
     return "\n".join(lines)
+
+
+def replanning_table(report) -> list[str]:
+    """The summary's section on re-planned movements; [] without re-planning."""
+    if not report.get("replanning"):
+        return []
+    m = report["replanning"]
+    lines = ["## Re-planned from the ball seen", "",
+             "Each catch-conditioned movement executed open loop and re-planned from the ball it sees "
+             "(`balero.replanning`, docs/conditioning.md §5) on the same draw: ideal sensor; a sensor 4 mm and "
+             "0.05 m/s off, 25 ms late at 100 Hz, with the controller's link masses 5 % heavy; a push of 0.006 N s on "
+             "the ball halfway through; and re-planned without the correction. Then as many movements drawn the "
+             "paper's way, open loop and re-planned. |eps|: median whitened norm, re-planned / planned / a prior "
+             "draw's; change: median RMS change of the planned angles.", "",
+             "| template | open loop | re-planned | w/o correction | noisy+wrong arm open / re-planned | "
+             "push open / re-planned | paper open / re-planned | abs(eps) | change rad | slowest update ms |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
+    for t in report["templates"]:
+        r = t.get("replanning")
+        if not r:
+            continue
+        lines.append(
+            f"| T{t['template']} | {r['open_loop_catch_rate']:.2f} | {r['replanned_catch_rate']:.2f} | "
+            f"{r['replanned_without_correction_catch_rate']:.2f} | "
+            f"{r['noisy_sensor_wrong_arm']['open_loop_catch_rate']:.2f} / "
+            f"{r['noisy_sensor_wrong_arm']['replanned_catch_rate']:.2f} | {r['push']['open_loop_catch_rate']:.2f} / "
+            f"{r['push']['replanned_catch_rate']:.2f} | {r['paper']['open_loop_catch_rate']:.2f} / "
+            f"{r['paper']['replanned_catch_rate']:.2f} | {r['eps_norm_replanned_median']:.2f} / "
+            f"{r['eps_norm_planned_median']:.2f} / {r['eps_norm_prior_median']:.2f} | "
+            f"{r['angle_change_rms_median']:.3f} | {1e3 * r['update_seconds_max']:.0f} |")
+    lines += ["", f"Means over templates: open loop **{m['open_loop_catch_rate_mean']:.2f}**, re-planned "
+              f"**{m['replanned_catch_rate_mean']:.2f}** (without the correction "
+              f"{m['replanned_without_correction_catch_rate_mean']:.2f}); noisy sensor and wrong arm "
+              f"{m['noisy_sensor_wrong_arm_open_loop_catch_rate_mean']:.2f} / "
+              f"**{m['noisy_sensor_wrong_arm_replanned_catch_rate_mean']:.2f}**; push "
+              f"{m['push_open_loop_catch_rate_mean']:.2f} / {m['push_replanned_catch_rate_mean']:.2f}; the paper's "
+              f"samples {m['paper_open_loop_catch_rate_mean']:.2f} / **{m['paper_replanned_catch_rate_mean']:.2f}**. "
+              f"Re-planned |eps| / a prior draw's: {m['eps_norm_replanned_to_prior']:.2f}.", ""]
+    return lines
 
 
 def restarts_table(restarts) -> list[str]:
