@@ -98,7 +98,7 @@ def test_outputs_are_written(tiny_report):
     report, out = tiny_report
     assert (out / "library" / "library.json").exists()
     summary = (out / "summary.md").read_text()
-    assert summary.count("\n| T") == report["n_templates"]
+    assert summary.count("\n| T") == 2 * report["n_templates"]  # the templates' table, and the re-planning one
     restart_rows = [line for line in summary.splitlines() if line.startswith("| ") and line.endswith(" |")
                     and line.split("|")[1].strip().strip("*") in {"3", "4"}]
     assert len(restart_rows) == 2 and sum("**" in row for row in restart_rows) == 1
@@ -108,8 +108,9 @@ def test_outputs_are_written(tiny_report):
         replay = out / t["replay"]
         page = replay.read_text()
         assert replay.stat().st_size > 100_000 and "animation" in page.lower()
-        # captioned with what it shows (the outcome in the caption is the replayed episode's own)
-        assert f"template {t['template']}, catch-conditioned sample: " in page and "correction active" in page
+        # captioned with what it shows, the re-planned movement (the outcome is the replayed episode's own)
+        assert f"template {t['template']}, catch-conditioned sample, re-planned from the ball seen: " in page
+        assert "correction active" in page
 
 
 def test_a_saved_library_reproduces_the_study_labels(tiny_report):

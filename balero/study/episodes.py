@@ -3,10 +3,7 @@
 from __future__ import annotations
 
 from balero.parallel import parallel_map
-
-
-_RESULT_FIELDS = ("duration", "caught", "catch_time", "min_ball_cup_distance", "max_tracking_error", "max_torque",
-                  "correction_active_time", "correction_peak_torque", "realtime_factor")
+from balero.study.worker import FAILED_EPISODE, RESULT_FIELDS, worker_meshcat
 
 
 def run_episode(task):
@@ -26,7 +23,7 @@ def run_episode(task):
     times, x, correction, seed, record, *caption = task
     try:
         result = simulate_episode((times, x), correction=correction, seed=seed, record=record,
-                                  meshcat=_worker_meshcat() if record else None)
+                                  meshcat=worker_meshcat() if record else None)
         if record and caption:
             from balero.sim.meshcat_tools import replay_caption, set_caption
 
@@ -35,27 +32,10 @@ def run_episode(task):
         # A generated movement can be violent enough for the contact solver to fail (e.g. SAP's "factorization
         # not ready"), or be refused at the door (past a joint limit): that movement did not catch; keep the
         # reason instead of losing the whole study.
-        return {**_FAILED_EPISODE, "error": str(err).splitlines()[0][:200]}
+        return {**FAILED_EPISODE, "error": str(err).splitlines()[0][:200]}
     from balero.library import to_jsonable
 
-    return {"error": None, **to_jsonable({name: getattr(result, name, None) for name in _RESULT_FIELDS})}
-
-
-_FAILED_EPISODE = {"duration": 0.0, "caught": False, "catch_time": float("nan"), "min_ball_cup_distance": float("nan"),
-                   "max_tracking_error": float("nan"), "max_torque": [float("nan")] * 7,
-                   "correction_active_time": 0.0, "correction_peak_torque": 0.0, "realtime_factor": float("nan")}
-
-_MESHCAT = None
-
-
-def _worker_meshcat():
-    global _MESHCAT  # one Meshcat server per worker process, reused for every replay it records
-    if _MESHCAT is None:
-        from pydrake.geometry import Meshcat
-
-        _MESHCAT = Meshcat()
-    _MESHCAT.Delete()
-    return _MESHCAT
+    return {"error": None, **to_jsonable({name: getattr(result, name, None) for name in RESULT_FIELDS})}
 
 
 def execute(tasks, jobs, *, progress=True, desc="executing"):

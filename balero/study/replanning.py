@@ -81,7 +81,7 @@ def run_replan_episode(task: dict) -> dict:
     from balero.library import to_jsonable
     from balero.sim.reference_checks import ImplausibleReferenceError
     from balero.sim.replanner import PlannedMovement
-    from balero.study.episodes import _FAILED_EPISODE, _RESULT_FIELDS
+    from balero.study.worker import FAILED_EPISODE, RESULT_FIELDS
 
     base, eps = np.asarray(task["base"]), np.asarray(task["eps"])
     sampler = _sampler(task["library_dir"], task["fingerprint"], task["template"]).sampler_of(task["component"])
@@ -89,9 +89,9 @@ def run_replan_episode(task: dict) -> dict:
     config = world_config(task["world"], duration, task["lead_in"])
     record = task.get("record")
     if record:
-        from balero.study.episodes import _worker_meshcat
+        from balero.study.worker import worker_meshcat
 
-        runner = _runner(task, config, meshcat=_worker_meshcat())
+        runner = _runner(task, config, meshcat=worker_meshcat())
     else:
         runner = _runner(task, config)
     try:
@@ -106,8 +106,8 @@ def run_replan_episode(task: dict) -> dict:
             times = task["lead_in"] + sampler.times
             result = runner.run((times, movement), seed=task["seed"])
     except (RuntimeError, ImplausibleReferenceError) as err:
-        return {**_FAILED_EPISODE, "replan": None, "error": str(err).splitlines()[0][:200]}
-    fields = to_jsonable({name: getattr(result, name, None) for name in _RESULT_FIELDS})
+        return {**FAILED_EPISODE, "replan": None, "error": str(err).splitlines()[0][:200]}
+    fields = to_jsonable({name: getattr(result, name, None) for name in RESULT_FIELDS})
     return {"error": None, **fields, "replan": to_jsonable(result.replan) if result.replan else None}
 
 
