@@ -2,7 +2,9 @@
 
 Public names
     Configuration and facts (``balero.sim.config``)
-        ``BaleroConfig``            frozen dataclass: time step, contact, string, gains, correction, catch, settle.
+        ``BaleroConfig``            frozen dataclass: time step, contact, string, gains, correction, catch, settle;
+                                    and the perturbations: ``ball_sensor``, ``control_mass_scale`` (a wrong arm
+                                    model in the controller), ``ball_push``.
         ``JOINT_NAMES``             ("sfe", "saa", "hr", "eb", "wr", "wfe", "waa"): shoulder flexion-extension,
                                     shoulder abduction-adduction, humeral rotation, elbow flexion, wrist
                                     pronation-supination, wrist flexion-extension, wrist radial-ulnar deviation.
@@ -30,6 +32,15 @@ Public names
                                             watched movement belongs to, updated at the recording rate
                                             (``recognition_caption`` names it in a replay caption).
         ``StringVisualizer``                draws the string in Meshcat.
+        ``replanner.CatchReplanner``        observed_ball_state, capture_time, arm_state -> desired_state,
+                                            desired_acceleration: a template movement that re-plans its catch from
+                                            the ball it sees every 0.1 s (docs/conditioning.md §5); episodes take a
+                                            ``replanner.PlannedMovement``.
+        ``ball_sensor.BallSensor``          ball_state -> observed_ball_state, capture_time: frames at a rate, late,
+                                            with noise (``BallSensorConfig``; ``.ideal()`` is a wire).
+        ``ball_estimator.BallStateEstimator``  a sensor's frames fused into one estimate (forward model + alpha
+                                            filter), between a real sensor and the re-planner.
+        ``push.BallPush``                   a push on the ball (``BaleroConfig.ball_push``).
     Diagram and episodes
         ``MakeBaleroDiagram(config, template, *, correction, meshcat, seed, log, catch_detector) -> BaleroDiagram``
         ``simulate_episode(reference, *, config, correction, meshcat, record, seed, duration, realtime_rate)``

@@ -29,6 +29,8 @@ def world_config(world: str, movement_duration: float, lead_in: float):
     raise ValueError(f"unknown world {world!r}; one of {WORLDS}")
 
 
+_MAX_RUNNERS = 8
+"""Episode runners a worker keeps built."""
 _CACHE: dict = {}
 """Per worker process: libraries and samplers by (library directory, fingerprint, template), runners by their
 settings too (see ``balero.study.movements._WORKER_CACHE`` for why the fingerprint)."""
@@ -65,6 +67,10 @@ def _runner(task, config, meshcat=None):
         runner = EpisodeRunner(config, correction=task["correction"], meshcat=meshcat, replanner=replanner)
         if meshcat is not None:
             return runner
+        # each runner holds a built diagram; a push's world differs per movement, so keep only the latest few
+        runners = [k for k in _CACHE if len(k) == 8]
+        for old in runners[:max(len(runners) - _MAX_RUNNERS + 1, 0)]:
+            del _CACHE[old]
         _CACHE[key] = runner
     return _CACHE[key]
 
