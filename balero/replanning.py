@@ -250,8 +250,15 @@ class CatchReplanningModel:
         sigma = math.sqrt(cfg.residual_noise ** 2 + cfg.position_noise ** 2 + (cfg.velocity_noise * ahead) ** 2
                           + (cfg.model_error_rate * ahead) ** 2)
         r0 = residuals[0]
-        # A catch predicted well centred, or centred within what the prediction can tell this far ahead, is kept.
-        if caught and pred.entry_offset[0] <= max(cfg.centring * pred.clearance, sigma):
+        # A catch predicted well centred, or centred within what the prediction can tell this far ahead, is kept;
+        # so is a near miss the sensor's noise alone could explain: a later, nearer view will tell.
+        noise = math.hypot(cfg.position_noise, cfg.velocity_noise * ahead)
+        near_miss = (noise > 0 and residuals[0, 2] == 0.0
+                     and float(np.linalg.norm(r0)) <= pred.clearance + 2.0 * noise)
+        if near_miss and not caught:
+            return finish(dataclasses.replace(plan, scan=None, confirmed=None, event_time=event_time), "kept",
+                          residual=float(np.linalg.norm(r0)), sigma=sigma, **fields)
+        if caught and pred.entry_offset[0] <= max(cfg.centring * pred.clearance, sigma, 2.0 * noise):
             well_centred = pred.entry_offset[0] <= cfg.centring * pred.clearance
             confirmed = (capture_time, pred.ball_path[0], float(pred.entry_time[0])) if well_centred else None
             return finish(dataclasses.replace(plan, scan=None, confirmed=confirmed, event_time=event_time), "kept",
