@@ -114,6 +114,11 @@ class ConditionedMovement:
         attempts: fresh draws used.
         noise_scale: the state-noise scale of the draw that was kept.
         rollouts: forward-model rollouts evaluated.
+        base: (T, V) X_0, the movement for eps = 0 with the kept draw's state noise: ``movement = base +
+            sum_j eps_j G_j`` (what a re-planner, ``balero.replanning``, changes eps of).
+        eps: (H,) the whitened initial state found.
+        component: the model component searched (set by :class:`TemplateCatchSampler`; None from a
+            :class:`CatchConditionedSampler` alone).
     """
 
     movement: np.ndarray
@@ -125,6 +130,9 @@ class ConditionedMovement:
     attempts: int
     rollouts: int
     noise_scale: float
+    base: np.ndarray | None = None
+    eps: np.ndarray | None = None
+    component: int | None = None
 
 
 def _limit_excess(Q: np.ndarray) -> np.ndarray:
@@ -200,8 +208,10 @@ class CatchConditionedSampler:
             noise = noise_scale * np.sqrt(p["var_H"]) * rng.standard_normal((self._steps, self.hidden_dim))
         return self._in_time(rollout(p["A"], p["B"], p["mu"], p["m1"], self._steps, noise)) * p["scale"] + p["mean"]
 
-    def _evaluate(self, batches: list[tuple[np.ndarray, np.ndarray]]) -> list[tuple]:
-        """Scores candidate batches [(Q0 (T, 7), E (P_i, H)), ...] of one or more searches in one forward-model run.
+    def _evaluate(self, batches: list[tuple]) -> list[tuple]:
+        """Scores candidate batches [(Q0 (T, 7), E (P_i, H)[, A0 (T, 7)]), ...] of one or more searches in one
+        forward-model run. Q0 are the smoothed angles of the base movement X_0; A0, when given, its raw angles,
+        which ``balero.sim`` checks against the joint limits too (``check_reference_samples``).
 
         Every candidate is computed exactly as it would be alone (its own tensordot; the kinematics and the
         forward model treat paths independently), so searching together changes no result, only the time: a
@@ -210,7 +220,7 @@ class CatchConditionedSampler:
         Returns:
             per batch, (cost (P_i,), predicted catch (P_i,), the forward model's Prediction of those paths).
         """
-        Q = np.concatenate([Q0[None] + np.tensordot(E, self.QG, axes=1) for Q0, E in batches])
+        Q = np.concatenate([batch[0][None] + np.tensordot(batch[1], self.QG, axes=1) for batch in batches])
         position, axis = cup_poses(Q)
         pred = ballistics.predict(self._fine(position), self.config.prediction_step, self.geometry)
         cost = pred.cost()
@@ -221,13 +231,17 @@ class CatchConditionedSampler:
         cost = np.where(tilted, 0.01 + tilt - self.config.max_tilt, cost)
         # A movement past the joint limits would be refused by simulate_episode: never a catch, and steered back.
         excess = _limit_excess(Q)
+        # the samples themselves, noise and all, must pass the door too, not only their smoothing spline
+        raw = [_limit_excess(batch[2][None] + np.tensordot(batch[1], self.G[:, :, :7], axes=1)) if len(batch) > 2
+               else np.zeros(len(batch[1])) for batch in batches]
+        excess = np.maximum(excess, np.concatenate(raw))
         caught &= excess == 0.0
         cost = np.where(excess > 0.0, np.maximum(cost, 0.0) + 1.0 + excess, cost)
-        E_all = np.concatenate([E for _, E in batches])
+        E_all = np.concatenate([batch[1] for batch in batches])
         cost = cost + self.config.prior_weight * 0.5 * np.sum(E_all ** 2, axis=1)
         out, start = [], 0
-        for _, E in batches:
-            sl = slice(start, start + len(E))
+        for batch in batches:
+            sl = slice(start, start + len(batch[1]))
             out.append((cost[sl], caught[sl], pred.select(sl)))
             start = sl.stop
         return out
@@ -271,7 +285,7 @@ class CatchConditionedSampler:
             attempt_best = None
             while not es.stop():
                 E = np.asarray(es.ask())
-                cost, caught, pred = yield Q0, E
+                cost, caught, pred = yield Q0, E, X0[:, :7]
                 rollouts += len(E)
                 es.tell(list(E), cost.tolist())
                 i = int(np.argmin(cost))
@@ -293,7 +307,26 @@ class CatchConditionedSampler:
                                    predicted_entry_time=entry if caught else float("nan"),
                                    predicted_miss_distance=0.0 if caught else miss,
                                    eps_norm=float(np.linalg.norm(eps)), eps0_norm=float(np.linalg.norm(eps0)),
-                                   attempts=attempts, rollouts=rollouts, noise_scale=noise_scale)
+                                   attempts=attempts, rollouts=rollouts, noise_scale=noise_scale, base=X0,
+                                   eps=eps.copy())
+
+    def noise_free_mean(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The component's noise-free mean movement split as :meth:`paper_draw` splits a draw: (movement, base,
+        eps), with eps = 0 and base = movement."""
+        X0 = self._base(np.random.default_rng(0), 0.0)
+        return X0, X0, np.zeros(self.hidden_dim)
+
+    def paper_draw(self, random_state=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """A movement drawn the paper's way (h_1 and the state noise from their distributions, no observation
+        noise, as conditioning leaves it out), split by the linear structure.
+
+        Returns:
+            (movement (T, V), base X_0 (T, V), eps (H,)) with movement = X_0 + sum_j eps_j G_j.
+        """
+        rng = np.random.default_rng(random_state)
+        X0 = self._base(rng, 1.0)
+        eps = rng.standard_normal(self.hidden_dim)
+        return X0 + np.einsum("h,htv->tv", eps, self.G), X0, eps
 
 
 class TemplateCatchSampler:
@@ -329,8 +362,30 @@ class TemplateCatchSampler:
             mine = [i for i, pick in enumerate(picks) if pick == j]
             if mine:
                 for i, found in zip(mine, sampler.sample_many([rngs[i] for i in mine])):
+                    found.component = int(self.components[j])
                     results[i] = found
         return results
+
+    def paper_draws(self, random_states) -> list[tuple[int, np.ndarray, np.ndarray, np.ndarray]]:
+        """One movement drawn the paper's way per entry of ``random_states`` (see
+        :meth:`CatchConditionedSampler.paper_draw`), its component drawn by weight as for ``sample_many``.
+
+        Returns:
+            per draw, (component, movement, base X_0, eps).
+        """
+        out = []
+        for state in random_states:
+            rng = np.random.default_rng(state)
+            j = 0 if len(self.samplers) == 1 else int(rng.choice(len(self.samplers), p=self.probabilities))
+            out.append((int(self.components[j]), *self.samplers[j].paper_draw(rng)))
+        return out
+
+    def sampler_of(self, component: int) -> CatchConditionedSampler:
+        """The search of one of the template's components."""
+        try:
+            return self.samplers[[int(c) for c in self.components].index(int(component))]
+        except ValueError:
+            raise ValueError(f"component {component} is not one of the template's {list(self.components)}") from None
 
 
 def sample_catching(model, template: int, n_samples: int = 1, *, random_state=None, sample_rate: float = 200.0,
