@@ -30,6 +30,7 @@ def main(argv=None):
     parser.add_argument("--fractions", type=float, nargs="+", default=[0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.8, 1.0])
     parser.add_argument("--max-iter", type=int, default=None, help="default: the estimator's")
     parser.add_argument("--mu-refine-iter", type=int, default=None, help="default: the estimator's")
+    parser.add_argument("--hold-assignments", type=int, default=None, help="default: the estimator's")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--learner", default="time", help="one of balero.learn.LEARNERS; a phase-indexed one scores "
                         "whole movements only (docs/math.md §15.2), so it prints the whole recording's row")
@@ -40,8 +41,8 @@ def main(argv=None):
 
     seqs, labels = load("demos")
     train, test = two_thirds_split(len(seqs), args.seed)  # the split template_rule.py measures as demos-two-thirds
-    rounds = {name: value for name, value in (("max_iter", args.max_iter), ("mu_refine_iter", args.mu_refine_iter))
-              if value is not None}
+    rounds = {name: value for name, value in (("max_iter", args.max_iter), ("mu_refine_iter", args.mu_refine_iter),
+                                              ("hold_assignments", args.hold_assignments)) if value is not None}
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         model = BayesianLGSSMMixture(n_components=20, random_state=args.seed, **rounds,

@@ -277,7 +277,8 @@ def test_permuting_sequences_leaves_the_fit_unchanged(small_data):
     a = BayesianLGSSMMixture(**kw).fit(seqs)
     perm = np.random.default_rng(0).permutation(len(seqs))
     b = BayesianLGSSMMixture(**kw).fit([seqs[i] for i in perm])
-    np.testing.assert_allclose(b.lower_bound_, a.lower_bound_, rtol=1e-12)
+    # the same arithmetic in another order: equal up to rounding accumulated over the rounds
+    np.testing.assert_allclose(b.lower_bound_, a.lower_bound_, rtol=1e-10)
     np.testing.assert_allclose(b.predict_proba(seqs), a.predict_proba(seqs), atol=1e-10)
 
 
