@@ -7,20 +7,6 @@ import pytest
 from balero.conditioning import CatchConditionedSampler, ConditioningConfig, sample_catching
 
 
-@pytest.fixture(scope="module")
-def catch_model():
-    """A one-template model of scripted catches with varied launch speed and return time (H = 6)."""
-    from balero.learn import BayesianLGSSMMixture
-    from balero.sim import scripted_catch
-
-    sequences = []
-    for speed, back in [(3.7, 0.68), (3.8, 0.70), (3.9, 0.71), (3.8, 0.69), (3.75, 0.70)]:
-        t, q = scripted_catch(launch_speed=speed, return_time=back)
-        sequences.append(np.hstack([q, np.gradient(q, t, axis=0)]))
-    model = BayesianLGSSMMixture(n_components=1, hidden_dim=6, max_iter=30, random_state=0, verbose=0)
-    return model.fit(sequences)
-
-
 def _brute_force(params, T, z, noise):
     """The paper's recursion written out: h_1 = m_1 + sqrt(var_1) z, h_t = A h_{t-1} + mu_t + noise_t, v = B h."""
     h = params["m1"] + np.sqrt(params["var_1"]) * z

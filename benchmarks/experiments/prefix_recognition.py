@@ -47,13 +47,16 @@ def main(argv=None):
         warnings.simplefilter("ignore")
         model = BayesianLGSSMMixture(n_components=20, random_state=args.seed, **rounds,
                                      **LEARNERS[args.learner]).fit([seqs[i] for i in train])
+    def majority_style(assigned, n_groups):
+        """Each group's majority style among the training recordings assigned to it (-1 for an empty group)."""
+        return np.array([np.bincount(labels[train][assigned == k], minlength=labels.max() + 1).argmax()
+                         if np.any(assigned == k) else -1 for k in range(n_groups)])
+
     fitted = model.predict([seqs[i] for i in train])
-    majority = np.array([np.bincount(labels[train][fitted == k], minlength=labels.max() + 1).argmax()
-                         if np.any(fitted == k) else -1 for k in range(model.n_templates_)])
+    majority = majority_style(fitted, model.n_templates_)
     whole = model.predict([seqs[i] for i in test])
     comp_fitted = model.predict_components([seqs[i] for i in train])
-    comp_major = np.array([np.bincount(labels[train][comp_fitted == k], minlength=labels.max() + 1).argmax()
-                           if np.any(comp_fitted == k) else -1 for k in range(model.n_components_)])
+    comp_major = majority_style(comp_fitted, model.n_components_)
     comp_whole = model.predict_components([seqs[i] for i in test])
     print(f"{model.n_components_} components (homogeneity on the fitted recordings "
           f"{homogeneity_score(labels[train], comp_fitted):.3f}); {np.mean(comp_major[comp_whole] == labels[test]):.0%} "
@@ -70,8 +73,7 @@ def main(argv=None):
 
     F = resampled(seqs, 100).reshape(len(seqs), -1)
     km = KMeans(model.n_templates_, n_init=10, random_state=args.seed).fit(F[train])
-    km_major = np.array([np.bincount(labels[train][km.labels_ == k], minlength=labels.max() + 1).argmax()
-                         for k in range(model.n_templates_)])
+    km_major = majority_style(km.labels_, model.n_templates_)
     print(f"peer, k-means with {model.n_templates_} clusters on the resampled recordings: "
           f"{np.mean(km_major[km.predict(F[test])] == labels[test]):.0%} of the held-out recordings recognised")
     if model.time_base == "phase":
