@@ -9,6 +9,7 @@ majority style is the recording's style. Run::
 
     python benchmarks/experiments/prefix_recognition.py                    # the estimator's defaults
     python benchmarks/experiments/prefix_recognition.py --max-iter 40 --mu-refine-iter 20   # the quick study's
+    python benchmarks/experiments/prefix_recognition.py --hidden-dim 8                      # a smaller H
 """
 
 from __future__ import annotations
@@ -31,6 +32,7 @@ def main(argv=None):
     parser.add_argument("--max-iter", type=int, default=None, help="default: the estimator's")
     parser.add_argument("--mu-refine-iter", type=int, default=None, help="default: the estimator's")
     parser.add_argument("--hold-assignments", type=int, default=None, help="default: the estimator's")
+    parser.add_argument("--hidden-dim", type=int, default=None, help="default: the estimator's")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--learner", default="time", help="one of balero.learn.LEARNERS; a phase-indexed one scores "
                         "whole movements only (docs/math.md §15.2), so it prints the whole recording's row")
@@ -42,7 +44,8 @@ def main(argv=None):
     seqs, labels = load("demos")
     train, test = two_thirds_split(len(seqs), args.seed)  # the split template_rule.py measures as demos-two-thirds
     rounds = {name: value for name, value in (("max_iter", args.max_iter), ("mu_refine_iter", args.mu_refine_iter),
-                                              ("hold_assignments", args.hold_assignments)) if value is not None}
+                                              ("hold_assignments", args.hold_assignments),
+                                              ("hidden_dim", args.hidden_dim)) if value is not None}
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         model = BayesianLGSSMMixture(n_components=20, random_state=args.seed, **rounds,
@@ -61,6 +64,10 @@ def main(argv=None):
     print(f"{model.n_components_} components (homogeneity on the fitted recordings "
           f"{homogeneity_score(labels[train], comp_fitted):.3f}); {np.mean(comp_major[comp_whole] == labels[test]):.0%} "
           f"of the held-out recordings go to a component of their style's majority")
+    # the same under the fitted q(Theta) itself (the bound's L_nk), against the law of a new recording above
+    comp_fitted_law = np.argmax(model._loglik([seqs[i] for i in test], law="fitted") + np.log(model.weights_), axis=1)
+    print(f"  under the fitted q(Theta) instead of the law of a new recording (docs/math.md §16.3): "
+          f"{np.mean(comp_major[comp_fitted_law] == labels[test]):.0%}")
     print(f"{model.n_templates_} templates from {len(train)} recordings, {np.mean(majority[fitted] == labels[train]):.0%} "
           f"of which are in a template of their own style's majority; {len(test)} held out "
           f"({np.mean(majority[whole] == labels[test]):.0%} of them recognised as their style from the whole "
