@@ -10,6 +10,7 @@ majority style is the recording's style. Run::
     python benchmarks/experiments/prefix_recognition.py                    # the estimator's defaults
     python benchmarks/experiments/prefix_recognition.py --max-iter 40 --mu-refine-iter 20   # the quick study's
     python benchmarks/experiments/prefix_recognition.py --hidden-dim 8                      # a smaller H
+    python benchmarks/experiments/prefix_recognition.py --from-labels                       # one LGSSM per style
 """
 
 from __future__ import annotations
@@ -34,6 +35,9 @@ def main(argv=None):
     parser.add_argument("--hold-assignments", type=int, default=None, help="default: the estimator's")
     parser.add_argument("--hidden-dim", type=int, default=None, help="default: the estimator's")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--from-labels", action="store_true",
+                        help="the ceiling of one LGSSM per style: one component per style, started from the training "
+                        "recordings' labels and held there throughout (templates = components)")
     parser.add_argument("--learner", default="time", help="one of balero.learn.LEARNERS; a phase-indexed one scores "
                         "whole movements only (docs/math.md §15.2), so it prints the whole recording's row")
     args = parser.parse_args(argv)
@@ -46,10 +50,15 @@ def main(argv=None):
     rounds = {name: value for name, value in (("max_iter", args.max_iter), ("mu_refine_iter", args.mu_refine_iter),
                                               ("hold_assignments", args.hold_assignments),
                                               ("hidden_dim", args.hidden_dim)) if value is not None}
+    start = dict(n_components=20)
+    if args.from_labels:  # held for every round (the refinement's too), each style's own LGSSM
+        start = dict(n_components=int(labels.max()) + 1, init_params=labels[train], template_rule="components",
+                     hold_assignments=10**9)
+        rounds.setdefault("max_iter", 80)  # a held fit cannot stop on tol
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        model = BayesianLGSSMMixture(n_components=20, random_state=args.seed, **rounds,
-                                     **LEARNERS[args.learner]).fit([seqs[i] for i in train])
+        model = BayesianLGSSMMixture(random_state=args.seed, **{**LEARNERS[args.learner], **start, **rounds}).fit(
+            [seqs[i] for i in train])
     def majority_style(assigned, n_groups):
         """Each group's majority style among the training recordings assigned to it (-1 for an empty group)."""
         return np.array([np.bincount(labels[train][assigned == k], minlength=labels.max() + 1).argmax()
@@ -68,6 +77,15 @@ def main(argv=None):
     comp_fitted_law = np.argmax(model._loglik([seqs[i] for i in test], law="fitted") + np.log(model.weights_), axis=1)
     print(f"  under the fitted q(Theta) instead of the law of a new recording (docs/math.md §16.3): "
           f"{np.mean(comp_major[comp_fitted_law] == labels[test]):.0%}")
+    # what the missed recordings are like: their fastest joint velocity against their style's training recordings'
+    velocity = slice(7, 14) if seqs[0].shape[1] == 14 else slice(None)
+    peak = np.array([np.max(np.abs(s[:, velocity]), axis=0) for s in seqs])  # (N, joints) rad/s
+    for j in np.flatnonzero(comp_major[comp_whole] != labels[test]):
+        i, style = test[j], labels[test[j]]
+        ratio = np.max(peak[i] / peak[train[labels[train] == style]].max(axis=0))
+        print(f"  missed: recording {i} (style {style}, {len(seqs[i])} frames) -> a component of style "
+              f"{comp_major[comp_whole[j]]}; its peak joint speed is {ratio:.1f}x its style's fastest training "
+              f"recording's (in the joint where that ratio is largest)")
     print(f"{model.n_templates_} templates from {len(train)} recordings, {np.mean(majority[fitted] == labels[train]):.0%} "
           f"of which are in a template of their own style's majority; {len(test)} held out "
           f"({np.mean(majority[whole] == labels[test]):.0%} of them recognised as their style from the whole "
