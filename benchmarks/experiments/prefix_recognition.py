@@ -78,8 +78,7 @@ def main(argv=None):
     print(f"  under the fitted q(Theta) instead of the law of a new recording (docs/math.md §16.3): "
           f"{np.mean(comp_major[comp_fitted_law] == labels[test]):.0%}")
     # what the missed recordings are like: their fastest joint velocity against their style's training recordings'
-    velocity = slice(7, 14) if seqs[0].shape[1] == 14 else slice(None)
-    peak = np.array([np.max(np.abs(s[:, velocity]), axis=0) for s in seqs])  # (N, joints) rad/s
+    peak = np.array([np.max(np.abs(s[:, 7:]), axis=0) for s in seqs])  # (N, 7): the demonstrations' velocities, rad/s
     for j in np.flatnonzero(comp_major[comp_whole] != labels[test]):
         i, style = test[j], labels[test[j]]
         ratio = np.max(peak[i] / peak[train[labels[train] == style]].max(axis=0))
