@@ -22,6 +22,9 @@ from __future__ import annotations
 
 import dataclasses
 
+import math
+
+import numba
 import numpy as np
 
 from balero.models import generate_models as _models
@@ -80,8 +83,8 @@ class Prediction:
         ball_path: (P, S, 3) ball centre (m) with ``trace=True``, else None.
         hit_depth: (P,) m, how far inside the cup's footprint (outer radius + ball radius) the ball was at its
             deepest overlap with the cup's solid (0 without a hit).
-        final_velocity: (P, 3) m/s, the ball's velocity at the last sample (with ``fast=True``, else None): with
-            the last sample of ``ball_path``, the state a later prediction can continue from.
+        final_velocity: (P, 3) m/s, the ball's velocity at the last sample: with the last sample of
+            ``ball_path``, the state a later prediction can continue from.
     """
 
     caught: np.ndarray
@@ -116,7 +119,7 @@ class Prediction:
 
 
 def predict(cup_positions: np.ndarray, dt: float, geometry: CupBallGeometry = CupBallGeometry(),
-            start_time: float = 0.0, trace: bool = False, ball_start=None, fast: bool = False) -> Prediction:
+            start_time: float = 0.0, trace: bool = False, ball_start=None) -> Prediction:
     """Simulates the ball for a batch of cup paths.
 
     Args:
@@ -130,9 +133,6 @@ def predict(cup_positions: np.ndarray, dt: float, geometry: CupBallGeometry = Cu
         ball_start: ``(position, velocity)`` of the ball centre at sample 0 (m, m/s; world), each (3,) for
             every path or (P, 3): the ball as it was observed (a robot re-planning in flight), instead of
             hanging at rest. A position beyond the string's reach is pulled back onto it at the first step.
-        fast: integrate with fewer NumPy calls a step (:func:`_fly_fast`): the same scheme, so the same flight
-            up to rounding, at about half the cost where strings are slack (a re-planner's time budget is what it
-            buys; the searches keep the exact default). Default False.
 
     Returns:
         The :class:`Prediction` for each path.
@@ -148,11 +148,7 @@ def predict(cup_positions: np.ndarray, dt: float, geometry: CupBallGeometry = Cu
     if not dt > 0:
         raise ValueError(f"dt must be > 0, got {dt}")
     start = None if ball_start is None else _ball_start(ball_start, cup.shape[0])
-    final_velocity = None
-    if fast:
-        ball, taut, final_velocity = _fly_fast(cup, dt, geometry, start)
-    else:
-        ball, taut = _fly(cup, dt, geometry, start)
+    ball, taut, final_velocity = _fly(cup, dt, geometry, start)
     pred, entry_step = _score(ball, taut, cup, dt, geometry, start_time)
     pred.final_velocity = final_velocity
     if trace:
@@ -165,7 +161,7 @@ def predict(cup_positions: np.ndarray, dt: float, geometry: CupBallGeometry = Cu
 def fly(cup_positions: np.ndarray, dt: float, geometry: CupBallGeometry = CupBallGeometry(),
         ball_start=None) -> tuple[np.ndarray, np.ndarray]:
     """The ball's flight on the string alone, ignoring the cup (no catch, no hit): what a state estimator
-    predicts from frame to frame. Integrated as ``predict(..., fast=True)`` does.
+    predicts from frame to frame. Integrated as :func:`predict` does.
 
     Args:
         cup_positions: (P, S, 3) as for :func:`predict`. dt: (s). geometry: sizes.
@@ -180,7 +176,7 @@ def fly(cup_positions: np.ndarray, dt: float, geometry: CupBallGeometry = CupBal
     if not dt > 0:
         raise ValueError(f"dt must be > 0, got {dt}")
     start = None if ball_start is None else _ball_start(ball_start, cup.shape[0])
-    balls, _, velocity = _fly_fast(cup, dt, geometry, start)
+    balls, _, velocity = _fly(cup, dt, geometry, start)
     return balls.transpose(1, 0, 2), velocity
 
 
@@ -201,55 +197,21 @@ def _ball_start(ball_start, n_paths: int) -> tuple[np.ndarray, np.ndarray]:
     return out[0], out[1]
 
 
-_JUMP = 64
-"""Most steps taken at once in free flight (``free_flight_jumps``)."""
-
-
-def _fly(cup: np.ndarray, dt: float, g: CupBallGeometry, start=None) -> tuple[np.ndarray, np.ndarray]:
+def _fly(cup: np.ndarray, dt: float, g: CupBallGeometry, start=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The ball's flight on the string for every path and step, ignoring the cup.
 
-    Only the dynamics are stepped here, all paths at once (a few NumPy calls a step, which is what a step
-    costs); whether and when the ball is caught or meets the cup is read off the whole flight afterwards
-    (:func:`_score`). A caught ball's flight is simply followed on: nothing after its entry is reported.
+    Only the dynamics are stepped here (:func:`_step_flights`, compiled); whether and when the ball is caught or
+    meets the cup is read off the whole flight afterwards (:func:`_score`). A caught ball's flight is simply
+    followed on: nothing after its entry is reported.
 
     ``start`` is the ball's (position, velocity) at step 0, each (P, 3); default hanging at rest on a taut string.
 
     Returns:
-        (ball (S, P, 3): ball centre, m; taut (S, P): the string was taut in that step).
+        (ball (S, P, 3): ball centre, m; taut (S, P): the string was taut in that step; the ball's velocity at
+        the last step (P, 3), m/s).
     """
-    anchors, cup_vel, ball, vel, gvec, balls, taut_steps = _flight_setup(cup, dt, g, start)
-    length = g.string_length
-    n_steps = cup.shape[1]
-    with np.errstate(invalid="ignore", divide="ignore"):  # a ball exactly at its anchor is never taut
-        for s in range(1, n_steps):
-            vel = vel + gvec
-            # Velocity-level constraint first (the string as it is now: no outward relative velocity when taut),
-            # then the position step, then the position-level projection against drift. Projecting positions
-            # only is first order in dt and let the taut swings drift by ~2 cm over 2 s at 1 ms; this scheme
-            # agrees with the Drake world to a few mm over the same swings.
-            d = ball - anchors[s - 1]
-            dist = _norm(d, axis=1)
-            taut = dist >= length - 1e-6
-            n = d / dist[:, None]
-            radial = np.einsum("ij,ij->i", vel - cup_vel[s], n)
-            vel = np.where(taut[:, None], vel - np.maximum(radial, 0.0)[:, None] * n, vel)
-            ball = ball + vel * dt
-            d = ball - anchors[s]
-            dist = _norm(d, axis=1)
-            over = dist > length
-            n = d / dist[:, None]
-            ball = np.where(over[:, None], anchors[s] + n * length, ball)
-            radial = np.einsum("ij,ij->i", vel - cup_vel[s], n)
-            vel = np.where(over[:, None], vel - np.maximum(radial, 0.0)[:, None] * n, vel)
-            taut_steps[s] = taut | over
-            balls[s] = ball
-    return balls, taut_steps
-
-
-def _flight_setup(cup, dt, g: CupBallGeometry, start):
-    """What both integrators start from: anchors and cup velocities (S, P, 3, time-major, so that each step reads
-    contiguous rows), the ball's position and velocity (P, 3), gravity's velocity step, and the output arrays."""
     n_paths, n_steps, _ = cup.shape
+    # time-major (S, P, 3), as _score reads them
     anchors = np.ascontiguousarray((cup + np.array([0.0, 0.0, -g.anchor_below_bottom])).transpose(1, 0, 2))
     cup_vel = np.ascontiguousarray(np.gradient(cup, dt, axis=1).transpose(1, 0, 2))
     if start is None:
@@ -257,73 +219,62 @@ def _flight_setup(cup, dt, g: CupBallGeometry, start):
         vel = np.zeros((n_paths, 3))
     else:
         ball, vel = start[0].copy(), start[1].copy()
-    gvec = np.array([0.0, 0.0, -GRAVITY * dt])
     balls = np.empty((n_steps, n_paths, 3))
-    taut_steps = np.zeros((n_steps, n_paths), bool)
-    balls[0] = ball
-    return anchors, cup_vel, ball, vel, gvec, balls, taut_steps
+    taut = np.zeros((n_steps, n_paths), np.bool_)
+    _step_flights(anchors, cup_vel, ball, vel, float(dt), float(g.string_length), GRAVITY, balls, taut)
+    return balls, taut, vel
 
 
-_JUMP = 64
-"""Most steps :func:`_fly_fast` takes at once in free flight."""
+@numba.njit(cache=True)
+def _step_flights(anchors, cup_vel, ball, vel, dt, length, gravity, balls, taut_steps):  # pragma: no cover
+    """Steps every path's ball through all steps, in place: ``ball`` and ``vel`` (P, 3) from the start state to
+    the last step's, ``balls`` (S, P, 3) and ``taut_steps`` (S, P) filled.
 
-
-def _fly_fast(cup: np.ndarray, dt: float, g: CupBallGeometry, start=None) -> tuple[np.ndarray, np.ndarray,
-                                                                                   np.ndarray]:
-    """:func:`_fly`'s scheme with fewer NumPy calls a step (the same flight up to rounding); also returns the
-    ball's final velocity (P, 3).
-
-    A step's projections are skipped where no string is taut (a sum of squares decides, no square root), and
-    while every string stays slack the steps are taken in closed form, up to ``_JUMP`` at once: with gravity
-    only, k steps give v_k = v_0 + k g dt and x_k = x_0 + dt (k v_0 + g dt k (k + 1) / 2).
+    Per step: velocity-level constraint first (the string as it is now: no outward relative velocity when taut),
+    then the position step, then the position-level projection against drift. Projecting positions only is
+    first order in dt and let the taut swings drift by ~2 cm over 2 s at 1 ms; this scheme agrees with the Drake
+    world to a few mm over the same swings. Compiled (numba) because a step is a few dozen flops a path: NumPy's
+    per-call overhead was all of a re-planning update's budget. The arithmetic is written in the order of the
+    vectorised NumPy scheme it replaced (norms summed x, y, z; no fused multiply-adds), so the flights are the
+    same to the last bit, which ``tests/demos/test_demos_forward_model.py`` checks against the step-by-step oracle.
     """
-    anchors, cup_vel, ball, vel, gvec, balls, taut_steps = _flight_setup(cup, dt, g, start)
-    length = g.string_length
-    taut_sq, over_sq = (length - 1e-6) ** 2, length ** 2
-    n_steps = cup.shape[1]
-    steps = np.arange(1, _JUMP + 1)[:, None, None]
-    slack = False  # no string was taut in the last step taken one at a time
-    s = 1
-    while s < n_steps:
-        if slack:
-            k = steps[:min(_JUMP, n_steps - s)]
-            flight = ball + dt * (k * vel + gvec * (k * (k + 1) / 2))                # (K, P, 3)
-            before = np.concatenate([ball[None], flight[:-1]]) - anchors[s - 1:s - 1 + len(k)]
-            after = flight - anchors[s:s + len(k)]
-            tight = ((np.einsum("kpi,kpi->kp", before, before) >= taut_sq)
-                     | (np.einsum("kpi,kpi->kp", after, after) > over_sq)).any(axis=1)
-            free = int(np.argmax(tight)) if tight.any() else len(k)
-            if free:
-                balls[s:s + free] = flight[:free]
-                ball, vel = flight[free - 1], vel + free * gvec
-                s += free
-                continue
-        vel = vel + gvec
-        d = ball - anchors[s - 1]
-        sq = np.einsum("ij,ij->i", d, d)
-        taut = sq >= taut_sq
-        any_taut = taut.any()
-        if any_taut:
-            n = d / np.sqrt(np.maximum(sq, 1e-18))[:, None]
-            radial = np.einsum("ij,ij->i", vel - cup_vel[s], n)
-            vel = vel - (np.maximum(radial, 0.0) * taut)[:, None] * n
-        ball = ball + vel * dt
-        d = ball - anchors[s]
-        sq = np.einsum("ij,ij->i", d, d)
-        over = sq > over_sq
-        if over.any():
-            n = d / np.sqrt(np.maximum(sq, 1e-18))[:, None]
-            ball = np.where(over[:, None], anchors[s] + n * length, ball)
-            radial = np.einsum("ij,ij->i", vel - cup_vel[s], n)
-            vel = vel - (np.maximum(radial, 0.0) * over)[:, None] * n
-            taut_steps[s] = taut | over
-            slack = False
-        else:
-            taut_steps[s] = taut
-            slack = not any_taut
-        balls[s] = ball
-        s += 1
-    return balls, taut_steps, vel
+    n_steps, n_paths, _ = anchors.shape
+    taut_limit = length - 1e-6
+    dv_z = -gravity * dt
+    for p in range(n_paths):
+        x0, x1, x2 = ball[p, 0], ball[p, 1], ball[p, 2]
+        v0, v1, v2 = vel[p, 0], vel[p, 1], vel[p, 2]
+        balls[0, p, 0], balls[0, p, 1], balls[0, p, 2] = x0, x1, x2
+        for s in range(1, n_steps):
+            v2 = v2 + dv_z
+            d0, d1, d2 = x0 - anchors[s - 1, p, 0], x1 - anchors[s - 1, p, 1], x2 - anchors[s - 1, p, 2]
+            dist = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+            taut = dist >= taut_limit  # a ball exactly at its anchor (dist 0) is never taut
+            if taut:
+                n0, n1, n2 = d0 / dist, d1 / dist, d2 / dist
+                radial = _dot(v0 - cup_vel[s, p, 0], v1 - cup_vel[s, p, 1], v2 - cup_vel[s, p, 2], n0, n1, n2)
+                if radial > 0.0:
+                    v0, v1, v2 = v0 - radial * n0, v1 - radial * n1, v2 - radial * n2
+            x0, x1, x2 = x0 + v0 * dt, x1 + v1 * dt, x2 + v2 * dt
+            d0, d1, d2 = x0 - anchors[s, p, 0], x1 - anchors[s, p, 1], x2 - anchors[s, p, 2]
+            dist = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+            over = dist > length
+            if over:
+                n0, n1, n2 = d0 / dist, d1 / dist, d2 / dist
+                x0, x1, x2 = anchors[s, p, 0] + n0 * length, anchors[s, p, 1] + n1 * length, \
+                    anchors[s, p, 2] + n2 * length
+                radial = _dot(v0 - cup_vel[s, p, 0], v1 - cup_vel[s, p, 1], v2 - cup_vel[s, p, 2], n0, n1, n2)
+                if radial > 0.0:
+                    v0, v1, v2 = v0 - radial * n0, v1 - radial * n1, v2 - radial * n2
+            taut_steps[s, p] = taut or over
+            balls[s, p, 0], balls[s, p, 1], balls[s, p, 2] = x0, x1, x2
+        vel[p, 0], vel[p, 1], vel[p, 2] = v0, v1, v2
+
+
+@numba.njit(cache=True, inline="always")
+def _dot(a0, a1, a2, b0, b1, b2):  # pragma: no cover
+    """a . b summed as NumPy's einsum sums three products on x86-64 (x and z first): the order the oracle uses."""
+    return (a0 * b0 + a2 * b2) + a1 * b1
 
 
 def _norm(x: np.ndarray, axis: int) -> np.ndarray:

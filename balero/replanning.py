@@ -279,7 +279,7 @@ class CatchReplanningModel:
         grid = capture_time + np.arange(0.0, end - capture_time, cfg.prediction_step)
         cup, axis0 = self._cup_paths(plan, t, grid)
         pred = ballistics.predict(cup, cfg.prediction_step, self.geometry, start_time=capture_time, trace=True,
-                                  ball_start=(position, velocity), fast=True)
+                                  ball_start=(position, velocity))
         # Without a crossing of the rim plane the residual aims the ball's highest point over the rim; that is
         # only right if the prediction saw the whole rest of the movement (not a swing of the pumping phase).
         residuals, event_step = self._residuals(pred.ball_path - cup, apex=whole_rest)
@@ -305,7 +305,7 @@ class CatchReplanningModel:
         grid = last + np.arange(0.0, full_end - last, cfg.prediction_step)
         cup = self._plan_cup_path(plan, grid)
         more = ballistics.predict(cup[None], cfg.prediction_step, self.geometry, start_time=last, trace=True,
-                                  ball_start=(path[-1], final_velocity), fast=True)
+                                  ball_start=(path[-1], final_velocity))
         z = np.concatenate([path[-1:] - cup[:1], more.ball_path[0] - cup])[:, 2]
         if np.any((z[:-1] >= self.geometry.depth) & (z[1:] < self.geometry.depth)):
             return None  # an event came into sight: a full update

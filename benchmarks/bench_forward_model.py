@@ -1,7 +1,7 @@
-"""The ball forward model: vectorised flight vs the step-by-step reference, side by side.
+"""The ball forward model: the compiled flight vs the step-by-step NumPy reference, side by side.
 
-``balero.ballistics.predict`` steps only the string-and-ball dynamics and reads catches, contacts and
-miss distances off the whole flight afterwards. Its first implementation decided them inside the step loop; it
+``balero.ballistics.predict`` steps only the string-and-ball dynamics (compiled with numba) and reads catches,
+contacts and miss distances off the whole flight afterwards (NumPy). Its first implementation decided them inside the step loop; it
 is kept as the tests' oracle (``tests/demos/forward_model_reference.py``). This prints, for batches of P cup
 paths of shipped demonstrations (re-timed and shifted copies, as in the tests), the time per integration step
 of each, their ratio, and whether every reported number is identical.
@@ -40,21 +40,21 @@ def main():
     reference = _load("forward_model_reference", ROOT / "tests" / "demos" / "forward_model_reference.py")
     tests = _load("test_demos_forward_model", ROOT / "tests" / "demos" / "test_demos_forward_model.py")
     pool = tests._varied_paths(n_per_trial=20, n_trials=16)
-    print(f"{'paths':>6} {'steps':>6} {'reference us/step':>18} {'vectorised us/step':>19} {'ratio':>6} {'identical':>9}")
+    print(f"{'paths':>6} {'steps':>6} {'reference us/step':>18} {'compiled us/step':>19} {'ratio':>6} {'identical':>9}")
     for n in args.paths:
         cup = pool[np.arange(n) % len(pool)]
         times = {}
-        for name, fn in (("reference", reference.reference_predict), ("vectorised", forward_model.predict)):
+        for name, fn in (("reference", reference.reference_predict), ("compiled", forward_model.predict)):
             best = np.inf
             for _ in range(args.repeats):
                 start = time.perf_counter()
                 pred = fn(cup, DT)
                 best = min(best, time.perf_counter() - start)
             times[name] = (best, pred)
-        same = all(np.array_equal(getattr(times["reference"][1], f), getattr(times["vectorised"][1], f),
+        same = all(np.array_equal(getattr(times["reference"][1], f), getattr(times["compiled"][1], f),
                                   equal_nan=f != "caught" and f != "hit_outside") for f in FIELDS)
         steps = cup.shape[1]
-        ref, vec = times["reference"][0], times["vectorised"][0]
+        ref, vec = times["reference"][0], times["compiled"][0]
         print(f"{n:>6} {steps:>6} {ref / steps * 1e6:>18.0f} {vec / steps * 1e6:>19.0f} {ref / vec:>6.2f} "
               f"{str(same):>9}", flush=True)
 

@@ -106,10 +106,13 @@ def test_vectorised_flight_reproduces_the_step_by_step_model():
     new = fm.predict(paths, DT, trace=True)
     old = reference_predict(paths, DT, trace=True)
     assert 0 < new.caught.sum() < len(paths) and new.hit_outside.any()  # the mix covers every outcome
-    for name in ("caught", "entry_time", "entry_offset", "min_distance", "hit_outside", "crossing_offset",
-                 "hit_depth", "ball_path"):
+    # The compiled flight sums its dot products in the order NumPy's einsum does on x86-64, and is identical to
+    # the last bit here; a machine whose einsum sums in another order may differ by an ulp, hence 1e-12 m.
+    for name in ("caught", "hit_outside"):
         np.testing.assert_array_equal(getattr(new, name), getattr(old, name), err_msg=name)
+    for name in ("entry_time", "entry_offset", "min_distance", "crossing_offset", "hit_depth", "ball_path"):
+        np.testing.assert_allclose(getattr(new, name), getattr(old, name), rtol=0, atol=1e-12, err_msg=name)
     # release: the same while the ball flies; after a catch the old loop went on counting slack steps
     flying = ~old.caught | (old.release_time < old.entry_time)
-    np.testing.assert_array_equal(new.release_time[flying], old.release_time[flying])
+    np.testing.assert_allclose(new.release_time[flying], old.release_time[flying], rtol=0, atol=1e-12)
     assert np.all(np.isnan(new.release_time[~flying]))

@@ -54,17 +54,28 @@ def test_a_ball_start_hanging_at_rest_is_the_default_start():
     np.testing.assert_allclose(given.ball_path, default.ball_path, atol=1e-12)
 
 
-def test_the_fast_integrator_flies_as_the_exact_one():
+def test_a_flight_continued_from_its_last_state_is_the_whole_flight():
+    """The re-planner continues a prediction from its last sample and ``final_velocity``: split in two, the
+    flight must be the same as in one piece (up to the cup's velocity at the split, a one-sided difference)."""
     t = np.arange(0.0, 1.4, 1e-3)
     u = np.clip((t - 0.1) / 0.15, 0, 1)
     lift = 0.3 * u ** 3 * (10 - 15 * u + 6 * u ** 2)  # a jerk up: the string goes slack, the ball flies
     cup = np.stack([0.05 * np.sin(4 * t), 0.1 * np.sin(3 * t), lift], axis=1)[None] + np.zeros((5, 1, 3))
     cup[:, :, 0] += np.linspace(0.0, 0.02, 5)[:, None]
-    exact = ballistics.predict(cup, 1e-3, trace=True)
-    fast = ballistics.predict(cup, 1e-3, trace=True, fast=True)
-    np.testing.assert_allclose(fast.ball_path, exact.ball_path, atol=1e-9)
-    np.testing.assert_array_equal(fast.caught, exact.caught)
-    assert fast.final_velocity.shape == (5, 3)
+    whole = ballistics.predict(cup, 1e-3, trace=True)
+    assert whole.final_velocity.shape == (5, 3)
+    split = 700
+    first = ballistics.predict(cup[:, :split + 1], 1e-3, trace=True)
+    rest = ballistics.predict(cup[:, split:], 1e-3, trace=True,
+                              ball_start=(first.ball_path[:, -1], first.final_velocity))
+    joined = np.concatenate([first.ball_path, rest.ball_path[:, 1:]], axis=1)
+    assert not whole.caught.any()  # a caught ball is frozen in the trace, which would hide the flight
+    np.testing.assert_allclose(joined, whole.ball_path, atol=1e-4)
+    np.testing.assert_allclose(rest.final_velocity, whole.final_velocity, atol=1e-3)
+    # and a wrong velocity at the split would not pass: the continuation depends on it
+    wrong = ballistics.predict(cup[:, split:], 1e-3, trace=True,
+                               ball_start=(first.ball_path[:, -1], first.final_velocity + 0.1))
+    assert np.abs(wrong.ball_path[:, -1] - whole.ball_path[:, -1]).max() > 1e-2
 
 
 @pytest.mark.parametrize("ball_start, message", [((np.zeros(3),), "pair"), ((np.zeros(2), np.zeros(3)), "shape"),

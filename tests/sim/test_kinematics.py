@@ -1,4 +1,4 @@
-"""The numpy forward kinematics agrees with Drake's plant of the same SDF."""
+"""The compiled forward kinematics agrees with Drake's plant of the same SDF."""
 
 import numpy as np
 import pytest
