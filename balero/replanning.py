@@ -15,7 +15,8 @@ swing; this module lets the robot do the same while it moves (docs/conditioning.
   directions (one batch; a batch of 36 paths costs about 1.4x one path).
 * The catch residual r (m) is the ball's offset from the cup axis where it comes down through the rim plane
   (linearised along its relative velocity at the base plan's crossing), or, without a crossing, its position
-  relative to a point above the rim at its highest. Its finite-difference Jacobian J (3 x H) gives a Gauss-Newton
+  relative to a point above the rim at its highest; where the flight meets the cup's outside first, also how far
+  inside the cup's footprint the ball passes then. Its finite-difference Jacobian J (4 x H) gives a Gauss-Newton
   step, in J's row space only (the change that moves the catch, nothing else), that minimises
   ``|r + J d|^2 / (2 sigma^2) + |eps + d|^2 / 2``, the second term the template's prior; sigma grows with how
   far ahead the catch is and how noisy the sensor (a far, uncertain prediction moves the plan less). The step is
@@ -64,6 +65,10 @@ class ReplanConfig:
         tail: and at most this long past the movement's end, while the final posture is held (s). Default 0.3.
         fd_step: finite-difference step of the Jacobian (whitened units). Default 0.1.
         max_step: largest change of eps per update (whitened units). Default 1.0.
+        lead_in_max_step: the same for an update whose change is blended in before the movement starts (while the
+            first posture is held): nothing has moved yet, and the next update re-linearises at the changed plan
+            before anything does, so a longer step risks only that update's accuracy. None: ``max_step``.
+            Default None.
         residual_noise: sigma of the catch residual for a catch seen at once (m). Default 0.003.
         model_error_rate: growth of the forward model's own error with the time to the catch (m/s). Default 0.01.
         position_noise, velocity_noise: the sensor's errors (m, m/s) the re-planner allows for (they add to sigma);
@@ -71,6 +76,11 @@ class ReplanConfig:
         centring: a predicted catch entering within this fraction of the clearance of the cup axis is kept.
             Default 0.5.
         max_tilt: a predicted catch with the cup tilted more than this at entry (rad) is not one. Default 0.25.
+        leverage: a Gauss-Newton step uses only the directions in which a step of ``max_step`` moves the residual
+            by at least this fraction of its size (or of sigma): in the others the prior alone would move the plan.
+            Default 0.25.
+        hit_margin: where the predicted flight meets the cup's outside before the catch event, the residual asks
+            the ball to pass this far outside the cup's footprint at that moment (m). Default 0.01.
         apex_margin: without a crossing of the rim plane, the residual aims the ball's highest point this far
             above the rim (m). Default 0.03.
         confirm_tolerance: after an update that kept the plan for a well-centred catch, later updates skip the
@@ -95,6 +105,7 @@ class ReplanConfig:
     tail: float = 0.3
     fd_step: float = 0.1
     max_step: float = 1.0
+    lead_in_max_step: float | None = None
     residual_noise: float = 0.003
     model_error_rate: float = 0.01
     position_noise: float = 0.0
@@ -102,6 +113,8 @@ class ReplanConfig:
     centring: float = 0.5
     max_tilt: float = 0.25
     apex_margin: float = 0.03
+    hit_margin: float = 0.01
+    leverage: float = 0.25
     confirm_tolerance: float = 0.004
     crossing_radius: float = 0.1
     event_margin: float = 0.25
@@ -110,15 +123,18 @@ class ReplanConfig:
 
     def __post_init__(self):
         for name in ("period", "blend_time", "crossing_radius", "prediction_step", "max_horizon", "fd_step", "max_step",
-                     "residual_noise", "centring", "max_tilt"):
+                     "residual_noise", "centring", "max_tilt", "leverage"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise ValueError(f"{name} must be > 0 and finite, got {value}")
-        for name in ("tail", "model_error_rate", "position_noise", "velocity_noise", "apex_margin",
+        for name in ("tail", "model_error_rate", "position_noise", "velocity_noise", "apex_margin", "hit_margin",
                      "confirm_tolerance", "event_margin"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0):
                 raise ValueError(f"{name} must be >= 0 and finite, got {value}")
+        if self.lead_in_max_step is not None and not (math.isfinite(self.lead_in_max_step)
+                                                      and self.lead_in_max_step > 0):
+            raise ValueError(f"lead_in_max_step must be > 0 and finite or None, got {self.lead_in_max_step}")
         if self.run_down is not None and not (math.isfinite(self.run_down) and self.run_down > 0):
             raise ValueError(f"run_down must be > 0 s or None, got {self.run_down}")
         if self.blend_time > self.period + 1e-12:
@@ -253,7 +269,7 @@ class CatchReplanningModel:
         # A catch predicted well centred, or centred within what the prediction can tell this far ahead, is kept;
         # so is a near miss the sensor's noise alone could explain: a later, nearer view will tell.
         noise = math.hypot(cfg.position_noise, cfg.velocity_noise * ahead)
-        near_miss = (noise > 0 and residuals[0, 2] == 0.0
+        near_miss = (noise > 0 and residuals[0, 2] == 0.0 and residuals[0, 3] == 0.0
                      and float(np.linalg.norm(r0)) <= pred.clearance + 2.0 * noise)
         if near_miss and not caught:
             return finish(dataclasses.replace(plan, scan=None, confirmed=None, event_time=event_time), "kept",
@@ -263,8 +279,11 @@ class CatchReplanningModel:
             confirmed = (capture_time, pred.ball_path[0], float(pred.entry_time[0])) if well_centred else None
             return finish(dataclasses.replace(plan, scan=None, confirmed=confirmed, event_time=event_time), "kept",
                           residual=float(np.linalg.norm(r0)), sigma=sigma, **fields)
-        J = (residuals[1:] - r0).T / cfg.fd_step                                   # (3, H)
-        d = self._gauss_newton_step(J, r0, plan.eps, sigma)
+        J = (residuals[1:] - r0).T / cfg.fd_step                                   # (4, H)
+        max_step = cfg.max_step
+        if cfg.lead_in_max_step is not None and t + cfg.blend_time <= plan.start_time:
+            max_step = cfg.lead_in_max_step
+        d = self._gauss_newton_step(J, r0, plan.eps, sigma, max_step)
         new = self._changed(plan, d, t) if np.any(d) else None
         if new is None:  # no informative direction, or the step would leave the joint limits: keep the plan
             return finish(dataclasses.replace(plan, scan=None, confirmed=None, event_time=event_time), "kept",
@@ -365,8 +384,14 @@ class CatchReplanningModel:
         return fine, axis0
 
     def _residuals(self, rel: np.ndarray, apex: bool = True):
-        """(1 + H, 3) catch residuals of the paths, ball relative to cup ``rel`` (P, S, 3), at the base path's
-        event, and the event's step on the grid; (None, 0) when the base path has no usable event."""
+        """(1 + H, 4) catch residuals of the paths, ball relative to cup ``rel`` (P, S, 3), at the base path's
+        event, and the event's step on the grid; (None, 0) when the base path has no usable event.
+
+        Columns 0-2: the event's offset (a crossing's offset from the cup axis, z 0; or the apex's from its aim).
+        Column 3: where the base path meets the cup's outside before the event, how far inside the cup's
+        footprint (plus ``hit_margin``) each path's ball is at that step, along the base ball's radial
+        direction (0 for every path when the base path meets nothing): the forward model's flight passes
+        through the cup, so a crossing aimed at the axis alone can be one the ball never reaches."""
         g, dt = self.geometry, self.config.prediction_step
         z = rel[0, :, 2]
         down = np.flatnonzero((z[:-1] >= g.depth) & (z[1:] < g.depth)) + 1
@@ -376,15 +401,39 @@ class CatchReplanningModel:
             # meant for the catch: the event is the crossing nearest the cup axis, the ball's best chance.
             offsets = np.linalg.norm(self._crossing_offsets(rel[:1], down)[0], axis=1)
             k, nearest = int(down[np.argmin(offsets)]), float(offsets.min())
+        r = np.zeros((len(rel), 4))
         if nearest <= self.config.crossing_radius:
-            r = np.zeros((len(rel), 3))
             r[:, :2] = self._crossing_offsets(rel, np.array([k]))[:, 0]
         else:
             k = int(np.argmax(z))
             if k == 0 or not apex:
                 return None, 0
-            r = rel[:, k] - np.array([0.0, 0.0, g.depth + self.config.apex_margin])
+            r[:, :3] = rel[:, k] - np.array([0.0, 0.0, g.depth + self.config.apex_margin])
+        r[:, 3] = self._hit_residuals(rel, k)
         return r, k
+
+    def _hit_residuals(self, rel: np.ndarray, event_step: int) -> np.ndarray:
+        """(P,) column 3 of :meth:`_residuals`: at the base path's first contact with the cup's solid before
+        ``event_step`` (the test of ``ballistics.predict``) while the ball rises relative to the cup (it would pass
+        through the wall or the bottom on its way up), each path's radial offset along the base ball's radial
+        direction less the footprint's radius plus ``hit_margin`` (negative: inside it); zeros without such a
+        contact. A contact on the way down, a graze of the rim, is the crossing residual's to mend: pushing the
+        ball out of the footprint there would fight the aim at the axis."""
+        g = self.geometry
+        base = rel[0, 1:event_step]
+        rho = np.hypot(base[:, 0], base[:, 1])
+        rising = base[:, 2] > rel[0, :max(event_step - 1, 0), 2]
+        solid = ((base[:, 2] < g.depth + g.ball_radius) & (base[:, 2] > -g.anchor_below_bottom - g.ball_radius)
+                 & (rho < g.outer_radius + g.ball_radius)
+                 & ((rho > g.inner_radius - g.ball_radius) | (base[:, 2] < g.ball_radius)) & rising)
+        if not solid.any():
+            return np.zeros(len(rel))
+        j = int(np.argmax(solid)) + 1
+        radial = rel[0, j, :2]
+        if float(np.hypot(*radial)) < 1e-3:  # straight below the bottom: out along the ball's horizontal motion
+            radial = rel[0, j, :2] - rel[0, j - 1, :2]
+        unit = radial / max(float(np.hypot(*radial)), 1e-12)
+        return rel[:, j, :2] @ unit - (g.outer_radius + g.ball_radius + self.config.hit_margin)
 
     def _crossing_offsets(self, rel: np.ndarray, steps: np.ndarray) -> np.ndarray:
         """(P, len(steps), 2) where each path's ball, moving as at each of these steps, crosses the rim plane,
@@ -395,22 +444,22 @@ class CatchReplanningModel:
         lift = (rel[:, steps, 2] - g.depth) / vz                                       # time back to the plane
         return rel[:, steps, :2] - v[..., :2] * lift[..., None]
 
-    def _gauss_newton_step(self, J, r0, eps, sigma) -> np.ndarray:
+    def _gauss_newton_step(self, J, r0, eps, sigma, max_step) -> np.ndarray:
         """d in the row space of J minimising |r0 + J d|^2 / (2 sigma^2) + |eps + d|^2 / 2, capped at max_step.
 
-        Only directions in which a full step moves the residual by a quarter of what needs removing count: in a
-        direction the catch hardly depends on, the prior term alone would pull eps towards the template's mean,
-        a change of the movement that buys no catch."""
+        Only directions in which a full step moves the residual by ``leverage`` (a quarter) of what needs removing
+        count: in a direction the catch hardly depends on, the prior term alone would pull eps towards the
+        template's mean, a change of the movement that buys no catch."""
         U, S, Vt = np.linalg.svd(J, full_matrices=False)
-        keep = S * self.config.max_step >= 0.25 * max(float(np.linalg.norm(r0)), sigma)
+        keep = S * max_step >= self.config.leverage * max(float(np.linalg.norm(r0)), sigma)
         U, S, Vt = U[:, keep], S[keep], Vt[keep]
         if not S.size:
             return np.zeros_like(eps)
         c = -(S * (U.T @ r0) / sigma ** 2 + Vt @ eps) / (S ** 2 / sigma ** 2 + 1.0)
         d = Vt.T @ c
         norm = float(np.linalg.norm(d))
-        if norm > self.config.max_step:
-            d *= self.config.max_step / norm
+        if norm > max_step:
+            d *= max_step / norm
         return d
 
     def _changed(self, plan: Plan, d: np.ndarray, t: float) -> Plan | None:

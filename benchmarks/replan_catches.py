@@ -1,7 +1,7 @@
 """Catches of a library's templates, open loop against re-planned on the same draws (``balero.replanning``).
 
 Run: ``python benchmarks/replan_catches.py LIBRARY [--n 4] [--templates 0 1 ...] [--kind conditioned paper]
-[--sensor ideal noisy] [--mass-scale 1.0 1.05] [--push]``.
+[--sensor ideal noisy] [--mass-scale 1.0 1.05] [--push] [--set FIELD=VALUE ...]``.
 
 For each template it draws ``--n`` movements of each kind (catch-conditioned, ``balero.conditioning``; or sampled
 the paper's way, h_1 and the state noise drawn), and executes each draw twice in every world asked for: open loop
@@ -17,6 +17,7 @@ CPU time. ``--draws FILE.npz`` keeps the draws, so that a second run executes th
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import time
 from pathlib import Path
 
@@ -24,6 +25,7 @@ import numpy as np
 
 from balero.conditioning import TemplateCatchSampler
 from balero.library import TemplateLibrary
+from balero.replanning import ReplanConfig
 from balero.sim import BaleroConfig
 from balero.sim.ball_sensor import BallSensorConfig
 from balero.sim.episode import EpisodeRunner
@@ -68,7 +70,7 @@ _RUNNERS: dict = {}
 
 
 REPLAN = {}
-"""Settings of the re-planner over its defaults (``--run-down``)."""
+"""Settings of the re-planner over its defaults (``--run-down``, ``--set``)."""
 
 
 def _runner(config, sampler=None, component=None):
@@ -141,8 +143,15 @@ def main():
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--draws", help="an .npz to keep the draws in (re-used when it holds enough)")
     parser.add_argument("--run-down", default="0.5", help="ReplanConfig.run_down in s, or none")
+    parser.add_argument("--set", nargs="+", default=[], metavar="FIELD=VALUE",
+                        help="other ReplanConfig fields (numbers), e.g. --set max_step=2 period=0.05")
     args = parser.parse_args()
     REPLAN["run_down"] = None if args.run_down == "none" else float(args.run_down)
+    for item in args.set:
+        field, _, value = item.partition("=")
+        if field not in {f.name for f in dataclasses.fields(ReplanConfig)} or not value:
+            parser.error(f"--set {item!r}: expected FIELD=VALUE with FIELD one of ReplanConfig's fields")
+        REPLAN[field] = int(value) if value.isdigit() else float(value)
     library = TemplateLibrary.load(args.library)
     templates = args.templates if args.templates is not None else list(range(library.n_templates))
     stored = load_or_draw(library, templates, args.kind, args.n, args.seed, args.draws)

@@ -136,8 +136,36 @@ def test_smooth_step_has_flat_ends():
     np.testing.assert_allclose(dds[[0, 1, 3, 4]], 0)
 
 
+def _rise_then_drop(x_rise, steps=300):
+    """A ball relative to the cup (S, 3): up beside the cup at x = ``x_rise`` from 30 cm below to 20 cm above its
+    bottom, across to 1 cm off the axis, and down through the rim plane."""
+    up = np.stack([np.full(steps, x_rise), np.zeros(steps), np.linspace(-0.3, 0.2, steps)], axis=1)
+    across = np.stack([np.linspace(x_rise, 0.01, steps), np.zeros(steps), np.full(steps, 0.2)], axis=1)
+    down = np.stack([np.full(steps, 0.01), np.zeros(steps), np.linspace(0.2, 0.0, steps)], axis=1)
+    return np.concatenate([up, across, down])
+
+
+def test_a_flight_through_the_cup_asks_the_ball_to_pass_outside_it(sampler):
+    """The forward model's flight ignores the cup, so a crossing aimed at the axis can be one the ball never
+    reaches: the ball rising 4.5 cm off the axis meets the cup's wall. The residual's column 3 then asks each path
+    to pass the cup's footprint (outer radius + ball radius) plus hit_margin, at the step of the base path's
+    contact; a flight that rises clear of the cup has none."""
+    from balero.ballistics import SIM_GEOMETRY as g
+
+    model = CatchReplanner(sampler, ReplanConfig(hit_margin=0.01)).model
+    rel = np.stack([_rise_then_drop(0.045), _rise_then_drop(0.065)])
+    r, k = model._residuals(rel)
+    footprint = g.outer_radius + g.ball_radius + 0.01
+    np.testing.assert_allclose(r[:, 3], [0.045 - footprint, 0.065 - footprint], atol=1e-12)
+    np.testing.assert_allclose(r[:, :2], [[0.01, 0.0], [0.01, 0.0]], atol=1e-3)  # the crossing, 1 cm off the axis
+    assert rel[0, k - 1, 2] >= g.depth > rel[0, k, 2]
+    clear, _ = model._residuals(np.stack([_rise_then_drop(0.1), _rise_then_drop(0.12)]))
+    np.testing.assert_array_equal(clear[:, 3], 0.0)
+
+
 @pytest.mark.parametrize("field, value", [("period", 0.0), ("blend_time", 0.2), ("max_step", -1.0),
-                                          ("velocity_noise", float("nan"))])
+                                          ("velocity_noise", float("nan")),
+                                          ("hit_margin", -0.01), ("lead_in_max_step", 0.0)])
 def test_bad_replan_settings_are_refused(field, value):
     with pytest.raises(ValueError, match=field):
         ReplanConfig(**{field: value})
