@@ -2,7 +2,8 @@
 
 ``run_study(StudyConfig(...))`` is what ``balero run`` calls (:mod:`balero.study.pipeline`); it reads as the list of
 its stages, each a function with a typed result (``learn_stage`` -> :class:`Learned`, ``generate_stage`` ->
-:class:`Generated`, ``execute_stage`` -> :class:`Executed`, ``replay_stage``, ``report_stage`` -> the report),
+:class:`Generated`, ``execute_stage`` -> :class:`Executed`, ``report_stage`` -> the report; ``replay_stage``
+re-records the replays on its own),
 each timed in the report:
 
 1. **load** the demonstrations (the shipped default dataset unless told otherwise);
@@ -17,7 +18,7 @@ each timed in the report:
    and without the Jacobian-transpose correction (same movement both ways): the catch-conditioned ones are the
    study's headline figures, the paper-sampled ones are reported beside them; plus the template's noise-free
    mean movement and a few member recordings replayed, to tell *why* a template falls short; one Meshcat
-   replay per template;
+   replay per template, recorded from one of these episodes as it runs;
 5. **report**: ``report.json``, ``summary.md`` and figures in ``out``.
 
 The package, one job a module: :mod:`~balero.study.config` (settings, data read, output folder),
@@ -39,6 +40,7 @@ from balero.study.pipeline import (
     generate_stage,
     learn_stage,
     replay_stage,
+    replay_tasks,
     report_stage,
     run_study,
 )
@@ -47,6 +49,6 @@ from balero.study.report import REPORT_FORMAT, REPORT_VERSION, restarts_table, s
 __all__ = [
     "OUTPUT_MARKER", "REPORT_FORMAT", "REPORT_VERSION", "Executed", "Generated", "Learned", "StudyConfig", "StudyData",
     "check_output_folder", "condition_movements", "diagnose", "execute", "execute_stage", "generate_movements",
-    "generate_stage", "learn_library", "learn_stage", "load_dataset", "replay_stage", "report_stage",
-    "restarts_table", "run_episode", "run_study", "study_data", "summary_markdown",
+    "generate_stage", "learn_library", "learn_stage", "load_dataset", "replay_stage", "replay_tasks",
+    "report_stage", "restarts_table", "run_episode", "run_study", "study_data", "summary_markdown",
 ]

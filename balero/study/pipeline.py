@@ -84,12 +84,14 @@ class Executed:
     """The execution stage's result: ``results[i]`` (a ``run_episode`` dict) is the episode of ``index[i]``, a
     (template, kind, correction) triple with kind one of "sample", "paper", "mean", "member"; ``replan_results[i]``
     the re-planning episode of ``replan_index[i]``, a (template, kind, world, replanned, correction) tuple
-    (``balero.study.replanning.replan_tasks``)."""
+    (``balero.study.replanning.replan_tasks``); ``replay_files`` the Meshcat replays recorded on the way (one per
+    template, ``replay_tasks``), or None."""
 
     index: list
     results: list
     replan_index: list = None
     replan_results: list = None
+    replay_files: list = None
 
     def pick_replanned(self, template, kind, world, replanned, correction) -> list:
         """The results of one template's re-planning episodes of that kind, world, re-planning and correction."""
@@ -178,7 +180,8 @@ def execute_stage(config: StudyConfig, dataset, learned: Learned, generated: Gen
     """Every movement on the arm in Drake, with and without the correction: the executed ones, the paper's
     samples too when conditioning, the noise-free means, and a few member recordings (with the correction); and,
     when re-planning, the re-planning episodes of ``balero.study.replanning.replan_tasks`` (of the library saved
-    under ``out``)."""
+    under ``out``). With ``config.replays`` (and ``out``), the episodes that ``replay_tasks`` names are recorded
+    as they run: a replay is one of the study's own episodes, not a second run of it."""
     library = learned.library
     tasks, index = [], []
 
@@ -210,17 +213,39 @@ def execute_stage(config: StudyConfig, dataset, learned: Learned, generated: Gen
                                                 config.replan, seed=0)
                 tasks += more
                 replan_index += more_index
+    replay_files = None
+    if config.replays and out is not None:
+        replay_files = _record_replays_in(tasks, index, replan_index, config, learned, generated, out)
     results = execute(tasks, config.jobs, progress=config.progress)
     n_plain = len(index)
     return Executed(index=index, results=results[:n_plain], replan_index=replan_index,
-                    replan_results=results[n_plain:])
+                    replan_results=results[n_plain:], replay_files=replay_files)
 
 
-def replay_stage(config: StudyConfig, learned: Learned, generated: Generated, out: Path) -> list[str]:
-    """One Meshcat HTML replay per template (its first catch-conditioned movement, or its noise-free mean);
-    returns the files ([] when ``config.replays`` is off)."""
+def _record_replays_in(tasks, index, replan_index, config, learned, generated, out) -> list[str]:
+    """Give the episodes among ``tasks`` that ``replay_tasks`` would run again a replay to record; returns the
+    files. ``index`` and ``replan_index`` name the plain and the re-planning tasks, in that order."""
+    wanted, files = replay_tasks(config, learned, generated, out)
+    for k, want in enumerate(wanted):
+        if isinstance(want, dict):
+            # the re-planned episode of the template's first catch-conditioned movement, ideal world
+            at = next(len(index) + i for i, key in enumerate(replan_index)
+                      if key == (k, "conditioned", "ideal", True, True) and tasks[len(index) + i]["seed"] == 0)
+            tasks[at] = {**tasks[at], "record": want["record"], "caption": want["caption"]}
+        else:
+            kind = "sample" if config.catch_conditioning else "mean"
+            at = next(i for i, key in enumerate(index) if key == (k, kind, True))
+            tasks[at] = tuple(tasks[at][:4]) + tuple(want[4:])
+    (out / "replays").mkdir(exist_ok=True)
+    return files
+
+
+def replay_tasks(config: StudyConfig, learned: Learned, generated: Generated, out: Path) -> tuple[list, list]:
+    """The episodes to record as Meshcat HTML replays, one per template (its first catch-conditioned movement,
+    re-planned when re-planning, or its noise-free mean), as ``execute`` tasks with a file and a caption; and the
+    files. ([], []) when ``config.replays`` is off."""
     if not config.replays:
-        return []
+        return [], []
     library = learned.library
     n_templates = library.n_templates
     shown = [generated.executed[k][0] if config.catch_conditioning else generated.means[k]
@@ -231,7 +256,7 @@ def replay_stage(config: StudyConfig, learned: Learned, generated: Generated, ou
         label = "catch-conditioned sample, re-planned from the ball seen"
     from balero.sim.recognizer_system import recognition_caption, recognize_movement
 
-    replay_tasks = []
+    tasks = []
     for k in range(n_templates):
         times = _times_of(config, library, shown[k])
         # the caption names the template the recogniser (docs/math.md §17) sees in the movement as it unfolds
@@ -243,15 +268,24 @@ def replay_stage(config: StudyConfig, learned: Learned, generated: Generated, ou
             from balero.study.movements import _library_fingerprint
             from balero.study.replanning import replan_tasks
 
-            tasks, _ = replan_tasks(out / "library", _library_fingerprint(out / "library"), k,
-                                    generated.plans[k][:1], "conditioned", config.lead_in, config.replan, seed=0)
-            task = next(t for t in tasks if t["replanned"] and t["world"] == "ideal" and t["correction"])
-            replay_tasks.append({**task, "record": path, "caption": caption})
+            more, _ = replan_tasks(out / "library", _library_fingerprint(out / "library"), k,
+                                   generated.plans[k][:1], "conditioned", config.lead_in, config.replan, seed=0)
+            task = next(t for t in more if t["replanned"] and t["world"] == "ideal" and t["correction"])
+            tasks.append({**task, "record": path, "caption": caption})
         else:
-            replay_tasks.append((times, shown[k], True, 0, path, caption))
-    (out / "replays").mkdir(exist_ok=True)
-    execute(replay_tasks, config.jobs, progress=config.progress, desc="meshcat replays")
-    return [t["record"] if isinstance(t, dict) else t[4] for t in replay_tasks]
+            tasks.append((times, shown[k], True, 0, path, caption))
+    return tasks, [t["record"] if isinstance(t, dict) else t[4] for t in tasks]
+
+
+def replay_stage(config: StudyConfig, learned: Learned, generated: Generated, out: Path) -> list[str]:
+    """Record the replays of ``replay_tasks`` by running their episodes again (the study records them during
+    ``execute_stage``; this re-records them, e.g. after a change of the viewer); returns the files ([] when
+    ``config.replays`` is off)."""
+    tasks, files = replay_tasks(config, learned, generated, out)
+    if tasks:
+        (out / "replays").mkdir(exist_ok=True)
+        execute(tasks, config.jobs, progress=config.progress, desc="meshcat replays")
+    return files
 
 
 def _template_entry(k, config: StudyConfig, dataset, learned: Learned, generated: Generated, executed: Executed,
@@ -364,8 +398,8 @@ def report_stage(config: StudyConfig, dataset, learned: Learned, generated: Gene
 def run_study(config: StudyConfig, dataset=None) -> dict:
     """Run the whole study; writes everything under ``config.out`` and returns the report dict.
 
-    The stages, in order: load, learn, generate (and condition), execute, replays, report; each is timed in
-    the report's ``timings``.
+    The stages, in order: load, learn, generate (and condition), execute (recording the replays), report; each
+    is timed in the report's ``timings``.
 
     Args:
         config: the settings.
@@ -392,9 +426,7 @@ def run_study(config: StudyConfig, dataset=None) -> dict:
         generated = generate_stage(config, dataset, learned, out)
     with _timed(timings, "execute"):
         executed = execute_stage(config, dataset, learned, generated, out)
-    with _timed(timings, "replays"):
-        replay_files = replay_stage(config, learned, generated, out)
-    report = report_stage(config, dataset, learned, generated, executed, replay_files, out, timings)
+    report = report_stage(config, dataset, learned, generated, executed, executed.replay_files or [], out, timings)
     log(f"catch rate with correction {report['catch_rate_with_correction_mean']:.2f}, without "
         f"{report['catch_rate_without_correction_mean']:.2f}; report in {out}")
     return report
