@@ -15,8 +15,8 @@ swing; this module lets the robot do the same while it moves (docs/conditioning.
   directions (one batch; a batch of 36 paths costs about 1.4x one path).
 * The catch residual r (m) is the ball's offset from the cup axis where it comes down through the rim plane
   (linearised along its relative velocity at the base plan's crossing), or, without a crossing, its position
-  relative to a point above the rim at its highest; where the flight meets the cup's outside first, also how far
-  inside the cup's footprint the ball passes then. Its finite-difference Jacobian J (4 x H) gives a Gauss-Newton
+  relative to a point above the rim at its highest; where the flight meets the cup's outside on its way up, also
+  how far inside the cup's footprint the ball passes then. Its finite-difference Jacobian J (4 x H) gives a Gauss-Newton
   step, in J's row space only (the change that moves the catch, nothing else), that minimises
   ``|r + J d|^2 / (2 sigma^2) + |eps + d|^2 / 2``, the second term the template's prior; sigma grows with how
   far ahead the catch is and how noisy the sensor (a far, uncertain prediction moves the plan less). The step is
@@ -79,8 +79,8 @@ class ReplanConfig:
         leverage: a Gauss-Newton step uses only the directions in which a step of ``max_step`` moves the residual
             by at least this fraction of its size (or of sigma): in the others the prior alone would move the plan.
             Default 0.25.
-        hit_margin: where the predicted flight meets the cup's outside before the catch event, the residual asks
-            the ball to pass this far outside the cup's footprint at that moment (m). Default 0.01.
+        hit_margin: where the predicted flight meets the cup's outside on its way up, before the catch event, the
+            residual asks the ball to pass this far outside the cup's footprint at that moment (m). Default 0.01.
         apex_margin: without a crossing of the rim plane, the residual aims the ball's highest point this far
             above the rim (m). Default 0.03.
         confirm_tolerance: after an update that kept the plan for a well-centred catch, later updates skip the
@@ -388,8 +388,8 @@ class CatchReplanningModel:
         event, and the event's step on the grid; (None, 0) when the base path has no usable event.
 
         Columns 0-2: the event's offset (a crossing's offset from the cup axis, z 0; or the apex's from its aim).
-        Column 3: where the base path meets the cup's outside before the event, how far inside the cup's
-        footprint (plus ``hit_margin``) each path's ball is at that step, along the base ball's radial
+        Column 3: where the base path meets the cup's outside on its way up before the event, how far inside the
+        cup's footprint (plus ``hit_margin``) each path's ball is at that step, along the base ball's radial
         direction (0 for every path when the base path meets nothing): the forward model's flight passes
         through the cup, so a crossing aimed at the axis alone can be one the ball never reaches."""
         g, dt = self.geometry, self.config.prediction_step

@@ -161,6 +161,12 @@ def test_a_flight_through_the_cup_asks_the_ball_to_pass_outside_it(sampler):
     assert rel[0, k - 1, 2] >= g.depth > rel[0, k, 2]
     clear, _ = model._residuals(np.stack([_rise_then_drop(0.1), _rise_then_drop(0.12)]))
     np.testing.assert_array_equal(clear[:, 3], 0.0)
+    # a ball that grazes the rim on its way down is the crossing's to mend, not pushed out of the footprint
+    graze = _rise_then_drop(0.2)
+    graze[600:, 0] = 0.045  # down 4.5 cm off the axis, through the wall's top
+    grazing, _ = model._residuals(np.stack([graze, graze]))
+    np.testing.assert_array_equal(grazing[:, 3], 0.0)
+    np.testing.assert_allclose(grazing[0, :2], [0.045, 0.0], atol=1e-3)
 
 
 @pytest.mark.parametrize("field, value", [("period", 0.0), ("blend_time", 0.2), ("max_step", -1.0),
