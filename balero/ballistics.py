@@ -1,4 +1,4 @@
-"""The internal model of ball, string and cup: a fast, vectorised point-mass predictor, and the sizes it uses.
+"""The internal model of ball, string and cup: a fast point-mass predictor for batches of cup paths, and its sizes.
 
 A person plays Balero with a rough internal model of where the ball will go; this module is that model.
 It predicts, for a batch of candidate cup paths at once, whether the ball would land in the cup. The presenter
