@@ -201,37 +201,45 @@ def execute_stage(config: StudyConfig, dataset, learned: Learned, generated: Gen
         # these miss, the recordings themselves are not precise enough to catch open loop (a diagnosis).
         for n in library.members[k][: config.n_member_replays]:
             add(k, "member", dataset.sequences[n], 0, corrections=(True,))
-    replan_index = []
+    replan_index, replan = [], []  # replan[i]: the task of replan_index[i], or the plain task that is its episode
     if generated.plans is not None and generated.paper_plans is not None:
         from balero.study.movements import _library_fingerprint
         from balero.study.replanning import replan_tasks
 
         fingerprint = _library_fingerprint(out / "library")
         for k in range(library.n_templates):
+            samples = [j for j, key in enumerate(index) if key == (k, "sample", True)]
             for kind, plans in (("conditioned", generated.plans[k]), ("paper", generated.paper_plans[k])):
                 more, more_index = replan_tasks(out / "library", fingerprint, k, plans, kind, config.lead_in,
                                                 config.replan, seed=0)
-                tasks += more
+                for task, key in zip(more, more_index):
+                    # A catch-conditioned movement open loop in the ideal world, with the correction, is the
+                    # study's own sample episode of it (the same movement, seed and world): run it once.
+                    same = key == (k, "conditioned", "ideal", False, True)
+                    replan.append(samples[task["seed"]] if same else task)
                 replan_index += more_index
     replay_files = None
     if config.replays and out is not None:
-        replay_files = _record_replays_in(tasks, index, replan_index, config, learned, generated, out)
-    results = execute(tasks, config.jobs, progress=config.progress)
+        replay_files = _record_replays_in(tasks, index, replan, replan_index, config, learned, generated, out)
+    own = [task for task in replan if not isinstance(task, int)]
+    results = execute(tasks + own, config.jobs, progress=config.progress)
     n_plain = len(index)
+    own_results = iter(results[n_plain:])
+    replan_results = [results[task] if isinstance(task, int) else next(own_results) for task in replan]
     return Executed(index=index, results=results[:n_plain], replan_index=replan_index,
-                    replan_results=results[n_plain:], replay_files=replay_files)
+                    replan_results=replan_results, replay_files=replay_files)
 
 
-def _record_replays_in(tasks, index, replan_index, config, learned, generated, out) -> list[str]:
-    """Give the episodes among ``tasks`` that ``replay_tasks`` would run again a replay to record; returns the
-    files. ``index`` and ``replan_index`` name the plain and the re-planning tasks, in that order."""
+def _record_replays_in(tasks, index, replan, replan_index, config, learned, generated, out) -> list[str]:
+    """Give the episodes among the plain ``tasks`` (named by ``index``) and the re-planning ones (``replan``,
+    named by ``replan_index``) that ``replay_tasks`` would run again a replay to record; returns the files."""
     wanted, files = replay_tasks(config, learned, generated, out)
     for k, want in enumerate(wanted):
         if isinstance(want, dict):
             # the re-planned episode of the template's first catch-conditioned movement, ideal world
-            at = next(len(index) + i for i, key in enumerate(replan_index)
-                      if key == (k, "conditioned", "ideal", True, True) and tasks[len(index) + i]["seed"] == 0)
-            tasks[at] = {**tasks[at], "record": want["record"], "caption": want["caption"]}
+            at = next(i for i, key in enumerate(replan_index)
+                      if key == (k, "conditioned", "ideal", True, True) and replan[i]["seed"] == 0)
+            replan[at] = {**replan[at], "record": want["record"], "caption": want["caption"]}
         else:
             kind = "sample" if config.catch_conditioning else "mean"
             at = next(i for i, key in enumerate(index) if key == (k, kind, True))
