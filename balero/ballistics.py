@@ -21,7 +21,6 @@ Model (all in the world frame, z up, the cup held upright):
 from __future__ import annotations
 
 import dataclasses
-
 import math
 
 import numba
@@ -287,6 +286,13 @@ def _first(mask: np.ndarray) -> np.ndarray:
     return np.where(mask.any(axis=0), np.argmax(mask, axis=0), mask.shape[0])
 
 
+def touches_cup(z, rho, g: CupBallGeometry = SIM_GEOMETRY):
+    """Whether a ball centre at height ``z`` above the cup's inner bottom and radial offset ``rho`` from its axis
+    (m, arrays alike) overlaps the cup's solid (wall or bottom), the cup upright."""
+    return ((z < g.depth + g.ball_radius) & (z > -g.anchor_below_bottom - g.ball_radius)
+            & (rho < g.outer_radius + g.ball_radius) & ((rho > g.inner_radius - g.ball_radius) | (z < g.ball_radius)))
+
+
 def _score(ball, taut, cup, dt, g: CupBallGeometry, start_time) -> tuple[Prediction, np.ndarray]:
     """Catch, entry, hits, miss distance and release of each path from its whole flight (see :class:`Prediction`).
 
@@ -308,9 +314,7 @@ def _score(ball, taut, cup, dt, g: CupBallGeometry, start_time) -> tuple[Predict
     wide = np.maximum(rho_now, rho[:-1])
     crossing = (z_before >= g.depth) & (z_now < g.depth)
     inside = crossing & (wide < clearance)
-    solid = (z_now < g.depth + g.ball_radius) & (z_now > -g.anchor_below_bottom - g.ball_radius) & \
-        (rho_now < g.outer_radius + g.ball_radius) & ((rho_now > g.inner_radius - g.ball_radius) |
-                                                      (z_now < g.ball_radius))
+    solid = touches_cup(z_now, rho_now, g)
     first_inside = _first(inside)
     first_solid = _first(solid & ~inside)
     # entry needs no contact before it (at the entry step itself the ball is inside, not touching)

@@ -414,7 +414,7 @@ class CatchReplanningModel:
 
     def _hit_residuals(self, rel: np.ndarray, event_step: int) -> np.ndarray:
         """(P,) column 3 of :meth:`_residuals`: at the base path's first contact with the cup's solid before
-        ``event_step`` (the test of ``ballistics.predict``) while the ball rises relative to the cup (it would pass
+        ``event_step`` (``ballistics.touches_cup``) while the ball rises relative to the cup (it would pass
         through the wall or the bottom on its way up), each path's radial offset along the base ball's radial
         direction less the footprint's radius plus ``hit_margin`` (negative: inside it); zeros without such a
         contact. A contact on the way down, a graze of the rim, is the crossing residual's to mend: pushing the
@@ -423,9 +423,7 @@ class CatchReplanningModel:
         base = rel[0, 1:event_step]
         rho = np.hypot(base[:, 0], base[:, 1])
         rising = base[:, 2] > rel[0, :max(event_step - 1, 0), 2]
-        solid = ((base[:, 2] < g.depth + g.ball_radius) & (base[:, 2] > -g.anchor_below_bottom - g.ball_radius)
-                 & (rho < g.outer_radius + g.ball_radius)
-                 & ((rho > g.inner_radius - g.ball_radius) | (base[:, 2] < g.ball_radius)) & rising)
+        solid = ballistics.touches_cup(base[:, 2], rho, g) & rising
         if not solid.any():
             return np.zeros(len(rel))
         j = int(np.argmax(solid)) + 1

@@ -233,19 +233,38 @@ def execute_stage(config: StudyConfig, dataset, learned: Learned, generated: Gen
 def _record_replays_in(tasks, index, replan, replan_index, config, learned, generated, out) -> list[str]:
     """Give the episodes among the plain ``tasks`` (named by ``index``) and the re-planning ones (``replan``,
     named by ``replan_index``) that ``replay_tasks`` would run again a replay to record; returns the files."""
-    wanted, files = replay_tasks(config, learned, generated, out)
-    for k, want in enumerate(wanted):
-        if isinstance(want, dict):
+    files, captions = _replay_captions(config, learned, generated, out)
+    for k, (path, caption) in enumerate(zip(files, captions)):
+        if replan_index:
             # the re-planned episode of the template's first catch-conditioned movement, ideal world
             at = next(i for i, key in enumerate(replan_index)
                       if key == (k, "conditioned", "ideal", True, True) and replan[i]["seed"] == 0)
-            replan[at] = {**replan[at], "record": want["record"], "caption": want["caption"]}
+            replan[at] = {**replan[at], "record": path, "caption": caption}
         else:
             kind = "sample" if config.catch_conditioning else "mean"
             at = next(i for i, key in enumerate(index) if key == (k, kind, True))
-            tasks[at] = tuple(tasks[at][:4]) + tuple(want[4:])
+            tasks[at] = tuple(tasks[at][:4]) + (path, caption)
     (out / "replays").mkdir(exist_ok=True)
     return files
+
+
+def _replay_captions(config: StudyConfig, learned: Learned, generated: Generated, out: Path) -> tuple[list, list]:
+    """Per template, the file of its Meshcat replay and the caption's keyword arguments (``replay_caption``)."""
+    library = learned.library
+    label = "catch-conditioned sample" if config.catch_conditioning else "noise-free mean"
+    if generated.plans is not None and generated.paper_plans is not None:
+        label = "catch-conditioned sample, re-planned from the ball seen"
+    from balero.sim.recognizer_system import recognition_caption, recognize_movement
+
+    files, captions = [], []
+    for k in range(library.n_templates):
+        shown = generated.executed[k][0] if config.catch_conditioning else generated.means[k]
+        # the caption names the template the recogniser (docs/math.md §17) sees in the movement as it unfolds
+        recognised = recognition_caption(recognize_movement(library.model, shown), library.sample_rate,
+                                         start_time=float(_times_of(config, library, shown)[0]))
+        files.append(str(out / "replays" / f"template_{k}.html"))
+        captions.append({"template": k, "generation": label, "recognition": recognised})
+    return files, captions
 
 
 def replay_tasks(config: StudyConfig, learned: Learned, generated: Generated, out: Path) -> tuple[list, list]:
@@ -255,34 +274,24 @@ def replay_tasks(config: StudyConfig, learned: Learned, generated: Generated, ou
     if not config.replays:
         return [], []
     library = learned.library
-    n_templates = library.n_templates
-    shown = [generated.executed[k][0] if config.catch_conditioning else generated.means[k]
-             for k in range(n_templates)]
-    label = "catch-conditioned sample" if config.catch_conditioning else "noise-free mean"
+    files, captions = _replay_captions(config, learned, generated, out)
     replanned = generated.plans is not None and generated.paper_plans is not None
     if replanned:
-        label = "catch-conditioned sample, re-planned from the ball seen"
-    from balero.sim.recognizer_system import recognition_caption, recognize_movement
+        from balero.study.movements import _library_fingerprint
+        from balero.study.replanning import replan_tasks
 
+        fingerprint = _library_fingerprint(out / "library")
     tasks = []
-    for k in range(n_templates):
-        times = _times_of(config, library, shown[k])
-        # the caption names the template the recogniser (docs/math.md §17) sees in the movement as it unfolds
-        recognised = recognition_caption(recognize_movement(library.model, shown[k]), library.sample_rate,
-                                         start_time=float(times[0]))
-        path = str(out / "replays" / f"template_{k}.html")
-        caption = {"template": k, "generation": label, "recognition": recognised}
+    for k, (path, caption) in enumerate(zip(files, captions)):
         if replanned:
-            from balero.study.movements import _library_fingerprint
-            from balero.study.replanning import replan_tasks
-
-            more, _ = replan_tasks(out / "library", _library_fingerprint(out / "library"), k,
-                                   generated.plans[k][:1], "conditioned", config.lead_in, config.replan, seed=0)
+            more, _ = replan_tasks(out / "library", fingerprint, k, generated.plans[k][:1], "conditioned",
+                                   config.lead_in, config.replan, seed=0)
             task = next(t for t in more if t["replanned"] and t["world"] == "ideal" and t["correction"])
             tasks.append({**task, "record": path, "caption": caption})
         else:
-            tasks.append((times, shown[k], True, 0, path, caption))
-    return tasks, [t["record"] if isinstance(t, dict) else t[4] for t in tasks]
+            shown = generated.executed[k][0] if config.catch_conditioning else generated.means[k]
+            tasks.append((_times_of(config, library, shown), shown, True, 0, path, caption))
+    return tasks, files
 
 
 def replay_stage(config: StudyConfig, learned: Learned, generated: Generated, out: Path) -> list[str]:
