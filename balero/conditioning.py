@@ -70,6 +70,11 @@ class ConditioningConfig:
             since the forward model assumes an upright cup. Default 0.25.
         state_noise: draw the state noise eta^h as the paper does (True), or propagate h_1 noise-free. Default
             True.
+        component_draws: for a template of several components (:class:`TemplateCatchSampler`), how many times in
+            all a movement's component may be drawn: after a search that predicts no catch, the component is drawn
+            again by weight and searched afresh. Conditioning on the catch conditions the component as well,
+            p(c | catch) proportional to w_c P(catch | c), which rejecting the failed searches samples (capped
+            here; after the last draw the nearest miss found is kept). 1 draws once. Default 3.
         geometry: the forward model's sizes; default those of balero.sim's world.
     """
 
@@ -82,10 +87,11 @@ class ConditioningConfig:
     centring: float = 0.5
     max_tilt: float = 0.25
     state_noise: bool = True
+    component_draws: int = 3
     geometry: ballistics.CupBallGeometry | None = None
 
     def __post_init__(self):
-        for name in ("popsize", "max_generations"):
+        for name in ("popsize", "max_generations", "component_draws"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
         scales = tuple(float(x) for x in np.atleast_1d(self.noise_scales))
@@ -119,6 +125,8 @@ class ConditionedMovement:
         eps: (H,) the whitened initial state found.
         component: the model component searched (set by :class:`TemplateCatchSampler`; None from a
             :class:`CatchConditionedSampler` alone).
+        component_draws: how many components :class:`TemplateCatchSampler` drew for this movement
+            (``ConditioningConfig.component_draws``); ``attempts`` and ``rollouts`` count all of their searches.
     """
 
     movement: np.ndarray
@@ -133,6 +141,7 @@ class ConditionedMovement:
     base: np.ndarray | None = None
     eps: np.ndarray | None = None
     component: int | None = None
+    component_draws: int = 1
 
 
 def _limit_excess(Q: np.ndarray) -> np.ndarray:
@@ -353,18 +362,46 @@ class TemplateCatchSampler:
                          for k in self.components]
 
     def sample_many(self, random_states) -> list[ConditionedMovement]:
-        """One catch-conditioned movement per entry of ``random_states`` (each a seed or a Generator)."""
+        """One catch-conditioned movement per entry of ``random_states`` (each a seed or a Generator).
+
+        Each movement's component is drawn by weight from its own generator; where that component's search
+        predicts no catch, a component is drawn again (``ConditioningConfig.component_draws`` draws in all) and
+        the generator's stream goes on into the new search. The searches of one round on one component run side
+        by side (``CatchConditionedSampler.sample_many``)."""
         rngs = [np.random.default_rng(s) for s in random_states]
-        picks = [0 if len(self.samplers) == 1 else int(rng.choice(len(self.samplers), p=self.probabilities))
-                 for rng in rngs]
+        draws = max(self.samplers[0].config.component_draws, 1) if len(self.samplers) > 1 else 1
         results: list = [None] * len(rngs)
-        for j, sampler in enumerate(self.samplers):
-            mine = [i for i, pick in enumerate(picks) if pick == j]
-            if mine:
-                for i, found in zip(mine, sampler.sample_many([rngs[i] for i in mine])):
-                    found.component = int(self.components[j])
-                    results[i] = found
+        tried = [[] for _ in rngs]
+        pending = list(range(len(rngs)))
+        for round_ in range(draws):
+            picks = {i: 0 if len(self.samplers) == 1 else int(rngs[i].choice(len(self.samplers), p=self.probabilities))
+                     for i in pending}
+            for j, sampler in enumerate(self.samplers):
+                mine = [i for i in pending if picks[i] == j]
+                if mine:
+                    for i, found in zip(mine, sampler.sample_many([rngs[i] for i in mine])):
+                        found.component = int(self.components[j])
+                        tried[i].append(found)
+            still = []
+            for i in pending:
+                if tried[i][-1].predicted_catch or round_ == draws - 1:
+                    results[i] = self._kept(tried[i])
+                else:
+                    still.append(i)
+            pending = still
+            if not pending:
+                break
         return results
+
+    @staticmethod
+    def _kept(tried: list[ConditionedMovement]) -> ConditionedMovement:
+        """The movement kept of one draw's searches: the last (a predicted catch), or the nearest miss of all."""
+        if tried[-1].predicted_catch:
+            kept = tried[-1]
+        else:
+            kept = min(tried, key=lambda m: (not np.isfinite(m.predicted_miss_distance), m.predicted_miss_distance))
+        return dataclasses.replace(kept, attempts=sum(m.attempts for m in tried),
+                                   rollouts=sum(m.rollouts for m in tried), component_draws=len(tried))
 
     def paper_draws(self, random_states) -> list[tuple[int, np.ndarray, np.ndarray, np.ndarray]]:
         """One movement drawn the paper's way per entry of ``random_states`` (see

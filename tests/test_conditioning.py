@@ -126,7 +126,7 @@ def test_a_batch_scores_each_path_as_alone(catch_model):
 @pytest.mark.parametrize("field, value", [("popsize", 0), ("max_generations", 0), ("noise_scales", ()),
                                           ("noise_scales", (1.0, 2.0)),
                                           ("sigma0", 0.0), ("prior_weight", -1.0), ("prediction_step", 0.0),
-                                          ("centring", 0.0)])
+                                          ("centring", 0.0), ("component_draws", 0)])
 def test_bad_settings_are_refused(field, value):
     with pytest.raises(ValueError, match=field):
         ConditioningConfig(**{field: value})
@@ -187,7 +187,7 @@ def test_a_template_of_two_components_searches_each_and_plays_them_at_its_length
                                  init_params=np.array([0, 0, 0, 1, 1, 1]), n_templates=1).fit(sequences)
     assert model.n_components_ == 2 and model.n_templates_ == 1
     assert model.n_timesteps_[0] != model.n_timesteps_[1]  # the two components' own lengths differ
-    config = ConditioningConfig(max_generations=2, noise_scales=(1.0,), popsize=6)
+    config = ConditioningConfig(max_generations=2, noise_scales=(1.0,), popsize=6, component_draws=1)
     sampler = TemplateCatchSampler(model, 0, config=config)
     seeds = list(range(8))
     found = sampler.sample_many(seeds)
@@ -203,3 +203,23 @@ def test_a_template_of_two_components_searches_each_and_plays_them_at_its_length
                                              n_timesteps=sampler.n_timesteps).sample_many([rng])[0])
     for a, b in zip(found, alone):
         np.testing.assert_array_equal(a.movement, b.movement)
+
+    # Conditioning on the catch conditions the component too: after a search that predicts no catch the
+    # component is drawn again from the same generator, up to component_draws in all, and the nearest miss is
+    # kept when none catches. The oracle replays that one movement at a time.
+    redraw = ConditioningConfig(max_generations=2, noise_scales=(1.0,), popsize=6, component_draws=3)
+    sampler = TemplateCatchSampler(model, 0, config=redraw)
+    found = sampler.sample_many(seeds)
+    alone = {c: CatchConditionedSampler(model, int(c), config=redraw, n_timesteps=sampler.n_timesteps)
+             for c in sampler.components}
+    for s, movement in zip(seeds, found):
+        rng, tried = np.random.default_rng(s), []
+        while len(tried) < 3 and not (tried and tried[-1][1].predicted_catch):
+            c = int(sampler.components[rng.choice(2, p=sampler.probabilities)])
+            tried.append((c, alone[c].sample_many([rng])[0]))
+        c, expected = tried[-1] if tried[-1][1].predicted_catch else min(
+            tried, key=lambda pair: pair[1].predicted_miss_distance)
+        assert movement.component == c and movement.component_draws == len(tried)
+        np.testing.assert_array_equal(movement.movement, expected.movement)
+        assert movement.attempts == sum(m.attempts for _, m in tried)
+    assert any(m.component_draws > 1 for m in found)  # this weak search fails often enough to redraw

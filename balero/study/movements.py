@@ -66,7 +66,7 @@ def _condition_task(task):
     found = _WORKER_CACHE[key].sample_many([np.random.default_rng(s) for s in seeds])
     seconds = (time.perf_counter() - t0) / len(seeds)  # searched together: the time is shared evenly
     names = ("predicted_catch", "predicted_entry_time", "predicted_miss_distance", "eps_norm", "eps0_norm", "attempts",
-             "rollouts", "noise_scale")
+             "rollouts", "noise_scale", "component_draws")
     return [(m.movement, {**{name: getattr(m, name) for name in names}, "seconds": seconds},
              {"component": m.component, "base": m.base, "eps": m.eps}) for m in found]
 
