@@ -21,6 +21,9 @@ swing; this module lets the robot do the same while it moves (docs/conditioning.
   ``|r + J d|^2 / (2 sigma^2) + |eps + d|^2 / 2``, the second term the template's prior; sigma grows with how
   far ahead the catch is and how noisy the sensor (a far, uncertain prediction moves the plan less). The step is
   capped at ``max_step`` whitened units.
+* The step is tried before it is taken: at full, half and quarter length, each from the kinematics at its own
+  changed angles, in one batch of the forward model; the length of the lowest objective is taken, or none
+  (``line_search``).
 * A plan predicted to catch, well centred, is kept as it is; while the ball stays where that prediction had it,
   later updates skip the prediction ("confirmed"), and without a catch event in sight an update continues the last
   prediction by one period instead of repeating it ("scanned").
@@ -81,6 +84,13 @@ class ReplanConfig:
             Default 0.25.
         hit_margin: where the predicted flight meets the cup's outside on its way up, before the catch event, the
             residual asks the ball to pass this far outside the cup's footprint at that moment (m). Default 0.01.
+        graze_margin: where the predicted flight touches the cup on its way down before the catch event (a ball
+            coming in low over the rim), the residual asks the ball to pass this far above the height at which it
+            would touch (m); None leaves such contacts out of the residual. Default None.
+        line_search: the Gauss-Newton step is tried in the forward model at full, half and quarter length (one
+            batch of three paths) and the one of the lowest objective is taken, or none if none lowers it: far
+            from a catch the residual is far from linear in eps, and a full step can make the catch worse.
+            Default True.
         apex_margin: without a crossing of the rim plane, the residual aims the ball's highest point this far
             above the rim (m). Default 0.03.
         confirm_tolerance: after an update that kept the plan for a well-centred catch, later updates skip the
@@ -114,6 +124,8 @@ class ReplanConfig:
     max_tilt: float = 0.25
     apex_margin: float = 0.03
     hit_margin: float = 0.01
+    graze_margin: float | None = None
+    line_search: bool = True
     leverage: float = 0.25
     confirm_tolerance: float = 0.004
     crossing_radius: float = 0.1
@@ -132,6 +144,8 @@ class ReplanConfig:
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0):
                 raise ValueError(f"{name} must be >= 0 and finite, got {value}")
+        if self.graze_margin is not None and not (math.isfinite(self.graze_margin) and self.graze_margin >= 0):
+            raise ValueError(f"graze_margin must be >= 0 and finite or None, got {self.graze_margin}")
         if self.lead_in_max_step is not None and not (math.isfinite(self.lead_in_max_step)
                                                       and self.lead_in_max_step > 0):
             raise ValueError(f"lead_in_max_step must be > 0 and finite or None, got {self.lead_in_max_step}")
@@ -284,12 +298,70 @@ class CatchReplanningModel:
         if cfg.lead_in_max_step is not None and t + cfg.blend_time <= plan.start_time:
             max_step = cfg.lead_in_max_step
         d = self._gauss_newton_step(J, r0, plan.eps, sigma, max_step)
+        searched = {}
+        if cfg.line_search and np.any(d):
+            fraction = self._line_search(plan, t, capture_time, cup.shape[1], d, r0, sigma, whole_rest,
+                                         ball_position, ball_velocity)
+            searched = {"step_fraction": fraction}
+            d = fraction * d
         new = self._changed(plan, d, t) if np.any(d) else None
-        if new is None:  # no informative direction, or the step would leave the joint limits: keep the plan
+        if new is None:  # no informative direction, no step that helps, or one that would leave the joint limits
             return finish(dataclasses.replace(plan, scan=None, confirmed=None, event_time=event_time), "kept",
-                          residual=float(np.linalg.norm(r0)), sigma=sigma, limits=bool(np.any(d)), **fields)
+                          residual=float(np.linalg.norm(r0)), sigma=sigma, limits=bool(np.any(d)), **searched,
+                          **fields)
         return finish(dataclasses.replace(new, scan=None, confirmed=None, event_time=event_time), "step",
-                      residual=float(np.linalg.norm(r0)), sigma=sigma, step_norm=float(np.linalg.norm(d)), **fields)
+                      residual=float(np.linalg.norm(r0)), sigma=sigma, step_norm=float(np.linalg.norm(d)),
+                      **searched, **fields)
+
+    LINE_SEARCH_FRACTIONS = (1.0, 0.5, 0.25)
+    """The step lengths :meth:`_line_search` tries, as fractions of the Gauss-Newton step."""
+
+    def _line_search(self, plan, t, capture_time, n_steps, d, r0, sigma, whole_rest, position, velocity) -> float:
+        """The fraction of the step ``d`` (one of ``LINE_SEARCH_FRACTIONS``, or 0) whose predicted catch has the
+        lowest objective ``|r|^2 / (2 sigma^2) + |eps + d|^2 / 2``, each fraction's residual at its own event.
+
+        Each fraction's cup path comes from the arm's kinematics at its own changed angles (the Jacobian's
+        linearisation is good for the finite differences' small steps, not for a whole step: a step four times
+        too long looks better than it is along it), and the three share one batch of the forward model over the
+        update's ``n_steps`` prediction steps from ``capture_time``; a fraction without a catch event does not
+        count."""
+        cfg = self.config
+        fractions = np.array(self.LINE_SEARCH_FRACTIONS)
+        grid = capture_time + np.arange(n_steps) * cfg.prediction_step
+        paths = self._changed_cup_paths(plan, t, grid, fractions[:, None] * d[None])
+        pred = ballistics.predict(paths, cfg.prediction_step, self.geometry, start_time=capture_time, trace=True,
+                                  ball_start=(position, velocity))
+        rel = pred.ball_path - paths
+
+        def objective(r, eps):
+            return float(r @ r) / (2.0 * sigma ** 2) + 0.5 * float(eps @ eps)
+
+        best, lowest = 0.0, objective(r0, plan.eps)
+        for fraction, path in zip(fractions, rel):
+            r, _ = self._residuals(path[None], apex=whole_rest)
+            if r is None:
+                continue
+            value = objective(r[0], plan.eps + fraction * d)
+            if value < lowest:
+                best, lowest = float(fraction), value
+        return best
+
+    def _changed_cup_paths(self, plan: Plan, t: float, grid: np.ndarray, changes: np.ndarray) -> np.ndarray:
+        """Cup paths (C, S, 3) on a grid of times of the plan with each of ``changes`` (C, H) blended in from
+        ``t`` (as :meth:`_cup_paths` blends), from the kinematics at the changed angles, interpolated linearly
+        between frames."""
+        cfg = self.config
+        u = np.clip((grid - plan.start_time) * self.sample_rate, 0.0, len(self.frame_times) - 1.0)
+        first, last = int(np.floor(u[0])), min(int(np.ceil(u[-1])) + 1, len(self.frame_times) - 1)
+        first = min(first, last - 1)
+        frames = np.arange(first, last + 1)
+        blend = smooth_step((plan.start_time + self.frame_times[frames] - t) / cfg.blend_time)[0]   # (F,)
+        angles = plan.angles[frames][None] + blend[None, :, None] * np.einsum("ch,hfj->cfj", changes,
+                                                                               self.QG[:, frames])
+        position, _ = cup_poses(angles)                                                      # (C, F, 3)
+        index = np.minimum(np.floor(u).astype(int) - first, len(frames) - 2)
+        weight = (u - first - index)[None, :, None]
+        return position[:, index] * (1.0 - weight) + position[:, index + 1] * weight
 
     def _predict(self, plan, t, capture_time, end, whole_rest, position, velocity):
         """The forward model's batch over [capture_time, end): (prediction, cup paths, the plan's cup axis,
@@ -410,7 +482,25 @@ class CatchReplanningModel:
                 return None, 0
             r[:, :3] = rel[:, k] - np.array([0.0, 0.0, g.depth + self.config.apex_margin])
         r[:, 3] = self._hit_residuals(rel, k)
+        if self.config.graze_margin is not None and not np.any(r[:, 3]):
+            r[:, 3] = self._graze_residuals(rel, k)
         return r, k
+
+    def _graze_residuals(self, rel: np.ndarray, event_step: int) -> np.ndarray:
+        """(P,) column 3 of :meth:`_residuals` for a base path that touches the cup's solid on its way down before
+        ``event_step`` (a ball coming in low over the rim): each path's height at the base path's first such
+        step, less the height at which the ball clears the rim plus ``graze_margin`` (negative: too low); zeros
+        without such a contact. Raising the ball there does not fight the aim at the axis, as a radial push
+        would."""
+        g = self.geometry
+        base = rel[0, 1:event_step]
+        rho = np.hypot(base[:, 0], base[:, 1])
+        falling = base[:, 2] <= rel[0, :max(event_step - 1, 0), 2]
+        solid = ballistics.touches_cup(base[:, 2], rho, g) & falling & (base[:, 2] > g.depth - g.ball_radius)
+        if not solid.any():
+            return np.zeros(len(rel))
+        j = int(np.argmax(solid)) + 1
+        return rel[:, j, 2] - (g.depth + g.ball_radius + self.config.graze_margin)
 
     def _hit_residuals(self, rel: np.ndarray, event_step: int) -> np.ndarray:
         """(P,) column 3 of :meth:`_residuals`: at the base path's first contact with the cup's solid before

@@ -144,14 +144,17 @@ def main():
     parser.add_argument("--draws", help="an .npz to keep the draws in (re-used when it holds enough)")
     parser.add_argument("--run-down", default="0.5", help="ReplanConfig.run_down in s, or none")
     parser.add_argument("--set", nargs="+", default=[], metavar="FIELD=VALUE",
-                        help="other ReplanConfig fields (numbers), e.g. --set max_step=2 period=0.05")
+                        help="other ReplanConfig fields (numbers, true/false, none), e.g. --set max_step=2 "
+                             "line_search=false graze_margin=none")
     args = parser.parse_args()
     REPLAN["run_down"] = None if args.run_down == "none" else float(args.run_down)
     for item in args.set:
         field, _, value = item.partition("=")
         if field not in {f.name for f in dataclasses.fields(ReplanConfig)} or not value:
             parser.error(f"--set {item!r}: expected FIELD=VALUE with FIELD one of ReplanConfig's fields")
-        REPLAN[field] = int(value) if value.isdigit() else float(value)
+        words = {"true": True, "false": False, "none": None}
+        REPLAN[field] = words[value.lower()] if value.lower() in words else (
+            int(value) if value.isdigit() else float(value))
     library = TemplateLibrary.load(args.library)
     templates = args.templates if args.templates is not None else list(range(library.n_templates))
     stored = load_or_draw(library, templates, args.kind, args.n, args.seed, args.draws)

@@ -171,7 +171,8 @@ def test_a_flight_through_the_cup_asks_the_ball_to_pass_outside_it(sampler):
 
 @pytest.mark.parametrize("field, value", [("period", 0.0), ("blend_time", 0.2), ("max_step", -1.0),
                                           ("velocity_noise", float("nan")),
-                                          ("hit_margin", -0.01), ("lead_in_max_step", 0.0)])
+                                          ("hit_margin", -0.01), ("lead_in_max_step", 0.0),
+                                          ("graze_margin", -0.01)])
 def test_bad_replan_settings_are_refused(field, value):
     with pytest.raises(ValueError, match=field):
         ReplanConfig(**{field: value})
@@ -206,3 +207,55 @@ def test_a_pushed_ball_missed_open_loop_is_caught_re_planned(sampler, conditione
     assert result.replan["changes"] >= 1
     # the re-planned movement stays one of the template's: its whitened norm moved by less than one unit
     assert abs(result.replan["eps_norm_final"] - result.replan["eps_norm_initial"]) < 1.0
+
+
+def _objective(model, plan, ball, sigma):
+    """The update's objective of a plan, from its own prediction (no linearisation): |r|^2 / 2 sigma^2 +
+    |eps|^2 / 2, r at the plan's own catch event."""
+    pred, cup, axis0, residuals, k = model._predict(plan, 0.0, 0.0, plan.end_time + 0.3, True, ball[:3], ball[3:])
+    r = residuals[0]
+    return float(r @ r) / (2 * sigma ** 2) + 0.5 * float(plan.eps @ plan.eps)
+
+
+def test_the_line_search_takes_the_step_length_that_lowers_the_objective(sampler, conditioned):
+    """The Gauss-Newton step is tried at full, half and quarter length in one batch; the length taken is the one
+    of the lowest objective, as each changed plan's own prediction finds (for the step, and for one four times too
+    long, where the kinematics linearised at the plan would mislead), and a step that would make the catch worse
+    is not taken."""
+    model = CatchReplanner(sampler).model
+    plan = model.initial_plan(conditioned.base, conditioned.eps, LEAD_IN)
+    ball = _hanging_ball(plan.angles[0]) + np.array([0, 0, 0, 0.0, 0.4, 0.0])
+    pred, cup, axis0, residuals, k = model._predict(plan, 0.0, 0.0, plan.end_time + 0.3, True, ball[:3], ball[3:])
+    sigma = 0.01
+    r0 = residuals[0]
+    J = (residuals[1:] - r0).T / model.config.fd_step
+    d = model._gauss_newton_step(J, r0, plan.eps, sigma, model.config.max_step)
+    assert np.linalg.norm(d) > 0.1
+    for scale in (1.0, 4.0):  # the step, and one four times too long
+        exact = {f: _objective(model, model._changed(plan, f * scale * d, 0.0) if f else plan, ball, sigma)
+                 for f in (0.0, *model.LINE_SEARCH_FRACTIONS)}
+        chosen = model._line_search(plan, 0.0, 0.0, cup.shape[1], scale * d, r0, sigma, True, ball[:3], ball[3:])
+        assert chosen in exact and chosen > 0
+        assert exact[chosen] < exact[0.0]
+        assert exact[chosen] <= min(exact.values()) + 0.05 * (exact[0.0] - min(exact.values()))
+    # the step reversed moves the ball away from the cup: no length of it is taken
+    assert model._line_search(plan, 0.0, 0.0, cup.shape[1], -d, r0, sigma, True, ball[:3], ball[3:]) == 0.0
+
+
+def test_a_ball_coming_in_low_over_the_rim_is_asked_to_pass_higher(sampler):
+    """With graze_margin set, a flight that touches the cup's rim on its way down before its crossing gets a
+    column 3: its height at the first touching step less the height that clears the rim by the margin."""
+    from balero.ballistics import SIM_GEOMETRY as g
+
+    model = CatchReplanner(sampler, ReplanConfig(graze_margin=0.01)).model
+    graze = _rise_then_drop(0.2)
+    graze[600:, 0] = 0.045  # down 4.5 cm off the axis, through the wall's top
+    lifted = graze.copy()
+    lifted[:, 2] += 0.002
+    r, k = model._residuals(np.stack([graze, lifted]))
+    touching = np.flatnonzero((graze[1:k, 2] < g.depth + g.ball_radius) & (graze[1:k, 2] <= graze[:k - 1, 2]))
+    j = int(touching[0]) + 1
+    np.testing.assert_allclose(r[:, 3], graze[j, 2] + [0.0, 0.002] - (g.depth + g.ball_radius + 0.01), atol=1e-12)
+    assert r[0, 3] < 0
+    clear, _ = model._residuals(np.stack([_rise_then_drop(0.1), _rise_then_drop(0.12)]))  # down at 1 cm: no graze
+    np.testing.assert_array_equal(clear[:, 3], 0.0)
