@@ -77,8 +77,27 @@ def _owned(value):
     return value
 
 
+WORKER_CACHE_ALLOWANCE = 2 << 30
+"""Bytes a loky worker may grow by over its first task before loky calls it a leak and replaces it (loky's own
+threshold is 300 MB). balero's workers keep what they built on purpose (``balero.study``: up to eight Drake
+episode runners and a loaded library each, bounded): replaced, a worker loses them and builds them again, and
+loky warns "A worker stopped while some jobs were given to the executor" once per study."""
+
+
+def _allow_worker_caches() -> None:
+    """In a loky worker: raise loky's leak threshold to :data:`WORKER_CACHE_ALLOWANCE` (a no-op elsewhere, or if
+    loky moves the setting)."""
+    try:
+        from joblib.externals.loky import process_executor
+    except ImportError:  # pragma: no cover (a joblib without loky)
+        return
+    if isinstance(getattr(process_executor, "_MAX_MEMORY_LEAK_SIZE", None), int):
+        process_executor._MAX_MEMORY_LEAK_SIZE = max(process_executor._MAX_MEMORY_LEAK_SIZE, WORKER_CACHE_ALLOWANCE)
+
+
 def _indexed(fn, index, task):
     """Worker: ``(index, fn(task))``, so results that arrive out of order find their place."""
+    _allow_worker_caches()
     return index, fn(_owned(task))
 
 

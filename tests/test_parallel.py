@@ -22,6 +22,22 @@ def _pid_and_square(x):
     return os.getpid(), x * x
 
 
+_CALLS = []
+_KEPT = []
+
+
+def _keeps_a_cache_then_pid(x):
+    """A task whose worker, at its second task (loky measures a worker's reference size after its first), keeps
+    400 MiB, as a study worker keeps its Drake diagrams; then a quarter of a second's work."""
+    import time
+
+    _CALLS.append(x)
+    if len(_CALLS) == 2:
+        _KEPT.append(np.ones(400 * 2 ** 20 // 8))
+    time.sleep(0.25)
+    return os.getpid()
+
+
 def _fails_on_2(x):
     if x == 2:
         raise ValueError(f"task {x} failed")
@@ -49,6 +65,19 @@ def test_an_active_joblib_backend_is_honoured_over_jobs():
         assert active_backend() == (True, 2)
         # threads: every task in this process, though jobs=2 would otherwise start loky processes
         assert {pid for pid, _ in parallel_map(_pid_and_square, range(4), 2)} == {os.getpid()}
+
+
+def test_a_worker_that_keeps_a_large_cache_keeps_working():
+    """loky replaces a worker that grew by 300 MB as leaking (and warns that a worker stopped); balero's workers
+    keep their caches on purpose, so the allowance is raised (balero.parallel.WORKER_CACHE_ALLOWANCE): the same
+    two workers run every task."""
+    import warnings
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        pids = parallel_map(_keeps_a_cache_then_pid, range(24), jobs=2)
+    assert len(set(pids)) <= 2
+    assert not [w for w in caught if "worker stopped" in str(w.message)]
 
 
 def test_order_must_be_a_permutation():
