@@ -91,6 +91,9 @@ class ReplanConfig:
             batch of three paths) and the one of the lowest objective is taken, or none if none lowers it: far
             from a catch the residual is far from linear in eps, and a full step can make the catch worse.
             Default True.
+        lead_in_iterations: while the first posture is held, an update takes up to this many Gauss-Newton steps,
+            each re-linearised at the plan the last one reached (stopping at a predicted catch, or once the update
+            has used 40 % of its period). Default 1.
         apex_margin: without a crossing of the rim plane, the residual aims the ball's highest point this far
             above the rim (m). Default 0.03.
         confirm_tolerance: after an update that kept the plan for a well-centred catch, later updates skip the
@@ -126,6 +129,7 @@ class ReplanConfig:
     hit_margin: float = 0.01
     graze_margin: float | None = None
     line_search: bool = True
+    lead_in_iterations: int = 1
     leverage: float = 0.25
     confirm_tolerance: float = 0.004
     crossing_radius: float = 0.1
@@ -144,6 +148,9 @@ class ReplanConfig:
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0):
                 raise ValueError(f"{name} must be >= 0 and finite, got {value}")
+        if isinstance(self.lead_in_iterations, bool) or int(self.lead_in_iterations) != self.lead_in_iterations \
+                or self.lead_in_iterations < 1:
+            raise ValueError(f"lead_in_iterations must be an integer >= 1, got {self.lead_in_iterations!r}")
         if self.graze_margin is not None and not (math.isfinite(self.graze_margin) and self.graze_margin >= 0):
             raise ValueError(f"graze_margin must be >= 0 and finite or None, got {self.graze_margin}")
         if self.lead_in_max_step is not None and not (math.isfinite(self.lead_in_max_step)
@@ -294,21 +301,39 @@ class CatchReplanningModel:
             return finish(dataclasses.replace(plan, scan=None, confirmed=confirmed, event_time=event_time), "kept",
                           residual=float(np.linalg.norm(r0)), sigma=sigma, **fields)
         J = (residuals[1:] - r0).T / cfg.fd_step                                   # (4, H)
-        max_step = cfg.max_step
-        if cfg.lead_in_max_step is not None and t + cfg.blend_time <= plan.start_time:
-            max_step = cfg.lead_in_max_step
-        d = self._gauss_newton_step(J, r0, plan.eps, sigma, max_step)
-        searched = {}
-        if cfg.line_search and np.any(d):
-            fraction = self._line_search(plan, t, capture_time, cup.shape[1], d, r0, sigma, whole_rest,
-                                         ball_position, ball_velocity)
-            searched = {"step_fraction": fraction}
-            d = fraction * d
-        new = self._changed(plan, d, t) if np.any(d) else None
-        if new is None:  # no informative direction, no step that helps, or one that would leave the joint limits
+        lead_in = t + cfg.blend_time <= plan.start_time
+        max_step = cfg.lead_in_max_step if lead_in and cfg.lead_in_max_step is not None else cfg.max_step
+        d = np.zeros_like(plan.eps)
+        new, r_now, J_now, searched, limited = plan, r0, J, {}, False
+        for iteration in range(cfg.lead_in_iterations if lead_in else 1):
+            # While the first posture is held nothing has moved: further Gauss-Newton steps, each re-linearised
+            # at the plan the last one reached, are taken in the same update (their changes blend in as one).
+            step = self._gauss_newton_step(J_now, r_now, new.eps, sigma, max_step)
+            if cfg.line_search and np.any(step):
+                fraction = self._line_search(new, t, capture_time, cup.shape[1], step, r_now, sigma, whole_rest,
+                                             ball_position, ball_velocity)
+                if iteration == 0:
+                    searched["step_fraction"] = fraction
+                step = fraction * step
+            if not np.any(step):
+                break
+            moved = self._changed(plan, d + step, t)
+            if moved is None:  # the step would take the rest of the movement past a joint limit
+                limited = True
+                break
+            d, new = d + step, moved
+            searched["iterations"] = iteration + 1
+            if iteration + 1 == cfg.lead_in_iterations or time.process_time() - t0_cpu > 0.4 * cfg.period:
+                break
+            again, _, _, residuals_again, _ = self._predict(new, t, capture_time, end, whole_rest, ball_position,
+                                                            ball_velocity)
+            if residuals_again is None or bool(again.caught[0]):
+                break
+            r_now = residuals_again[0]
+            J_now = (residuals_again[1:] - r_now).T / cfg.fd_step
+        if not np.any(d):  # no informative direction, no step that helps, or one that would leave the joint limits
             return finish(dataclasses.replace(plan, scan=None, confirmed=None, event_time=event_time), "kept",
-                          residual=float(np.linalg.norm(r0)), sigma=sigma, limits=bool(np.any(d)), **searched,
-                          **fields)
+                          residual=float(np.linalg.norm(r0)), sigma=sigma, limits=limited, **searched, **fields)
         return finish(dataclasses.replace(new, scan=None, confirmed=None, event_time=event_time), "step",
                       residual=float(np.linalg.norm(r0)), sigma=sigma, step_norm=float(np.linalg.norm(d)),
                       **searched, **fields)

@@ -172,7 +172,7 @@ def test_a_flight_through_the_cup_asks_the_ball_to_pass_outside_it(sampler):
 @pytest.mark.parametrize("field, value", [("period", 0.0), ("blend_time", 0.2), ("max_step", -1.0),
                                           ("velocity_noise", float("nan")),
                                           ("hit_margin", -0.01), ("lead_in_max_step", 0.0),
-                                          ("graze_margin", -0.01)])
+                                          ("graze_margin", -0.01), ("lead_in_iterations", 0)])
 def test_bad_replan_settings_are_refused(field, value):
     with pytest.raises(ValueError, match=field):
         ReplanConfig(**{field: value})
@@ -259,3 +259,23 @@ def test_a_ball_coming_in_low_over_the_rim_is_asked_to_pass_higher(sampler):
     assert r[0, 3] < 0
     clear, _ = model._residuals(np.stack([_rise_then_drop(0.1), _rise_then_drop(0.12)]))  # down at 1 cm: no graze
     np.testing.assert_array_equal(clear[:, 3], 0.0)
+
+
+def test_more_steps_while_the_first_posture_is_held_lower_the_objective_further(sampler, conditioned):
+    """With lead_in_iterations, an update during the lead-in re-linearises at the plan its step reached and steps
+    again: its plan's objective (from its own prediction) is no higher than that of one step, and lower than the
+    plan's before."""
+    ball = None
+    objectives = []
+    for iterations in (1, 3):
+        model = CatchReplanner(sampler, ReplanConfig(lead_in_iterations=iterations)).model
+        plan = model.initial_plan(conditioned.base, conditioned.eps, LEAD_IN)
+        ball = _hanging_ball(plan.angles[0]) + np.array([0, 0, 0, 0.0, 0.4, 0.0])
+        new = model.update(plan, 0.0, ball[:3], ball[3:], 0.0)
+        assert new.history[-1]["kind"] == "step"
+        sigma = new.history[-1]["sigma"]
+        objectives.append((_objective(model, plan, ball, sigma), _objective(model, new, ball, sigma)))
+        if iterations == 3:
+            assert new.history[-1].get("iterations", 1) >= 2
+    (before, one), (_, three) = objectives
+    assert one < before and three <= one + 1e-9
