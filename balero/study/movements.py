@@ -80,6 +80,23 @@ def conditioning_config(options):
         raise ValueError(f"bad conditioning options {options!r}: {err}") from None
 
 
+def template_seeds(seed: int, n_templates: int, template: int, n: int) -> list[int]:
+    """The seeds of template ``template``'s ``n`` catch-conditioned searches in a study of master seed ``seed``
+    over ``n_templates`` templates (what :func:`condition_movements` searches; ``benchmarks/replan_study_draws.py``
+    draws the same movements again)."""
+    return [int(s) for s in np.random.SeedSequence([seed, 1]).spawn(n_templates)[template].generate_state(n)]
+
+
+def search_template(library_dir, template: int, seeds, options=None) -> list:
+    """The catch-conditioned searches of one template for these seeds, in this process, as
+    :func:`condition_movements` runs them: a list of (movement, info, plan) per seed."""
+    fingerprint = _library_fingerprint(library_dir)
+    seeds = [int(s) for s in seeds]
+    return [found for i in range(0, len(seeds), SEARCHES_TOGETHER)
+            for found in _condition_task((str(library_dir), fingerprint, int(template),
+                                          seeds[i:i + SEARCHES_TOGETHER], dict(options or {})))]
+
+
 def condition_movements(library_dir, n_templates, n, seed, *, options=None, jobs=1, progress=True):
     """``n`` catch-conditioned movements per template (``balero.conditioning``), searched in ``jobs`` processes
     (or on the active joblib backend, :mod:`balero.parallel`).
@@ -91,11 +108,10 @@ def condition_movements(library_dir, n_templates, n, seed, *, options=None, jobs
         what a re-planner starts from (component, base X_0 (T, 14), eps (H,); ``balero.replanning``).
     """
     fingerprint = _library_fingerprint(library_dir)
-    seeds = np.random.SeedSequence([seed, 1]).spawn(n_templates)
     tasks = []
     for k in range(n_templates):
-        template_seeds = [int(s) for s in seeds[k].generate_state(n)]
-        tasks += [(str(library_dir), fingerprint, k, template_seeds[i:i + SEARCHES_TOGETHER], dict(options or {}))
+        seeds = template_seeds(seed, n_templates, k, n)
+        tasks += [(str(library_dir), fingerprint, k, seeds[i:i + SEARCHES_TOGETHER], dict(options or {}))
                   for i in range(0, n, SEARCHES_TOGETHER)]
     results = parallel_map(_condition_task, tasks, jobs, progress=progress, desc="conditioning on a catch",
                            unit="batch")
