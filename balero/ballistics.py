@@ -276,16 +276,6 @@ def _dot(a0, a1, a2, b0, b1, b2):  # pragma: no cover
     return (a0 * b0 + a2 * b2) + a1 * b1
 
 
-def _norm(x: np.ndarray, axis: int) -> np.ndarray:
-    """Euclidean norm along ``axis``: ``np.linalg.norm``'s own formula, without its per-call checks."""
-    return np.sqrt(np.add.reduce(x * x, axis=axis))
-
-
-def _first(mask: np.ndarray) -> np.ndarray:
-    """Index of the first True along axis 0 of (S, P), S where there is none."""
-    return np.where(mask.any(axis=0), np.argmax(mask, axis=0), mask.shape[0])
-
-
 def touches_cup(z, rho, g: CupBallGeometry = SIM_GEOMETRY):
     """Whether a ball centre at height ``z`` above the cup's inner bottom and radial offset ``rho`` from its axis
     (m, arrays alike) overlaps the cup's solid (wall or bottom), the cup upright."""
@@ -297,67 +287,110 @@ def _score(ball, taut, cup, dt, g: CupBallGeometry, start_time) -> tuple[Predict
     """Catch, entry, hits, miss distance and release of each path from its whole flight (see :class:`Prediction`).
 
     A catch is the first downward crossing of the rim plane inside the clearance, unless the ball met the cup's
-    outside at an earlier step; the ball counts as flying (``alive``) up to and including its entry step.
+    outside at an earlier step; the ball counts as flying up to and including its entry step. Read off the flight
+    by :func:`_score_paths` (compiled: as NumPy array passes over the whole flight it was most of a
+    catch-conditioned search's time after the compiled flight).
 
     Returns:
         (the prediction, the entry step of each path (meaningful where caught)).
     """
     n_steps, n_paths, _ = ball.shape
-    rel = ball - cup.transpose(1, 0, 2)
-    columns = np.arange(n_paths)
     clearance = g.inner_radius - g.ball_radius - g.entry_margin
-    target_offset = np.array([0.0, 0.0, g.ball_radius + 0.003])
-    z = rel[..., 2]
-    rho = np.hypot(rel[..., 0], rel[..., 1])
-    # per step s >= 1 (row s - 1 below): the step from s - 1 to s
-    z_now, z_before, rho_now = z[1:], z[:-1], rho[1:]
-    wide = np.maximum(rho_now, rho[:-1])
-    crossing = (z_before >= g.depth) & (z_now < g.depth)
-    inside = crossing & (wide < clearance)
-    solid = touches_cup(z_now, rho_now, g)
-    first_inside = _first(inside)
-    first_solid = _first(solid & ~inside)
-    # entry needs no contact before it (at the entry step itself the ball is inside, not touching)
-    caught = (first_inside < n_steps - 1) & (first_inside < first_solid)
-    entry_row = np.where(caught, first_inside, n_steps - 1)
-    entry_time = np.full(n_paths, np.nan)
-    entry_offset = np.full(n_paths, np.nan)
-    entry_time[caught] = start_time + (entry_row[caught] + 1) * dt
-    entry_offset[caught] = rho_now[entry_row[caught], columns[caught]]
-    rows = np.arange(n_steps - 1)[:, None]
-    alive = rows <= np.where(caught, entry_row, n_steps)[None, :]  # still flying during that step
-    # A missed ball: every contact with the solid counts (a hit ends the chance of a catch, the flight goes on).
-    touch = solid & ~caught[None, :]
-    hit = touch.any(axis=0)
-    hit_depth = np.max(np.where(touch, g.outer_radius + g.ball_radius - rho_now, 0.0), axis=0, initial=0.0)
-    # crossings count until the first contact (the crossing at that step still does)
-    before_hit = rows <= first_solid[None, :]
-    crossed = crossing & alive & before_hit
-    crossing_offset = np.min(np.where(crossed, wide, np.inf), axis=0, initial=np.inf)
-    descending = (z_now < z_before) & (z_now > 0.0)
-    distance = _norm(rel[1:] - target_offset, axis=2)
-    min_dist = np.min(np.where(descending, distance, np.inf), axis=0, initial=np.inf)
-    min_dist[caught] = 0.0
-    never = ~np.isfinite(min_dist)
-    if never.any():
-        # A ball that never comes down above the cup bottom: its closest approach at any time, plus a step.
-        min_dist[never] = 0.2 + _norm(rel[-1, never] - target_offset, axis=1)
-    # after its entry a caught ball's string is of no interest: those steps neither release nor count as slack
-    release_time = _release_times(taut[1:] | ~alive, dt, start_time)
+    out = _score_paths(np.ascontiguousarray(ball), np.ascontiguousarray(cup), np.ascontiguousarray(taut),
+                       float(g.depth), float(g.ball_radius), float(g.outer_radius), float(g.inner_radius),
+                       float(g.anchor_below_bottom), float(clearance), int(0.05 / dt))
+    caught, entry_row, entry_offset, min_dist, hit, hit_depth, crossing_offset, release_row = out
+    entry_time = np.where(caught, start_time + (entry_row + 1) * dt, np.nan)
+    entry_offset = np.where(caught, entry_offset, np.nan)
+    release_time = np.where(release_row >= 0, start_time + (release_row + 1 - int(0.05 / dt)) * dt, np.nan)
     prediction = Prediction(caught=caught, entry_time=entry_time, entry_offset=entry_offset, min_distance=min_dist,
                             hit_outside=hit, release_time=release_time, crossing_offset=crossing_offset,
                             clearance=clearance, hit_depth=hit_depth)
     return prediction, entry_row + 1
 
 
-def _release_times(taut: np.ndarray, dt: float, start_time: float) -> np.ndarray:
-    """First time (s) the string stayed slack for 50 ms, NaN if never; ``taut`` (S - 1, P) for steps 1..S-1."""
-    window = int(0.05 / dt)
-    steps = np.arange(1, taut.shape[0] + 1)[:, None]
-    last_taut = np.maximum.accumulate(np.where(taut, steps, 0), axis=0)  # step 0 counts as taut
-    slack = steps - last_taut
-    first = _first(slack == window)
-    out = np.full(taut.shape[1], np.nan)
-    ok = first < taut.shape[0]
-    out[ok] = start_time + (first[ok] + 1 - window) * dt
-    return out
+@numba.njit(cache=True)
+def _score_paths(ball, cup, taut, depth, ball_radius, outer_radius, inner_radius, anchor_below_bottom, clearance,
+                 window):  # pragma: no cover
+    """Per path, from the flight ``ball`` (S, P, 3), the cup ``cup`` (P, S, 3) and the string's ``taut`` (S, P):
+    caught, entry row (its step less one; S - 1 where not caught), entry offset, miss distance, hit, hit depth,
+    crossing offset, and the row of the release (-1 if none), as :func:`_score` defines them.
+
+    Rows are steps 1..S-1 (row r: the step from r to r + 1). Contacts count before the first entry only, and so do
+    crossings (up to and including the first contact's row); the miss distance is taken over every descending
+    row of a missed ball. Written per path and row in the order of the NumPy passes it replaced (norms summed
+    x, y, z), so the numbers are the same."""
+    n_steps, n_paths, _ = ball.shape
+    rows = n_steps - 1
+    target_z = ball_radius + 0.003
+    caught = np.zeros(n_paths, np.bool_)
+    entry_row = np.full(n_paths, rows, np.int64)
+    entry_offset = np.zeros(n_paths)
+    min_dist = np.full(n_paths, np.inf)
+    hit = np.zeros(n_paths, np.bool_)
+    hit_depth = np.zeros(n_paths)
+    crossing_offset = np.full(n_paths, np.inf)
+    release_row = np.full(n_paths, -1, np.int64)
+    footprint = outer_radius + ball_radius
+    for p in range(n_paths):
+        # first pass: the first entry and the first contact (without an entry at the same row)
+        first_inside, first_solid = rows, rows
+        z_before = ball[0, p, 2] - cup[p, 0, 2]
+        rho_before = math.hypot(ball[0, p, 0] - cup[p, 0, 0], ball[0, p, 1] - cup[p, 0, 1])
+        for r in range(rows):
+            s = r + 1
+            x, y, z = ball[s, p, 0] - cup[p, s, 0], ball[s, p, 1] - cup[p, s, 1], ball[s, p, 2] - cup[p, s, 2]
+            rho = math.hypot(x, y)
+            inside = z_before >= depth and z < depth and max(rho, rho_before) < clearance
+            if inside and first_inside == rows:
+                first_inside = r
+            solid = (z < depth + ball_radius and z > -anchor_below_bottom - ball_radius and rho < footprint
+                     and (rho > inner_radius - ball_radius or z < ball_radius))
+            if solid and not inside and first_solid == rows:
+                first_solid = r
+            if first_inside < rows and first_solid < rows:
+                break
+            z_before, rho_before = z, rho
+        is_caught = first_inside < rows and first_inside < first_solid
+        caught[p] = is_caught
+        last_alive = first_inside if is_caught else rows
+        if is_caught:
+            entry_row[p] = first_inside
+        # second pass: what the flight did while the ball flew
+        z_before = ball[0, p, 2] - cup[p, 0, 2]
+        rho_before = math.hypot(ball[0, p, 0] - cup[p, 0, 0], ball[0, p, 1] - cup[p, 0, 1])
+        last_taut = 0
+        for r in range(rows):
+            s = r + 1
+            x, y, z = ball[s, p, 0] - cup[p, s, 0], ball[s, p, 1] - cup[p, s, 1], ball[s, p, 2] - cup[p, s, 2]
+            rho = math.hypot(x, y)
+            alive = r <= last_alive
+            if is_caught and r == first_inside:
+                entry_offset[p] = rho
+            if not is_caught:
+                solid = (z < depth + ball_radius and z > -anchor_below_bottom - ball_radius and rho < footprint
+                         and (rho > inner_radius - ball_radius or z < ball_radius))
+                if solid:
+                    hit[p] = True
+                    hit_depth[p] = max(hit_depth[p], footprint - rho)
+                if z < z_before and z > 0.0:
+                    dz = z - target_z
+                    distance = math.sqrt((x * x + y * y) + dz * dz)
+                    min_dist[p] = min(min_dist[p], distance)
+            if alive and r <= first_solid and z_before >= depth and z < depth:
+                crossing_offset[p] = min(crossing_offset[p], max(rho, rho_before))
+            if release_row[p] < 0:
+                if taut[s, p] or not alive:
+                    last_taut = s
+                if s - last_taut == window:
+                    release_row[p] = r
+            z_before, rho_before = z, rho
+        if is_caught:
+            min_dist[p] = 0.0
+        elif not math.isfinite(min_dist[p]):
+            # A ball that never comes down above the cup bottom: its closest approach at any time, plus a step.
+            s = rows
+            x, y = ball[s, p, 0] - cup[p, s, 0], ball[s, p, 1] - cup[p, s, 1]
+            dz = ball[s, p, 2] - cup[p, s, 2] - target_z
+            min_dist[p] = 0.2 + math.sqrt((x * x + y * y) + dz * dz)
+    return caught, entry_row, entry_offset, min_dist, hit, hit_depth, crossing_offset, release_row
