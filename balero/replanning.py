@@ -375,18 +375,26 @@ class CatchReplanningModel:
         """Cup paths (C, S, 3) on a grid of times of the plan with each of ``changes`` (C, H) blended in from
         ``t`` (as :meth:`_cup_paths` blends), from the kinematics at the changed angles, interpolated linearly
         between frames."""
-        cfg = self.config
-        u = np.clip((grid - plan.start_time) * self.sample_rate, 0.0, len(self.frame_times) - 1.0)
-        first, last = int(np.floor(u[0])), min(int(np.ceil(u[-1])) + 1, len(self.frame_times) - 1)
-        first = min(first, last - 1)
-        frames = np.arange(first, last + 1)
-        blend = smooth_step((plan.start_time + self.frame_times[frames] - t) / cfg.blend_time)[0]   # (F,)
+        frames, index, weight = self._frame_window(plan, grid)
+        blend = self._blend(plan, t, frames)
         angles = plan.angles[frames][None] + blend[None, :, None] * np.einsum("ch,hfj->cfj", changes,
                                                                                self.QG[:, frames])
         position, _ = cup_poses(angles)                                                      # (C, F, 3)
-        index = np.minimum(np.floor(u).astype(int) - first, len(frames) - 2)
-        weight = (u - first - index)[None, :, None]
-        return position[:, index] * (1.0 - weight) + position[:, index + 1] * weight
+        return _between_frames(position, index, weight)
+
+    def _frame_window(self, plan: Plan, grid: np.ndarray):
+        """The frames a grid of times spans, and where each time falls between them: (frames (F,), index (S,)
+        into them, weight (S, 1)) with a value at time j ``v[index[j]] (1 - weight[j]) + v[index[j] + 1]
+        weight[j]`` (:func:`_between_frames`); the frame times clipped to the movement's."""
+        u = np.clip((grid - plan.start_time) * self.sample_rate, 0.0, len(self.frame_times) - 1.0)
+        first, last = int(np.floor(u[0])), min(int(np.ceil(u[-1])) + 1, len(self.frame_times) - 1)
+        first = min(first, last - 1)
+        index = np.minimum(np.floor(u).astype(int) - first, last - first - 1)
+        return np.arange(first, last + 1), index, (u - first - index)[:, None]
+
+    def _blend(self, plan: Plan, t: float, frames: np.ndarray) -> np.ndarray:
+        """(F,) how much of a change made at ``t`` each of these frames has (the smooth step over blend_time)."""
+        return smooth_step((plan.start_time + self.frame_times[frames] - t) / self.config.blend_time)[0]
 
     def _predict(self, plan, t, capture_time, end, whole_rest, position, velocity):
         """The forward model's batch over [capture_time, end): (prediction, cup paths, the plan's cup axis,
@@ -429,13 +437,9 @@ class CatchReplanningModel:
 
     def _plan_cup_path(self, plan: Plan, grid: np.ndarray) -> np.ndarray:
         """The plan's cup path (S, 3) on a grid of times, interpolated linearly between frames."""
-        u = np.clip((grid - plan.start_time) * self.sample_rate, 0.0, len(self.frame_times) - 1.0)
-        first, last = int(np.floor(u[0])), min(int(np.ceil(u[-1])) + 1, len(self.frame_times) - 1)
-        first = min(first, last - 1)
-        position, _ = cup_poses(plan.angles[first:last + 1])
-        index = np.minimum(np.floor(u).astype(int) - first, last - first - 1)
-        weight = (u - first - index)[:, None]
-        return position[index] * (1.0 - weight) + position[index + 1] * weight
+        frames, index, weight = self._frame_window(plan, grid)
+        position, _ = cup_poses(plan.angles[frames])
+        return _between_frames(position, index, weight)
 
     def _still_confirmed(self, plan: Plan, position, velocity, capture_time: float) -> bool:
         """Whether the ball observed now is where the last update, which kept the plan for a well-centred catch,
@@ -462,11 +466,8 @@ class CatchReplanningModel:
         joint by millirads, whose second-order effect on the cup is far below a millimetre): 8 postures a frame
         instead of 1 + H."""
         cfg = self.config
-        u = np.clip((grid - plan.start_time) * self.sample_rate, 0.0, len(self.frame_times) - 1.0)
-        first, last = int(np.floor(u[0])), min(int(np.ceil(u[-1])) + 1, len(self.frame_times) - 1)
-        first = min(first, last - 1)
-        frames = np.arange(first, last + 1)
-        blend = smooth_step((plan.start_time + self.frame_times[frames] - t) / cfg.blend_time)[0]   # (F,)
+        frames, index, weight = self._frame_window(plan, grid)
+        blend = self._blend(plan, t, frames)                                                # (F,)
         Q = plan.angles[frames]                                                             # (F, 7)
         postures = np.concatenate([Q[None], Q[None] + _JOINT_STEP * np.eye(7)[:, None, :]])  # (8, F, 7)
         position, axis = cup_poses(postures)
@@ -474,10 +475,8 @@ class CatchReplanningModel:
         change = np.einsum("hfj,jfc->hfc", self.QG[:, frames], jacobian)                  # (H, F, 3)
         paths = position[0][None] + np.concatenate(
             [np.zeros((1, len(frames), 3)), cfg.fd_step * blend[None, :, None] * change])
-        index = np.minimum(np.floor(u).astype(int) - first, len(frames) - 2)
-        weight = (u - first - index)[None, :, None]
-        fine = paths[:, index] * (1.0 - weight) + paths[:, index + 1] * weight
-        axis0 = axis[0, index] * (1.0 - weight[0]) + axis[0, index + 1] * weight[0]
+        fine = _between_frames(paths, index, weight)
+        axis0 = _between_frames(axis[0], index, weight)
         return fine, axis0
 
     def _residuals(self, rel: np.ndarray, apex: bool = True):
@@ -592,3 +591,9 @@ class CatchReplanningModel:
         # splines are linear in their data: the new plan's is the old one's plus the change's
         return dataclasses.replace(plan, eps=eps, angles=angles, P=plan.P + D, P_d=plan.P_d + D_d,
                                    P_dd=plan.P_dd + D_dd, D=D, D_d=D_d, D_dd=D_dd, blend_start=float(t))
+
+
+def _between_frames(values: np.ndarray, index: np.ndarray, weight: np.ndarray) -> np.ndarray:
+    """``values`` (..., F, 3) at frames, linearly interpolated to the times of ``CatchReplanningModel._frame_window``
+    (its ``index`` (S,) and ``weight`` (S, 1)): (..., S, 3)."""
+    return values[..., index, :] * (1.0 - weight) + values[..., index + 1, :] * weight
