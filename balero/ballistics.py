@@ -279,8 +279,14 @@ def _dot(a0, a1, a2, b0, b1, b2):  # pragma: no cover
 def touches_cup(z, rho, g: CupBallGeometry = SIM_GEOMETRY):
     """Whether a ball centre at height ``z`` above the cup's inner bottom and radial offset ``rho`` from its axis
     (m, arrays alike) overlaps the cup's solid (wall or bottom), the cup upright."""
-    return ((z < g.depth + g.ball_radius) & (z > -g.anchor_below_bottom - g.ball_radius)
-            & (rho < g.outer_radius + g.ball_radius) & ((rho > g.inner_radius - g.ball_radius) | (z < g.ball_radius)))
+    return _touches(z, rho, g.depth, g.ball_radius, g.outer_radius, g.inner_radius, g.anchor_below_bottom)
+
+
+@numba.njit(cache=True)
+def _touches(z, rho, depth, ball_radius, outer_radius, inner_radius, anchor_below_bottom):  # pragma: no cover
+    """:func:`touches_cup` with the sizes spelt out: for scalars (the compiled scoring, per step) and arrays."""
+    return ((z < depth + ball_radius) & (z > -anchor_below_bottom - ball_radius) & (rho < outer_radius + ball_radius)
+            & ((rho > inner_radius - ball_radius) | (z < ball_radius)))
 
 
 def _score(ball, taut, cup, dt, g: CupBallGeometry, start_time) -> tuple[Prediction, np.ndarray]:
@@ -344,8 +350,7 @@ def _score_paths(ball, cup, taut, depth, ball_radius, outer_radius, inner_radius
             inside = z_before >= depth and z < depth and max(rho, rho_before) < clearance
             if inside and first_inside == rows:
                 first_inside = r
-            solid = (z < depth + ball_radius and z > -anchor_below_bottom - ball_radius and rho < footprint
-                     and (rho > inner_radius - ball_radius or z < ball_radius))
+            solid = _touches(z, rho, depth, ball_radius, outer_radius, inner_radius, anchor_below_bottom)
             if solid and not inside and first_solid == rows:
                 first_solid = r
             if first_inside < rows and first_solid < rows:
@@ -368,9 +373,7 @@ def _score_paths(ball, cup, taut, depth, ball_radius, outer_radius, inner_radius
             if is_caught and r == first_inside:
                 entry_offset[p] = rho
             if not is_caught:
-                solid = (z < depth + ball_radius and z > -anchor_below_bottom - ball_radius and rho < footprint
-                         and (rho > inner_radius - ball_radius or z < ball_radius))
-                if solid:
+                if _touches(z, rho, depth, ball_radius, outer_radius, inner_radius, anchor_below_bottom):
                     hit[p] = True
                     hit_depth[p] = max(hit_depth[p], footprint - rho)
                 if z < z_before and z > 0.0:
