@@ -1,7 +1,7 @@
 """The ball forward model: the compiled flight vs the step-by-step NumPy reference, side by side.
 
 ``balero.ballistics.predict`` steps only the string-and-ball dynamics (compiled with numba) and reads catches,
-contacts and miss distances off the whole flight afterwards (NumPy). Its first implementation decided them inside the step loop; it
+contacts and miss distances off the whole flight afterwards (compiled too). Its first implementation decided them inside the step loop; it
 is kept as the tests' oracle (``tests/demos/forward_model_reference.py``). This prints, for batches of P cup
 paths of shipped demonstrations (re-timed and shifted copies, as in the tests), the time per integration step
 of each, their ratio, and whether every reported number is identical.
