@@ -319,6 +319,88 @@ class CatchConditionedSampler:
                                    attempts=attempts, rollouts=rollouts, noise_scale=noise_scale, base=X0,
                                    eps=eps.copy())
 
+    def noise_directions(self, after_frame: int, target_frame: int) -> tuple[np.ndarray, np.ndarray]:
+        """The least state noise that moves the joint angles at ``target_frame`` and changes nothing up to
+        ``after_frame``: orthonormal whitened noise sequences and the movements they add (docs/conditioning.md §5.8).
+
+        With the noise written eta_s = sqrt(var_H) * z_s (z whitened), the angles at the target frame are linear in
+        the z_s of the steps after ``after_frame``, ``q_e = sum_s M_s z_s``, and ``W = sum_s M_s M_s^T`` is the
+        covariance the template gives them. The directions ``b_j(s) = M_s^T v_j / sqrt(lambda_j)`` (W's eigenpairs,
+        those above 1e-9 of the largest) are orthonormal in z, and a change of ``c`` along them moves q_e by
+        ``V diag(sqrt(lambda)) c`` with the least |z change| that does so: the template's cheapest way to put the
+        joints elsewhere at that frame.
+
+        Args:
+            after_frame: the last frame (index into ``times``) that must not change.
+            target_frame: the frame whose angles the directions move (> after_frame).
+
+        Returns:
+            (noise (M, steps, H) whitened sequences over the template's own index (row 0 unused, as in
+            ``rollout``), movements (M, T, V) in recorded units, without the mean); M = 0 when nothing after
+            ``after_frame`` reaches the target frame.
+        """
+        p = self.params
+        A, B, std = p["A"], p["B"], np.sqrt(p["var_H"])
+        H, steps = self.hidden_dim, self._steps
+        if not 0 <= after_frame < target_frame < self.n_timesteps:
+            raise ValueError(f"need 0 <= after_frame < target_frame < {self.n_timesteps}, got {after_frame}, "
+                             f"{target_frame}")
+        if self._time_map is None:
+            weights = np.zeros(steps)
+            weights[target_frame] = 1.0
+            first = after_frame + 1
+        else:  # the frames are interpolated between phase frames: noise after those the fixed frames use
+            weights = self._time_map[target_frame]
+            first = int(np.flatnonzero(self._time_map[after_frame])[-1]) + 1
+        first = max(first, 1)
+        last = int(np.flatnonzero(weights)[-1])
+        empty = np.zeros((0, steps, H)), np.zeros((0, self.n_timesteps, B.shape[0]))
+        if first > last:
+            return empty
+        # M_s = sum_k w_k C A^(k-s) sqrt(var_H) over the target's steps k >= s, from the powers C A^j kept once
+        powers = self._angle_powers()                                           # (steps, 7, H)
+        s = np.arange(first, last + 1)
+        M = np.zeros((len(s), 7, H))
+        for k in np.flatnonzero(weights[first:last + 1]) + first:
+            M[:k - first + 1] += weights[k] * powers[k - s[:k - first + 1]]
+        M *= std
+        flat = M.transpose(1, 0, 2).reshape(7, -1)
+        lam, V = np.linalg.eigh(flat @ flat.T)
+        keep = lam > 1e-9 * lam.max() if lam.max() > 0 else np.zeros(7, bool)
+        if not keep.any():
+            return empty
+        lam, V = lam[keep], V[:, keep]
+        noise = np.zeros((len(lam), steps, H))
+        noise[:, first:last + 1] = np.matmul((V / np.sqrt(lam)).T, M).transpose(1, 0, 2)
+        drive = std[:, None] * noise[:, first:last + 1].transpose(1, 2, 0)        # (n, H, M)
+        states = np.empty_like(drive)
+        h = np.zeros((H, len(lam)))
+        for i in range(len(drive)):
+            h = A @ h + drive[i]
+            states[i] = h
+        X = np.zeros((steps, B.shape[0], len(lam)))
+        X[first:last + 1] = B @ states
+        # past the last noise step the state runs free: B A^j h_last, from the powers kept once
+        X[last + 1:] = self._output_powers()[1:steps - last] @ h
+        return noise, np.moveaxis(self._in_time(X), 2, 0) * p["scale"]
+
+    def _output_powers(self) -> np.ndarray:
+        """(steps, V, H) B A^j for j = 0 .. steps - 1 (standardised units; computed once)."""
+        if getattr(self, "_powers", None) is None:
+            p = self.params
+            powers = np.empty((self._steps,) + p["B"].shape)
+            powers[0] = p["B"]
+            for j in range(1, self._steps):
+                powers[j] = powers[j - 1] @ p["A"]
+            self._powers = powers
+        return self._powers
+
+    def _angle_powers(self) -> np.ndarray:
+        """(steps, 7, H) C A^j, C the angle rows of B in recorded units."""
+        if getattr(self, "_angle_powers_", None) is None:
+            self._angle_powers_ = self._output_powers()[:, :7] * self.params["scale"][:7, None]
+        return self._angle_powers_
+
     def noise_free_mean(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The component's noise-free mean movement split as :meth:`paper_draw` splits a draw: (movement, base,
         eps), with eps = 0 and base = movement."""

@@ -50,6 +50,8 @@ class Plan:
             and velocity stay continuous; the acceleration steps to the run-down's, which starts at 0).
         run_down: (s).
         run_down_from: (q, v) of the reference at ``run_down_start``.
+        noise_change: (steps, H) how the plan's whitened state noise differs from the drawn one's (None: it does
+            not; ``ReplanConfig.future_noise``).
     """
 
     eps: np.ndarray
@@ -75,6 +77,7 @@ class Plan:
     run_down_start: float = math.inf
     run_down: float = 0.5
     run_down_from: tuple | None = None
+    noise_change: np.ndarray | None = None
 
     def __deepcopy__(self, memo):
         return self

@@ -43,7 +43,7 @@ from balero import ballistics
 from balero.arm import POSITION_LOWER_LIMITS, POSITION_UPPER_LIMITS
 from balero.sim.kinematics import cup_poses
 from balero.sim.reference_checks import LIMIT_MARGIN
-from balero.sim.template_source import smooth_joint_trajectory
+from balero.sim.template_source import SmoothingOperator, smooth_joint_trajectory
 from balero.planned_reference import Plan, smooth_step
 
 __all__ = ["CatchReplanningModel", "Plan", "ReplanConfig", "smooth_step"]
@@ -91,6 +91,11 @@ class ReplanConfig:
             batch of three paths) and the one of the lowest objective is taken, or none if none lowers it: far
             from a catch the residual is far from linear in eps, and a full step can make the catch worse.
             Default True.
+        future_noise: the re-planner also changes the template's state noise over the rest of the movement, in the
+            directions of least noise that move the joints at the predicted catch (the sampler's
+            ``noise_directions``, one per joint the noise reaches), as well as the whitened initial state: the
+            rest of a movement is the template's initial state *and* its noise yet to come (docs/conditioning.md
+            §5.8). False changes eps alone. Default False.
         lead_in_iterations: while the first posture is held, an update takes up to this many Gauss-Newton steps,
             each re-linearised at the plan the last one reached (stopping at a predicted catch, or once the update
             has used 40 % of its period). Default 1.
@@ -129,6 +134,7 @@ class ReplanConfig:
     hit_margin: float = 0.01
     graze_margin: float | None = None
     line_search: bool = True
+    future_noise: bool = False
     lead_in_iterations: int = 1
     leverage: float = 0.25
     confirm_tolerance: float = 0.004
@@ -187,6 +193,8 @@ class CatchReplanningModel:
             slopes.append(np.stack([velocity.value(self.frame_times[0])[:, 0],
                                     velocity.value(self.frame_times[-1])[:, 0]]))
         self.QG_slopes = np.stack(slopes)                   # (H, 2, 7)
+        # the smoothing spline as a linear map, for the state-noise directions each update builds anew
+        self._smoothing = SmoothingOperator(self.frame_times) if config.future_noise else None
 
     # ------------------------------------------------------------------------------------------- plans
     def initial_plan(self, base_movement: np.ndarray, eps: np.ndarray, start_time: float) -> Plan:
@@ -249,8 +257,9 @@ class CatchReplanningModel:
         whole_rest = capture_time + cfg.max_horizon >= plan.end_time + cfg.tail
 
         def finish(new_plan, kind, **fields):
+            noise_norm = 0.0 if new_plan.noise_change is None else float(np.linalg.norm(new_plan.noise_change))
             record = {"t": float(t), "kind": kind, "changed": kind == "step", "step": 0.0,
-                      "eps_norm": float(np.linalg.norm(new_plan.eps)), **fields,
+                      "eps_norm": float(np.linalg.norm(new_plan.eps)), "noise_change_norm": noise_norm, **fields,
                       "seconds": time.process_time() - t0_cpu}
             return dataclasses.replace(new_plan, history=plan.history + (record,))
 
@@ -300,24 +309,30 @@ class CatchReplanningModel:
             confirmed = (capture_time, pred.ball_path[0], float(pred.entry_time[0])) if well_centred else None
             return finish(dataclasses.replace(plan, scan=None, confirmed=confirmed, event_time=event_time), "kept",
                           residual=float(np.linalg.norm(r0)), sigma=sigma, **fields)
+        n_steps = cup.shape[1]
+        directions = self._directions(plan, t, event_time)
         J = (residuals[1:] - r0).T / cfg.fd_step                                   # (4, H)
+        if directions.noise.shape[0]:
+            J = np.hstack([J, self._noise_jacobian(plan, t, capture_time, n_steps, directions, whole_rest,
+                                                   ball_position, ball_velocity)])
+            fields["noise_directions"] = int(directions.noise.shape[0])
         lead_in = t + cfg.blend_time <= plan.start_time
         max_step = cfg.lead_in_max_step if lead_in and cfg.lead_in_max_step is not None else cfg.max_step
-        d = np.zeros_like(plan.eps)
+        d = np.zeros_like(directions.coords)
         new, r_now, J_now, searched, limited = plan, r0, J, {}, False
         for iteration in range(cfg.lead_in_iterations if lead_in else 1):
             # While the first posture is held nothing has moved: further Gauss-Newton steps, each re-linearised
             # at the plan the last one reached, are taken in the same update (their changes blend in as one).
-            step = self._gauss_newton_step(J_now, r_now, new.eps, sigma, max_step)
+            step = self._gauss_newton_step(J_now, r_now, directions.coords + d, sigma, max_step)
             if cfg.line_search and np.any(step):
-                fraction = self._line_search(new, t, capture_time, cup.shape[1], step, r_now, sigma, whole_rest,
-                                             ball_position, ball_velocity)
+                fraction = self._line_search(new, t, capture_time, n_steps, step, r_now, sigma, whole_rest,
+                                             ball_position, ball_velocity, directions, directions.coords + d)
                 if iteration == 0:
                     searched["step_fraction"] = fraction
                 step = fraction * step
             if not np.any(step):
                 break
-            moved = self._changed(plan, d + step, t)
+            moved = self._changed(plan, d + step, t, directions)
             if moved is None:  # the step would take the rest of the movement past a joint limit
                 limited = True
                 break
@@ -331,6 +346,9 @@ class CatchReplanningModel:
                 break
             r_now = residuals_again[0]
             J_now = (residuals_again[1:] - r_now).T / cfg.fd_step
+            if directions.noise.shape[0]:
+                J_now = np.hstack([J_now, self._noise_jacobian(new, t, capture_time, n_steps, directions,
+                                                               whole_rest, ball_position, ball_velocity)])
         if not np.any(d):  # no informative direction, no step that helps, or one that would leave the joint limits
             return finish(dataclasses.replace(plan, scan=None, confirmed=None, event_time=event_time), "kept",
                           residual=float(np.linalg.norm(r0)), sigma=sigma, limits=limited, **searched, **fields)
@@ -341,9 +359,11 @@ class CatchReplanningModel:
     LINE_SEARCH_FRACTIONS = (1.0, 0.5, 0.25)
     """The step lengths :meth:`_line_search` tries, as fractions of the Gauss-Newton step."""
 
-    def _line_search(self, plan, t, capture_time, n_steps, d, r0, sigma, whole_rest, position, velocity) -> float:
+    def _line_search(self, plan, t, capture_time, n_steps, d, r0, sigma, whole_rest, position, velocity,
+                     directions: "_Directions | None" = None, x: np.ndarray | None = None) -> float:
         """The fraction of the step ``d`` (one of ``LINE_SEARCH_FRACTIONS``, or 0) whose predicted catch has the
-        lowest objective ``|r|^2 / (2 sigma^2) + |eps + d|^2 / 2``, each fraction's residual at its own event.
+        lowest objective ``|r|^2 / (2 sigma^2) + |x + d|^2 / 2``, each fraction's residual at its own event; ``x``
+        are the plan's coordinates along ``directions`` (:meth:`_directions`).
 
         Each fraction's cup path comes from the arm's kinematics at its own changed angles (the Jacobian's
         linearisation is good for the finite differences' small steps, not for a whole step: a step four times
@@ -351,9 +371,11 @@ class CatchReplanningModel:
         update's ``n_steps`` prediction steps from ``capture_time``; a fraction without a catch event does not
         count."""
         cfg = self.config
+        if directions is None:
+            directions, x = self._eps_directions(plan), plan.eps
         fractions = np.array(self.LINE_SEARCH_FRACTIONS)
         grid = capture_time + np.arange(n_steps) * cfg.prediction_step
-        paths = self._changed_cup_paths(plan, t, grid, fractions[:, None] * d[None])
+        paths = self._changed_cup_paths(plan, t, grid, fractions[:, None] * d[None], directions.angles)
         pred = ballistics.predict(paths, cfg.prediction_step, self.geometry, start_time=capture_time, trace=True,
                                   ball_start=(position, velocity))
         rel = pred.ball_path - paths
@@ -361,24 +383,25 @@ class CatchReplanningModel:
         def objective(r, eps):
             return float(r @ r) / (2.0 * sigma ** 2) + 0.5 * float(eps @ eps)
 
-        best, lowest = 0.0, objective(r0, plan.eps)
+        best, lowest = 0.0, objective(r0, x)
         for fraction, path in zip(fractions, rel):
             r, _ = self._residuals(path[None], apex=whole_rest)
             if r is None:
                 continue
-            value = objective(r[0], plan.eps + fraction * d)
+            value = objective(r[0], x + fraction * d)
             if value < lowest:
                 best, lowest = float(fraction), value
         return best
 
-    def _changed_cup_paths(self, plan: Plan, t: float, grid: np.ndarray, changes: np.ndarray) -> np.ndarray:
-        """Cup paths (C, S, 3) on a grid of times of the plan with each of ``changes`` (C, H) blended in from
-        ``t`` (as :meth:`_cup_paths` blends), from the kinematics at the changed angles, interpolated linearly
-        between frames."""
+    def _changed_cup_paths(self, plan: Plan, t: float, grid: np.ndarray, changes: np.ndarray,
+                           directions: np.ndarray) -> np.ndarray:
+        """Cup paths (C, S, 3) on a grid of times of the plan with each of ``changes`` (C, N) along ``directions``
+        (N, T, 7) blended in from ``t`` (as :meth:`_cup_paths` blends), from the kinematics at the changed angles,
+        interpolated linearly between frames."""
         frames, index, weight = self._frame_window(plan, grid)
         blend = self._blend(plan, t, frames)
         angles = plan.angles[frames][None] + blend[None, :, None] * np.einsum("ch,hfj->cfj", changes,
-                                                                               self.QG[:, frames])
+                                                                               directions[:, frames])
         position, _ = cup_poses(angles)                                                      # (C, F, 3)
         return _between_frames(position, index, weight)
 
@@ -458,9 +481,11 @@ class CatchReplanningModel:
                         2.0 * math.hypot(cfg.position_noise, cfg.velocity_noise * ahead))
         return float(np.linalg.norm(innovation)) < tolerance
 
-    def _cup_paths(self, plan: Plan, t: float, grid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Cup paths (1 + H, S, 3) on the prediction grid: the plan, then the plan with a change of ``fd_step``
-        in each direction blended in from ``t``; and the plan's cup axis (S, 3).
+    def _cup_paths(self, plan: Plan, t: float, grid: np.ndarray, directions: np.ndarray | None = None
+                   ) -> tuple[np.ndarray, np.ndarray]:
+        """Cup paths (1 + N, S, 3) on the prediction grid: the plan, then the plan with a change of ``fd_step``
+        in each of the N ``directions`` (N, T, 7; default the H initial-state directions QG) blended in from
+        ``t``; and the plan's cup axis (S, 3).
 
         The changed paths use the arm's kinematics linearised at the plan (a change of 0.1 whitened units moves a
         joint by millirads, whose second-order effect on the cup is far below a millimetre): 8 postures a frame
@@ -472,7 +497,8 @@ class CatchReplanningModel:
         postures = np.concatenate([Q[None], Q[None] + _JOINT_STEP * np.eye(7)[:, None, :]])  # (8, F, 7)
         position, axis = cup_poses(postures)
         jacobian = (position[1:] - position[0]) / _JOINT_STEP                               # (7, F, 3)
-        change = np.einsum("hfj,jfc->hfc", self.QG[:, frames], jacobian)                  # (H, F, 3)
+        directions = self.QG if directions is None else directions
+        change = np.einsum("hfj,jfc->hfc", directions[:, frames], jacobian)               # (N, F, 3)
         paths = position[0][None] + np.concatenate(
             [np.zeros((1, len(frames), 3)), cfg.fd_step * blend[None, :, None] * change])
         fine = _between_frames(paths, index, weight)
@@ -574,23 +600,80 @@ class CatchReplanningModel:
             d *= max_step / norm
         return d
 
-    def _changed(self, plan: Plan, d: np.ndarray, t: float) -> Plan | None:
-        """The plan with ``d`` blended in from ``t``, or None if its remaining angles would leave the limits."""
-        eps = plan.eps + d
-        angles = plan.angles + np.tensordot(d, self.QG, axes=1)
+    def _changed(self, plan: Plan, d: np.ndarray, t: float, directions: "_Directions | None" = None) -> Plan | None:
+        """The plan with ``d`` along ``directions`` (default the initial-state directions) blended in from ``t``,
+        or None if its remaining angles would leave the limits."""
+        H = self.hidden_dim
+        directions = self._eps_directions(plan) if directions is None else directions
+        eps = plan.eps + d[:H]
+        noise_change = plan.noise_change
+        if directions.noise.shape[0]:
+            noise_change = (0.0 if noise_change is None else noise_change) + np.tensordot(d[H:], directions.noise,
+                                                                                          axes=1)
+        angles = plan.angles + np.tensordot(d, directions.angles, axes=1)
         rest = plan.start_time + self.frame_times >= t
         rest[max(int(np.argmax(rest)) - 1, 0)] = True
         Q = angles[rest]
         if np.any(Q < POSITION_LOWER_LIMITS - LIMIT_MARGIN) or np.any(Q > POSITION_UPPER_LIMITS + LIMIT_MARGIN):
             return None
         D_angles = angles - plan.angles
-        D_slopes = np.tensordot(d, self.QG_slopes, axes=1)
+        D_slopes = np.tensordot(d, directions.slopes, axes=1)
         D = PiecewisePolynomial.CubicWithContinuousSecondDerivatives(
             plan.start_time + self.frame_times, D_angles.T, D_slopes[0].reshape(7, 1), D_slopes[1].reshape(7, 1))
         D_d, D_dd = D.MakeDerivative(1), D.MakeDerivative(2)
         # splines are linear in their data: the new plan's is the old one's plus the change's
         return dataclasses.replace(plan, eps=eps, angles=angles, P=plan.P + D, P_d=plan.P_d + D_d,
-                                   P_dd=plan.P_dd + D_dd, D=D, D_d=D_d, D_dd=D_dd, blend_start=float(t))
+                                   P_dd=plan.P_dd + D_dd, D=D, D_d=D_d, D_dd=D_dd, blend_start=float(t),
+                                   noise_change=noise_change)
+
+    def _directions(self, plan: Plan, t: float, event_time: float) -> "_Directions":
+        """What an update at ``t`` may change: the H initial-state directions, and with ``future_noise`` the
+        state noise's directions after the frame of ``t`` that move the joints at the frame of the catch event
+        (``CatchConditionedSampler.noise_directions``); with the plan's coordinates along them."""
+        if self._smoothing is None or not math.isfinite(event_time):
+            return self._eps_directions(plan)
+        T = len(self.frame_times)
+        after = min(max(int(math.floor((t - plan.start_time) * self.sample_rate)), 0), T - 1)
+        target = min(max(int(round((event_time - plan.start_time) * self.sample_rate)), 0), T - 1)
+        if target <= after:
+            return self._eps_directions(plan)
+        noise, X = self.sampler.noise_directions(after, target)
+        if not noise.shape[0]:
+            return self._eps_directions(plan)
+        angles, slopes = self._smoothing(X[:, :, :7], X[:, :, 7:])                 # (M, T, 7), (M, 2, 7)
+        coords = (np.zeros(len(noise)) if plan.noise_change is None
+                  else noise.reshape(len(noise), -1) @ plan.noise_change.ravel())
+        return _Directions(np.concatenate([self.QG, angles]), np.concatenate([self.QG_slopes, slopes]), noise,
+                           np.concatenate([plan.eps, coords]))
+
+    def _eps_directions(self, plan: Plan) -> "_Directions":
+        """The initial-state directions alone, with the plan's eps."""
+        return _Directions(self.QG, self.QG_slopes, np.zeros((0, 1, self.hidden_dim)), plan.eps)
+
+    def _noise_jacobian(self, plan, t, capture_time, n_steps, directions, whole_rest, position, velocity):
+        """(4, M) the catch residual's finite-difference Jacobian along the state-noise directions, at the base
+        path's event (one batch of 1 + M paths, as the initial-state directions' in :meth:`_predict`)."""
+        cfg = self.config
+        grid = capture_time + np.arange(n_steps) * cfg.prediction_step
+        cup, _ = self._cup_paths(plan, t, grid, directions.angles[self.hidden_dim:])
+        pred = ballistics.predict(cup, cfg.prediction_step, self.geometry, start_time=capture_time, trace=True,
+                                  ball_start=(position, velocity))
+        residuals, _ = self._residuals(pred.ball_path - cup, apex=whole_rest)
+        if residuals is None:
+            return np.zeros((4, directions.noise.shape[0]))
+        return (residuals[1:] - residuals[0]).T / cfg.fd_step
+
+
+@dataclasses.dataclass(frozen=True)
+class _Directions:
+    """The directions an update may change a plan along: angles (N, T, 7) and end slopes (N, 2, 7) of each (the
+    H initial-state directions first, then M state-noise ones), the noise sequences (M, steps, H) of the last M,
+    and the plan's coordinates (N,) along them (eps, then the noise change's projections)."""
+
+    angles: np.ndarray
+    slopes: np.ndarray
+    noise: np.ndarray
+    coords: np.ndarray
 
 
 def _between_frames(values: np.ndarray, index: np.ndarray, weight: np.ndarray) -> np.ndarray:

@@ -63,6 +63,50 @@ def test_a_phase_template_is_conditioned_in_time_through_its_linear_time_map():
     phase_rollout = _brute_force(p, 60, z, np.zeros((60, sampler.hidden_dim)))
     expected = p["time_map"] @ (phase_rollout - p["mean"]) + p["mean"]
     np.testing.assert_allclose(mean[0] + np.einsum("h,htv->tv", z, sampler.G), expected, rtol=1e-9, atol=1e-9)
+    # the state-noise directions a re-planner changes are the phase recursion's too
+    _check_noise_directions(sampler, 5, T // 2)
+
+
+def _check_noise_directions(sampler, after, target):
+    """The directions against the recursion written out: each is whitened noise after ``after`` only, they are
+    orthonormal, the movement each adds is the recursion's with that noise, and no other noise after ``after``
+    of the same size moves the target frame's angles as far along the same line (least norm)."""
+    p = sampler.params
+    noise, X = sampler.noise_directions(after, target)
+    M = noise.shape[0]
+    assert M >= 1 and noise.shape[1:] == (sampler._steps, sampler.hidden_dim)
+    np.testing.assert_allclose(noise.reshape(M, -1) @ noise.reshape(M, -1).T, np.eye(M), atol=1e-9)
+    zero = np.zeros(sampler.hidden_dim)
+    played = (lambda x: x) if p["time_map"] is None else (lambda x: p["time_map"] @ (x - p["mean"]) + p["mean"])
+    drawn = np.random.default_rng(1).standard_normal((sampler._steps, sampler.hidden_dim)) * np.sqrt(p["var_H"])
+    for j in range(M):
+        changed = drawn + np.sqrt(p["var_H"]) * noise[j]
+        expected = played(_brute_force(p, sampler._steps, zero, changed)) - played(_brute_force(p, sampler._steps,
+                                                                                                 zero, drawn))
+        np.testing.assert_allclose(X[j], expected, atol=1e-9)
+    fixed = np.arange(sampler.n_timesteps) <= after
+    assert np.abs(X[:, fixed]).max() < 1e-12
+    # least norm: a random whitened noise change after `after`, scaled to unit norm, moves the target angles less
+    # along its own direction than the directions' combination that moves them the same way
+    rng = np.random.default_rng(7)
+    basis = X[:, target, :7].T                                                # (7, M)
+    for _ in range(5):
+        z = rng.standard_normal(noise.shape[1:])
+        z[:int(np.flatnonzero(np.abs(noise).sum(axis=(0, 2)))[0])] = 0.0
+        z /= np.linalg.norm(z)
+        moved = played(_brute_force(p, sampler._steps, zero, drawn + np.sqrt(p["var_H"]) * z))[target, :7] \
+            - played(_brute_force(p, sampler._steps, zero, drawn))[target, :7]
+        c, *_ = np.linalg.lstsq(basis, moved, rcond=None)
+        np.testing.assert_allclose(basis @ c, moved, atol=1e-9)    # the directions span what the noise reaches
+        assert np.linalg.norm(c) <= 1.0 + 1e-9
+
+
+def test_noise_directions_are_the_least_noise_that_moves_the_target_frame(catch_model):
+    sampler = CatchConditionedSampler(catch_model, 0)
+    _check_noise_directions(sampler, 10, sampler.n_timesteps // 2)
+    _check_noise_directions(sampler, 0, sampler.n_timesteps - 1)
+    with pytest.raises(ValueError, match="after_frame"):
+        sampler.noise_directions(20, 20)
 
 
 def test_search_finds_a_catch_that_the_drake_world_confirms(catch_model):

@@ -148,6 +148,7 @@ class CatchReplanner(LeafSystem):
             "eps_norm_initial": float(np.linalg.norm(plan.eps_initial)),
             "eps_norm_final": float(np.linalg.norm(plan.eps)),
             "eps_change_norm": float(np.linalg.norm(plan.eps - plan.eps_initial)),
+            "noise_change_norm": 0.0 if plan.noise_change is None else float(np.linalg.norm(plan.noise_change)),
             "angle_change_rms": float(np.sqrt(np.mean((plan.angles - plan.base_angles
                                                        - np.tensordot(plan.eps_initial, self.model.QG, axes=1))
                                                       ** 2))),

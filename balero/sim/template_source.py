@@ -125,6 +125,65 @@ def smooth_joint_trajectory(times, samples, *, knot_spacing: float = DEFAULT_KNO
         times, q_fit.T, v_fit[0].reshape(7, 1), v_fit[-1].reshape(7, 1))
 
 
+class SmoothingOperator:
+    """``smooth_joint_trajectory`` of (T, 14) samples as the linear map it is, for samples that change often.
+
+    The fit treats every joint alike and is linear in its data, so one set of matrices serves all joints and any
+    number of sample sets: ``angles, slopes = operator(q, v)`` gives, for angles q and velocities v of shape
+    (..., T, 7), the smoothed angles at ``times`` (..., T, 7) and the spline's end slopes (..., 2, 7), what
+    ``smooth_joint_trajectory(times, samples)`` evaluates at ``times`` and at its ends. The map is kept as the
+    spline's coefficients (n_coef x T each for angles and velocities, n_coef about T / 5) and its basis at the
+    times, a few times cheaper to apply than the (T x T) matrices it factors.
+
+    Attributes:
+        Kq, Kv: (T, T) the smoothed angles' matrices (angles = Kq q + Kv v), built on first use.
+        Sq, Sv: (2, T) the end slopes' (slopes = Sq q + Sv v).
+    """
+
+    def __init__(self, times, *, knot_spacing: float = DEFAULT_KNOT_SPACING,
+                 position_noise: float = DEFAULT_POSITION_NOISE, velocity_noise: float = DEFAULT_VELOCITY_NOISE):
+        times = np.asarray(times, dtype=float)
+        _validate_samples(times, np.zeros((len(times), 14)))
+        T = len(times)
+        t0, t1 = times[0], times[-1]
+        degree = 5
+        n_intervals = int(np.floor((t1 - t0) / knot_spacing))
+        if n_intervals < 2:  # interpolated, with zero end slopes (as smooth_joint_trajectory)
+            self._basis = scipy.sparse.identity(T, format="csr")
+            self._coef_q, self._coef_v = np.eye(T), np.zeros((T, T))
+            self.Sq, self.Sv = np.zeros((2, T)), np.zeros((2, T))
+            self._K = None
+            return
+        interior = np.linspace(t0, t1, n_intervals + 1)[1:-1]
+        knots = np.concatenate([[t0] * (degree + 1), interior, [t1] * (degree + 1)])
+        Dq = _design_matrix(times, knots, degree)
+        Dv = _design_matrix(times, knots, degree, derivative=True)
+        rows = scipy.sparse.vstack([Dq / position_noise, Dv / velocity_noise]).tocsr()
+        rhs = scipy.sparse.block_diag([scipy.sparse.identity(T) / position_noise,
+                                       scipy.sparse.identity(T) / velocity_noise]).toarray()
+        coef = _banded_least_squares(rows, rhs, degree)                              # (n_coef, 2T)
+        self._basis = Dq
+        self._coef_q, self._coef_v = coef[:, :T], coef[:, T:]
+        slopes = Dv[[0, T - 1]] @ coef                                              # (2, 2T)
+        self.Sq, self.Sv = slopes[:, :T], slopes[:, T:]
+        self._K = None
+
+    def __call__(self, q: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        coef = self._coef_q @ q + self._coef_v @ v                                  # (..., n_coef, 7)
+        n, j = coef.shape[-2:]
+        flat = np.moveaxis(coef, -2, 0).reshape(n, -1)
+        angles = np.moveaxis(np.asarray(self._basis @ flat).reshape((-1,) + coef.shape[:-2] + (j,)), 0, -2)
+        return angles, self.Sq @ q + self.Sv @ v
+
+    @property
+    def Kq(self) -> np.ndarray:
+        return np.asarray(self._basis @ self._coef_q)
+
+    @property
+    def Kv(self) -> np.ndarray:
+        return np.asarray(self._basis @ self._coef_v)
+
+
 def _design_matrix(times, knots, degree, derivative=False) -> scipy.sparse.csr_matrix:
     """The B-spline basis (or its derivative) at ``times``, sparse (T, n_coef), ``degree + 1`` nonzeros a row.
 

@@ -108,6 +108,56 @@ def test_a_ball_that_would_be_missed_changes_the_reference_towards_a_catch(sampl
     assert history[-1]["predicted_catch"] or residuals[-1] < 0.7 * residuals[0]
 
 
+def test_a_change_of_the_future_noise_is_the_templates_movement_with_that_noise(sampler, conditioned):
+    """With future_noise, a change along the state-noise directions leaves a plan whose angles and spline are those
+    of the template's own movement with the changed noise: the recursion written out, smoothed as a TemplateSource
+    smooths, and nothing up to the update's frame changes."""
+    from balero.sim.template_source import smooth_joint_trajectory
+
+    model = CatchReplanner(sampler, ReplanConfig(future_noise=True)).model
+    plan = model.initial_plan(conditioned.base, conditioned.eps, LEAD_IN)
+    H, p = sampler.hidden_dim, sampler.params
+    t_u, event = LEAD_IN + 0.3, LEAD_IN + 0.3 + 0.4 * sampler.times[-1]
+    directions = model._directions(plan, t_u, event)
+    M = directions.noise.shape[0]
+    assert M >= 1 and directions.angles.shape[0] == H + M
+    d = np.concatenate([np.full(H, 0.1), np.linspace(-1.0, 1.0, M)])
+    new = model._changed(plan, d, t_u, directions)
+    assert new.noise_change.shape == (sampler.n_timesteps, H)
+    # the movement the changed plan stands for, written out: the initial state's and the noise's responses
+    h, noise_movement = np.zeros(H), []
+    for t in range(sampler.n_timesteps):
+        if t > 0:
+            h = p["A"] @ h + np.sqrt(p["var_H"]) * new.noise_change[t]
+        noise_movement.append(p["B"] @ h * p["scale"])
+    movement = conditioned.base + np.einsum("h,htv->tv", new.eps, sampler.G) + np.array(noise_movement)
+    spline = smooth_joint_trajectory(sampler.times, movement)
+    np.testing.assert_allclose(new.angles, spline.vector_values(sampler.times).T, atol=1e-9)
+    probe = LEAD_IN + np.linspace(0.0, sampler.times[-1], 41)
+    np.testing.assert_allclose(np.array([new.P.value(t)[:, 0] for t in probe]),
+                               np.array([spline.value(t - LEAD_IN)[:, 0] for t in probe]), atol=1e-9)
+    frame = int(np.floor((t_u - LEAD_IN) * sampler.sample_rate))
+    assert np.abs(new.noise_change[:frame + 1]).max() == 0.0
+    # the coordinates of the changed plan along the same directions are where the change took them
+    np.testing.assert_allclose(model._directions(new, t_u, event).coords[H:], d[H:], atol=1e-9)
+
+
+def test_future_noise_changes_a_missed_ball_s_reference_along_the_noise_too(sampler, conditioned):
+    replanner = CatchReplanner(sampler, ReplanConfig(future_noise=True))
+    plan = replanner.model.initial_plan(conditioned.base, conditioned.eps, LEAD_IN)
+    ball = _hanging_ball(plan.angles[0]) + np.array([0, 0, 0, 0.0, 0.4, 0.0])
+    context = _context_with_inputs(replanner, conditioned, ball)
+    context.SetTime(0.0)
+    Simulator(replanner, context).AdvanceTo(0.35)
+    new = replanner.GetPlan(context)
+    steps = [h for h in new.history if h["kind"] == "step"]
+    assert steps and all(h["noise_directions"] >= 1 for h in steps)
+    assert new.noise_change is not None and np.linalg.norm(new.noise_change) > 1e-3
+    assert steps[-1]["noise_change_norm"] == pytest.approx(np.linalg.norm(new.noise_change))
+    residuals = [h["residual"] for h in steps]
+    assert new.history[-1]["predicted_catch"] or residuals[-1] < 0.7 * residuals[0]
+
+
 def test_a_change_is_blended_in_without_a_jump(sampler, conditioned):
     replanner = CatchReplanner(sampler, ReplanConfig(blend_time=0.1))
     plan = replanner.model.initial_plan(conditioned.base, conditioned.eps, LEAD_IN)

@@ -199,6 +199,27 @@ def test_smoothing_removes_sensor_noise_and_fuses_velocities():
     assert rms[14][0] < 0.6 * rms[7][0] and rms[14][1] < 0.05
 
 
+@pytest.mark.parametrize("n_samples", [600, 31, 8])
+def test_the_smoothing_operator_is_the_smoothing_spline(n_samples):
+    """smoothing_operator's matrices reproduce smooth_joint_trajectory's values at the sample times and its end
+    slopes, for long samples (fitted) and short ones (interpolated)."""
+    from balero.sim.template_source import SmoothingOperator
+
+    times = np.arange(n_samples) / 200.0
+    X = np.cumsum(np.random.default_rng(n_samples).standard_normal((3, n_samples, 14)), axis=1) * 0.01
+    smoothing = SmoothingOperator(times)
+    angles, slopes = smoothing(X[..., :7], X[..., 7:])
+    assert angles.shape == (3, n_samples, 7) and slopes.shape == (3, 2, 7)
+    for x, a, s in zip(X, angles, slopes):
+        trajectory = smooth_joint_trajectory(times, x)
+        velocity = trajectory.MakeDerivative(1)
+        expected = trajectory.vector_values(times).T
+        np.testing.assert_allclose(a, expected, atol=1e-12)
+        np.testing.assert_allclose(smoothing.Kq @ x[:, :7] + smoothing.Kv @ x[:, 7:], expected, atol=1e-12)
+        np.testing.assert_allclose(s, np.stack([velocity.value(times[0])[:, 0], velocity.value(times[-1])[:, 0]]),
+                                   atol=1e-10)
+
+
 def test_template_source_draws_one_seeded_sample_at_construction():
     model = StandInTemplateModel()
     a = TemplateSource(template=(model, 2), random_state=3)
