@@ -384,6 +384,63 @@ class CatchConditionedSampler:
         X[last + 1:] = self._output_powers()[1:steps - last] @ h
         return noise, np.moveaxis(self._in_time(X), 2, 0) * p["scale"]
 
+    _LIMIT_OVERSHOOT = 0.01
+    """How far inside its limit (rad) :meth:`within_limits` moves the angle of each step."""
+
+    def within_limits(self, base: np.ndarray, eps: np.ndarray, *, max_steps: int = 60):
+        """The movement ``base + sum_j eps_j G_j`` brought inside the arm's joint limits by a least change of its
+        whitened initial state and state noise, one violation at a time (docs/conditioning.md §5.9).
+
+        Each step takes the frame and joint furthest outside its limit and moves that angle inside it, by
+        ``_LIMIT_OVERSHOOT`` (so that its neighbours, which move less, are not the next step's), by the least whitened change of (eps, noise) that does so: the angle is linear in both, with the
+        gradient ``G_j`` in eps and, in the noise, one whose norm :meth:`noise_directions` gives (orthonormal
+        directions, so the least change along them is the least change of the noise). Other frames move with it, as
+        the template's dynamics carry the change.
+
+        Args:
+            base: (T, V) X_0, the movement for eps = 0 with its drawn noise. eps: (H,) its whitened initial state.
+            max_steps: steps at most before giving up.
+
+        Returns:
+            (base', eps', noise_change, steps): base' = base plus the movement of ``noise_change`` ((steps, H)
+            whitened, None when nothing changed), so that ``base' + sum_j eps'_j G_j`` is inside the limits; steps
+            taken (0: it was inside).
+
+        Raises:
+            ValueError: when ``max_steps`` do not bring it inside.
+        """
+        eps = np.array(eps, dtype=float, copy=True)
+        change = np.zeros_like(base, dtype=float)
+        noise_change = np.zeros((self._steps, self.hidden_dim))
+        X = base + np.einsum("h,htv->tv", eps, self.G)
+        for step in range(max_steps + 1):
+            below = POSITION_LOWER_LIMITS - X[:, :7]
+            above = X[:, :7] - POSITION_UPPER_LIMITS
+            excess = np.maximum(below, above)
+            f, j = np.unravel_index(int(np.argmax(excess)), excess.shape)
+            if excess[f, j] <= 0.0:
+                return (base + change, eps, noise_change if step else None, step)
+            if step == max_steps:
+                break
+            sign = 1.0 if below[f, j] >= above[f, j] else -1.0
+            a = self.G[:, f, j]
+            noise, moved = (self.noise_directions(0, f) if f > 0 else
+                            (np.zeros((0, self._steps, self.hidden_dim)), np.zeros((0,) + X.shape)))
+            g = moved[:, f, j]
+            norm2 = float(a @ a + g @ g)
+            if not norm2 > 0.0:
+                break
+            alpha = sign * (float(excess[f, j]) + self._LIMIT_OVERSHOOT) / norm2
+            eps += alpha * a
+            X += alpha * np.einsum("h,htv->tv", a, self.G)
+            if g.size:
+                delta = alpha * np.tensordot(g, moved, axes=1)
+                change += delta
+                X += delta
+                noise_change += alpha * np.tensordot(g, noise, axes=1)
+        raise ValueError(f"the movement could not be brought inside the joint limits in {max_steps} steps "
+                         f"(joint {j} at frame {f} is {float(excess[f, j]):.3g} rad outside)")
+
     def _output_powers(self) -> np.ndarray:
         """(steps, V, H) B A^j for j = 0 .. steps - 1 (standardised units; computed once)."""
         if getattr(self, "_powers", None) is None:

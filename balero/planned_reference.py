@@ -51,7 +51,9 @@ class Plan:
         run_down: (s).
         run_down_from: (q, v) of the reference at ``run_down_start``.
         noise_change: (steps, H) how the plan's whitened state noise differs from the drawn one's (None: it does
-            not; ``ReplanConfig.future_noise``).
+            not; ``ReplanConfig.future_noise``, ``ReplanConfig.limit_repair``).
+        limit_repair: how the movement was brought inside the joint limits before it started (steps,
+            eps_change_norm, noise_change_norm), None when it was not (``ReplanConfig.limit_repair``).
     """
 
     eps: np.ndarray
@@ -78,6 +80,7 @@ class Plan:
     run_down: float = 0.5
     run_down_from: tuple | None = None
     noise_change: np.ndarray | None = None
+    limit_repair: dict | None = None
 
     def __deepcopy__(self, memo):
         return self

@@ -96,6 +96,11 @@ class ReplanConfig:
             ``noise_directions``, one per joint the noise reaches), as well as the whitened initial state: the
             rest of a movement is the template's initial state *and* its noise yet to come (docs/conditioning.md
             §5.8). False changes eps alone. Default False.
+        limit_repair: a movement whose samples pass a joint limit by more than the door of ``TemplateSource``
+            allows is first brought inside the limits by a least change of its initial state and state noise
+            (``CatchConditionedSampler.within_limits``; the plan's ``limit_repair`` says by how much), instead of
+            being refused: re-planning starts from a movement the arm can be asked to follow. False refuses it, as
+            ``TemplateSource`` does. Default True.
         lead_in_iterations: while the first posture is held, an update takes up to this many Gauss-Newton steps,
             each re-linearised at the plan the last one reached (stopping at a predicted catch, or once the update
             has used 40 % of its period). Default 1.
@@ -135,6 +140,7 @@ class ReplanConfig:
     graze_margin: float | None = None
     line_search: bool = True
     future_noise: bool = False
+    limit_repair: bool = True
     lead_in_iterations: int = 1
     leverage: float = 0.25
     confirm_tolerance: float = 0.004

@@ -109,6 +109,35 @@ def test_noise_directions_are_the_least_noise_that_moves_the_target_frame(catch_
         sampler.noise_directions(20, 20)
 
 
+def test_a_movement_past_a_joint_limit_is_brought_inside_by_its_own_noise_and_initial_state(catch_model):
+    """within_limits: a movement pushed past a joint limit comes back inside every limit, the change is the
+    template's own (the recursion with the returned noise change and initial state), and a movement inside the
+    limits is returned as it is."""
+    from balero.arm import POSITION_LOWER_LIMITS, POSITION_UPPER_LIMITS
+
+    sampler = CatchConditionedSampler(catch_model, 0)
+    p = sampler.params
+    found = sampler.sample(np.random.default_rng(1))
+    same = sampler.within_limits(found.base, found.eps)
+    assert same[3] == 0 and same[2] is None and np.array_equal(same[0], found.base)
+    # push the wrist flexion 0.2 rad past its upper limit over the middle third of the movement
+    T = sampler.n_timesteps
+    q = found.movement[:, 5]
+    bump = np.zeros(T)
+    bump[T // 3:2 * T // 3] = np.maximum(POSITION_UPPER_LIMITS[5] + 0.2 - q[T // 3:2 * T // 3], 0.0)
+    pushed = found.base.copy()
+    pushed[:, 5] += np.convolve(bump, np.ones(9) / 9, mode="same")
+    base, eps, noise_change, steps = sampler.within_limits(pushed, found.eps)
+    assert steps >= 1 and noise_change is not None
+    movement = base + np.einsum("h,htv->tv", eps, sampler.G)
+    assert np.all(movement[:, :7] >= POSITION_LOWER_LIMITS - 1e-12)
+    assert np.all(movement[:, :7] <= POSITION_UPPER_LIMITS + 1e-12)
+    # the noise change's movement, written out
+    zero = np.zeros(sampler.hidden_dim)
+    expected = _brute_force(p, T, zero, np.sqrt(p["var_H"]) * noise_change) - _brute_force(p, T, zero, 0 * noise_change)
+    np.testing.assert_allclose(base - pushed, expected, atol=1e-9)
+
+
 def test_search_finds_a_catch_that_the_drake_world_confirms(catch_model):
     from balero.sim import simulate_episode
 

@@ -75,6 +75,9 @@ def test_report_has_every_promised_field(tiny_report):
         # the same draws open loop and re-planned, in each world, and the paper's draws re-planned
         replanning = t["replanning"]
         assert replanning["n_rollouts"] == 2 and replanning["paper"]["n_rollouts"] == 2
+        # a paper draw refused open loop for a joint limit is repaired re-planned, never the other way round
+        assert 0 <= replanning["paper"]["limit_repairs"] <= replanning["paper"]["refused_open_loop"] <= 2
+        assert replanning["noise_change_norm_median"] >= 0.0 or np.isnan(replanning["noise_change_norm_median"])
         for rate in (replanning["open_loop_catch_rate"], replanning["replanned_catch_rate"],
                      replanning["replanned_without_correction_catch_rate"],
                      replanning["noisy_sensor_wrong_arm"]["replanned_catch_rate"],

@@ -124,17 +124,46 @@ class CatchReplanner(LeafSystem):
         """Sets, in this system's ``context``, the movement ``base_movement + sum_j eps_j G_j`` from
         ``start_time`` (s) as the plan to follow and re-plan; returns it.
 
+        A movement whose samples pass a joint limit by more than ``TemplateSource`` accepts is first brought inside
+        the limits (``ReplanConfig.limit_repair``; the plan's ``limit_repair`` records it).
+
         Raises:
             ValueError: on shapes that do not fit the component; ImplausibleReferenceError (a ValueError) on a
-                movement that ``TemplateSource`` would refuse (joint limits, speeds).
+                movement that ``TemplateSource`` would refuse (joint limits, speeds) and that is not repaired.
         """
         plan = self.model.initial_plan(base_movement, eps, start_time)
         # the plan must pass the checks a TemplateSource puts the same movement through
+        times = start_time + self.model.frame_times
         movement = np.asarray(base_movement, dtype=float) + np.einsum("h,htv->tv", plan.eps, self.model.sampler.G)
-        check_reference_samples(start_time + self.model.frame_times, movement)
+        try:
+            reference_checks.check_angles(times, movement[:, :7])
+        except reference_checks.ImplausibleReferenceError:
+            if not self.config.limit_repair:
+                raise
+            plan, movement = self._repaired(plan, base_movement, start_time)
+        check_reference_samples(times, movement)
         reference_checks.check_trajectory(plan.P, plan.P_d)
         context.get_mutable_abstract_state(int(self._plan_index)).set_value(_PlanValue(plan))
         return plan
+
+    def _repaired(self, plan: Plan, base_movement, start_time: float):
+        """The plan of the same movement brought inside the joint limits, and its samples; the original error when
+        it cannot be."""
+        try:
+            base, eps, noise_change, steps = self.model.sampler.within_limits(np.asarray(base_movement, dtype=float),
+                                                                             plan.eps)
+        except ValueError:
+            reference_checks.check_angles(start_time + self.model.frame_times,
+                                          (np.asarray(base_movement) + np.einsum(
+                                              "h,htv->tv", plan.eps, self.model.sampler.G))[:, :7])
+            raise
+        repaired = self.model.initial_plan(base, eps, start_time)
+        record = {"steps": int(steps), "eps_change_norm": float(np.linalg.norm(eps - plan.eps)),
+                  "noise_change_norm": 0.0 if noise_change is None else float(np.linalg.norm(noise_change))}
+        # measured from the movement as given: the summary's changes include the repair
+        repaired = dataclasses.replace(repaired, eps_initial=plan.eps_initial, base_angles=plan.base_angles,
+                                       base_slopes=plan.base_slopes, noise_change=noise_change, limit_repair=record)
+        return repaired, base + np.einsum("h,htv->tv", eps, self.model.sampler.G)
 
     def summary(self, context: Context) -> dict:
         """How the plan in ``context`` was re-planned: updates, changes, |eps| before and after, the change of the
@@ -155,6 +184,7 @@ class CatchReplanner(LeafSystem):
             "update_seconds_mean": float(np.mean(seconds)) if seconds else 0.0,
             "update_seconds_max": float(np.max(seconds)) if seconds else 0.0,
             "last_predicted_catch": bool(history[-1]["predicted_catch"]) if history else None,
+            "limit_repair": plan.limit_repair,
         }
 
     def GetPlan(self, context: Context) -> Plan:

@@ -176,12 +176,20 @@ def replanning_summary(pick, template, hidden_dim) -> dict:
                  "replanned_catch_rate": _rate(pick(template, "conditioned", "push", True, True))},
         "paper": {"n_rollouts": len(pick(template, "paper", "ideal", True, True)),
                   "open_loop_catch_rate": _rate(pick(template, "paper", "ideal", False, True)),
-                  "replanned_catch_rate": _rate(pick(template, "paper", "ideal", True, True))},
+                  "replanned_catch_rate": _rate(pick(template, "paper", "ideal", True, True)),
+                  # draws the door refuses open loop (past a joint limit), brought inside the limits re-planned
+                  "limit_repairs": sum(bool((r.get("replan") or {}).get("limit_repair"))
+                                       for r in pick(template, "paper", "ideal", True, True)),
+                  "refused_open_loop": sum(r.get("error") is not None
+                                           for r in pick(template, "paper", "ideal", False, True))},
         "eps_norm_planned_median": median("eps_norm_initial"),
         "eps_norm_replanned_median": median("eps_norm_final"),
         # the median norm of a standard normal draw in H dimensions
         "eps_norm_prior_median": float(np.sqrt(hidden_dim - 2.0 / 3.0)),
         "angle_change_rms_median": median("angle_change_rms"),
+        # the whitened change of the state noise (ReplanConfig.future_noise); a prior draw's noise has norm about
+        # sqrt(T H), its part along an update's directions about sqrt(7)
+        "noise_change_norm_median": median("noise_change_norm"),
         "update_seconds_median": median("update_seconds_mean"),
         "update_seconds_max": float(np.max([s["update_seconds_max"] for s in summaries])) if summaries
         else float("nan"),

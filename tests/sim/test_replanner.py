@@ -239,6 +239,31 @@ def test_a_plan_of_the_wrong_shape_is_refused(sampler, conditioned):
         replanner.GetPlan(replanner.CreateDefaultContext())
 
 
+def test_a_movement_past_a_joint_limit_is_repaired_before_it_starts_or_refused(sampler, conditioned):
+    """limit_repair: samples the door would refuse (0.3 rad past the wrist's limit) start as a plan inside the
+    limits, whose summary says so and counts the repair among its changes; without it they are refused."""
+    from balero.arm import POSITION_UPPER_LIMITS
+    from balero.sim.reference_checks import ImplausibleReferenceError
+
+    T = sampler.n_timesteps
+    pushed = conditioned.base.copy()
+    middle = slice(T // 3, 2 * T // 3)
+    pushed[middle, 5] += np.maximum(POSITION_UPPER_LIMITS[5] + 0.3 - conditioned.movement[middle, 5], 0.0)
+    with pytest.raises(ImplausibleReferenceError, match="limit"):
+        CatchReplanner(sampler, ReplanConfig(limit_repair=False)).SetPlan(
+            CatchReplanner(sampler).CreateDefaultContext(), pushed, conditioned.eps, LEAD_IN)
+    replanner = CatchReplanner(sampler)
+    context = replanner.CreateDefaultContext()
+    plan = replanner.SetPlan(context, pushed, conditioned.eps, LEAD_IN)
+    assert plan.limit_repair["steps"] >= 1 and plan.limit_repair["eps_change_norm"] > 0.0
+    assert plan.angles[:, 5].max() <= POSITION_UPPER_LIMITS[5] + 0.1
+    summary = replanner.summary(context)
+    assert summary["limit_repair"] == plan.limit_repair and summary["eps_change_norm"] > 0.0
+    assert summary["angle_change_rms"] > 0.01  # measured from the movement as given
+    # an unchanged movement inside the limits is not touched
+    assert replanner.SetPlan(context, conditioned.base, conditioned.eps, LEAD_IN).limit_repair is None
+
+
 @pytest.mark.parametrize("push_time, impulse", [(1.0, -0.003), (1.1, -0.006)])
 def test_a_pushed_ball_missed_open_loop_is_caught_re_planned(sampler, conditioned, push_time, impulse):
     """The ball is pushed down in flight (N s): the planned movement misses it, the re-planner sees it and
