@@ -46,7 +46,7 @@ from balero.sim.reference_checks import LIMIT_MARGIN
 from balero.sim.template_source import SmoothingOperator, smooth_joint_trajectory
 from balero.planned_reference import Plan, smooth_step
 
-__all__ = ["CatchReplanningModel", "Plan", "ReplanConfig", "smooth_step"]
+__all__ = ["CatchReplanningModel", "Plan", "ReplanConfig", "parse_settings", "smooth_step"]
 
 _JOINT_STEP = 1e-6
 """Finite-difference step of the arm's kinematics (rad)."""
@@ -173,6 +173,26 @@ class ReplanConfig:
         if self.blend_time > self.period + 1e-12:
             raise ValueError(f"blend_time ({self.blend_time} s) must not exceed period ({self.period} s): each "
                              "update starts from a settled plan")
+
+
+def parse_settings(items) -> dict:
+    """``ReplanConfig`` keyword arguments from ``FIELD=VALUE`` strings (numbers, true/false, none), as the
+    benchmarks' ``--set`` takes them.
+
+    Raises:
+        ValueError: naming an item that is not ``FIELD=VALUE`` with FIELD one of ReplanConfig's fields.
+    """
+    fields = {f.name for f in dataclasses.fields(ReplanConfig)}
+    words = {"true": True, "false": False, "none": None}
+    settings = {}
+    for item in items:
+        field, _, value = item.partition("=")
+        if field not in fields or not value:
+            raise ValueError(f"{item!r}: expected FIELD=VALUE with FIELD one of ReplanConfig's fields "
+                             f"({', '.join(sorted(fields))})")
+        settings[field] = words[value.lower()] if value.lower() in words else (
+            int(value) if value.lstrip("-").isdigit() else float(value))
+    return settings
 
 
 class CatchReplanningModel:

@@ -1,7 +1,8 @@
 """Speed of the re-planning diagram: real-time factor against the same diagram without the re-planner, and the
 cost of each update against its period.
 
-Run: ``python benchmarks/bench_replan.py LIBRARY [--templates 0 1 2] [--n 2] [--repeats 2] [--sensor noisy]``.
+Run: ``python benchmarks/bench_replan.py LIBRARY [--templates 0 1 2] [--n 2] [--repeats 2] [--sensor noisy]
+[--kind paper] [--set FIELD=VALUE ...]``.
 
 For ``--n`` catch-conditioned movements of each template it simulates the same episode (the movement after a
 0.5 s hold, then 0.5 s more, no early stop) in two diagrams side by side, round-robin, best of ``--repeats``:
@@ -9,7 +10,8 @@ the whole Balero diagram with the movement as a ``TemplateSource`` (what ``simul
 the same diagram with a ``CatchReplanner`` in its place (plus its ``BallSensor``). It prints the CPU-time
 real-time factor of each (simulated s / CPU s), their ratio per movement and over all, and the updates' CPU time
 (median, 95th percentile, max) against the re-planner's period. Bars (issue 23): the re-planning diagram >= 1x real
-time, and >= 0.5x the diagram without it.
+time, and >= 0.5x the diagram without it. ``--kind paper`` runs movements drawn the paper's way instead (they miss
+far more, so more updates step), ``--set`` changes the re-planner's settings (``ReplanConfig``).
 """
 
 from __future__ import annotations
@@ -20,7 +22,7 @@ import numpy as np
 
 from balero.conditioning import TemplateCatchSampler
 from balero.library import TemplateLibrary
-from balero.replanning import ReplanConfig
+from balero.replanning import ReplanConfig, parse_settings
 from balero.sim import BaleroConfig
 from balero.sim.ball_sensor import BallSensorConfig
 from balero.sim.episode import EpisodeRunner
@@ -38,7 +40,14 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=2)
     parser.add_argument("--sensor", choices=["ideal", "noisy"], default="ideal")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--kind", choices=["conditioned", "paper"], default="conditioned")
+    parser.add_argument("--set", nargs="+", default=[], metavar="FIELD=VALUE",
+                        help="ReplanConfig fields (numbers, true/false, none), e.g. --set future_noise=false")
     args = parser.parse_args()
+    try:
+        settings = parse_settings(args.set)
+    except ValueError as err:
+        parser.error(f"--set {err}")
     library = TemplateLibrary.load(args.library)
     sensor = NOISY if args.sensor == "noisy" else BallSensorConfig.ideal()
     config = BaleroConfig(stop_after_catch=None, ball_sensor=sensor)
@@ -46,26 +55,28 @@ def main() -> None:
     rows, updates, period = [], [], ReplanConfig().period
     for k in args.templates:
         sampler = TemplateCatchSampler(library.model, k, sample_rate=library.sample_rate)
-        found = sampler.sample_many(np.random.SeedSequence([args.seed, k]).spawn(args.n))
+        seeds = np.random.SeedSequence([args.seed, k]).spawn(args.n)
+        found = ([(m.component, m.movement, m.base, m.eps) for m in sampler.sample_many(seeds)]
+                 if args.kind == "conditioned" else sampler.paper_draws(seeds))
         replanners = {}
-        for i, m in enumerate(found):
-            if m.component not in replanners:
-                replanners[m.component] = EpisodeRunner(config, replanner=CatchReplanner(
-                    sampler.sampler_of(m.component), replan_config_for(config)))
-            times = LEAD_IN + np.arange(len(m.movement)) / library.sample_rate
+        for i, (component, movement, base, eps) in enumerate(found):
+            if component not in replanners:
+                replanners[component] = EpisodeRunner(config, replanner=CatchReplanner(
+                    sampler.sampler_of(component), replan_config_for(config, **settings)))
+            times = LEAD_IN + np.arange(len(movement)) / library.sample_rate
             duration = float(times[-1] + 0.5)
             best_plain, best_replan, result = np.inf, np.inf, None
             try:
                 for _ in range(args.repeats):
-                    best_plain = min(best_plain, plain.run((times, m.movement), duration=duration).cpu_time)
-                    result = replanners[m.component].run(PlannedMovement(m.base, m.eps, LEAD_IN), seed=i,
-                                                         duration=duration)
+                    best_plain = min(best_plain, plain.run((times, movement), duration=duration).cpu_time)
+                    result = replanners[component].run(PlannedMovement(base, eps, LEAD_IN), seed=i,
+                                                       duration=duration)
                     best_replan = min(best_replan, result.cpu_time)
             except ValueError as err:  # refused at the door (joint limits): not an episode
                 print(f"T{k} #{i}: {str(err)[:80]}...")
                 continue
-            seconds = [h["seconds"] for h in replanners[m.component].replanner.GetPlan(
-                replanners[m.component]._source_context).history]
+            seconds = [h["seconds"] for h in replanners[component].replanner.GetPlan(
+                replanners[component]._source_context).history]
             updates += seconds
             rows.append((k, i, duration, duration / best_plain, duration / best_replan, result.caught, len(seconds),
                          float(np.max(seconds))))

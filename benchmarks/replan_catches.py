@@ -17,7 +17,6 @@ CPU time. ``--draws FILE.npz`` keeps the draws, so that a second run executes th
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import time
 from pathlib import Path
 
@@ -25,7 +24,7 @@ import numpy as np
 
 from balero.conditioning import TemplateCatchSampler
 from balero.library import TemplateLibrary
-from balero.replanning import ReplanConfig
+from balero.replanning import parse_settings
 from balero.sim import BaleroConfig
 from balero.sim.ball_sensor import BallSensorConfig
 from balero.sim.episode import EpisodeRunner
@@ -148,13 +147,10 @@ def main():
                              "line_search=false graze_margin=none")
     args = parser.parse_args()
     REPLAN["run_down"] = None if args.run_down == "none" else float(args.run_down)
-    for item in args.set:
-        field, _, value = item.partition("=")
-        if field not in {f.name for f in dataclasses.fields(ReplanConfig)} or not value:
-            parser.error(f"--set {item!r}: expected FIELD=VALUE with FIELD one of ReplanConfig's fields")
-        words = {"true": True, "false": False, "none": None}
-        REPLAN[field] = words[value.lower()] if value.lower() in words else (
-            int(value) if value.isdigit() else float(value))
+    try:
+        REPLAN.update(parse_settings(args.set))
+    except ValueError as err:
+        parser.error(f"--set {err}")
     library = TemplateLibrary.load(args.library)
     templates = args.templates if args.templates is not None else list(range(library.n_templates))
     stored = load_or_draw(library, templates, args.kind, args.n, args.seed, args.draws)

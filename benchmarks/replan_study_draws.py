@@ -19,14 +19,13 @@ Run::
 from __future__ import annotations
 
 import argparse
-import dataclasses
 
 import numpy as np
 
 import balero.replanning as replanning
 from balero.conditioning import TemplateCatchSampler
 from balero.library import TemplateLibrary
-from balero.replanning import ReplanConfig
+from balero.replanning import parse_settings
 from balero.sim.episode import EpisodeRunner
 from balero.sim.replanner import CatchReplanner, PlannedMovement, replan_config_for
 from balero.study.config import StudyConfig
@@ -46,18 +45,6 @@ def _recording_update(update):
     return wrapped
 
 
-def parse_settings(items, parser) -> dict:
-    settings = {}
-    words = {"true": True, "false": False, "none": None}
-    for item in items:
-        field, _, value = item.partition("=")
-        if field not in {f.name for f in dataclasses.fields(ReplanConfig)} or not value:
-            parser.error(f"--set {item!r}: expected FIELD=VALUE with FIELD one of ReplanConfig's fields")
-        settings[field] = words[value.lower()] if value.lower() in words else (
-            int(value) if value.isdigit() else float(value))
-    return settings
-
-
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("library")
@@ -69,7 +56,10 @@ def main():
     parser.add_argument("--no-redraw", action="store_true", help="search each draw's first component only")
     parser.add_argument("--set", nargs="+", default=[], metavar="FIELD=VALUE")
     args = parser.parse_args()
-    settings = parse_settings(args.set, parser)
+    try:
+        settings = parse_settings(args.set)
+    except ValueError as err:
+        parser.error(f"--set {err}")
     library = TemplateLibrary.load(args.library)
     lead_in = StudyConfig().lead_in
     seeds = template_seeds(args.seed, library.n_templates, args.template, args.n)

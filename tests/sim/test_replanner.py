@@ -354,3 +354,14 @@ def test_more_steps_while_the_first_posture_is_held_lower_the_objective_further(
             assert new.history[-1].get("iterations", 1) >= 2
     (before, one), (_, three) = objectives
     assert one < before and three <= one + 1e-9
+
+
+def test_settings_from_strings():
+    from balero.replanning import parse_settings
+
+    assert parse_settings(["future_noise=false", "max_step=2", "graze_margin=none", "fd_step=0.05",
+                           "lead_in_iterations=3"]) == {"future_noise": False, "max_step": 2, "graze_margin": None,
+                                                        "fd_step": 0.05, "lead_in_iterations": 3}
+    for bad in (["no_such_field=1"], ["max_step"], ["max_step="]):
+        with pytest.raises(ValueError, match="FIELD=VALUE"):
+            parse_settings(bad)
