@@ -477,9 +477,14 @@ def _execute_replanned(args, library) -> int:
     print(f"template {args.template}: {'CAUGHT' if result.caught else 'missed'}"
           + (f" at {result.catch_time:.2f} s" if result.caught else "")
           + f"; closest ball-cup distance {100 * result.min_ball_cup_distance:.1f} cm; re-planned {r['changes']} of "
-            f"{r['updates']} updates, |eps| {r['eps_norm_initial']:.2f} -> {r['eps_norm_final']:.2f}, angles moved "
-            f"{r['angle_change_rms']:.3f} rad RMS, slowest update {1e3 * r['update_seconds_max']:.0f} ms; "
+            f"{r['updates']} updates, |eps| {r['eps_norm_initial']:.2f} -> {r['eps_norm_final']:.2f}, state noise "
+            f"changed by {r['noise_change_norm']:.2f} (whitened), angles moved {r['angle_change_rms']:.3f} rad RMS, "
+            f"slowest update {1e3 * r['update_seconds_max']:.0f} ms; "
             f"{'noisy' if args.noisy_sensor else 'ideal'} sensor, arm model masses x{args.arm_mass_scale:g}")
+    if r.get("limit_repair"):
+        print(f"the movement passed a joint limit and was first brought inside it ({r['limit_repair']['steps']} "
+              f"steps: eps changed by {r['limit_repair']['eps_change_norm']:.2f}, the state noise by "
+              f"{r['limit_repair']['noise_change_norm']:.2f})")
     if args.record:
         from balero.sim.meshcat_tools import replay_caption, set_caption
 

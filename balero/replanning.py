@@ -300,12 +300,15 @@ class CatchReplanningModel:
         end = full_end
         if math.isfinite(plan.event_time):
             end = min(full_end, max(plan.event_time + cfg.event_margin, capture_time + 20 * cfg.prediction_step))
+        # With future_noise, the noise directions for the last update's catch event join the prediction's batch
+        # (the event moves little between updates; without one, they are built once the event is known)
+        early = self._directions(plan, t, plan.event_time)
         pred, cup, axis0, residuals, event_step = self._predict(plan, t, capture_time, end, whole_rest,
-                                                                ball_position, ball_velocity)
+                                                                ball_position, ball_velocity, early)
         if residuals is None and end < full_end:
             end = full_end
             pred, cup, axis0, residuals, event_step = self._predict(plan, t, capture_time, end, whole_rest,
-                                                                    ball_position, ball_velocity)
+                                                                    ball_position, ball_velocity, early)
         caught = bool(pred.caught[0])
         if caught:
             k = min(max(int(round((pred.entry_time[0] - capture_time) / cfg.prediction_step)), 0), len(axis0) - 1)
@@ -336,11 +339,14 @@ class CatchReplanningModel:
             return finish(dataclasses.replace(plan, scan=None, confirmed=confirmed, event_time=event_time), "kept",
                           residual=float(np.linalg.norm(r0)), sigma=sigma, **fields)
         n_steps = cup.shape[1]
-        directions = self._directions(plan, t, event_time)
-        J = (residuals[1:] - r0).T / cfg.fd_step                                   # (4, H)
+        J = (residuals[1:] - r0).T / cfg.fd_step                                   # (4, H [+ M])
+        directions = early
+        if not early.noise.shape[0]:
+            directions = self._directions(plan, t, event_time)
+            if directions.noise.shape[0]:
+                J = np.hstack([J, self._noise_jacobian(plan, t, capture_time, n_steps, directions, whole_rest,
+                                                       ball_position, ball_velocity)])
         if directions.noise.shape[0]:
-            J = np.hstack([J, self._noise_jacobian(plan, t, capture_time, n_steps, directions, whole_rest,
-                                                   ball_position, ball_velocity)])
             fields["noise_directions"] = int(directions.noise.shape[0])
         lead_in = t + cfg.blend_time <= plan.start_time
         max_step = cfg.lead_in_max_step if lead_in and cfg.lead_in_max_step is not None else cfg.max_step
@@ -367,14 +373,11 @@ class CatchReplanningModel:
             if iteration + 1 == cfg.lead_in_iterations or time.process_time() - t0_cpu > 0.4 * cfg.period:
                 break
             again, _, _, residuals_again, _ = self._predict(new, t, capture_time, end, whole_rest, ball_position,
-                                                            ball_velocity)
+                                                            ball_velocity, directions)
             if residuals_again is None or bool(again.caught[0]):
                 break
             r_now = residuals_again[0]
             J_now = (residuals_again[1:] - r_now).T / cfg.fd_step
-            if directions.noise.shape[0]:
-                J_now = np.hstack([J_now, self._noise_jacobian(new, t, capture_time, n_steps, directions,
-                                                               whole_rest, ball_position, ball_velocity)])
         if not np.any(d):  # no informative direction, no step that helps, or one that would leave the joint limits
             return finish(dataclasses.replace(plan, scan=None, confirmed=None, event_time=event_time), "kept",
                           residual=float(np.linalg.norm(r0)), sigma=sigma, limits=limited, **searched, **fields)
@@ -445,12 +448,13 @@ class CatchReplanningModel:
         """(F,) how much of a change made at ``t`` each of these frames has (the smooth step over blend_time)."""
         return smooth_step((plan.start_time + self.frame_times[frames] - t) / self.config.blend_time)[0]
 
-    def _predict(self, plan, t, capture_time, end, whole_rest, position, velocity):
-        """The forward model's batch over [capture_time, end): (prediction, cup paths, the plan's cup axis,
-        residuals (1 + H, 3) or None, event step)."""
+    def _predict(self, plan, t, capture_time, end, whole_rest, position, velocity, directions=None):
+        """The forward model's batch over [capture_time, end), along the plan and the plan changed along each of
+        ``directions`` (default the H initial-state directions): (prediction, cup paths, the plan's cup axis,
+        residuals (1 + N, 4) or None, event step)."""
         cfg = self.config
         grid = capture_time + np.arange(0.0, end - capture_time, cfg.prediction_step)
-        cup, axis0 = self._cup_paths(plan, t, grid)
+        cup, axis0 = self._cup_paths(plan, t, grid, None if directions is None else directions.angles)
         pred = ballistics.predict(cup, cfg.prediction_step, self.geometry, start_time=capture_time, trace=True,
                                   ball_start=(position, velocity))
         # Without a crossing of the rim plane the residual aims the ball's highest point over the rim; that is

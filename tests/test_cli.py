@@ -79,7 +79,7 @@ def test_execute_a_catch_conditioned_movement(tmp_path, capsys):
     assert main(["execute", str(tmp_path / "lib"), "--template", "0", "--catch-conditioned", "--replan",
                  "--noisy-sensor", "--arm-mass-scale", "1.05"]) == 0
     out = capsys.readouterr().out
-    assert "re-planned" in out and "noisy sensor" in out and "x1.05" in out and "|eps|" in out
+    assert "re-planned" in out and "noisy sensor" in out and "x1.05" in out and "|eps|" in out and "state noise" in out
     assert main(["execute", str(tmp_path / "lib"), "--template", "0", "--noisy-sensor"]) == 2
     assert "give --replan" in capsys.readouterr().err
 
