@@ -7,6 +7,9 @@ swing; this module lets the robot do the same while it moves (docs/conditioning.
 * The movement stays the template's own: with the drawn state noise fixed, the planned angles are
   ``Q(t) = Q_0(t) + sum_j eps_j QG_j(t)`` (``CatchConditionedSampler``'s linear structure), so a plan is its
   whitened initial state ``eps`` and its norm says how typical it is, as for conditioning.
+* With ``future_noise`` (the default) an update may also change the state noise of the steps still to come, along
+  the few directions of least noise that move the joints at the predicted catch (docs/conditioning.md §5.8): the
+  rest of a movement is the template's current state and its noise yet to come. A plan keeps its noise change.
 * An update at time t_u changes ``eps`` by ``d``, blended in over ``blend_time`` by a quintic smooth step that
   starts at t_u: the part already executed is untouched and the reference's angles, velocities and accelerations
   stay continuous. Only the rest of the movement changes.
@@ -95,7 +98,7 @@ class ReplanConfig:
             directions of least noise that move the joints at the predicted catch (the sampler's
             ``noise_directions``, one per joint the noise reaches), as well as the whitened initial state: the
             rest of a movement is the template's initial state *and* its noise yet to come (docs/conditioning.md
-            §5.8). False changes eps alone. Default False.
+            §5.8). False changes eps alone (the earlier re-planner). Default True.
         limit_repair: a movement whose samples pass a joint limit by more than the door of ``TemplateSource``
             allows is first brought inside the limits by a least change of its initial state and state noise
             (``CatchConditionedSampler.within_limits``; the plan's ``limit_repair`` says by how much), instead of
@@ -139,7 +142,7 @@ class ReplanConfig:
     hit_margin: float = 0.01
     graze_margin: float | None = None
     line_search: bool = True
-    future_noise: bool = False
+    future_noise: bool = True
     limit_repair: bool = True
     lead_in_iterations: int = 1
     leverage: float = 0.25
