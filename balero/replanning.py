@@ -44,6 +44,7 @@ from pydrake.trajectories import PiecewisePolynomial
 
 from balero import ballistics
 from balero.arm import POSITION_LOWER_LIMITS, POSITION_UPPER_LIMITS
+from balero.learn.threads import single_threaded_blas
 from balero.sim.kinematics import cup_poses
 from balero.sim.reference_checks import LIMIT_MARGIN
 from balero.sim.template_source import SmoothingOperator, smooth_joint_trajectory
@@ -271,6 +272,14 @@ class CatchReplanningModel:
         "scanned" (the last prediction, continued by one period, still shows no catch event: nothing to do),
         "kept" (a full prediction, and the plan kept) or "step" (a full prediction and a Gauss-Newton step).
         """
+        # An update's products are small (7 by a few thousand at most): BLAS's threads add more synchronisation
+        # than they save, and their CPU time, which the update's budget counts, is taken from the simulation.
+        with single_threaded_blas():
+            return self._update(plan, t, ball_position, ball_velocity, capture_time, ball_in_cup)
+
+    def _update(self, plan: Plan, t: float, ball_position, ball_velocity, capture_time: float,
+                ball_in_cup: bool = False) -> Plan:
+        """:meth:`update`, with BLAS held to one thread."""
         if plan.done:
             return plan
         cfg = self.config

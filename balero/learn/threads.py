@@ -14,16 +14,23 @@ import contextlib
 from concurrent.futures import ThreadPoolExecutor
 
 try:  # optional: the learner needs only numpy and scipy
-    from threadpoolctl import threadpool_limits
+    from threadpoolctl import ThreadpoolController
 except ImportError:  # pragma: no cover - exercised only without scikit-learn/threadpoolctl
-    threadpool_limits = None
+    ThreadpoolController = None
+
+_CONTROLLER = None
+"""The process's ThreadpoolController, made on first use: finding the loaded BLAS libraries costs about 0.4 ms,
+limiting them with a controller already made about 0.02 ms, which a re-planning update at 10 Hz can afford."""
 
 
 def single_threaded_blas():
     """A context in which BLAS uses one thread (a no-op without threadpoolctl)."""
-    if threadpool_limits is None:
+    global _CONTROLLER
+    if ThreadpoolController is None:
         return contextlib.nullcontext()
-    return threadpool_limits(limits=1, user_api="blas")
+    if _CONTROLLER is None:
+        _CONTROLLER = ThreadpoolController()
+    return _CONTROLLER.limit(limits=1, user_api="blas")
 
 
 def run_interleaved(work, n_items: int, n_threads: int, workspace: dict | None, prefix: str) -> None:

@@ -234,10 +234,11 @@ def replanning_table(report) -> list[str]:
              "0.05 m/s off, 25 ms late at 100 Hz, with the controller's link masses 5 % heavy; a push of 0.006 N s on "
              "the ball halfway through; and re-planned without the correction. Then as many movements drawn the "
              "paper's way, open loop and re-planned. |eps|: median whitened norm, re-planned / planned / a prior "
-             "draw's; change: median RMS change of the planned angles.", "",
+             "draw's; noise: median whitened change of the state noise; change: median RMS change of the planned "
+             "angles.", "",
              "| template | open loop | re-planned | w/o correction | noisy+wrong arm open / re-planned | "
-             "push open / re-planned | paper open / re-planned | abs(eps) | change rad | slowest update ms |",
-             "|---|---|---|---|---|---|---|---|---|---|"]
+             "push open / re-planned | paper open / re-planned | abs(eps) | noise | change rad | slowest update ms |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
     for t in report["templates"]:
         r = t.get("replanning")
         if not r:
@@ -250,6 +251,7 @@ def replanning_table(report) -> list[str]:
             f"{r['push']['replanned_catch_rate']:.2f} | {r['paper']['open_loop_catch_rate']:.2f} / "
             f"{r['paper']['replanned_catch_rate']:.2f} | {r['eps_norm_replanned_median']:.2f} / "
             f"{r['eps_norm_planned_median']:.2f} / {r['eps_norm_prior_median']:.2f} | "
+            f"{r.get('noise_change_norm_median', float('nan')):.2f} | "
             f"{r['angle_change_rms_median']:.3f} | {1e3 * r['update_seconds_max']:.0f} |")
     lines += ["", f"Means over templates: open loop **{m['open_loop_catch_rate_mean']:.2f}**, re-planned "
               f"**{m['replanned_catch_rate_mean']:.2f}** (without the correction "
