@@ -138,25 +138,23 @@ class CatchReplanner(LeafSystem):
         try:
             reference_checks.check_angles(times, movement[:, :7])
         except reference_checks.ImplausibleReferenceError:
-            if not self.config.limit_repair:
-                raise
-            plan, movement = self._repaired(plan, base_movement, start_time)
+            repaired = self._repaired(plan, base_movement, start_time) if self.config.limit_repair else None
+            if repaired is None:
+                raise  # the door's own error, naming the joint and the frame
+            plan, movement = repaired
         check_reference_samples(times, movement)
         reference_checks.check_trajectory(plan.P, plan.P_d)
         context.get_mutable_abstract_state(int(self._plan_index)).set_value(_PlanValue(plan))
         return plan
 
     def _repaired(self, plan: Plan, base_movement, start_time: float):
-        """The plan of the same movement brought inside the joint limits, and its samples; the original error when
-        it cannot be."""
+        """(the plan of the same movement brought inside the joint limits, its samples), or None when it cannot
+        be."""
         try:
             base, eps, noise_change, steps = self.model.sampler.within_limits(np.asarray(base_movement, dtype=float),
                                                                              plan.eps)
         except ValueError:
-            reference_checks.check_angles(start_time + self.model.frame_times,
-                                          (np.asarray(base_movement) + np.einsum(
-                                              "h,htv->tv", plan.eps, self.model.sampler.G))[:, :7])
-            raise
+            return None
         repaired = self.model.initial_plan(base, eps, start_time)
         record = {"steps": int(steps), "eps_change_norm": float(np.linalg.norm(eps - plan.eps)),
                   "noise_change_norm": 0.0 if noise_change is None else float(np.linalg.norm(noise_change))}

@@ -239,7 +239,7 @@ def test_a_plan_of_the_wrong_shape_is_refused(sampler, conditioned):
         replanner.GetPlan(replanner.CreateDefaultContext())
 
 
-def test_a_movement_past_a_joint_limit_is_repaired_before_it_starts_or_refused(sampler, conditioned):
+def test_a_movement_past_a_joint_limit_is_repaired_before_it_starts_or_refused(sampler, conditioned, monkeypatch):
     """limit_repair: samples the door would refuse (0.3 rad past the wrist's limit) start as a plan inside the
     limits, whose summary says so and counts the repair among its changes; without it they are refused."""
     from balero.arm import POSITION_UPPER_LIMITS
@@ -262,6 +262,13 @@ def test_a_movement_past_a_joint_limit_is_repaired_before_it_starts_or_refused(s
     assert summary["angle_change_rms"] > 0.01  # measured from the movement as given
     # an unchanged movement inside the limits is not touched
     assert replanner.SetPlan(context, conditioned.base, conditioned.eps, LEAD_IN).limit_repair is None
+    # one that cannot be brought inside is refused with the door's own message
+    def cannot(*args, **kwargs):
+        raise ValueError("not inside")
+
+    monkeypatch.setattr(replanner.model.sampler, "within_limits", cannot)
+    with pytest.raises(ImplausibleReferenceError, match="wfe .* beyond its upper limit"):
+        replanner.SetPlan(context, pushed, conditioned.eps, LEAD_IN)
 
 
 @pytest.mark.parametrize("push_time, impulse", [(1.0, -0.003), (1.1, -0.006)])
