@@ -34,6 +34,7 @@ still decides whether it catches.
 from __future__ import annotations
 
 import dataclasses
+import functools
 
 import cma
 import numpy as np
@@ -358,7 +359,7 @@ class CatchConditionedSampler:
         if first > last:
             return empty
         # M_s = sum_k w_k C A^(k-s) sqrt(var_H) over the target's steps k >= s, from the powers C A^j kept once
-        powers = self._angle_powers()                                           # (steps, 7, H)
+        powers = self._angle_powers                                             # (steps, 7, H)
         s = np.arange(first, last + 1)
         M = np.zeros((len(s), 7, H))
         for k in np.flatnonzero(weights[first:last + 1]) + first:
@@ -381,7 +382,7 @@ class CatchConditionedSampler:
         X = np.zeros((steps, B.shape[0], len(lam)))
         X[first:last + 1] = B @ states
         # past the last noise step the state runs free: B A^j h_last, from the powers kept once
-        X[last + 1:] = self._output_powers()[1:steps - last] @ h
+        X[last + 1:] = self._output_powers[1:steps - last] @ h
         return noise, np.moveaxis(self._in_time(X), 2, 0) * p["scale"]
 
     _LIMIT_OVERSHOOT = 0.01
@@ -441,22 +442,20 @@ class CatchConditionedSampler:
         raise ValueError(f"the movement could not be brought inside the joint limits in {max_steps} steps "
                          f"(joint {j} at frame {f} is {float(excess[f, j]):.3g} rad outside)")
 
+    @functools.cached_property
     def _output_powers(self) -> np.ndarray:
-        """(steps, V, H) B A^j for j = 0 .. steps - 1 (standardised units; computed once)."""
-        if getattr(self, "_powers", None) is None:
-            p = self.params
-            powers = np.empty((self._steps,) + p["B"].shape)
-            powers[0] = p["B"]
-            for j in range(1, self._steps):
-                powers[j] = powers[j - 1] @ p["A"]
-            self._powers = powers
-        return self._powers
+        """(steps, V, H) B A^j for j = 0 .. steps - 1 (standardised units; computed on first use)."""
+        p = self.params
+        powers = np.empty((self._steps,) + p["B"].shape)
+        powers[0] = p["B"]
+        for j in range(1, self._steps):
+            powers[j] = powers[j - 1] @ p["A"]
+        return powers
 
+    @functools.cached_property
     def _angle_powers(self) -> np.ndarray:
         """(steps, 7, H) C A^j, C the angle rows of B in recorded units."""
-        if getattr(self, "_angle_powers_", None) is None:
-            self._angle_powers_ = self._output_powers()[:, :7] * self.params["scale"][:7, None]
-        return self._angle_powers_
+        return self._output_powers[:, :7] * self.params["scale"][:7, None]
 
     def noise_free_mean(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The component's noise-free mean movement split as :meth:`paper_draw` splits a draw: (movement, base,
