@@ -302,13 +302,14 @@ def _score(ball, taut, cup, dt, g: CupBallGeometry, start_time) -> tuple[Predict
     """
     n_steps, n_paths, _ = ball.shape
     clearance = g.inner_radius - g.ball_radius - g.entry_margin
+    window = int(0.05 / dt)  # the string slack this long (s) is a release
     out = _score_paths(np.ascontiguousarray(ball), np.ascontiguousarray(cup), np.ascontiguousarray(taut),
                        float(g.depth), float(g.ball_radius), float(g.outer_radius), float(g.inner_radius),
-                       float(g.anchor_below_bottom), float(clearance), int(0.05 / dt))
+                       float(g.anchor_below_bottom), float(clearance), window)
     caught, entry_row, entry_offset, min_dist, hit, hit_depth, crossing_offset, release_row = out
     entry_time = np.where(caught, start_time + (entry_row + 1) * dt, np.nan)
     entry_offset = np.where(caught, entry_offset, np.nan)
-    release_time = np.where(release_row >= 0, start_time + (release_row + 1 - int(0.05 / dt)) * dt, np.nan)
+    release_time = np.where(release_row >= 0, start_time + (release_row + 1 - window) * dt, np.nan)
     prediction = Prediction(caught=caught, entry_time=entry_time, entry_offset=entry_offset, min_distance=min_dist,
                             hit_outside=hit, release_time=release_time, crossing_offset=crossing_offset,
                             clearance=clearance, hit_depth=hit_depth)

@@ -35,6 +35,7 @@ swing; this module lets the robot do the same while it moves (docs/conditioning.
 
 from __future__ import annotations
 
+import argparse
 import dataclasses
 import math
 import time
@@ -50,7 +51,8 @@ from balero.sim.reference_checks import LIMIT_MARGIN
 from balero.sim.template_source import SmoothingOperator, smooth_joint_trajectory
 from balero.planned_reference import Plan, smooth_step
 
-__all__ = ["CatchReplanningModel", "Plan", "ReplanConfig", "parse_settings", "smooth_step"]
+__all__ = ["CatchReplanningModel", "Plan", "ReplanConfig", "add_settings_argument", "replan_setting",
+           "smooth_step"]
 
 _JOINT_STEP = 1e-6
 """Finite-difference step of the arm's kinematics (rad)."""
@@ -179,24 +181,33 @@ class ReplanConfig:
                              "update starts from a settled plan")
 
 
-def parse_settings(items) -> dict:
-    """``ReplanConfig`` keyword arguments from ``FIELD=VALUE`` strings (numbers, true/false, none), as the
-    benchmarks' ``--set`` takes them.
+def replan_setting(item: str) -> tuple:
+    """``(field, value)`` of a ``ReplanConfig`` keyword argument written ``FIELD=VALUE`` (numbers, true/false,
+    none): the ``type`` of the benchmarks' ``--set`` (:func:`add_settings_argument`).
 
     Raises:
-        ValueError: naming an item that is not ``FIELD=VALUE`` with FIELD one of ReplanConfig's fields.
+        argparse.ArgumentTypeError: naming an item that is not ``FIELD=VALUE`` with FIELD one of ReplanConfig's
+            fields (argparse prints it as the option's error).
     """
     fields = {f.name for f in dataclasses.fields(ReplanConfig)}
     words = {"true": True, "false": False, "none": None}
-    settings = {}
-    for item in items:
-        field, _, value = item.partition("=")
-        if field not in fields or not value:
-            raise ValueError(f"{item!r}: expected FIELD=VALUE with FIELD one of ReplanConfig's fields "
-                             f"({', '.join(sorted(fields))})")
-        settings[field] = words[value.lower()] if value.lower() in words else (
-            int(value) if value.lstrip("-").isdigit() else float(value))
-    return settings
+    field, _, value = item.partition("=")
+    if field not in fields or not value:
+        raise argparse.ArgumentTypeError(f"{item!r}: expected FIELD=VALUE with FIELD one of ReplanConfig's fields "
+                                         f"({', '.join(sorted(fields))})")
+    if value.lower() in words:
+        return field, words[value.lower()]
+    try:
+        return field, int(value) if value.lstrip("-").isdigit() else float(value)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{item!r}: VALUE must be a number, true, false or none") from None
+
+
+def add_settings_argument(parser: argparse.ArgumentParser, help: str | None = None) -> None:
+    """Adds ``--set FIELD=VALUE ...`` (``ReplanConfig`` fields) to a benchmark's parser; ``dict(args.set)`` is then
+    the keyword arguments."""
+    parser.add_argument("--set", nargs="+", default=[], type=replan_setting, metavar="FIELD=VALUE",
+                        help=help or "ReplanConfig fields (numbers, true/false, none), e.g. --set future_noise=false")
 
 
 class CatchReplanningModel:

@@ -22,7 +22,7 @@ import numpy as np
 
 from balero.conditioning import TemplateCatchSampler
 from balero.library import TemplateLibrary
-from balero.replanning import ReplanConfig, parse_settings
+from balero.replanning import ReplanConfig, add_settings_argument
 from balero.sim import BaleroConfig
 from balero.sim.ball_sensor import BallSensorConfig
 from balero.sim.episode import EpisodeRunner
@@ -41,13 +41,9 @@ def main() -> None:
     parser.add_argument("--sensor", choices=["ideal", "noisy"], default="ideal")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--kind", choices=["conditioned", "paper"], default="conditioned")
-    parser.add_argument("--set", nargs="+", default=[], metavar="FIELD=VALUE",
-                        help="ReplanConfig fields (numbers, true/false, none), e.g. --set future_noise=false")
+    add_settings_argument(parser)
     args = parser.parse_args()
-    try:
-        settings = parse_settings(args.set)
-    except ValueError as err:
-        parser.error(f"--set {err}")
+    settings = dict(args.set)
     library = TemplateLibrary.load(args.library)
     sensor = NOISY if args.sensor == "noisy" else BallSensorConfig.ideal()
     config = BaleroConfig(stop_after_catch=None, ball_sensor=sensor)

@@ -24,7 +24,7 @@ import numpy as np
 
 from balero.conditioning import TemplateCatchSampler
 from balero.library import TemplateLibrary
-from balero.replanning import parse_settings
+from balero.replanning import add_settings_argument
 from balero.sim import BaleroConfig
 from balero.sim.ball_sensor import BallSensorConfig
 from balero.sim.episode import EpisodeRunner
@@ -142,15 +142,11 @@ def main():
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--draws", help="an .npz to keep the draws in (re-used when it holds enough)")
     parser.add_argument("--run-down", default="0.5", help="ReplanConfig.run_down in s, or none")
-    parser.add_argument("--set", nargs="+", default=[], metavar="FIELD=VALUE",
-                        help="other ReplanConfig fields (numbers, true/false, none), e.g. --set max_step=2 "
-                             "line_search=false graze_margin=none")
+    add_settings_argument(parser, help="other ReplanConfig fields (numbers, true/false, none), e.g. --set "
+                                       "max_step=2 line_search=false graze_margin=none")
     args = parser.parse_args()
     REPLAN["run_down"] = None if args.run_down == "none" else float(args.run_down)
-    try:
-        REPLAN.update(parse_settings(args.set))
-    except ValueError as err:
-        parser.error(f"--set {err}")
+    REPLAN.update(dict(args.set))
     library = TemplateLibrary.load(args.library)
     templates = args.templates if args.templates is not None else list(range(library.n_templates))
     stored = load_or_draw(library, templates, args.kind, args.n, args.seed, args.draws)

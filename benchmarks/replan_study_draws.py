@@ -25,7 +25,7 @@ import numpy as np
 import balero.replanning as replanning
 from balero.conditioning import TemplateCatchSampler
 from balero.library import TemplateLibrary
-from balero.replanning import parse_settings
+from balero.replanning import add_settings_argument
 from balero.sim.episode import EpisodeRunner
 from balero.sim.replanner import CatchReplanner, PlannedMovement, replan_config_for
 from balero.study.config import StudyConfig
@@ -54,12 +54,9 @@ def main():
     parser.add_argument("--n", type=int, default=StudyConfig().n_rollouts, help="the study's draws per template")
     parser.add_argument("--updates", action="store_true", help="print every re-planning update")
     parser.add_argument("--no-redraw", action="store_true", help="search each draw's first component only")
-    parser.add_argument("--set", nargs="+", default=[], metavar="FIELD=VALUE")
+    add_settings_argument(parser)
     args = parser.parse_args()
-    try:
-        settings = parse_settings(args.set)
-    except ValueError as err:
-        parser.error(f"--set {err}")
+    settings = dict(args.set)
     library = TemplateLibrary.load(args.library)
     lead_in = StudyConfig().lead_in
     seeds = template_seeds(args.seed, library.n_templates, args.template, args.n)

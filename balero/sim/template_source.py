@@ -136,7 +136,7 @@ class SmoothingOperator:
     times, a few times cheaper to apply than the (T x T) matrices it factors.
 
     Attributes:
-        Kq, Kv: (T, T) the smoothed angles' matrices (angles = Kq q + Kv v), built on first use.
+        Kq, Kv: (T, T) the smoothed angles' matrices (angles = Kq q + Kv v), formed when asked for.
         Sq, Sv: (2, T) the end slopes' (slopes = Sq q + Sv v).
     """
 
@@ -152,7 +152,6 @@ class SmoothingOperator:
             self._basis = scipy.sparse.identity(T, format="csr")
             self._coef_q, self._coef_v = np.eye(T), np.zeros((T, T))
             self.Sq, self.Sv = np.zeros((2, T)), np.zeros((2, T))
-            self._K = None
             return
         interior = np.linspace(t0, t1, n_intervals + 1)[1:-1]
         knots = np.concatenate([[t0] * (degree + 1), interior, [t1] * (degree + 1)])
@@ -166,7 +165,6 @@ class SmoothingOperator:
         self._coef_q, self._coef_v = coef[:, :T], coef[:, T:]
         slopes = Dv[[0, T - 1]] @ coef                                              # (2, 2T)
         self.Sq, self.Sv = slopes[:, :T], slopes[:, T:]
-        self._K = None
 
     def __call__(self, q: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         coef = self._coef_q @ q + self._coef_v @ v                                  # (..., n_coef, 7)

@@ -90,11 +90,15 @@ def template_seeds(seed: int, n_templates: int, template: int, n: int) -> list[i
 def search_template(library_dir, template: int, seeds, options=None) -> list:
     """The catch-conditioned searches of one template for these seeds, in this process, as
     :func:`condition_movements` runs them: a list of (movement, info, plan) per seed."""
-    fingerprint = _library_fingerprint(library_dir)
+    tasks = _template_tasks(library_dir, _library_fingerprint(library_dir), template, seeds, options)
+    return [found for task in tasks for found in _condition_task(task)]
+
+
+def _template_tasks(library_dir, fingerprint, template, seeds, options) -> list[tuple]:
+    """One template's searches as ``_condition_task`` tasks of up to ``SEARCHES_TOGETHER`` seeds each."""
     seeds = [int(s) for s in seeds]
-    return [found for i in range(0, len(seeds), SEARCHES_TOGETHER)
-            for found in _condition_task((str(library_dir), fingerprint, int(template),
-                                          seeds[i:i + SEARCHES_TOGETHER], dict(options or {})))]
+    return [(str(library_dir), fingerprint, int(template), seeds[i:i + SEARCHES_TOGETHER], dict(options or {}))
+            for i in range(0, len(seeds), SEARCHES_TOGETHER)]
 
 
 def condition_movements(library_dir, n_templates, n, seed, *, options=None, jobs=1, progress=True):
@@ -110,9 +114,7 @@ def condition_movements(library_dir, n_templates, n, seed, *, options=None, jobs
     fingerprint = _library_fingerprint(library_dir)
     tasks = []
     for k in range(n_templates):
-        seeds = template_seeds(seed, n_templates, k, n)
-        tasks += [(str(library_dir), fingerprint, k, seeds[i:i + SEARCHES_TOGETHER], dict(options or {}))
-                  for i in range(0, n, SEARCHES_TOGETHER)]
+        tasks += _template_tasks(library_dir, fingerprint, k, template_seeds(seed, n_templates, k, n), options)
     results = parallel_map(_condition_task, tasks, jobs, progress=progress, desc="conditioning on a catch",
                            unit="batch")
     flat = [found for batch in results for found in batch]  # tasks are in template order, n movements each

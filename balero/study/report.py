@@ -67,8 +67,8 @@ def replanning_means(templates):
         "eps_norm_replanned_to_prior": float(np.nanmedian([e["eps_norm_replanned_median"] / e["eps_norm_prior_median"]
                                                            for e in entries])),
         "update_seconds_max": float(np.nanmax([e["update_seconds_max"] for e in entries])),
-        "paper_limit_repairs": int(sum(e["paper"].get("limit_repairs", 0) for e in entries)),
-        "paper_refused_open_loop": int(sum(e["paper"].get("refused_open_loop", 0) for e in entries)),
+        "paper_limit_repairs": int(sum(e["paper"]["limit_repairs"] for e in entries)),
+        "paper_refused_open_loop": int(sum(e["paper"]["refused_open_loop"] for e in entries)),
         "paper_n_rollouts": int(sum(e["paper"]["n_rollouts"] for e in entries)),
     }
 
@@ -251,7 +251,7 @@ def replanning_table(report) -> list[str]:
             f"{r['push']['replanned_catch_rate']:.2f} | {r['paper']['open_loop_catch_rate']:.2f} / "
             f"{r['paper']['replanned_catch_rate']:.2f} | {r['eps_norm_replanned_median']:.2f} / "
             f"{r['eps_norm_planned_median']:.2f} / {r['eps_norm_prior_median']:.2f} | "
-            f"{r.get('noise_change_norm_median', float('nan')):.2f} | "
+            f"{r['noise_change_norm_median']:.2f} | "
             f"{r['angle_change_rms_median']:.3f} | {1e3 * r['update_seconds_max']:.0f} |")
     lines += ["", f"Means over templates: open loop **{m['open_loop_catch_rate_mean']:.2f}**, re-planned "
               f"**{m['replanned_catch_rate_mean']:.2f}** (without the correction "
@@ -260,8 +260,8 @@ def replanning_table(report) -> list[str]:
               f"**{m['noisy_sensor_wrong_arm_replanned_catch_rate_mean']:.2f}**; push "
               f"{m['push_open_loop_catch_rate_mean']:.2f} / {m['push_replanned_catch_rate_mean']:.2f}; the paper's "
               f"samples {m['paper_open_loop_catch_rate_mean']:.2f} / **{m['paper_replanned_catch_rate_mean']:.2f}** "
-              f"(of {m.get('paper_n_rollouts', 0)} paper draws, {m.get('paper_refused_open_loop', 0)} pass a joint "
-              f"limit and are refused open loop; re-planned, {m.get('paper_limit_repairs', 0)} were first brought "
+              f"(of {m['paper_n_rollouts']} paper draws, {m['paper_refused_open_loop']} pass a joint "
+              f"limit and are refused open loop; re-planned, {m['paper_limit_repairs']} were first brought "
               f"inside the limits). Re-planned |eps| / a prior draw's: {m['eps_norm_replanned_to_prior']:.2f}.", ""]
     return lines
 

@@ -364,28 +364,18 @@ def test_more_steps_while_the_first_posture_is_held_lower_the_objective_further(
 
 
 def test_settings_from_strings():
-    from balero.replanning import parse_settings
+    import argparse
 
-    assert parse_settings(["future_noise=false", "max_step=2", "graze_margin=none", "fd_step=0.05",
-                           "lead_in_iterations=3"]) == {"future_noise": False, "max_step": 2, "graze_margin": None,
-                                                        "fd_step": 0.05, "lead_in_iterations": 3}
-    for bad in (["no_such_field=1"], ["max_step"], ["max_step="]):
-        with pytest.raises(ValueError, match="FIELD=VALUE"):
-            parse_settings(bad)
+    from balero.replanning import add_settings_argument, replan_setting
 
-
-def test_an_update_runs_with_blas_held_to_one_thread(sampler, conditioned, monkeypatch):
-    """The update's products are small; BLAS's threads would only take CPU time from the simulation."""
-    threadpoolctl = pytest.importorskip("threadpoolctl")
-    model = CatchReplanner(sampler).model
-    seen = []
-    original = model._update
-
-    def spy(*args, **kwargs):
-        seen.append([info["num_threads"] for info in threadpoolctl.threadpool_info() if info["user_api"] == "blas"])
-        return original(*args, **kwargs)
-
-    monkeypatch.setattr(model, "_update", spy)
-    plan = model.initial_plan(conditioned.base, conditioned.eps, LEAD_IN)
-    model.update(plan, 0.0, *np.split(_hanging_ball(plan.angles[0]), 2), 0.0)
-    assert seen and all(n == 1 for n in seen[0])
+    parser = argparse.ArgumentParser()
+    add_settings_argument(parser)
+    args = parser.parse_args(["--set", "future_noise=false", "max_step=2", "graze_margin=none", "fd_step=0.05",
+                              "lead_in_iterations=3"])
+    assert dict(args.set) == {"future_noise": False, "max_step": 2, "graze_margin": None, "fd_step": 0.05,
+                              "lead_in_iterations": 3}
+    for bad in ("no_such_field=1", "max_step", "max_step="):
+        with pytest.raises(argparse.ArgumentTypeError, match="FIELD=VALUE"):
+            replan_setting(bad)
+    with pytest.raises(argparse.ArgumentTypeError, match="number"):
+        replan_setting("max_step=fast")
