@@ -379,3 +379,21 @@ def test_settings_from_strings():
             replan_setting(bad)
     with pytest.raises(argparse.ArgumentTypeError, match="number"):
         replan_setting("max_step=fast")
+
+
+def test_an_update_runs_with_blas_held_to_one_thread(sampler, conditioned, monkeypatch):
+    """The update's products are small; BLAS's threads would only take CPU time from the simulation."""
+    import threadpoolctl  # always installed: scikit-learn, a dependency of balero, requires it
+
+    model = CatchReplanner(sampler).model
+    seen = []
+    original = model._update
+
+    def spy(*args, **kwargs):
+        seen.append([info["num_threads"] for info in threadpoolctl.threadpool_info() if info["user_api"] == "blas"])
+        return original(*args, **kwargs)
+
+    monkeypatch.setattr(model, "_update", spy)
+    plan = model.initial_plan(conditioned.base, conditioned.eps, LEAD_IN)
+    model.update(plan, 0.0, *np.split(_hanging_ball(plan.angles[0]), 2), 0.0)
+    assert seen and all(n == 1 for n in seen[0])
