@@ -214,7 +214,7 @@ def build_parser() -> argparse.ArgumentParser:
     recut.set_defaults(func=_cmd_recut)
 
     rec = sub.add_parser("recognize", help="which template a recording belongs to, while it unfolds",
-                         description="Stream a recording through the library's recogniser (docs/math.md §17) and "
+                         description="Stream a recording through the library's recogniser (docs/math.md §18, §17) and "
                                      "print the posterior over templates after every --every per cent of it.")
     rec.add_argument("library", help="library directory")
     rec.add_argument("recording", help="a recording file or folder (docs/formats.md); read at the library's rate, "
@@ -224,6 +224,10 @@ def build_parser() -> argparse.ArgumentParser:
     rec.add_argument("--every", type=_positive_int, default=10, metavar="PERCENT",
                      help="print after every this many per cent of the frames (default: %(default)s)")
     rec.add_argument("--top", type=_positive_int, default=3, help="templates printed per line (default: %(default)s)")
+    rec.add_argument("--law", choices=("shape", "lgssm"), default=None,
+                     help="recognise under the templates' shape laws (docs/math.md §18; the default where the library "
+                          "has them) or their LGSSMs (docs/math.md §17; the default for a library saved without "
+                          "shape data)")
     rec.set_defaults(func=_cmd_recognize)
 
     demos = sub.add_parser("demos", help="generate demonstrations with the simulated presenter",
@@ -523,7 +527,9 @@ def _cmd_recognize(args) -> int:
     if args.trial >= len(recordings):
         return _fail(f"--trial {args.trial}: {args.recording} holds {len(recordings)} trial(s)")
     x = recordings.sequences[args.trial]
-    recognizer = library.model.recognizer()
+    if args.law is None and getattr(library.model, "shape_data_", None) is None:
+        print("this library has no shape data (saved by an earlier balero): recognising under its LGSSMs")
+    recognizer = library.model.recognizer(law=args.law)
     n = len(x)
     stops = {max(1, int(round(n * p / 100))): p for p in range(args.every, 100, args.every)} | {n: 100}
     print(f"{recordings.trial_names[args.trial]}: {n} frames ({n / library.sample_rate:.2f} s) at "

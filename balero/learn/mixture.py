@@ -29,6 +29,7 @@ from balero.learn.engine import RestartState
 from balero.learn.generation import rollout
 from balero.learn.phase import fit_duration_law, resampling_matrix, to_phase
 from balero.learn.pool import run_in_processes
+from balero.learn.shape_law import ShapeData, fit_shape_data, shape_law
 from balero.learn.templates import (
     automatic_n_templates,
     cut_at,
@@ -339,13 +340,14 @@ class BayesianLGSSMMixture(BaseEstimator):
         settings = fit_settings(self)
         templates_request = template_request(self.n_templates, self.template_rule)
         self._velocity_index(seqs[0].shape[1])  # a bad velocity_columns is named before any work
+        recorded = seqs
         seqs, durations = self._on_model_grid(seqs)
         n_init = as_int("n_init", self.n_init, 1)
         n_jobs = -1 if self.n_jobs == -1 else as_int("n_jobs", self.n_jobs, 1)
         Ks = n_components_list(self.n_components)
         N = len(seqs)
         if self.warm_start and hasattr(self, "post_"):
-            return self._fit_warm(seqs, settings)
+            return self._fit_warm(recorded, settings)  # it puts them on the model's grid itself
         if max(Ks) > N:
             warnings.warn(
                 f"n_components={max(Ks)} exceeds the number of sequences ({N}); using at most {N} components",
@@ -433,6 +435,7 @@ class BayesianLGSSMMixture(BaseEstimator):
         self._store(results[best], data, order, standardisation, durations)
         engine.clear_workspace()
         self._build_templates(selected, results[best], data, order, templates_request)
+        self.shape_data_ = fit_shape_data(recorded)
         return self
 
     def _on_model_grid(self, seqs, standardisation=None):
@@ -480,6 +483,7 @@ class BayesianLGSSMMixture(BaseEstimator):
         return scale, mean
 
     def _fit_warm(self, seqs, settings):
+        recorded = seqs
         seqs, durations = self._on_model_grid(seqs)
         if len(seqs) != self.responsibilities_.shape[0] or seqs[0].shape[1] != self.mean_.size:
             raise ValueError(
@@ -515,6 +519,7 @@ class BayesianLGSSMMixture(BaseEstimator):
         self._store(res._replace(n_iter=res.n_iter - state.n_iter), data, order, standardisation, durations)
         self.lower_bounds_ = prev + self.lower_bounds_
         self._build_templates(res, res, data, order, template_request(self.n_templates, self.template_rule))
+        self.shape_data_ = fit_shape_data(recorded)
         return self
 
     def _store(self, res: RestartState, data, order, standardisation, durations):
@@ -721,14 +726,83 @@ class BayesianLGSSMMixture(BaseEstimator):
         """Most probable component of each sequence, (n_sequences,) ints in 0..n_components_-1."""
         return np.argmax(self._log_weighted(sequences), axis=1)
 
-    def recognizer(self, **kwargs):
-        """A :class:`~balero.learn.streaming.TemplateRecognizer` of this model: the posterior over templates of a
-        movement in progress, updated frame by frame (``update(frame)``), and the predicted rest of the movement
-        under each template (docs/math.md §17). Keyword arguments go to the recogniser (``n_durations``,
-        ``durations``, ``max_frames``)."""
-        from balero.learn.streaming import TemplateRecognizer
+    def recognizer(self, law: str | None = None, **kwargs):
+        """A recogniser of this model: the posterior over templates of a movement in progress, updated frame by
+        frame (``update(frame)``), and the predicted rest of the movement under each template.
 
-        return TemplateRecognizer(self, **kwargs)
+        Args:
+            law: ``"shape"``: each template's shape law, built from its training members
+                (:class:`~balero.learn.shape_recognizer.ShapeRecognizer`, docs/math.md §18); it recognises new
+                recordings far more often than the LGSSMs do (docs/results.md §7). ``"lgssm"``: the templates'
+                own LGSSMs, one filter step per component and frame
+                (:class:`~balero.learn.streaming.TemplateRecognizer`, docs/math.md §17), whose posterior is
+                ``predict_proba`` of the prefix. None (the default): ``"shape"`` where the model has shape data
+                (every model this balero fits), ``"lgssm"`` for one saved by an earlier balero.
+            **kwargs: for ``law="lgssm"``, passed to the recogniser (``n_durations``, ``durations``,
+                ``max_frames``).
+
+        Raises:
+            ValueError: on another ``law``, keyword arguments with ``law="shape"``, or a model without shape data.
+        """
+        if law is None:
+            law = "shape" if getattr(self, "shape_data_", None) is not None else "lgssm"
+        if law == "lgssm":
+            from balero.learn.streaming import TemplateRecognizer
+
+            return TemplateRecognizer(self, **kwargs)
+        if law != "shape":
+            raise ValueError(f"law must be 'shape' or 'lgssm', got {law!r}")
+        if kwargs:
+            raise ValueError(f"law='shape' takes no options, got {sorted(kwargs)}")
+        from balero.learn.shape_recognizer import ShapeRecognizer
+
+        return ShapeRecognizer(self)
+
+    def shape_law(self):
+        """The templates' shape laws (:class:`~balero.learn.shape_law.ShapeLaw`, docs/math.md §18), built from the
+        training recordings' shape data and their templates at the current cut.
+
+        Raises:
+            ValueError: for a model saved without shape data (before balero kept it): refit it.
+        """
+        self._check_fitted()
+        data = getattr(self, "shape_data_", None)
+        if data is None:
+            raise ValueError("this model has no shape data (it was saved by an earlier balero): refit it to "
+                             "recognise under the shape law, or use law='lgssm'")
+        groups = self.template_of_[np.argmax(self.responsibilities_, axis=1)]
+        key = (groups.tobytes(), self.n_templates_)
+        cached = getattr(self, "_shape_law_cache", None)
+        if cached is None or cached[0] != key:
+            seed = 0 if self.random_state is None or not isinstance(self.random_state, numbers.Integral) \
+                else int(self.random_state)
+            self._shape_law_cache = (key, shape_law(data, groups, self.n_templates_, random_state=seed,
+                                                              weights=self.template_weights_))
+        return self._shape_law_cache[1]
+
+    def recognize_proba(self, sequences, ended: bool = True) -> np.ndarray:
+        """(N, n_templates_) the posterior over templates of each recording under the shape laws (docs/math.md
+        §18.3).
+
+        Args:
+            sequences: recordings (or prefixes of them) in recorded units, as for :meth:`predict_proba`.
+            ended: True: each recording is a whole movement (its duration is its length); False: each is a
+                movement in progress, whose duration is at least its length and otherwise unknown (what the
+                streaming recogniser's posterior is after the same frames).
+        """
+        from balero.learn import shape_law as sl
+
+        law = self.shape_law()
+        seqs = validate_sequences(sequences, obs_dim=law.obs_dim, min_length=2 if ended else 1)
+        out = np.zeros((len(seqs), law.n_templates))
+        for i, seq in enumerate(seqs):
+            Z = (seq - law.mean) / law.scale
+            if ended:
+                ll = sl.ended_loglik(law, Z)
+            else:
+                ll = sl.template_loglik(law, sl.prefix_stats(law, Z))[0]
+            out[i] = sl.posterior(law, ll)
+        return out
 
     def fit_predict(self, sequences) -> np.ndarray:
         """Fit, then :meth:`predict` the same sequences (equal to ``fit(X).predict(X)`` by construction)."""

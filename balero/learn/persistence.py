@@ -24,6 +24,10 @@ One ``.npz`` (zip) file, written atomically (temporary file in the same folder, 
   ``template_of_`` (n_components,) and ``template_tree_`` (n_components - 1, 7: the merge tree's linkage and
   separations, :meth:`~balero.learn.templates.MergeTree.as_array`). An older file holds components only and loads
   with each component a template (``template_rule="components"``).
+- Version 5 adds the training recordings' shape data (docs/math.md §18.1, the templates' shape laws are built
+  from it): ``shape_weights`` (N, V, B), ``shape_log_durations`` (N,), and ``shape_mean``, ``shape_scale``,
+  ``shape_rho``, ``shape_var`` (V,). An older file loads without it (``shape_data_ = None``: recognition under
+  the shape law needs a refit).
 
 ``load`` refuses, with a ``ValueError`` naming the file and the problem, a file that is not a zip, is truncated, fails
 a zip CRC or a SHA-256 check, holds a member that is not a plain array (:func:`balero.learn.npzfile.read_npz`),
@@ -46,8 +50,8 @@ from balero.learn.phase import DurationLaw
 from balero.learn.templates import MergeTree, identity_tree
 
 FORMAT_NAME = "balero.learn.BayesianLGSSMMixture"
-FORMAT_VERSION = 4
-READABLE_VERSIONS = (1, 2, 3, 4)
+FORMAT_VERSION = 5
+READABLE_VERSIONS = (1, 2, 3, 4, 5)
 # the settings a version-1 file was fitted with, for the parameters that came later
 _VERSION_1_PARAMS = dict(time_base="time", evidence_frames=None)
 _TOP_ARRAYS = ("mean_", "scale_", "weights_", "responsibilities_", "n_timesteps_", "active_components_")
@@ -103,6 +107,9 @@ def save_mixture(model, path) -> None:
     arrays["duration_law_"] = np.zeros((0, 4)) if law is None else law.as_array()
     arrays["template_of_"] = np.asarray(model.template_of_, dtype=np.int64)
     arrays["template_tree_"] = model.template_tree_.as_array()
+    shape = getattr(model, "shape_data_", None)
+    if shape is not None:
+        arrays.update({k: np.asarray(v, dtype=float) for k, v in shape.as_arrays().items()})
     meta = dict(
         format=FORMAT_NAME,
         version=FORMAT_VERSION,
@@ -191,9 +198,35 @@ def load_mixture(cls, path, *, data=None):
         for name, value in meta["fitted"].items():
             setattr(model, name, value)
         _load_templates(model, meta["version"], arrays, path)
+        model.shape_data_ = _load_shape_data(meta["version"], arrays, path, model)
     except (KeyError, TypeError) as err:
         raise ValueError(f"{path} lacks a field of format version {FORMAT_VERSION}: {err}") from None
     return model
+
+
+def _load_shape_data(version, arrays, path, model):
+    """The training recordings' shape data (version 5), checked against the model; None for older files."""
+    from balero.learn.shape_law import ShapeData
+
+    if version < 5:
+        return None
+    names = ("shape_weights", "shape_log_durations", "shape_mean", "shape_scale", "shape_rho", "shape_var")
+    missing = [n for n in names if n not in arrays]
+    if len(missing) == len(names):  # saved from a model that had none (itself loaded from an older file)
+        return None
+    if missing:
+        raise ValueError(f"{path} lacks a field of format version {FORMAT_VERSION}: array {missing[0]!r}")
+    data = ShapeData.from_arrays(arrays)
+    N, V = model.responsibilities_.shape[0], model.mean_.size
+    if data.weights.ndim != 3 or data.weights.shape[:2] != (N, V) or data.weights.shape[2] < 2 or any(
+            a.shape != (V,) for a in (data.mean, data.scale, data.rho, data.var)) or data.log_durations.shape != (N,):
+        raise ValueError(f"{path}: the shape data's arrays do not match {N} training recordings of {V} columns "
+                         "(corrupt file)")
+    if not all(np.all(np.isfinite(a)) for a in data) or np.any(data.scale <= 0) or np.any(data.var <= 0) \
+            or np.any(np.abs(data.rho) >= 1):
+        raise ValueError(f"{path}: the shape data holds NaN, infinity, a scale or variance <= 0 or an AR(1) "
+                         "coefficient outside (-1, 1) (corrupt file)")
+    return data
 
 
 def _load_templates(model, version, arrays, path):

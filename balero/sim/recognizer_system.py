@@ -27,8 +27,10 @@ class TemplateRecognizerSystem(LeafSystem):
     """Watches a movement and outputs the posterior over a fitted model's templates and the predicted rest of it.
 
     Every ``1 / sample_rate`` seconds, starting at t = 0, a periodic update reads ``observed_state`` as one
-    recorded frame and takes one streaming-filter step per component (:class:`balero.learn.streaming.
-    TemplateRecognizer`, docs/math.md §17); the outputs are functions of that state only.
+    recorded frame and updates the recogniser's state: the prefix's statistics under the templates' shape laws
+    (:class:`balero.learn.shape_recognizer.ShapeRecognizer`, docs/math.md §18), or one streaming-filter step per
+    component (``law="lgssm"``, :class:`balero.learn.streaming.TemplateRecognizer`, docs/math.md §17); the outputs
+    are functions of that state only.
 
     .. pydrake_system::
 
@@ -45,14 +47,17 @@ class TemplateRecognizerSystem(LeafSystem):
     next ``horizon`` frames under the most probable template, frames concatenated (horizon * obs_dim, the input's
     units; the first frame is the one after the last seen).
 
-    Abstract state: the streaming filter's state (frames seen, filtered means, running log-likelihoods).
+    Abstract state: the recogniser's state (frames seen and the prefix's statistics per candidate duration; or the
+    filtered means and running log-likelihoods).
 
     Args:
         model: a fitted :class:`~balero.learn.BayesianLGSSMMixture` (or a :class:`~balero.library.TemplateLibrary`,
             whose model is used).
         sample_rate: the rate (Hz) the model's recordings were taken at, the update rate. Default 200.
         horizon: frames of ``predicted_rest`` (>= 0). Default 100.
-        **recognizer_kwargs: passed to ``model.recognizer()`` (``n_durations``, ``durations``, ``max_frames``).
+        **recognizer_kwargs: passed to ``model.recognizer()``: ``law`` (``"shape"``, the templates' shape laws,
+            docs/math.md §18, the default for a model that has them; or ``"lgssm"``), and for ``"lgssm"``
+            ``n_durations``, ``durations``, ``max_frames``.
 
     Raises:
         ValueError: on a non-positive ``sample_rate`` or a negative ``horizon``; NotFittedError on an unfitted model.

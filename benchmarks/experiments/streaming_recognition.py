@@ -47,10 +47,10 @@ def fit(seqs, learner, max_iter, mu_refine_iter, seed, velocities_per_movement=T
                                     random_state=seed, **LEARNERS[learner], **extra).fit(seqs)
 
 
-def stream(model, seq, fractions):
+def stream(model, seq, fractions, law="shape"):
     """(posteriors (len(fractions), n_templates) after each fraction, the full (T, n_templates) path,
     the recogniser at 50 % of the frames... returned as the predicted rest there (T - t50, V) and t50)."""
-    rec = model.recognizer()
+    rec = model.recognizer(law=law)
     T = len(seq)
     stops = {max(1, int(round(f * T))): i for i, f in enumerate(fractions)}
     out = np.zeros((len(fractions), rec.n_templates))
@@ -80,6 +80,8 @@ def main(argv=None):
                         help="fit the phase learner without velocity_columns (as prefix_recognition.py does)")
     parser.add_argument("--model", help="a model saved by BayesianLGSSMMixture.save, fitted on this split's training "
                         "part (skips the fit)")
+    parser.add_argument("--law", default="shape", choices=("shape", "lgssm"),
+                        help="recognise under the templates' shape laws (the default, docs/math.md §18) or their LGSSMs")
     parser.add_argument("--figure", help="write the posterior over templates against time for six held-out "
                         "recordings to this PNG")
     args = parser.parse_args(argv)
@@ -92,6 +94,11 @@ def main(argv=None):
     else:
         model = fit([seqs[i] for i in train], args.learner, args.max_iter, args.mu_refine_iter, args.seed,
                     not args.no_velocity_columns)
+    if args.law == "shape" and getattr(model, "shape_data_", None) is None:
+        # a model saved before balero kept its shape data: the same data, from the split's training recordings
+        from balero.learn.shape_law import fit_shape_data
+
+        model.shape_data_ = fit_shape_data([seqs[i] for i in train])
     fitted = model.predict([seqs[i] for i in train])
     K = len(model.weights_)
     majority = np.array([np.bincount(labels[train][fitted == k], minlength=labels.max() + 1).argmax()
@@ -102,7 +109,8 @@ def main(argv=None):
                                     minlength=labels.max() + 1).argmax() for j in range(template_of.max() + 1)])
     print(f"{model.time_base}-indexed model: {K} components, {template_of.max() + 1} templates, from {len(train)} "
           f"recordings; {len(test)} held out")
-    results = [stream(model, seqs[i], args.fractions) for i in test]
+    print(f"recognised under the templates' {'shape laws' if args.law == 'shape' else 'LGSSMs'}")
+    results = [stream(model, seqs[i], args.fractions, args.law) for i in test]
     P = np.stack([r[0] for r in results])  # (n_test, n_fractions, n_templates)
     whole = P[:, -1].argmax(axis=1)
     print(f"{'prefix':>7s} {'same template as at 100 %':>26s} {'style recognised':>17s}")
@@ -112,7 +120,8 @@ def main(argv=None):
     fin = np.stack([r[2] for r in results]).argmax(axis=1)
     print(f"{'ended':>7s} {np.mean(fin == whole):26.1%} {np.mean(t_major[fin] == labels[test]):17.1%}"
           "   (finish(): the end known, = predict_proba of the whole recording)")
-    better, ratios = [], []
+    better, ratios, better_shape = [], [], []
+    law = model.shape_law() if args.law == "shape" else None
     for i, (_, _, _, t_half, (k, rest)) in zip(test, results):
         true_rest = seqs[i][t_half:]
         mean, _ = model.sample(1, component=int(np.nonzero(template_of == k)[0][0]), noise=False)
@@ -122,8 +131,15 @@ def main(argv=None):
         rms_mean = np.sqrt(np.mean((mean[idx] - true_rest) ** 2))
         better.append(rms_cond < rms_mean)
         ratios.append(rms_cond / rms_mean)
+        if law is not None:  # the shape law's own unconditioned mean (its prediction before any frame)
+            from balero.learn import shape_law as sl
+
+            own = sl.predict_rest(law, sl.initial_stats(law), len(seqs[i]), [k])[0][t_half:]
+            better_shape.append(rms_cond < np.sqrt(np.mean((own - true_rest) ** 2)))
     print(f"rest of the movement from 50 %: the conditional mean is closer (RMS) than the template's mean for "
           f"{np.mean(better):.1%} of the held-out recordings (median RMS ratio {np.median(ratios):.2f})")
+    if better_shape:
+        print(f"  and closer than the template's shape-law mean for {np.mean(better_shape):.1%}")
     if args.figure:
         from balero.plots import plot_recognition
 

@@ -60,7 +60,7 @@ def _batch_component_posterior(model, seq):
 
 
 def _assert_stream_matches_batch(model, seq, checks):
-    rec = model.recognizer()
+    rec = model.recognizer(law="lgssm")
     for t in range(len(seq)):
         rec.update(seq[t])
         if t + 1 in checks:
@@ -76,7 +76,7 @@ def test_the_streaming_posterior_is_predict_proba_of_every_prefix(time_model, da
     seq = data[0][7]
     _assert_stream_matches_batch(time_model, seq, set(range(1, len(seq) + 1)))
     if not hasattr(time_model, "template_of_"):  # one component per template: predict_proba is over components
-        rec = time_model.recognizer()
+        rec = time_model.recognizer(law="lgssm")
         for t, y in enumerate(seq):
             posterior = rec.update(y)
             np.testing.assert_allclose(posterior, time_model.predict_proba([seq[: t + 1]])[0], atol=1e-8)
@@ -90,7 +90,7 @@ def test_tempered_and_bayes_mu_models_stream_as_their_batch(data, kw):
 
 
 def test_steady_state_and_frames_beyond_the_training_length(time_model, data):
-    rec = time_model.recognizer()
+    rec = time_model.recognizer(law="lgssm")
     assert rec._bank.t_steady < len(data[0][0])  # the stream runs into the Riccati steady state
     seq = np.concatenate([data[0][0], data[0][1]])  # longer than any training sequence
     with pytest.warns(UserWarning, match="training length"):
@@ -102,7 +102,7 @@ def test_filtered_mean_is_the_dense_joint_gaussians(time_model, data):
     every step (the movement goes on), so the first predicted frame is B (A f + mu_t) in recorded units."""
     seq = data[0][3]
     t = 9
-    rec = time_model.recognizer()
+    rec = time_model.recognizer(law="lgssm")
     for y in seq[:t]:
         rec.update(y)
     aug = parameters.expected_model(time_model.predictive_posterior(), time_model.hyper_)
@@ -123,7 +123,7 @@ def test_before_any_frame_the_rest_is_the_template_mean(time_model, phase_model)
         for k in range(len(model.weights_)):
             T = int(model.n_timesteps_[k])
             kw = dict(durations=[T]) if model.time_base == "phase" else {}
-            rec = model.recognizer(**kw)
+            rec = model.recognizer(law="lgssm", **kw)
             expected, _ = model.sample(1, component=k, noise=False)
             np.testing.assert_allclose(rec.predict_rest_of(rec.state, T)[k], expected[0], atol=1e-9)
             np.testing.assert_allclose(rec.component_posterior(), model.weights_)
@@ -155,7 +155,7 @@ def _phase_brute_force(model, rec, prefix):
 
 def test_phase_stream_is_the_brute_force_marginal_over_durations(phase_model, data):
     seq = data[0][6]
-    rec = phase_model.recognizer(durations=[20, 31, 38, len(seq), 60, 90])
+    rec = phase_model.recognizer(law="lgssm", durations=[20, 31, 38, len(seq), 60, 90])
     for t in range(len(seq)):
         rec.update(seq[t])
         if t + 1 in {1, 2, 7, 19, 20, 21, 33, len(seq)}:
@@ -173,7 +173,7 @@ def test_phase_stream_is_the_brute_force_marginal_over_durations(phase_model, da
 
 
 def test_templates_sum_their_components(time_model, data):
-    rec = time_model.recognizer()
+    rec = time_model.recognizer(law="lgssm")
     K = len(time_model.weights_)
     rec.template_of = np.arange(K) // 2  # as a model whose templates group components pairwise
     rec.n_templates = int(rec.template_of.max()) + 1
@@ -191,7 +191,7 @@ def test_templates_sum_their_components(time_model, data):
 def test_bad_frames_and_unfitted_models_are_named(time_model):
     with pytest.raises(NotFittedError):
         BayesianLGSSMMixture().recognizer()
-    rec = time_model.recognizer()
+    rec = time_model.recognizer(law="lgssm")
     with pytest.raises(ValueError, match=r"shape \(3,\), expected \(4,\)"):
         rec.update(np.zeros(3))
     with pytest.raises(ValueError, match="non-finite value .* column 2"):

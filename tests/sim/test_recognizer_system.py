@@ -60,11 +60,11 @@ def test_ports_are_named_and_sized(model_and_data):
 def test_outputs_follow_the_frames_fed_at_the_recording_rate(model_and_data):
     model, seqs = model_and_data
     x = seqs[5]
-    dut = TemplateRecognizerSystem(model, horizon=6)
+    dut = TemplateRecognizerSystem(model, horizon=6, law="lgssm")
     context = _feed(dut, x[:12])
     assert dut.frames_seen(context) == 12
     posterior = dut.get_template_posterior_output_port().Eval(context)
-    rec = model.recognizer()
+    rec = model.recognizer(law="lgssm")
     for y in x[:12]:
         rec.update(y)
     np.testing.assert_allclose(posterior, rec.template_posterior(), atol=1e-12)
@@ -73,6 +73,21 @@ def test_outputs_follow_the_frames_fed_at_the_recording_rate(model_and_data):
     k = rec.most_likely_template()
     rest = dut.get_predicted_rest_output_port().Eval(context).reshape(6, 4)
     np.testing.assert_allclose(rest, rec.predict_rest(6)[k], atol=1e-12)
+
+
+def test_the_shape_law_streams_in_the_system_as_in_the_api(model_and_data):
+    model, seqs = model_and_data
+    x = seqs[3][:15]
+    dut = TemplateRecognizerSystem(model, horizon=5)  # the default law: the templates' shape laws
+    context = _feed(dut, x)
+    rec = model.recognizer(law="shape")
+    for y in x:
+        rec.update(y)
+    posterior = dut.get_template_posterior_output_port().Eval(context)
+    np.testing.assert_allclose(posterior, rec.template_posterior(), atol=1e-12)
+    np.testing.assert_allclose(posterior, model.recognize_proba([x], ended=False)[0], atol=1e-8)
+    rest = dut.get_predicted_rest_output_port().Eval(context).reshape(5, 4)
+    np.testing.assert_allclose(rest, rec.predict_rest(5)[rec.most_likely_template()], atol=1e-12)
 
 
 def test_a_bad_frame_fails_the_update_naming_it(model_and_data):
@@ -104,10 +119,10 @@ def test_a_phase_library_streams_in_the_system_as_in_the_api(model_and_data):
         warnings.simplefilter("ignore")
         model = BayesianLGSSMMixture(n_components=2, hidden_dim=3, max_iter=10, random_state=0,
                                      **{**LEARNERS["phase"], "phase_frames": 12}, velocity_columns=[2, 3]).fit(seqs)
-    dut = TemplateRecognizerSystem(model, horizon=4, durations=[25, 35, 50])
+    dut = TemplateRecognizerSystem(model, horizon=4, law="lgssm", durations=[25, 35, 50])
     x = seqs[2][:20]
     context = _feed(dut, x)
-    rec = model.recognizer(durations=[25, 35, 50])
+    rec = model.recognizer(law="lgssm", durations=[25, 35, 50])
     for y in x:
         rec.update(y)
     np.testing.assert_allclose(dut.get_template_posterior_output_port().Eval(context), rec.template_posterior(),

@@ -1,0 +1,396 @@
+"""The shape law of a template: what its members' movements look like, for recognising new recordings
+(docs/math.md §18).
+
+A time-indexed LGSSM follows its members' timing frame by frame, so a new performance of the same movement at
+another tempo falls off it (docs/results.md §5, docs/bound-analysis.md §13.2). The shape law describes a template by
+its members instead, in the manner of a probabilistic movement primitive: each recording of T frames is
+
+    y_s = Phi(s / (T - 1)) w + e_s,     w ~ N(m_k, Sigma),     e_s a stationary AR(1) per dimension,
+
+with Phi ``n_basis`` normalised Gaussian bumps on the phase [0, 1] (the phase clamped at 1 after the movement's
+end), m_k the mean of template k's members' weights, Sigma their pooled spread (a factor analyser), and the
+duration log-normal per template. The weights are integrated out exactly; a prefix of t frames is scored for every
+candidate duration of a grid, and the durations are summed under each template's duration law. The AR(1)
+residual makes consecutive frames' evidence what it is (correlated), instead of counting 200 frames a second as
+200 independent looks.
+
+Everything is in standardised units (the training frames' mean and scale per column); the statistics of a prefix
+are sums over its frames per candidate duration, so a stream adds one frame at a time
+(:func:`initial_stats`, :func:`add_frame`) and :func:`prefix_stats` computes the same sums at once.
+
+Notation: N training recordings, K templates, V observed dimensions, B basis functions, C candidate durations,
+q factors. Weight vectors are laid out (V, B), dimension-major, so that the frame term is block diagonal.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+from scipy.special import logsumexp
+
+MAX_BASIS = 15
+"""Basis functions per dimension, at most [choice, not tuned]: a bump per 1/14 of the movement; fewer for short
+recordings (at most one per two frames of the shortest training recording, at least 2)."""
+
+VARIANCE_KEPT = 0.99
+"""Factors of the pooled spread: as many as explain this share of the members' deviations from their template's
+mean; chosen from 0.8, 0.9, 0.95, 0.99 by leave-one-data-set-out on four data sets
+(``benchmarks/shape_law_constants.py``, docs/math.md §18.2)."""
+
+N_DURATIONS = 48
+"""Candidate durations of the grid (log-spaced), as the phase recogniser's (docs/math.md §17.2)."""
+
+DURATION_SPAN = 3.5
+"""The grid covers every template's duration law to this many standard deviations (of log duration)."""
+
+RIDGE = 1e-6
+"""Ridge of the per-recording least-squares weights (standardised units); only keeps them defined."""
+
+
+class ShapeData(NamedTuple):
+    """What a model keeps of its training recordings for the shape law (docs/math.md §18.1).
+
+    Attributes:
+        weights: (N, V, B) each training recording's least-squares basis weights, standardised units.
+        log_durations: (N,) log of each recording's number of frames.
+        mean, scale: (V,) the standardisation of the training frames.
+        rho: (V,) lag-1 autocorrelation of the residuals y - Phi w, pooled over the recordings.
+        var: (V,) their variance.
+    """
+
+    weights: np.ndarray
+    log_durations: np.ndarray
+    mean: np.ndarray
+    scale: np.ndarray
+    rho: np.ndarray
+    var: np.ndarray
+
+    @property
+    def n_basis(self) -> int:
+        return int(self.weights.shape[2])
+
+    def as_arrays(self) -> dict:
+        return dict(shape_weights=self.weights, shape_log_durations=self.log_durations, shape_mean=self.mean,
+                    shape_scale=self.scale, shape_rho=self.rho, shape_var=self.var)
+
+    @classmethod
+    def from_arrays(cls, arrays) -> "ShapeData":
+        return cls(*(np.asarray(arrays[f"shape_{name}"], dtype=float) for name in
+                     ("weights", "log_durations", "mean", "scale", "rho", "var")))
+
+
+def n_basis_for(lengths) -> int:
+    """Basis functions for recordings of these lengths (:data:`MAX_BASIS`, fewer for short ones)."""
+    return int(min(MAX_BASIS, max(2, int(np.min(lengths)) // 2)))
+
+
+def basis(n_basis: int, duration, frames) -> np.ndarray:
+    """(len(frames), n_basis) the normalised Gaussian bumps at the frames' phases frames / (duration - 1), the phase
+    clamped to [0, 1] (the last posture held after the end)."""
+    frames = np.asarray(frames, dtype=float)
+    z = np.clip(frames / np.maximum(np.asarray(duration, dtype=float) - 1.0, 1.0), 0.0, 1.0)
+    centres = np.linspace(0.0, 1.0, n_basis)
+    width = centres[1] - centres[0]
+    g = np.exp(-0.5 * ((z[..., None] - centres) / width) ** 2)
+    return g / g.sum(axis=-1, keepdims=True)
+
+
+def fit_shape_data(sequences, n_basis: int | None = None) -> ShapeData:
+    """The per-recording weights and the residuals' AR(1) law of recordings in recorded units (list of (T_n, V))."""
+    seqs = [np.asarray(s, dtype=float) for s in sequences]
+    stacked = np.concatenate(seqs)
+    mean = stacked.mean(axis=0)
+    scale = stacked.std(axis=0)
+    scale = np.where(scale > 0, scale, 1.0)
+    B = n_basis_for([len(s) for s in seqs]) if n_basis is None else int(n_basis)
+    weights, lag1, lag0, sq, count = [], 0.0, 0.0, 0.0, 0
+    for s in seqs:
+        z = (s - mean) / scale
+        P = basis(B, len(z), np.arange(len(z)))
+        w = np.linalg.solve(P.T @ P + RIDGE * np.eye(B), P.T @ z)  # (B, V)
+        e = z - P @ w
+        weights.append(w.T)
+        lag1 = lag1 + np.sum(e[1:] * e[:-1], axis=0)
+        lag0 = lag0 + np.sum(e[:-1] ** 2, axis=0)
+        sq = sq + np.sum(e ** 2, axis=0)
+        count += len(e)
+    var = np.maximum(sq / count, 1e-12)
+    # |rho| < 1 keeps the AR(1) stationary (a residual that never changes sign would give rho -> 1)
+    rho = np.clip(np.divide(lag1, lag0, out=np.zeros_like(var), where=lag0 > 0), -0.999, 0.999)
+    return ShapeData(weights=np.array(weights), log_durations=np.log([len(s) for s in seqs]), mean=mean,
+                     scale=scale, rho=rho, var=var)
+
+
+class ShapeLaw(NamedTuple):
+    """The shape laws of K templates (docs/math.md §18.2): Sigma = U U^T + diag(psi), pooled.
+
+    Attributes:
+        means: (K, V, B) m_k.
+        U: (V, B, q) factor loadings; psi: (V, B) unique variances.
+        C: (V, B, q) Psi^-1 U chol(I + U^T Psi^-1 U)^-T, so that Sigma^-1 = Psi^-1 - C C^T.
+        logdet_sigma: log |Sigma|.
+        log_weights: (K,) log of each template's share of the training recordings.
+        duration_mean: (K,) mean log duration; duration_sd: the pooled standard deviation of log duration.
+        rho, var: (V,) the residual's AR(1) coefficient and variance.
+        durations: (C,) the candidate durations (frames, increasing).
+        log_duration_prior: (K, C) log p(T_c | k), normalised over the grid.
+        mean, scale: (V,) the standardisation.
+    """
+
+    means: np.ndarray
+    U: np.ndarray
+    psi: np.ndarray
+    C: np.ndarray
+    logdet_sigma: float
+    log_weights: np.ndarray
+    duration_mean: np.ndarray
+    duration_sd: float
+    rho: np.ndarray
+    var: np.ndarray
+    durations: np.ndarray
+    log_duration_prior: np.ndarray
+    mean: np.ndarray
+    scale: np.ndarray
+
+    @property
+    def n_templates(self) -> int:
+        return int(self.means.shape[0])
+
+    @property
+    def n_basis(self) -> int:
+        return int(self.means.shape[2])
+
+    @property
+    def obs_dim(self) -> int:
+        return int(self.means.shape[1])
+
+
+def _factor_analysis(deviations: np.ndarray, dof: float, random_state,
+                     variance_kept: float = VARIANCE_KEPT) -> tuple[np.ndarray, np.ndarray]:
+    """(U (F, q), psi (F,)) of the pooled spread of ``deviations`` (n, F), ``dof`` degrees of freedom."""
+    from sklearn.decomposition import FactorAnalysis
+
+    n, F = deviations.shape
+    total = float(np.sum(deviations ** 2))
+    floor = 1e-6 * max(total / max(dof * F, 1.0), 1e-12)
+    if n < 2 or total <= 0:
+        return np.zeros((F, 1)), np.full(F, max(floor, 1e-6))
+    values = np.linalg.svd(deviations, compute_uv=False) ** 2
+    q = int(np.searchsorted(np.cumsum(values) / values.sum(), variance_kept) + 1)
+    q = max(1, min(q, n - 1, F - 1))
+    fa = FactorAnalysis(n_components=q, random_state=random_state).fit(deviations)
+    # the members' spread around their template's own mean: n deviations with n - dof means removed
+    factor = n / max(dof, 1.0)
+    return fa.components_.T * np.sqrt(factor), np.maximum(fa.noise_variance_ * factor, floor)
+
+
+def shape_law(data: ShapeData, groups, n_groups: int, random_state=0, variance_kept: float = VARIANCE_KEPT,
+              weights=None) -> ShapeLaw:
+    """The shape laws of the templates ``groups`` (N,) (0..n_groups-1; every group needs a member);
+    ``variance_kept`` sets the factors (:data:`VARIANCE_KEPT`); ``weights`` (n_groups,) the templates' prior
+    weights (default: their shares of the recordings)."""
+    groups = np.asarray(groups, dtype=np.int64)
+    N, V, B = data.weights.shape
+    counts = np.bincount(groups, minlength=n_groups)
+    if np.any(counts == 0):
+        raise ValueError(f"template {int(np.argmin(counts))} has no training recording: its shape law is undefined")
+    flat = data.weights.reshape(N, V * B)
+    means = np.array([flat[groups == k].mean(axis=0) for k in range(n_groups)])
+    dof = N - n_groups
+    if dof >= 2:
+        dev = flat - means[groups]
+    else:  # every template one recording: their spread around the mean of all of them stands for it
+        dev, dof = flat - flat.mean(axis=0), N - 1
+    U, psi = _factor_analysis(dev, dof, random_state, variance_kept)
+    q = U.shape[1]
+    inner = np.eye(q) + (U.T / psi) @ U
+    L = np.linalg.cholesky(inner)
+    C = np.linalg.solve(L, (U / psi[:, None]).T).T  # Psi^-1 U L^-T
+    logdet_sigma = float(np.sum(np.log(psi)) + 2.0 * np.sum(np.log(np.diag(L))))
+    mu_d = np.array([data.log_durations[groups == k].mean() for k in range(n_groups)])
+    resid = data.log_durations - mu_d[groups]
+    sd_d = float(np.sqrt(np.sum(resid ** 2) / dof)) if N - n_groups >= 2 else float(np.std(data.log_durations))
+    sd_d = max(sd_d, 0.01)  # a duration law at least 1 % wide: the grid resolves it
+    lo = float(np.min(mu_d)) - DURATION_SPAN * sd_d
+    hi = float(np.max(mu_d)) + DURATION_SPAN * sd_d
+    durations = np.unique(np.maximum(np.rint(np.exp(np.linspace(lo, hi, N_DURATIONS))), 2.0))
+    logT = np.log(durations)
+    # the log-normal's density at each candidate times the grid's spacing in log duration, normalised
+    spacing = np.gradient(logT) if durations.size > 1 else np.ones(1)
+    lp = -0.5 * ((logT[None] - mu_d[:, None]) / sd_d) ** 2 + np.log(spacing)[None]
+    lp -= logsumexp(lp, axis=1, keepdims=True)
+    return ShapeLaw(means=means.reshape(n_groups, V, B), U=U.reshape(V, B, q), psi=psi.reshape(V, B),
+                    C=C.reshape(V, B, q), logdet_sigma=logdet_sigma, log_weights=np.log(counts / N if weights is None else np.asarray(weights, float) / np.sum(weights)),
+                    duration_mean=mu_d, duration_sd=sd_d, rho=data.rho.copy(), var=data.var.copy(),
+                    durations=durations, log_duration_prior=lp, mean=data.mean.copy(), scale=data.scale.copy())
+
+
+# -- the statistics of a prefix, per candidate duration ---------------------------------------------------------
+
+
+class PrefixStats(NamedTuple):
+    """The sufficient statistics of a prefix of ``t`` frames under every candidate duration (docs/math.md §18.3).
+
+    Attributes:
+        t: frames seen.
+        g: (C, V, B, B) sum over frames of phi~ phi~^T per dimension (the AR(1)-whitened basis).
+        r: (C, V, B) sum of phi~ y~ per dimension.
+        yy: (V,) sum of y~^2 per dimension.
+        last: (V,) the last frame seen, standardised (zeros before any).
+    """
+
+    t: int
+    g: np.ndarray
+    r: np.ndarray
+    yy: np.ndarray
+    last: np.ndarray
+
+
+def initial_stats(law: ShapeLaw, durations=None) -> PrefixStats:
+    T = law.durations if durations is None else np.asarray(durations, dtype=float)
+    C, V, B = T.size, law.obs_dim, law.n_basis
+    return PrefixStats(t=0, g=np.zeros((C, V, B, B)), r=np.zeros((C, V, B)), yy=np.zeros(V), last=np.zeros(V))
+
+
+def _whitened(law: ShapeLaw, durations, t: int, z: np.ndarray, last: np.ndarray):
+    """(phi~ (C, V, B), y~ (V,)) of frame t (standardised z) after ``last``: the Prais-Winsten transform."""
+    phi = basis(law.n_basis, durations[:, None], np.array([t]))[:, 0]  # (C, B)
+    if t == 0:
+        c = np.sqrt(1.0 - law.rho ** 2)
+        return c[None, :, None] * phi[:, None, :], c * z
+    prev = basis(law.n_basis, durations[:, None], np.array([t - 1]))[:, 0]
+    return phi[:, None, :] - law.rho[None, :, None] * prev[:, None, :], z - law.rho * last
+
+
+def add_frame(law: ShapeLaw, stats: PrefixStats, z: np.ndarray, durations=None) -> PrefixStats:
+    """The statistics after one more standardised frame z (V,)."""
+    T = law.durations if durations is None else np.asarray(durations, dtype=float)
+    phi, y = _whitened(law, T, stats.t, z, stats.last)
+    return PrefixStats(t=stats.t + 1, g=stats.g + phi[..., :, None] * phi[..., None, :],
+                       r=stats.r + phi * y[None, :, None], yy=stats.yy + y ** 2, last=np.array(z, dtype=float))
+
+
+def prefix_stats(law: ShapeLaw, Z: np.ndarray, durations=None) -> PrefixStats:
+    """The statistics of the standardised frames Z (t, V) at once (equal to adding them one by one)."""
+    T = law.durations if durations is None else np.asarray(durations, dtype=float)
+    Z = np.asarray(Z, dtype=float)
+    t = Z.shape[0]
+    if t == 0:
+        return initial_stats(law, T)
+    P = basis(law.n_basis, T[:, None], np.arange(t)[None, :])  # (C, t, B)
+    Pw = np.repeat(P[:, None], law.obs_dim, axis=1)  # (C, V, t, B)
+    Yw = Z.T.copy()  # (V, t)
+    c = np.sqrt(1.0 - law.rho ** 2)
+    Pw[:, :, 0] = c[None, :, None] * P[:, None, 0]
+    Pw[:, :, 1:] = P[:, None, 1:] - law.rho[None, :, None, None] * P[:, None, :-1]
+    Yw[:, 0] = c * Z[0]
+    Yw[:, 1:] = Z.T[:, 1:] - law.rho[:, None] * Z.T[:, :-1]
+    return PrefixStats(t=t, g=np.einsum("cvtb,cvtd->cvbd", Pw, Pw), r=np.einsum("cvtb,vt->cvb", Pw, Yw),
+                       yy=np.sum(Yw ** 2, axis=1), last=Z[-1].copy())
+
+
+# -- the evidence and the posterior of the weights --------------------------------------------------------------
+
+
+def candidate_loglik(law: ShapeLaw, stats: PrefixStats, with_weights: bool = False):
+    """(K, C) log p(y_0..t-1 | T_c, k), the weights integrated out (docs/math.md §18.3); with ``with_weights``
+    also (K, C, V, B) E[w | y, T_c, k]."""
+    K, V, B = law.means.shape
+    s = law.var * (1.0 - law.rho ** 2)  # (V,) the innovations' variance
+    t = stats.t
+    const = -0.5 * t * np.sum(np.log(2.0 * np.pi * s)) + (0.5 * np.sum(np.log(1.0 - law.rho ** 2)) if t else 0.0)
+    G = stats.g / s[None, :, None, None]  # (C, V, B, B)
+    r = stats.r / s[None, :, None]  # (C, V, B)
+    yy = float(np.sum(stats.yy / s))
+    m = law.means
+    # the data's misfit at the prior mean: (y~ - Phi~ m)^T S^-1 (y~ - Phi~ m), and e = Phi~^T S^-1 (y~ - Phi~ m)
+    Gm = np.einsum("cvbd,kvd->kcvb", G, m)  # (K, C, V, B)
+    e = r[None] - Gm
+    misfit = yy - 2.0 * np.einsum("cvb,kvb->kc", r, m) + np.einsum("kvb,kcvb->kc", m, Gm)
+    # P = Sigma^-1 + G = A - C C^T with A = Psi^-1 + G block diagonal per dimension
+    A = G + np.einsum("vb,bd->vbd", 1.0 / law.psi, np.eye(B))[None]
+    LA = np.linalg.cholesky(A)  # (C, V, B, B); raises on a non-positive-definite block
+    logdet_A = 2.0 * np.sum(np.log(np.diagonal(LA, axis1=-2, axis2=-1)), axis=(1, 2))  # (C,)
+    Ainv = np.linalg.inv(A)  # small blocks (B x B), batched
+    AinvC = np.einsum("cvbd,vdq->cvbq", Ainv, law.C)  # (C, V, B, q)
+    q = law.C.shape[2]
+    S = np.eye(q)[None] - np.einsum("vbq,cvbp->cqp", law.C, AinvC)  # (C, q, q) I - C^T A^-1 C
+    LS = np.linalg.cholesky(S)
+    logdet_P = logdet_A + 2.0 * np.sum(np.log(np.diagonal(LS, axis1=-2, axis2=-1)), axis=1)
+    # P^-1 e = A^-1 e + A^-1 C S^-1 C^T A^-1 e
+    Ainv_e = np.einsum("cvbd,kcvd->kcvb", Ainv, e)  # (K, C, V, B)
+    Ct = np.einsum("vbq,kcvb->kcq", law.C, Ainv_e)
+    corr = np.linalg.solve(S[None], Ct[..., None])[..., 0]  # (K, C, q)
+    Pinv_e = Ainv_e + np.einsum("cvbq,kcq->kcvb", AinvC, corr)
+    quad = misfit - np.einsum("kcvb,kcvb->kc", e, Pinv_e)
+    ll = const - 0.5 * (law.logdet_sigma + logdet_P[None] + quad)
+    if with_weights:
+        return ll, m[:, None] + Pinv_e
+    return ll
+
+
+def alive(law: ShapeLaw, t: int, durations=None) -> np.ndarray:
+    """(C,) the candidates a movement that has lasted t frames can still have: T_c >= t (the longest if none)."""
+    T = law.durations if durations is None else np.asarray(durations, dtype=float)
+    ok = T >= t
+    if not ok.any():
+        ok = T == T.max()
+    return ok
+
+
+def template_loglik(law: ShapeLaw, stats: PrefixStats) -> tuple[np.ndarray, np.ndarray]:
+    """((K,) log p(y_0..t-1, T >= t | k), (K, C) log q(T_c | y, k)) for a movement in progress (docs/math.md
+    §18.3); before any frame (0, the duration prior)."""
+    ok = alive(law, stats.t)
+    prior = np.where(ok[None], law.log_duration_prior, -np.inf)
+    if stats.t == 0:
+        return np.zeros(law.n_templates), law.log_duration_prior.copy()
+    joint = candidate_loglik(law, stats) + prior
+    total = logsumexp(joint, axis=1)
+    return total, joint - total[:, None]
+
+
+def posterior(law: ShapeLaw, loglik: np.ndarray) -> np.ndarray:
+    """(K,) q(k | y) from the templates' evidence and their weights."""
+    lw = loglik + law.log_weights
+    return np.exp(lw - logsumexp(lw))
+
+
+def ended_loglik(law: ShapeLaw, Z: np.ndarray) -> np.ndarray:
+    """(K,) log p(y, T = t | k) of a whole standardised recording Z (t, V): its duration known."""
+    t = Z.shape[0]
+    stats = prefix_stats(law, Z, durations=np.array([float(t)]))
+    lp = -0.5 * ((np.log(t) - law.duration_mean) / law.duration_sd) ** 2 - np.log(law.duration_sd * t)
+    return candidate_loglik(law, stats)[:, 0] + lp - 0.5 * np.log(2 * np.pi)
+
+
+def predict_rest(law: ShapeLaw, stats: PrefixStats, n_frames: int, templates=None) -> np.ndarray:
+    """(k, n_frames, V) E[y_t .. y_t+n-1 | y_0..t-1, k] in recorded units (docs/math.md §18.4): under each
+    candidate duration the posterior mean movement plus the last residual decaying by the AR(1), mixed by
+    q(T_c | y, k)."""
+    idx = np.arange(law.n_templates) if templates is None else np.asarray(templates, dtype=np.int64)
+    V = law.obs_dim
+    n_frames = int(n_frames)
+    s = stats.t + np.arange(n_frames)
+    T = law.durations
+    if stats.t == 0:
+        w = np.broadcast_to(law.means[:, None], (law.n_templates, T.size) + law.means.shape[1:])
+        log_q = law.log_duration_prior
+        residual = np.zeros((law.n_templates, T.size, V))
+    else:
+        ll, w = candidate_loglik(law, stats, with_weights=True)
+        ok = alive(law, stats.t)
+        joint = ll + np.where(ok[None], law.log_duration_prior, -np.inf)
+        log_q = joint - logsumexp(joint, axis=1, keepdims=True)
+        last_phi = basis(law.n_basis, T[:, None], np.array([stats.t - 1]))[:, 0]  # (C, B)
+        residual = stats.last[None, None] - np.einsum("cb,kcvb->kcv", last_phi, w)
+    P = basis(law.n_basis, T[:, None], s[None, :])  # (C, n, B)
+    decay = law.rho[None, :] ** (np.arange(1, n_frames + 1)[:, None])  # (n, V)
+    out = np.zeros((idx.size, n_frames, V))
+    for row, k in enumerate(idx):
+        q = np.exp(log_q[k])
+        keep = np.nonzero(q > 1e-10)[0]
+        path = np.einsum("cnb,cvb->cnv", P[keep], w[k][keep]) + residual[k][keep][:, None] * decay[None]
+        out[row] = np.einsum("c,cnv->nv", q[keep] / q[keep].sum(), path)
+    return out * law.scale + law.mean

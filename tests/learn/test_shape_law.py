@@ -1,0 +1,155 @@
+"""The templates' shape laws (docs/math.md §18) against the dense Gaussian they stand for, and the stream against
+the batch."""
+
+import warnings
+
+import numpy as np
+import pytest
+from scipy.stats import multivariate_normal
+
+from balero.learn import BayesianLGSSMMixture
+from balero.learn import shape_law as sl
+
+
+def small_law(seed=0, n_durations=None):
+    rng = np.random.default_rng(seed)
+    N, V, B = 9, 2, 4
+    data = sl.ShapeData(weights=rng.standard_normal((N, V, B)), log_durations=np.log(rng.integers(8, 14, N)),
+                        mean=np.zeros(V), scale=np.ones(V), rho=np.array([0.6, -0.3]), var=np.array([0.2, 0.5]))
+    law = sl.shape_law(data, np.array([0, 0, 0, 1, 1, 1, 2, 2, 2]), 3, random_state=0)
+    if n_durations is not None:
+        T = np.array(n_durations, dtype=float)
+        law = law._replace(durations=T, log_duration_prior=np.log(np.full((3, T.size), 1.0 / T.size)))
+    return law, rng
+
+
+def dense(law, T, t_all):
+    """(mean (K, V*t), cov (V*t, V*t)) of the frames 0..t_all-1 of a T-frame movement, vec dimension-major."""
+    K, V, B = law.means.shape
+    P = sl.basis(B, T, np.arange(t_all))  # (t, B)
+    A = np.kron(np.eye(V), P)  # (V t, V B)
+    U = law.U.reshape(V * B, -1)
+    Sigma = U @ U.T + np.diag(law.psi.ravel())
+    lags = np.abs(np.subtract.outer(np.arange(t_all), np.arange(t_all)))
+    noise = np.zeros((V * t_all, V * t_all))
+    for v in range(V):
+        noise[v * t_all:(v + 1) * t_all, v * t_all:(v + 1) * t_all] = law.var[v] * law.rho[v] ** lags
+    return law.means.reshape(K, -1) @ A.T, A @ Sigma @ A.T + noise, A, Sigma
+
+
+def test_the_sigma_inverse_factor_is_the_woodbury_identity():
+    law, _ = small_law()
+    V, B, q = law.C.shape
+    U = law.U.reshape(V * B, q)
+    Sigma = U @ U.T + np.diag(law.psi.ravel())
+    C = law.C.reshape(V * B, q)
+    np.testing.assert_allclose((np.diag(1 / law.psi.ravel()) - C @ C.T) @ Sigma, np.eye(V * B), atol=1e-7)
+    assert np.isclose(law.logdet_sigma, np.linalg.slogdet(Sigma)[1])
+
+
+@pytest.mark.parametrize("t", [1, 2, 6, 11])
+def test_candidate_evidence_and_weights_equal_the_dense_gaussian(t):
+    law, rng = small_law(n_durations=[7.0, 9.0, 12.0])
+    Y = rng.standard_normal((t, 2))
+    stats = sl.prefix_stats(law, Y)
+    ll, w = sl.candidate_loglik(law, stats, with_weights=True)
+    for c, T in enumerate(law.durations):  # t = 11 runs past T = 7 and 9: the phase is clamped at the end
+        mean, cov, A, Sigma = dense(law, T, t)
+        y = Y.T.ravel()
+        for k in range(3):
+            assert np.isclose(ll[k, c], multivariate_normal(mean[k], cov).logpdf(y), rtol=1e-9, atol=1e-8)
+            post = law.means[k].ravel() + Sigma @ A.T @ np.linalg.solve(cov, y - mean[k])
+            np.testing.assert_allclose(w[k, c].ravel(), post, rtol=1e-7, atol=1e-8)
+
+
+def test_the_predicted_rest_is_the_dense_conditional_mean():
+    law, rng = small_law(n_durations=[10.0])
+    t, n = 4, 8  # frames 4..11: past the candidate's end at frame 9, the last posture held
+    Y = rng.standard_normal((t, 2))
+    rest = sl.predict_rest(law, sl.prefix_stats(law, Y), n)
+    mean, cov, _, _ = dense(law, 10.0, t + n)
+    past = np.concatenate([np.arange(t) + v * (t + n) for v in range(2)])
+    future = np.concatenate([np.arange(t, t + n) + v * (t + n) for v in range(2)])
+    for k in range(3):
+        cond = mean[k][future] + cov[np.ix_(future, past)] @ np.linalg.solve(cov[np.ix_(past, past)],
+                                                                              Y.T.ravel() - mean[k][past])
+        np.testing.assert_allclose(rest[k], cond.reshape(2, n).T, rtol=1e-7, atol=1e-9)
+
+
+def test_adding_frames_one_by_one_gives_the_batch_statistics():
+    law, rng = small_law()
+    Y = rng.standard_normal((13, 2))
+    stats = sl.initial_stats(law)
+    for y in Y:
+        stats = sl.add_frame(law, stats, y)
+    batch = sl.prefix_stats(law, Y)
+    for a, b in zip(stats, batch):
+        np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12)
+
+
+def test_a_movement_in_progress_keeps_only_the_durations_it_can_still_have():
+    law, rng = small_law(n_durations=[5.0, 9.0, 12.0])
+    stats = sl.prefix_stats(law, rng.standard_normal((8, 2)))
+    _, log_q = sl.template_loglik(law, stats)
+    assert np.all(np.exp(log_q[:, 0]) == 0) and np.allclose(np.exp(log_q).sum(axis=1), 1)
+    longer = sl.prefix_stats(law, rng.standard_normal((20, 2)))  # longer than every candidate: the longest lives
+    assert np.allclose(np.exp(sl.template_loglik(law, longer)[1][:, -1]), 1)
+
+
+def two_shapes(rng, n=6, T=40):
+    t = np.linspace(0, 1, T)
+    a = [np.c_[np.sin(2 * np.pi * t), np.cos(2 * np.pi * t)] + 0.05 * rng.standard_normal((T, 2)) for _ in range(n)]
+    b = [np.c_[t ** 2, -t] + 0.05 * rng.standard_normal((T, 2)) for _ in range(n)]
+    return a + b
+
+
+@pytest.fixture(scope="module")
+def model():
+    seqs = two_shapes(np.random.default_rng(0))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return BayesianLGSSMMixture(n_components=3, hidden_dim=3, max_iter=20, random_state=0).fit(seqs), seqs
+
+
+def test_the_streaming_posterior_is_recognize_proba_of_the_prefix(model):
+    m, seqs = model
+    rec = m.recognizer()
+    for t, frame in enumerate(seqs[7][:30], start=1):
+        p = rec.update(frame)
+        if t in (1, 2, 10, 30):
+            np.testing.assert_allclose(p, m.recognize_proba([seqs[7][:t]], ended=False)[0], rtol=0, atol=1e-8)
+    np.testing.assert_allclose(rec.finish(), m.recognize_proba([seqs[7][:30]])[0], rtol=0, atol=1e-12)
+
+
+def test_a_slower_performance_is_recognised_by_its_shape(model):
+    m, seqs = model
+    rng = np.random.default_rng(5)
+    t = np.linspace(0, 1, 52)  # 30 % slower than every training recording
+    slow = [np.c_[np.sin(2 * np.pi * t), np.cos(2 * np.pi * t)] + 0.05 * rng.standard_normal((52, 2)),
+            np.c_[t ** 2, -t] + 0.05 * rng.standard_normal((52, 2))]
+    expected = [np.bincount(m.predict(seqs[:6])).argmax(), np.bincount(m.predict(seqs[6:])).argmax()]
+    assert list(np.argmax(m.recognize_proba(slow), axis=1)) == expected
+
+
+def test_the_shape_data_loads_back_exactly(model, tmp_path):
+    m, seqs = model
+    m.save(tmp_path / "m.npz")
+    back = BayesianLGSSMMixture.load(tmp_path / "m.npz")
+    for a, b in zip(m.shape_data_, back.shape_data_):
+        np.testing.assert_array_equal(a, b)
+    np.testing.assert_array_equal(m.recognize_proba(seqs[:3], ended=False), back.recognize_proba(seqs[:3], ended=False))
+
+
+def test_bad_laws_and_models_are_named(model):
+    m, _ = model
+    with pytest.raises(ValueError, match="law must be"):
+        m.recognizer(law="hmm")
+    with pytest.raises(ValueError, match="takes no options"):
+        m.recognizer(durations=[3, 4])
+    old = BayesianLGSSMMixture.__new__(BayesianLGSSMMixture)
+    old.__dict__.update({k: v for k, v in m.__dict__.items() if k != "shape_data_"})
+    assert type(old.recognizer()).__name__ == "TemplateRecognizer"  # a model saved without shape data
+    with pytest.raises(ValueError, match="no shape data"):
+        old.recognizer(law="shape")
+    with pytest.raises(ValueError, match="no training recording"):
+        sl.shape_law(m.shape_data_, np.zeros(len(m.shape_data_.log_durations), dtype=int), 2)
