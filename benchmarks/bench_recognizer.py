@@ -9,7 +9,9 @@ number of components that survive is printed; it starts from more components unt
 - the batch alternative, ``predict_proba`` of the prefix re-run at every frame, at 25 %, 50 % and 100 % of a
   median-length recording, and its ratio to the streaming update;
 - the same update for a phase-indexed model (its own short fit, 48 candidate durations);
-- one ``predict_rest(100)`` under every template.
+- one ``predict_rest(100)`` under every template;
+- for the time-indexed model's templates under their shape laws (``law="shape"``, docs/math.md §18): a frame's
+  statistics alone (``update(frame, posterior=False)``), the posterior when it is read, and ``predict_rest(100)``.
 
 Usage: ``python benchmarks/bench_recognizer.py [--fit-iterations 3] [--recordings 4]``.
 """
@@ -37,11 +39,11 @@ def fit(seqs, K, iterations, **kw):
     return model
 
 
-def update_times(model, seqs):
+def update_times(model, seqs, law="lgssm"):
     """(per-frame update times in s, the recogniser after the last recording)."""
     times = []
     for x in seqs:
-        rec = model.recognizer()
+        rec = model.recognizer(law=law)
         for y in x:
             t0 = time.perf_counter()
             rec.update(y)
@@ -81,6 +83,32 @@ def main(argv=None):
         b = batch_time(model, prefix)
         print(f"  predict_proba of the {len(prefix)}-frame prefix ({f:.0%}), re-run per frame: {1e3 * b:.1f} ms, "
               f"{b / med:.0f}x the streaming update")
+    t0 = time.perf_counter()
+    rec.predict_rest(100)
+    print(f"  predict_rest(100) under all {rec.n_templates} templates: {1e3 * (time.perf_counter() - t0):.1f} ms")
+
+    # the templates' shape laws (docs/math.md §18): a frame's statistics, then the posterior when it is read
+    rec = model.recognizer(law="shape")
+    law = rec.law
+    frame_t, post_t = [], []
+    for x in seqs[: args.recordings]:
+        rec.reset()
+        for n, y in enumerate(x):
+            t0 = time.perf_counter()
+            rec.update(y, posterior=False)
+            frame_t.append(time.perf_counter() - t0)
+            if n % 10 == 9:
+                t0 = time.perf_counter()
+                rec.template_posterior()
+                post_t.append(time.perf_counter() - t0)
+    med_f, med_p = float(np.median(frame_t)), float(np.median(post_t))
+    print(f"shape laws of the {law.n_templates} templates: B = {law.n_basis} bases, q = {law.U.shape[2]} factors, "
+          f"{law.durations.size} candidate durations")
+    print(f"  update(frame, posterior=False): median {1e6 * med_f:.0f} us "
+          f"({1.0 / med_f / 200.0:.1f}x the recordings' 200 Hz)")
+    print(f"  template_posterior(): median {1e3 * med_p:.1f} ms, 95th percentile {1e3 * np.percentile(post_t, 95):.1f}"
+          f" ms over {len(post_t)} reads (every tenth frame); read at every frame the two cost "
+          f"{1e3 * (med_f + med_p):.1f} ms ({1.0 / (med_f + med_p):.0f} frames/s)")
     t0 = time.perf_counter()
     rec.predict_rest(100)
     print(f"  predict_rest(100) under all {rec.n_templates} templates: {1e3 * (time.perf_counter() - t0):.1f} ms")

@@ -232,121 +232,179 @@ def shape_law(data: ShapeData, groups, n_groups: int, random_state=0, variance_k
 class PrefixStats(NamedTuple):
     """The sufficient statistics of a prefix of ``t`` frames under every candidate duration (docs/math.md §18.3).
 
+    The whitened basis of column v at frame s >= 1 is phi_s - rho_v phi_{s-1}, so its outer products are kept as
+    three sums that do not depend on the column, and assembled per column when asked (:func:`column_grams`).
+
     Attributes:
         t: frames seen.
-        g: (C, V, B, B) sum over frames of phi~ phi~^T per dimension (the AR(1)-whitened basis).
-        r: (C, V, B) sum of phi~ y~ per dimension.
-        yy: (V,) sum of y~^2 per dimension.
+        g0: (C, B, B) phi_0 phi_0^T (the first frame's, before its factor 1 - rho_v^2).
+        s00, s01, s11: (C, B, B) sums over s >= 1 of phi_s phi_s^T, phi_s phi_{s-1}^T and phi_{s-1} phi_{s-1}^T.
+        r: (C, V, B) sum of phi~ y~ per column.
+        yy: (V,) sum of y~^2 per column.
         last: (V,) the last frame seen, standardised (zeros before any).
+        last_phi: (C, B) the bases at the last frame seen.
     """
 
     t: int
-    g: np.ndarray
+    g0: np.ndarray
+    s00: np.ndarray
+    s01: np.ndarray
+    s11: np.ndarray
     r: np.ndarray
     yy: np.ndarray
     last: np.ndarray
+    last_phi: np.ndarray
+
+
+def _durations(law: ShapeLaw, durations) -> np.ndarray:
+    return law.durations if durations is None else np.asarray(durations, dtype=float)
 
 
 def initial_stats(law: ShapeLaw, durations=None) -> PrefixStats:
-    T = law.durations if durations is None else np.asarray(durations, dtype=float)
+    T = _durations(law, durations)
     C, V, B = T.size, law.obs_dim, law.n_basis
-    return PrefixStats(t=0, g=np.zeros((C, V, B, B)), r=np.zeros((C, V, B)), yy=np.zeros(V), last=np.zeros(V))
-
-
-def _whitened(law: ShapeLaw, durations, t: int, z: np.ndarray, last: np.ndarray):
-    """(phi~ (C, V, B), y~ (V,)) of frame t (standardised z) after ``last``: the Prais-Winsten transform."""
-    phi = basis(law.n_basis, durations[:, None], np.array([t]))[:, 0]  # (C, B)
-    if t == 0:
-        c = np.sqrt(1.0 - law.rho ** 2)
-        return c[None, :, None] * phi[:, None, :], c * z
-    prev = basis(law.n_basis, durations[:, None], np.array([t - 1]))[:, 0]
-    return phi[:, None, :] - law.rho[None, :, None] * prev[:, None, :], z - law.rho * last
+    zero = np.zeros((C, B, B))
+    return PrefixStats(t=0, g0=zero, s00=zero, s01=zero, s11=zero, r=np.zeros((C, V, B)), yy=np.zeros(V),
+                       last=np.zeros(V), last_phi=np.zeros((C, B)))
 
 
 def add_frame(law: ShapeLaw, stats: PrefixStats, z: np.ndarray, durations=None) -> PrefixStats:
     """The statistics after one more standardised frame z (V,)."""
-    T = law.durations if durations is None else np.asarray(durations, dtype=float)
-    phi, y = _whitened(law, T, stats.t, z, stats.last)
-    return PrefixStats(t=stats.t + 1, g=stats.g + phi[..., :, None] * phi[..., None, :],
-                       r=stats.r + phi * y[None, :, None], yy=stats.yy + y ** 2, last=np.array(z, dtype=float))
+    T = _durations(law, durations)
+    z = np.array(z, dtype=float)
+    phi = basis(law.n_basis, T, float(stats.t))  # (C, B)
+    if stats.t == 0:  # the Prais-Winsten first frame: both scaled by sqrt(1 - rho^2)
+        c2 = 1.0 - law.rho ** 2
+        return stats._replace(t=1, g0=phi[:, :, None] * phi[:, None, :], r=phi[:, None, :] * (c2 * z)[None, :, None],
+                              yy=c2 * z ** 2, last=z, last_phi=phi)
+    prev = stats.last_phi
+    y = z - law.rho * stats.last  # (V,)
+    phi_w = phi[:, None, :] - law.rho[None, :, None] * prev[:, None, :]  # (C, V, B)
+    return stats._replace(t=stats.t + 1, s00=stats.s00 + phi[:, :, None] * phi[:, None, :],
+                          s01=stats.s01 + phi[:, :, None] * prev[:, None, :],
+                          s11=stats.s11 + prev[:, :, None] * prev[:, None, :],
+                          r=stats.r + phi_w * y[None, :, None], yy=stats.yy + y ** 2, last=z, last_phi=phi)
 
 
 def prefix_stats(law: ShapeLaw, Z: np.ndarray, durations=None) -> PrefixStats:
     """The statistics of the standardised frames Z (t, V) at once (equal to adding them one by one)."""
-    T = law.durations if durations is None else np.asarray(durations, dtype=float)
+    T = _durations(law, durations)
     Z = np.asarray(Z, dtype=float)
     t = Z.shape[0]
     if t == 0:
         return initial_stats(law, T)
     P = basis(law.n_basis, T[:, None], np.arange(t)[None, :])  # (C, t, B)
-    Pw = np.repeat(P[:, None], law.obs_dim, axis=1)  # (C, V, t, B)
-    Yw = Z.T.copy()  # (V, t)
     c = np.sqrt(1.0 - law.rho ** 2)
+    Pw = np.empty((T.size, law.obs_dim, t, law.n_basis))  # (C, V, t, B) the whitened bases
     Pw[:, :, 0] = c[None, :, None] * P[:, None, 0]
     Pw[:, :, 1:] = P[:, None, 1:] - law.rho[None, :, None, None] * P[:, None, :-1]
+    Yw = Z.T.copy()  # (V, t)
     Yw[:, 0] = c * Z[0]
     Yw[:, 1:] = Z.T[:, 1:] - law.rho[:, None] * Z.T[:, :-1]
-    return PrefixStats(t=t, g=np.einsum("cvtb,cvtd->cvbd", Pw, Pw), r=np.einsum("cvtb,vt->cvb", Pw, Yw),
-                       yy=np.sum(Yw ** 2, axis=1), last=Z[-1].copy())
+    cur, prev = P[:, 1:], P[:, :-1]
+    return PrefixStats(t=t, g0=P[:, 0, :, None] * P[:, 0, None, :], s00=np.swapaxes(cur, 1, 2) @ cur,
+                       s01=np.swapaxes(cur, 1, 2) @ prev, s11=np.swapaxes(prev, 1, 2) @ prev,
+                       r=np.einsum("cvtb,vt->cvb", Pw, Yw), yy=np.sum(Yw ** 2, axis=1), last=Z[-1].copy(),
+                       last_phi=P[:, -1].copy())
+
+
+def column_grams(law: ShapeLaw, stats: PrefixStats) -> np.ndarray:
+    """(C, V, B, B) sum over frames of phi~ phi~^T for every column (docs/math.md §18.3)."""
+    rho = law.rho[None, :, None, None]
+    cross = stats.s01 + np.swapaxes(stats.s01, 1, 2)
+    return ((1.0 - rho ** 2) * stats.g0[:, None] + stats.s00[:, None] - rho * cross[:, None]
+            + rho ** 2 * stats.s11[:, None])
 
 
 # -- the evidence and the posterior of the weights --------------------------------------------------------------
 
 
-def candidate_loglik(law: ShapeLaw, stats: PrefixStats, with_weights: bool = False):
+def candidate_loglik(law: ShapeLaw, stats: PrefixStats, with_weights: bool = False, candidates=None):
     """(K, C) log p(y_0..t-1 | T_c, k), the weights integrated out (docs/math.md §18.3); with ``with_weights``
-    also (K, C, V, B) E[w | y, T_c, k]."""
+    also (K, C, V, B) E[w | y, T_c, k]. ``candidates`` (indices) restricts the columns to those candidates."""
     K, V, B = law.means.shape
+    if candidates is not None:
+        idx = np.asarray(candidates)
+        stats = stats._replace(g0=stats.g0[idx], s00=stats.s00[idx], s01=stats.s01[idx], s11=stats.s11[idx],
+                               r=stats.r[idx])
     s = law.var * (1.0 - law.rho ** 2)  # (V,) the innovations' variance
     t = stats.t
     const = -0.5 * t * np.sum(np.log(2.0 * np.pi * s)) + (0.5 * np.sum(np.log(1.0 - law.rho ** 2)) if t else 0.0)
-    G = stats.g / s[None, :, None, None]  # (C, V, B, B)
+    G = column_grams(law, stats) / s[None, :, None, None]  # (C, V, B, B)
+    n_c = G.shape[0]
     r = stats.r / s[None, :, None]  # (C, V, B)
     yy = float(np.sum(stats.yy / s))
     m = law.means
     # the data's misfit at the prior mean: (y~ - Phi~ m)^T S^-1 (y~ - Phi~ m), and e = Phi~^T S^-1 (y~ - Phi~ m)
-    Gm = np.einsum("cvbd,kvd->kcvb", G, m)  # (K, C, V, B)
+    Gm = (G[None] @ m[:, None, :, :, None])[..., 0]  # (K, C, V, B)
     e = r[None] - Gm
-    misfit = yy - 2.0 * np.einsum("cvb,kvb->kc", r, m) + np.einsum("kvb,kcvb->kc", m, Gm)
-    # P = Sigma^-1 + G = A - C C^T with A = Psi^-1 + G block diagonal per dimension
-    A = G + np.einsum("vb,bd->vbd", 1.0 / law.psi, np.eye(B))[None]
+    misfit = yy - 2.0 * r.reshape(n_c, V * B) @ m.reshape(K, V * B).T  # (C, K)
+    misfit = misfit.T + np.sum(m[:, None] * Gm, axis=(2, 3))
+    # P = Sigma^-1 + G = A - C C^T with A = Psi^-1 + G block diagonal per column
+    A = G.copy()
+    diag = np.arange(B)
+    A[:, :, diag, diag] += 1.0 / law.psi[None]
     LA = np.linalg.cholesky(A)  # (C, V, B, B); raises on a non-positive-definite block
     logdet_A = 2.0 * np.sum(np.log(np.diagonal(LA, axis1=-2, axis2=-1)), axis=(1, 2))  # (C,)
     Ainv = np.linalg.inv(A)  # small blocks (B x B), batched
-    AinvC = np.einsum("cvbd,vdq->cvbq", Ainv, law.C)  # (C, V, B, q)
     q = law.C.shape[2]
-    S = np.eye(q)[None] - np.einsum("vbq,cvbp->cqp", law.C, AinvC)  # (C, q, q) I - C^T A^-1 C
+    AinvC = (Ainv @ law.C[None]).reshape(n_c, V * B, q)  # (C, V B, q)
+    Cf = law.C.reshape(V * B, q)
+    S = np.eye(q)[None] - Cf.T[None] @ AinvC  # (C, q, q) I - C^T A^-1 C
     LS = np.linalg.cholesky(S)
     logdet_P = logdet_A + 2.0 * np.sum(np.log(np.diagonal(LS, axis1=-2, axis2=-1)), axis=1)
     # P^-1 e = A^-1 e + A^-1 C S^-1 C^T A^-1 e
-    Ainv_e = np.einsum("cvbd,kcvd->kcvb", Ainv, e)  # (K, C, V, B)
-    Ct = np.einsum("vbq,kcvb->kcq", law.C, Ainv_e)
-    corr = np.linalg.solve(S[None], Ct[..., None])[..., 0]  # (K, C, q)
-    Pinv_e = Ainv_e + np.einsum("cvbq,kcq->kcvb", AinvC, corr)
-    quad = misfit - np.einsum("kcvb,kcvb->kc", e, Pinv_e)
+    Ainv_e = (Ainv[None] @ e[..., None])[..., 0].reshape(K, n_c, V * B)  # (K, C, V B)
+    Ct = Ainv_e @ Cf  # (K, C, q)
+    corr = (Ct[..., None, :] @ np.linalg.inv(S)[None])[..., 0, :]  # (K, C, q): S^-1 C^T A^-1 e (S symmetric)
+    Pinv_e = Ainv_e + (AinvC[None] @ corr[..., None])[..., 0]
+    quad = misfit - np.sum(e.reshape(K, n_c, V * B) * Pinv_e, axis=2)
     ll = const - 0.5 * (law.logdet_sigma + logdet_P[None] + quad)
     if with_weights:
-        return ll, m[:, None] + Pinv_e
+        return ll, m[:, None] + Pinv_e.reshape(K, n_c, V, B)
     return ll
 
 
 def alive(law: ShapeLaw, t: int, durations=None) -> np.ndarray:
     """(C,) the candidates a movement that has lasted t frames can still have: T_c >= t (the longest if none)."""
-    T = law.durations if durations is None else np.asarray(durations, dtype=float)
+    T = _durations(law, durations)
     ok = T >= t
     if not ok.any():
         ok = T == T.max()
     return ok
 
 
+PRIOR_FLOOR = -40.0
+"""Candidates whose duration prior is below exp(-40) for every template are not scored (their share of any sum is
+below 1e-17)."""
+
+
+def live_candidates(law: ShapeLaw, t: int) -> np.ndarray:
+    """Indices of the candidates scored after t frames: those the movement can still have (:func:`alive`) that
+    some template's duration law gives more than exp(:data:`PRIOR_FLOOR`)."""
+    ok = alive(law, t) & (np.max(law.log_duration_prior, axis=0) > PRIOR_FLOOR)
+    if not ok.any():
+        ok = alive(law, t)
+    return np.nonzero(ok)[0]
+
+
+def _joint(law: ShapeLaw, stats: PrefixStats, with_weights: bool = False):
+    """(K, C) log p(y, T_c | k) with -inf for candidates not scored, and optionally the weights' posterior means
+    of the scored ones (K, c, V, B) with their indices."""
+    idx = live_candidates(law, stats.t)
+    out = candidate_loglik(law, stats, with_weights, candidates=idx)
+    ll, w = out if with_weights else (out, None)
+    joint = np.full(law.log_duration_prior.shape, -np.inf)
+    joint[:, idx] = ll + law.log_duration_prior[:, idx]
+    return joint, w, idx
+
+
 def template_loglik(law: ShapeLaw, stats: PrefixStats) -> tuple[np.ndarray, np.ndarray]:
     """((K,) log p(y_0..t-1, T >= t | k), (K, C) log q(T_c | y, k)) for a movement in progress (docs/math.md
     §18.3); before any frame (0, the duration prior)."""
-    ok = alive(law, stats.t)
-    prior = np.where(ok[None], law.log_duration_prior, -np.inf)
     if stats.t == 0:
         return np.zeros(law.n_templates), law.log_duration_prior.copy()
-    joint = candidate_loglik(law, stats) + prior
+    joint, _, _ = _joint(law, stats)
     total = logsumexp(joint, axis=1)
     return total, joint - total[:, None]
 
@@ -375,17 +433,15 @@ def predict_rest(law: ShapeLaw, stats: PrefixStats, n_frames: int, templates=Non
     s = stats.t + np.arange(n_frames)
     T = law.durations
     if stats.t == 0:
+        idx_c = np.arange(T.size)
         w = np.broadcast_to(law.means[:, None], (law.n_templates, T.size) + law.means.shape[1:])
         log_q = law.log_duration_prior
         residual = np.zeros((law.n_templates, T.size, V))
     else:
-        ll, w = candidate_loglik(law, stats, with_weights=True)
-        ok = alive(law, stats.t)
-        joint = ll + np.where(ok[None], law.log_duration_prior, -np.inf)
-        log_q = joint - logsumexp(joint, axis=1, keepdims=True)
-        last_phi = basis(law.n_basis, T[:, None], np.array([stats.t - 1]))[:, 0]  # (C, B)
-        residual = stats.last[None, None] - np.einsum("cb,kcvb->kcv", last_phi, w)
-    P = basis(law.n_basis, T[:, None], s[None, :])  # (C, n, B)
+        joint, w, idx_c = _joint(law, stats, with_weights=True)
+        log_q = (joint - logsumexp(joint, axis=1, keepdims=True))[:, idx_c]
+        residual = stats.last[None, None] - np.einsum("cb,kcvb->kcv", stats.last_phi[idx_c], w)
+    P = basis(law.n_basis, T[idx_c, None], s[None, :])  # (c, n, B)
     decay = law.rho[None, :] ** (np.arange(1, n_frames + 1)[:, None])  # (n, V)
     out = np.zeros((idx.size, n_frames, V))
     for row, k in enumerate(idx):

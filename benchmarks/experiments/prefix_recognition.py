@@ -11,6 +11,10 @@ majority style is the recording's style. Run::
     python benchmarks/experiments/prefix_recognition.py --max-iter 40 --mu-refine-iter 20   # the quick study's
     python benchmarks/experiments/prefix_recognition.py --hidden-dim 8                      # a smaller H
     python benchmarks/experiments/prefix_recognition.py --from-labels                       # one LGSSM per style
+    python benchmarks/experiments/prefix_recognition.py --model saved.npz     # a model fitted on the split's two thirds
+
+Besides the LGSSMs' ``predict``, it prints recognition under the templates' shape laws (``recognize_proba``,
+docs/math.md §18), from the whole recording and, the duration unknown, from each prefix.
 """
 
 from __future__ import annotations
@@ -38,6 +42,10 @@ def main(argv=None):
     parser.add_argument("--from-labels", action="store_true",
                         help="the ceiling of one LGSSM per style: one component per style, started from the training "
                         "recordings' labels and held there throughout (templates = components)")
+    parser.add_argument("--model", help="a model saved by BayesianLGSSMMixture.save, fitted on this split's training "
+                        "part (skips the fit)")
+    parser.add_argument("--templates", type=int, default=None,
+                        help="re-cut the model's merge tree into this many templates before scoring (default: its cut)")
     parser.add_argument("--learner", default="time", help="one of balero.learn.LEARNERS; a phase-indexed one scores "
                         "whole movements only (docs/math.md §15.2), so it prints the whole recording's row")
     args = parser.parse_args(argv)
@@ -55,10 +63,20 @@ def main(argv=None):
         start = dict(n_components=int(labels.max()) + 1, init_params=labels[train], template_rule="components",
                      hold_assignments=10**9)
         rounds.setdefault("max_iter", 80)  # a held fit cannot stop on tol
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        model = BayesianLGSSMMixture(random_state=args.seed, **{**LEARNERS[args.learner], **start, **rounds}).fit(
-            [seqs[i] for i in train])
+    if args.model:
+        model = BayesianLGSSMMixture.load(args.model)
+        if getattr(model, "shape_data_", None) is None:  # saved before balero kept it: from the same recordings
+            from balero.learn.shape_law import fit_shape_data
+
+            model.shape_data_ = fit_shape_data([seqs[i] for i in train])
+    else:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            model = BayesianLGSSMMixture(random_state=args.seed, **{**LEARNERS[args.learner], **start, **rounds}).fit(
+                [seqs[i] for i in train])
+    if args.templates is not None:
+        model.recut(args.templates)
+
     def majority_style(assigned, n_groups):
         """Each group's majority style among the training recordings assigned to it (-1 for an empty group)."""
         return np.array([np.bincount(labels[train][assigned == k], minlength=labels.max() + 1).argmax()
@@ -100,14 +118,25 @@ def main(argv=None):
     km_major = majority_style(km.labels_, model.n_templates_)
     print(f"peer, k-means with {model.n_templates_} clusters on the resampled recordings: "
           f"{np.mean(km_major[km.predict(F[test])] == labels[test]):.0%} of the held-out recordings recognised")
-    if model.time_base == "phase":
-        args.fractions = [1.0]
-    print(f"{'prefix':>7s} {'frames (median)':>16s} {'same template as whole':>23s} {'style recognised':>17s}")
+    # the templates' shape laws (docs/math.md §18): the whole recording, its duration known
+    shape_whole = np.argmax(model.recognize_proba([seqs[i] for i in test]), axis=1)
+    print(f"under the templates' shape laws: {np.mean(majority[shape_whole] == labels[test]):.0%} of the held-out "
+          f"recordings recognised as their style from the whole recording "
+          f"(the templates' ceiling: {np.mean(np.isin(labels[test], majority)):.0%} of them have a style some "
+          f"template is named by)")
+    fractions = [1.0] if model.time_base == "phase" else args.fractions
+    print(f"{'prefix':>7s} {'frames (median)':>16s} {'same template as whole':>23s} {'style recognised':>17s} "
+          f"{'shape law: same':>16s} {'style':>6s}")
     for f in args.fractions:
         prefixes = [seqs[i][: max(2, int(round(f * len(seqs[i]))))] for i in test]
-        pred = model.predict(prefixes)
-        print(f"{f:7.0%} {np.median([len(p) for p in prefixes]):16.0f} {np.mean(pred == whole):23.0%} "
-              f"{np.mean(majority[pred] == labels[test]):17.0%}", flush=True)
+        if f in fractions:
+            pred = model.predict(prefixes)
+            lgssm = f"{np.mean(pred == whole):23.0%} {np.mean(majority[pred] == labels[test]):17.0%}"
+        else:  # a phase-indexed LGSSM scores whole movements only
+            lgssm = f"{'':23s} {'':17s}"
+        shape = np.argmax(model.recognize_proba(prefixes, ended=False), axis=1)  # the duration unknown
+        print(f"{f:7.0%} {np.median([len(p) for p in prefixes]):16.0f} {lgssm} {np.mean(shape == shape_whole):16.0%} "
+              f"{np.mean(majority[shape] == labels[test]):6.0%}", flush=True)
 
 
 if __name__ == "__main__":

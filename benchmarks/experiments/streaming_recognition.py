@@ -47,17 +47,20 @@ def fit(seqs, learner, max_iter, mu_refine_iter, seed, velocities_per_movement=T
                                     random_state=seed, **LEARNERS[learner], **extra).fit(seqs)
 
 
-def stream(model, seq, fractions, law="shape"):
+def stream(model, seq, fractions, law="shape", every=0):
     """(posteriors (len(fractions), n_templates) after each fraction, the full (T, n_templates) path,
     the recogniser at 50 % of the frames... returned as the predicted rest there (T - t50, V) and t50)."""
     rec = model.recognizer(law=law)
     T = len(seq)
     stops = {max(1, int(round(f * T))): i for i, f in enumerate(fractions)}
     out = np.zeros((len(fractions), rec.n_templates))
-    path = np.zeros((T, rec.n_templates))
+    path = np.full((T, rec.n_templates), np.nan)
     t_half = max(1, int(round(0.5 * T)))
     rest = None
     for t in range(T):
+        if law == "shape" and not (every and t % every == 0) and t + 1 not in stops and t + 1 != t_half:
+            rec.update(seq[t], posterior=False)  # the weights integrated out only where the posterior is read
+            continue
         path[t] = rec.update(seq[t])
         if t + 1 in stops:
             out[stops[t + 1]] = path[t]
@@ -99,18 +102,18 @@ def main(argv=None):
         from balero.learn.shape_law import fit_shape_data
 
         model.shape_data_ = fit_shape_data([seqs[i] for i in train])
-    fitted = model.predict([seqs[i] for i in train])
     K = len(model.weights_)
-    majority = np.array([np.bincount(labels[train][fitted == k], minlength=labels.max() + 1).argmax()
-                         if np.any(fitted == k) else -1 for k in range(K)])
     template_of = getattr(model, "template_of_", np.arange(K))
-    # a template's style: the majority style of its components' training members
-    t_major = np.array([np.bincount(labels[train][np.isin(fitted, np.nonzero(template_of == j)[0])],
-                                    minlength=labels.max() + 1).argmax() for j in range(template_of.max() + 1)])
+    # a template's style: the majority style of its training members (the recordings predict() gives it)
+    fitted = model.predict([seqs[i] for i in train])
+    t_major = np.array([np.bincount(labels[train][fitted == j], minlength=labels.max() + 1).argmax()
+                        if np.any(fitted == j) else -1 for j in range(template_of.max() + 1)])
     print(f"{model.time_base}-indexed model: {K} components, {template_of.max() + 1} templates, from {len(train)} "
           f"recordings; {len(test)} held out")
     print(f"recognised under the templates' {'shape laws' if args.law == 'shape' else 'LGSSMs'}")
-    results = [stream(model, seqs[i], args.fractions, args.law) for i in test]
+    # with a figure the first six recordings' posterior is read every fifth frame (the shape law's is not free)
+    results = [stream(model, seqs[i], args.fractions, args.law, every=5 if args.figure and n < 6 else 0)
+               for n, i in enumerate(test)]
     P = np.stack([r[0] for r in results])  # (n_test, n_fractions, n_templates)
     whole = P[:, -1].argmax(axis=1)
     print(f"{'prefix':>7s} {'same template as at 100 %':>26s} {'style recognised':>17s}")
@@ -145,7 +148,11 @@ def main(argv=None):
 
         shown = range(min(6, len(test)))
         names = [f"T{j} ({t_major[j]})" for j in range(t_major.size)]
-        plot_recognition([results[n][1] for n in shown], args.figure, sample_rate=200.0, template_names=names,
+        def held(path):  # the posterior held between the frames where it was read
+            read = np.where(~np.isnan(path[:, 0]), np.arange(len(path)), 0)
+            return path[np.maximum.accumulate(read)]
+
+        plot_recognition([held(results[n][1]) for n in shown], args.figure, sample_rate=200.0, template_names=names,
                          titles=[f"held-out recording of style {labels[test[n]]}" for n in shown])
         print(f"wrote {args.figure}")
 
