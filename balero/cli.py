@@ -429,7 +429,7 @@ def _cmd_execute(args) -> int:
             f"sampled (seed {args.seed})"
         from balero.sim.recognizer_system import recognition_caption, recognize_movement
 
-        recognised = recognition_caption(recognize_movement(library.model, x[0]), library.sample_rate,
+        recognised = recognition_caption(recognize_movement(library.model, x[0], every=5), library.sample_rate,
                                          start_time=float(times[0]))
         set_caption(args.record, replay_caption(result, template=args.template,
                                                 generation=how + (", correction off" if args.no_correction else ""),

@@ -623,8 +623,9 @@ class TemplateRecognizer:
     def n_frames_seen(self) -> int:
         return int(self._state.t)
 
-    def update(self, frame) -> np.ndarray:
-        """Take one recorded frame (V,) (the model's units) and return the posterior over templates after it.
+    def update(self, frame, posterior: bool = True):
+        """Take one recorded frame (V,) (the model's units) and return the posterior over templates after it (None
+        with ``posterior=False``, for a caller that reads it less often than it streams frames).
 
         Raises:
             ValueError: on a frame of the wrong size or with a NaN or infinite value (the stream is unchanged).
@@ -636,7 +637,7 @@ class TemplateRecognizer:
             self._warned = True
         self._state = self.advance(self._state, y)
         self._frames.append(y)
-        return self.template_posterior()
+        return self.template_posterior() if posterior else None
 
     def component_posterior(self) -> np.ndarray:
         """(n_components,) q(component | frames seen)."""

@@ -137,11 +137,25 @@ class TemplateRecognizerSystem(LeafSystem):
         output.SetFromVector(np.einsum("k,knv->nv", w, rest).ravel())
 
 
-def recognize_movement(model, movement) -> np.ndarray:
+def recognize_movement(model, movement, every: int = 1) -> np.ndarray:
     """(T, n_templates) the posterior over templates after every frame of ``movement`` (T, obs_dim), in the
-    model's recorded units (``model.recognizer()``)."""
+    model's recorded units (``model.recognizer()``).
+
+    Args:
+        every: read the posterior after every this many frames (and after the last), holding it in between: the
+            shape laws' posterior costs milliseconds where a frame's step costs a fraction of one (docs/math.md
+            §18.5). Default 1, every frame.
+    """
+    every = int(every)
+    if every < 1:
+        raise ValueError(f"every must be a number of frames >= 1, got {every!r}")
     recognizer = model.recognizer()
-    return np.array([recognizer.update(frame) for frame in np.asarray(movement, dtype=float)])
+    frames = np.asarray(movement, dtype=float)
+    out = np.zeros((len(frames), recognizer.n_templates))
+    for t, frame in enumerate(frames):
+        recognizer.update(frame, posterior=False)
+        out[t] = recognizer.template_posterior() if t % every == 0 or t == len(frames) - 1 else out[t - 1]
+    return out
 
 
 def recognition_caption(template_posterior: np.ndarray, sample_rate: float = DEFAULT_SAMPLE_RATE, *,

@@ -145,9 +145,10 @@ def _recognition_paths(dataset, library, n_shown=6):
         shown = list(range(min(n_shown, len(dataset.sequences))))
         titles = [f"recording {i} (training)" for i in shown]
     posteriors = []
-    for i in shown:
-        recognizer = library.model.recognizer()
-        posteriors.append(np.array([recognizer.update(frame) for frame in dataset.sequences[i]]))
+    from balero.sim.recognizer_system import recognize_movement
+
+    for i in shown:  # read every fifth frame (25 ms at 200 Hz): the shape laws' posterior is not free (math.md §18.5)
+        posteriors.append(recognize_movement(library.model, dataset.sequences[i], every=5))
     return posteriors, titles
 
 
@@ -205,7 +206,8 @@ def summary_markdown(report, confusion_table) -> str:
         "",
         "![merge tree over the components](figures/template_tree.png)",
         "",
-        "The posterior over templates while recordings unfold (`model.recognizer()`, docs/math.md §17):",
+        "The posterior over templates while recordings unfold (`model.recognizer()`, the templates' shape laws, "
+        "docs/math.md §18):",
         "",
         "![recognition](figures/recognition.png)",
         "",

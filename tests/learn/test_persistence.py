@@ -279,3 +279,37 @@ def test_a_member_of_python_objects_is_refused_without_pickle_advice(tmp_path, m
     with pytest.raises(ValueError) as info:
         BayesianLGSSMMixture.load(path)
     assert str(info.value).startswith(str(path)) and "pickle" not in str(info.value)
+
+
+@pytest.mark.parametrize("edit, message", [
+    (lambda a: a["shape_rho"].__setitem__(0, 1.5), "AR\\(1\\) coefficient outside"),
+    (lambda a: a["shape_scale"].__setitem__(0, 0.0), "scale or variance <= 0"),
+    (lambda a: a.update({"shape_weights": a["shape_weights"][1:]}), "do not match"),
+    (lambda a: a.pop("shape_var"), "array 'shape_var'"),
+])
+def test_corrupt_shape_data_is_refused_naming_it(tmp_path, model_and_data, edit, message):
+    model, _ = model_and_data
+    path = tmp_path / "m.npz"
+    model.save(path)
+    _rewrite(path, edit)
+    with pytest.raises(ValueError, match=message):
+        BayesianLGSSMMixture.load(path)
+
+
+def test_a_version_4_file_loads_without_shape_data_and_recognises_by_its_lgssms(tmp_path, model_and_data):
+    model, seqs = model_and_data
+    path = tmp_path / "m.npz"
+    model.save(path)
+
+    def as_version_4(arrays):
+        for name in [k for k in arrays if k.startswith("shape_")]:
+            del arrays[name]
+        meta = json.loads(arrays["__metadata__"].tobytes())
+        meta["version"] = 4
+        arrays["__metadata__"] = np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8)
+
+    _rewrite(path, as_version_4)
+    back = BayesianLGSSMMixture.load(path)
+    assert back.shape_data_ is None
+    assert type(back.recognizer()).__name__ == "TemplateRecognizer"
+    np.testing.assert_array_equal(back.predict_proba(seqs[:2]), model.predict_proba(seqs[:2]))

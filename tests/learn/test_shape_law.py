@@ -153,3 +153,47 @@ def test_bad_laws_and_models_are_named(model):
         old.recognizer(law="shape")
     with pytest.raises(ValueError, match="no training recording"):
         sl.shape_law(m.shape_data_, np.zeros(len(m.shape_data_.log_durations), dtype=int), 2)
+
+
+def test_the_shape_laws_follow_a_recut_and_come_back(model):
+    m, seqs = model
+    before = m.shape_law()
+    K = m.n_templates_
+    try:
+        m.recut(1)
+        one = m.shape_law()
+        assert one.n_templates == 1 and np.allclose(m.recognize_proba(seqs[:3]), 1.0)
+        np.testing.assert_allclose(one.means[0], m.shape_data_.weights.mean(axis=0))
+    finally:
+        m.recut(K)
+    again = m.shape_law()
+    for a, b in zip(before, again):
+        np.testing.assert_array_equal(a, b)
+
+
+@pytest.mark.parametrize("bad, message", [
+    ([np.zeros((5, 3))], "columns|obs_dim|dimension"),
+    ([np.full((5, 2), np.nan)], "NaN|finite"),
+    ([np.zeros((1, 2))], "length|time steps|at least"),
+])
+def test_bad_recordings_are_named(model, bad, message):
+    m, _ = model
+    with pytest.raises(ValueError, match=message):
+        m.recognize_proba(bad)
+
+
+from hypothesis import HealthCheck, given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+from hypothesis.extra import numpy as hnp  # noqa: E402
+
+
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(frames=hnp.arrays(np.float64, st.tuples(st.integers(1, 60), st.just(2)),
+                         elements=st.floats(-1e6, 1e6, allow_nan=False)))
+def test_any_finite_prefix_gives_a_posterior(model, frames):
+    m, _ = model
+    p = m.recognize_proba([frames], ended=False)[0]
+    assert np.all(np.isfinite(p)) and np.isclose(p.sum(), 1.0) and np.all(p >= 0)
+    if len(frames) >= 2:
+        q = m.recognize_proba([frames])[0]
+        assert np.all(np.isfinite(q)) and np.isclose(q.sum(), 1.0)

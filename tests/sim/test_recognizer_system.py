@@ -8,7 +8,7 @@ import pytest
 from pydrake.systems.analysis import Simulator
 
 from balero.learn import BayesianLGSSMMixture
-from balero.sim.recognizer_system import TemplateRecognizerSystem, recognition_caption
+from balero.sim.recognizer_system import TemplateRecognizerSystem, recognition_caption, recognize_movement
 
 
 @pytest.fixture(scope="module")
@@ -130,3 +130,16 @@ def test_a_phase_library_streams_in_the_system_as_in_the_api(model_and_data):
     k = rec.most_likely_template()
     np.testing.assert_allclose(dut.get_predicted_rest_output_port().Eval(context).reshape(4, 4),
                                rec.predict_rest(4)[k], atol=1e-12)
+
+
+def test_recognize_movement_reads_the_posterior_every_few_frames_and_holds_it(model_and_data):
+    model, seqs = model_and_data
+    x = seqs[4][:23]
+    every_frame = recognize_movement(model, x)
+    sparse = recognize_movement(model, x, every=5)
+    read = [0, 5, 10, 15, 20, 22]  # and the last frame
+    np.testing.assert_allclose(sparse[read], every_frame[read], atol=1e-12)
+    np.testing.assert_array_equal(sparse[6:10], np.repeat(sparse[5:6], 4, axis=0))
+    np.testing.assert_allclose(every_frame[-1], model.recognize_proba([x], ended=False)[0], atol=1e-8)
+    with pytest.raises(ValueError, match="every"):
+        recognize_movement(model, x, every=0)
