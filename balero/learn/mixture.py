@@ -29,7 +29,7 @@ from balero.learn.engine import RestartState
 from balero.learn.generation import rollout
 from balero.learn.phase import fit_duration_law, resampling_matrix, to_phase
 from balero.learn.pool import run_in_processes
-from balero.learn.shape_law import ShapeData, fit_shape_data, shape_law
+from balero.learn.shape_law import fit_shape_data, shape_law
 from balero.learn.templates import (
     automatic_n_templates,
     cut_at,
@@ -733,7 +733,7 @@ class BayesianLGSSMMixture(BaseEstimator):
         Args:
             law: ``"shape"``: each template's shape law, built from its training members
                 (:class:`~balero.learn.shape_recognizer.ShapeRecognizer`, docs/math.md §18); it recognises new
-                recordings far more often than the LGSSMs do (docs/results.md §7). ``"lgssm"``: the templates'
+                recordings far more often than the LGSSMs do (docs/results.md §8). ``"lgssm"``: the templates'
                 own LGSSMs, one filter step per component and frame
                 (:class:`~balero.learn.streaming.TemplateRecognizer`, docs/math.md §17), whose posterior is
                 ``predict_proba`` of the prefix. None (the default): ``"shape"`` where the model has shape data
@@ -771,13 +771,14 @@ class BayesianLGSSMMixture(BaseEstimator):
             raise ValueError("this model has no shape data (it was saved by an earlier balero): refit it to "
                              "recognise under the shape law, or use law='lgssm'")
         groups = self.template_of_[np.argmax(self.responsibilities_, axis=1)]
-        key = (groups.tobytes(), self.n_templates_)
+        # built once per fit and cut: a refit brings new shape data, a re-cut new groups
+        key = (id(data), groups.tobytes(), self.template_weights_.tobytes())
         cached = getattr(self, "_shape_law_cache", None)
         if cached is None or cached[0] != key:
-            seed = 0 if self.random_state is None or not isinstance(self.random_state, numbers.Integral) \
-                else int(self.random_state)
-            self._shape_law_cache = (key, shape_law(data, groups, self.n_templates_, random_state=seed,
-                                                              weights=self.template_weights_))
+            # the factor analyser's own seed: the model's integer random_state, else 0 (it is deterministic given it)
+            seed = int(self.random_state) if isinstance(self.random_state, numbers.Integral) else 0
+            law = shape_law(data, groups, self.n_templates_, random_state=seed, weights=self.template_weights_)
+            self._shape_law_cache = (key, law)
         return self._shape_law_cache[1]
 
     def recognize_proba(self, sequences, ended: bool = True) -> np.ndarray:

@@ -220,8 +220,9 @@ def shape_law(data: ShapeData, groups, n_groups: int, random_state=0, variance_k
     spacing = np.gradient(logT) if durations.size > 1 else np.ones(1)
     lp = -0.5 * ((logT[None] - mu_d[:, None]) / sd_d) ** 2 + np.log(spacing)[None]
     lp -= logsumexp(lp, axis=1, keepdims=True)
+    prior = counts / N if weights is None else np.asarray(weights, dtype=float) / np.sum(weights)
     return ShapeLaw(means=means.reshape(n_groups, V, B), U=U.reshape(V, B, q), psi=psi.reshape(V, B),
-                    C=C.reshape(V, B, q), logdet_sigma=logdet_sigma, log_weights=np.log(counts / N if weights is None else np.asarray(weights, float) / np.sum(weights)),
+                    C=C.reshape(V, B, q), logdet_sigma=logdet_sigma, log_weights=np.log(prior),
                     duration_mean=mu_d, duration_sd=sd_d, rho=data.rho.copy(), var=data.var.copy(),
                     durations=durations, log_duration_prior=lp, mean=data.mean.copy(), scale=data.scale.copy())
 

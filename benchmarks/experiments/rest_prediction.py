@@ -1,0 +1,55 @@
+"""An experiment: what the shape law's predicted rest gets wrong (docs/results.md §8).
+
+On the split of ``prefix_recognition.py``, the true labels as the templates (``shape_law`` of the training two
+thirds), each held-out recording is cut at half its frames. Printed: how often the conditional mean of the rest
+(``predict_rest``) is closer (RMS, recorded units) than the template's own shape-law mean, over the whole rest, its
+first quarter and its second half; and the posterior's expected duration against the true one. Run::
+
+    python benchmarks/experiments/rest_prediction.py
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from bench_clustering import load  # noqa: E402
+from template_rule import two_thirds_split  # noqa: E402
+
+
+def main():
+    from balero.learn import shape_law as sl
+
+    seqs, labels = load("demos")
+    train, test = two_thirds_split(len(seqs), 0)
+    law = sl.shape_law(sl.fit_shape_data([seqs[i] for i in train]), labels[train], int(labels.max()) + 1)
+    closer, first, late, ratio = [], [], [], []
+    for i in test:
+        x, k = seqs[i], labels[i]
+        T = len(x)
+        t = T // 2
+        stats = sl.prefix_stats(law, (x[:t] - law.mean) / law.scale)
+        cond = sl.predict_rest(law, stats, T - t, [k])[0]
+        mean = sl.predict_rest(law, sl.initial_stats(law), T, [k])[0][t:]
+        true = x[t:]
+
+        def rms(a, part=slice(None)):
+            return np.sqrt(np.mean((a[part] - true[part]) ** 2))
+
+        quarter, half = slice(0, (T - t) // 4), slice((T - t) // 2, None)
+        closer.append(rms(cond) < rms(mean))
+        first.append(rms(cond, quarter) < rms(mean, quarter))
+        late.append(rms(cond, half) < rms(mean, half))
+        ratio.append(np.exp(sl.template_loglik(law, stats)[1][k]) @ law.durations / T)
+    print(f"{len(test)} held-out recordings, cut at half, under their own style's shape law:")
+    print(f"  the conditional mean is closer than the template's mean for {np.mean(closer):.0%} (first quarter of the "
+          f"rest {np.mean(first):.0%}, second half {np.mean(late):.0%})")
+    q1, med, q3 = np.percentile(ratio, [25, 50, 75])
+    print(f"  expected duration / true duration: median {med:.3f} (quartiles {q1:.3f}, {q3:.3f})")
+
+
+if __name__ == "__main__":
+    main()
