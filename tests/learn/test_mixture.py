@@ -83,6 +83,23 @@ def test_warm_start_steps_never_decrease_the_bound(small_data):
     assert len(model.lower_bounds_) >= 15
 
 
+def test_a_phase_model_with_velocity_columns_warm_starts_on_its_own_grid(small_data):
+    # the warm refit once put its sequences on the phase grid twice (the velocity columns scaled by T - 1 twice)
+    seqs, _ = small_data
+    from balero.learn import LEARNERS
+
+    model = BayesianLGSSMMixture(n_components=2, hidden_dim=2, max_iter=3, mu_refine_iter=0, warm_start=True,
+                                 tol=0.0, random_state=0, **{**LEARNERS["phase"], "phase_frames": 12},
+                                 velocity_columns=[1])
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", mx.ConvergenceWarning)
+        first = model.fit(seqs).lower_bound_
+        second = model.fit(seqs).lower_bound_
+    assert second >= first - 1e-9 * abs(first)
+
+
 def test_second_order_mode_records_every_decrease(small_data):
     seqs, _ = small_data
     model = BayesianLGSSMMixture(
