@@ -17,6 +17,10 @@ modules:
   starting points.
 - :mod:`balero.learn.phase`: phase-indexed templates (the phase grid, each template's duration law).
 - :mod:`balero.learn.persistence`: the on-disk format.
+- :mod:`balero.learn.templates`: templates as groups of components (the merge tree and its cut, docs/math.md §16).
+- Recognition: :mod:`balero.learn.shape_law` (each template's shape law, built from its members, docs/math.md §18)
+  and :mod:`balero.learn.shape_recognizer` (its streaming recogniser, ``model.recognizer()``);
+  :mod:`balero.learn.streaming` (the LGSSMs' own, ``law="lgssm"``, §17).
 
 :data:`LEARNERS` names three settings of the estimator, to compare on the same data: ``"time"`` (the defaults:
 time-indexed, the full likelihood, mu_t = 0 while templates are chosen, then refined free), ``"paper"``
@@ -28,6 +32,7 @@ Example::
     from balero.learn import BayesianLGSSMMixture
     model = BayesianLGSSMMixture(n_components=[20, 30], hidden_dim=35, n_init=2, random_state=0, n_jobs=2)
     labels = model.fit_predict(sequences)          # list of (n_timesteps_i, 14) arrays
+    P = model.recognize_proba(new_recordings)      # (N, n_templates_) under the templates' shape laws
     X, y = model.sample(5, template=0, noise=False, random_state=1)   # (5, template_n_timesteps_[0], 14), your units
     model.save("library.npz"); same = BayesianLGSSMMixture.load("library.npz")
 """
