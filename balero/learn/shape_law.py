@@ -335,12 +335,12 @@ def candidate_loglik(law: ShapeLaw, stats: PrefixStats, with_weights: bool = Fal
     n_c = G.shape[0]
     r = stats.r / s[None, :, None]  # (C, V, B)
     yy = float(np.sum(stats.yy / s))
-    m = law.means
+    # the templates are the last axis throughout: each (candidate, column) block is then one small matrix product
+    mT = np.moveaxis(law.means, 0, -1)  # (V, B, K)
     # the data's misfit at the prior mean: (y~ - Phi~ m)^T S^-1 (y~ - Phi~ m), and e = Phi~^T S^-1 (y~ - Phi~ m)
-    Gm = (G[None] @ m[:, None, :, :, None])[..., 0]  # (K, C, V, B)
-    e = r[None] - Gm
-    misfit = yy - 2.0 * r.reshape(n_c, V * B) @ m.reshape(K, V * B).T  # (C, K)
-    misfit = misfit.T + np.sum(m[:, None] * Gm, axis=(2, 3))
+    Gm = G @ mT[None]  # (C, V, B, K)
+    e = (r[..., None] - Gm).reshape(n_c, V * B, K)
+    misfit = yy - 2.0 * r.reshape(n_c, V * B) @ mT.reshape(V * B, K) + np.sum(mT[None] * Gm, axis=(1, 2))  # (C, K)
     # P = Sigma^-1 + G = A - C C^T with A = Psi^-1 + G block diagonal per column
     A = G.copy()
     diag = np.arange(B)
@@ -355,14 +355,13 @@ def candidate_loglik(law: ShapeLaw, stats: PrefixStats, with_weights: bool = Fal
     LS = np.linalg.cholesky(S)
     logdet_P = logdet_A + 2.0 * np.sum(np.log(np.diagonal(LS, axis1=-2, axis2=-1)), axis=1)
     # P^-1 e = A^-1 e + A^-1 C S^-1 C^T A^-1 e
-    Ainv_e = (Ainv[None] @ e[..., None])[..., 0].reshape(K, n_c, V * B)  # (K, C, V B)
-    Ct = Ainv_e @ Cf  # (K, C, q)
-    corr = (Ct[..., None, :] @ np.linalg.inv(S)[None])[..., 0, :]  # (K, C, q): S^-1 C^T A^-1 e (S symmetric)
-    Pinv_e = Ainv_e + (AinvC[None] @ corr[..., None])[..., 0]
-    quad = misfit - np.sum(e.reshape(K, n_c, V * B) * Pinv_e, axis=2)
-    ll = const - 0.5 * (law.logdet_sigma + logdet_P[None] + quad)
+    Ainv_e = (Ainv @ e.reshape(n_c, V, B, K)).reshape(n_c, V * B, K)
+    corr = np.linalg.inv(S) @ (Cf.T[None] @ Ainv_e)  # (C, q, K)
+    Pinv_e = Ainv_e + AinvC @ corr  # (C, V B, K)
+    quad = misfit - np.sum(e * Pinv_e, axis=1)
+    ll = (const - 0.5 * (law.logdet_sigma + logdet_P[:, None] + quad)).T  # (K, C)
     if with_weights:
-        return ll, m[:, None] + Pinv_e.reshape(K, n_c, V, B)
+        return ll, law.means[:, None] + np.moveaxis(Pinv_e, -1, 0).reshape(K, n_c, V, B)
     return ll
 
 
