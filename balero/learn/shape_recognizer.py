@@ -43,8 +43,7 @@ class ShapeRecognizer(TemplateRecognizer):
         self.template_of = np.arange(self.n_templates)
         self.obs_dim = self.law.obs_dim
         self._log_weights = self.law.log_weights
-        self._grid = None
-        self._training_length = np.inf  # no mu_t to run out of
+        self._training_length = np.inf  # no mu_t to run out of: the base's update never warns
         self.reset()
 
     @property
@@ -87,19 +86,6 @@ class ShapeRecognizer(TemplateRecognizer):
         from balero.learn.settings import as_int
 
         return sl.predict_rest(self.law, state, as_int("n_frames", n_frames, 0), components)
-
-    def update(self, frame, posterior: bool = True):
-        """Take one recorded frame (V,) and return the posterior over templates after it (None with
-        ``posterior=False``: the frame's statistics are added, O(C V B^2), and the weights are integrated out only
-        when a posterior or a prediction is asked for).
-
-        Raises:
-            ValueError: on a frame of the wrong size or with a NaN or infinite value (the stream is unchanged).
-        """
-        y = self.check_frame(frame)
-        self._state = self.advance(self._state, y)
-        self._frames.append(y)
-        return self.template_posterior() if posterior else None
 
     def finish(self) -> np.ndarray:
         """(n_templates,) the posterior once the movement is known to have ended after the frames seen: its

@@ -455,7 +455,8 @@ class TemplateRecognizer:
                                        durations)
             self._velocity_index = model._velocity_index(self.obs_dim)
         self._bank = filter_bank(model.predictive_posterior(), model.hyper_, n_steps, model.steady_state_tol)
-        self._training_length = T_mu
+        # frames after which mu_t = 0 (a time-indexed model warns once past it; a phase model never runs out)
+        self._training_length = T_mu if self._phase_frames is None else np.inf
         self.reset()
 
     # -- the pure interface --------------------------------------------------------------------------------------
@@ -631,7 +632,7 @@ class TemplateRecognizer:
             ValueError: on a frame of the wrong size or with a NaN or infinite value (the stream is unchanged).
         """
         y = self.check_frame(frame)
-        if self._grid is None and self._state.t >= self._training_length and not self._warned:
+        if self._state.t >= self._training_length and not self._warned:
             warnings.warn(f"the movement is longer than the training length ({self._training_length} frames): "
                           "mu_t = 0 beyond it", UserWarning, stacklevel=2)
             self._warned = True

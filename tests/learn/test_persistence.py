@@ -249,6 +249,10 @@ def _rewrite(path, edit):
     (lambda a: a["post.B"].flat.__setitem__(0, np.nan), "array 'post.B' holds NaN or infinity"),
     (lambda a: a.update({"scale_": a["scale_"].astype(complex)}), "'scale_' has dtype complex128, not numbers"),
     (lambda a: a.pop("post.kappa"), "array 'post.kappa'"),
+    (lambda a: a["shape_rho"].__setitem__(0, 1.5), "AR\\(1\\) coefficient outside"),
+    (lambda a: a["shape_scale"].__setitem__(0, 0.0), "scale or variance <= 0"),
+    (lambda a: a.update({"shape_weights": a["shape_weights"][1:]}), "shape data's arrays do not match"),
+    (lambda a: a.pop("shape_var"), "array 'shape_var'"),
 ])
 def test_arrays_that_disagree_with_each_other_are_refused_naming_the_field(tmp_path, model_and_data, edit, message):
     model, _ = model_and_data
@@ -279,21 +283,6 @@ def test_a_member_of_python_objects_is_refused_without_pickle_advice(tmp_path, m
     with pytest.raises(ValueError) as info:
         BayesianLGSSMMixture.load(path)
     assert str(info.value).startswith(str(path)) and "pickle" not in str(info.value)
-
-
-@pytest.mark.parametrize("edit, message", [
-    (lambda a: a["shape_rho"].__setitem__(0, 1.5), "AR\\(1\\) coefficient outside"),
-    (lambda a: a["shape_scale"].__setitem__(0, 0.0), "scale or variance <= 0"),
-    (lambda a: a.update({"shape_weights": a["shape_weights"][1:]}), "do not match"),
-    (lambda a: a.pop("shape_var"), "array 'shape_var'"),
-])
-def test_corrupt_shape_data_is_refused_naming_it(tmp_path, model_and_data, edit, message):
-    model, _ = model_and_data
-    path = tmp_path / "m.npz"
-    model.save(path)
-    _rewrite(path, edit)
-    with pytest.raises(ValueError, match=message):
-        BayesianLGSSMMixture.load(path)
 
 
 def test_a_version_4_file_loads_without_shape_data_and_recognises_by_its_lgssms(tmp_path, model_and_data):
