@@ -3,7 +3,8 @@
 On the split of ``prefix_recognition.py``, the true labels as the templates (``shape_law`` of the training two
 thirds), each held-out recording is cut at half its frames. Printed: how often the conditional mean of the rest
 (``predict_rest``) is closer (RMS, recorded units) than the template's own shape-law mean, over the whole rest, its
-first quarter and its second half; and the posterior's expected duration against the true one. Run::
+first quarter and its second half; and the posterior's expected duration against the true one. It first prints the
+law's residual autocorrelation and duration spread (docs/math.md §18.1). Run::
 
     python benchmarks/experiments/rest_prediction.py
 """
@@ -44,6 +45,9 @@ def main():
         first.append(rms(cond, quarter) < rms(mean, quarter))
         late.append(rms(cond, half) < rms(mean, half))
         ratio.append(np.exp(sl.template_loglik(law, stats)[1][k]) @ law.durations / T)
+    spacing = np.median(np.diff(np.log(law.durations)))
+    print(f"the law: the residuals' lag-1 autocorrelation per column {law.rho.min():.2f}-{law.rho.max():.2f}; log "
+          f"duration spread within a style {law.duration_sd:.3f}, candidates {spacing:.3f} apart in log duration")
     print(f"{len(test)} held-out recordings, cut at half, under their own style's shape law:")
     print(f"  the conditional mean is closer than the template's mean for {np.mean(closer):.0%} (first quarter of the "
           f"rest {np.mean(first):.0%}, second half {np.mean(late):.0%})")
