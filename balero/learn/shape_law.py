@@ -423,10 +423,32 @@ def ended_loglik(law: ShapeLaw, Z: np.ndarray) -> np.ndarray:
     return candidate_loglik(law, stats)[:, 0] + lp - 0.5 * np.log(2 * np.pi)
 
 
-def predict_rest(law: ShapeLaw, stats: PrefixStats, n_frames: int, templates=None) -> np.ndarray:
+COARSENING = 3.0
+"""alpha of the predicted rest's coarsened posterior: a prefix of t frames weighs as its likelihood raised to
+alpha / (alpha + t), about alpha independent frames however long it is (docs/math.md §18.4); chosen by
+leave-one-data-set-out on four data sets (``benchmarks/rest_coarsening.py``, recomputed by
+``tests/learn/test_shape_law.py``)."""
+
+
+def coarsened(law: ShapeLaw, t: int, coarsening: float | None = COARSENING) -> ShapeLaw:
+    """The law whose likelihood of a prefix of t frames is ``law``'s raised to beta = alpha / (alpha + t): the
+    residual's innovations widened by 1 / beta (the statistics of a prefix do not depend on them). ``coarsening``
+    None (or t = 0) returns ``law``."""
+    if coarsening is None or t == 0:
+        return law
+    alpha = float(coarsening)
+    if not alpha > 0:
+        raise ValueError(f"coarsening must be positive (or None for the exact posterior), got {coarsening!r}")
+    return law._replace(var=law.var * (alpha + t) / alpha)
+
+
+def predict_rest(law: ShapeLaw, stats: PrefixStats, n_frames: int, templates=None,
+                 coarsening: float | None = COARSENING) -> np.ndarray:
     """(k, n_frames, V) E[y_t .. y_t+n-1 | y_0..t-1, k] in recorded units (docs/math.md §18.4): under each
     candidate duration the posterior mean movement plus the last residual decaying by the AR(1), mixed by
-    q(T_c | y, k)."""
+    q(T_c | y, k). The weights' and the duration's posterior are the coarsened ones (:func:`coarsened`, alpha
+    :data:`COARSENING`); ``coarsening=None`` gives the model's exact conditional mean."""
+    law = coarsened(law, stats.t, coarsening)
     idx = np.arange(law.n_templates) if templates is None else np.asarray(templates, dtype=np.int64)
     V = law.obs_dim
     n_frames = int(n_frames)

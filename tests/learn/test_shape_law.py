@@ -62,18 +62,45 @@ def test_candidate_evidence_and_weights_equal_the_dense_gaussian(t):
             np.testing.assert_allclose(w[k, c].ravel(), post, rtol=1e-7, atol=1e-8)
 
 
-def test_the_predicted_rest_is_the_dense_conditional_mean():
+@pytest.mark.parametrize("coarsening", [None, 0.5, sl.COARSENING])
+def test_the_predicted_rest_is_the_dense_conditional_mean(coarsening):
     law, rng = small_law(n_durations=[10.0])
     t, n = 4, 8  # frames 4..11: past the candidate's end at frame 9, the last posture held
     Y = rng.standard_normal((t, 2))
-    rest = sl.predict_rest(law, sl.prefix_stats(law, Y), n)
-    mean, cov, _, _ = dense(law, 10.0, t + n)
+    rest = sl.predict_rest(law, sl.prefix_stats(law, Y), n, coarsening=coarsening)
+    # the coarsened posterior: the prefix's likelihood raised to beta = alpha / (alpha + t), i.e. a Gaussian whose
+    # residual covariance is divided by beta (the residual's AR(1) correlation, and so its decay, unchanged)
+    beta = 1.0 if coarsening is None else coarsening / (coarsening + t)
+    mean, cov, _, _ = dense(law._replace(var=law.var / beta), 10.0, t + n)
     past = np.concatenate([np.arange(t) + v * (t + n) for v in range(2)])
     future = np.concatenate([np.arange(t, t + n) + v * (t + n) for v in range(2)])
     for k in range(3):
         cond = mean[k][future] + cov[np.ix_(future, past)] @ np.linalg.solve(cov[np.ix_(past, past)],
                                                                               Y.T.ravel() - mean[k][past])
         np.testing.assert_allclose(rest[k], cond.reshape(2, n).T, rtol=1e-7, atol=1e-9)
+
+
+def test_coarsening_moves_the_rest_from_the_exact_conditional_mean_towards_the_template_mean():
+    law, rng = small_law(n_durations=[10.0])
+    stats = sl.prefix_stats(law, 3.0 + rng.standard_normal((4, 2)))  # a prefix far from every template's mean
+    prior = sl.predict_rest(law, sl.initial_stats(law), 12)[:, 4:]
+    exact = sl.predict_rest(law, stats, 8, coarsening=None)
+    gaps = [np.abs(sl.predict_rest(law, stats, 8, coarsening=a) - prior).max() for a in (1e-6, 1.0, 1e6)]
+    assert gaps[0] < gaps[1] < gaps[2]  # alpha -> 0: the prior mean but for the last residual's decay
+    np.testing.assert_allclose(sl.predict_rest(law, stats, 8, coarsening=1e9), exact, atol=1e-6)
+    with pytest.raises(ValueError, match="coarsening must be positive"):
+        sl.predict_rest(law, stats, 8, coarsening=0.0)
+
+
+def test_the_shipped_coarsening_is_the_one_the_stated_procedure_chooses():
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "benchmarks"))
+    from rest_coarsening import choose, load_measurements
+
+    alphas, table = load_measurements()
+    assert choose(alphas, table, list(table)) == sl.COARSENING
 
 
 def test_adding_frames_one_by_one_gives_the_batch_statistics():
