@@ -320,49 +320,157 @@ def column_grams(law: ShapeLaw, stats: PrefixStats) -> np.ndarray:
 # -- the evidence and the posterior of the weights --------------------------------------------------------------
 
 
-def candidate_loglik(law: ShapeLaw, stats: PrefixStats, with_weights: bool = False, candidates=None):
-    """(K, C) log p(y_0..t-1 | T_c, k), the weights integrated out (docs/math.md §18.3); with ``with_weights``
-    also (K, C, V, B) E[w | y, T_c, k]. ``candidates`` (indices) restricts the columns to those candidates."""
-    K, V, B = law.means.shape
+class PriorFactors(NamedTuple):
+    """What the evidence of a prefix needs of A = Psi^-1 + G (per candidate and column, B x B) and of the data at
+    the prior mean (docs/math.md §18.3, §18.5), for c candidates: either assembled from a prefix's statistics
+    (:func:`prior_factors`) or kept up to date frame by frame (:class:`RunningEvidence`).
+
+    Attributes:
+        Ainv: (c, V, B, B) A^-1.
+        logdet_A: (c,) log |A| summed over the columns.
+        CtAinvC: (c, q, q) C^T A^-1 C, summed over the columns.
+        Gm: (c, V, B, K) G m_k, every template's mean.
+        r: (c, V, B) Phi~^T S^-1 y~.
+        yy: y~^T S^-1 y~ (a float).
+    """
+
+    Ainv: np.ndarray
+    logdet_A: np.ndarray
+    CtAinvC: np.ndarray
+    Gm: np.ndarray
+    r: np.ndarray
+    yy: float
+
+
+def _innovation_variance(law: ShapeLaw) -> np.ndarray:
+    return law.var * (1.0 - law.rho ** 2)  # (V,)
+
+
+def prior_factors(law: ShapeLaw, stats: PrefixStats, candidates=None) -> PriorFactors:
+    """The :class:`PriorFactors` of a prefix's statistics, for ``candidates`` (indices; default all)."""
     if candidates is not None:
         idx = np.asarray(candidates)
         stats = stats._replace(g0=stats.g0[idx], s00=stats.s00[idx], s01=stats.s01[idx], s11=stats.s11[idx],
                                r=stats.r[idx])
-    s = law.var * (1.0 - law.rho ** 2)  # (V,) the innovations' variance
-    t = stats.t
-    const = -0.5 * t * np.sum(np.log(2.0 * np.pi * s)) + (0.5 * np.sum(np.log(1.0 - law.rho ** 2)) if t else 0.0)
+    s = _innovation_variance(law)
     G = column_grams(law, stats) / s[None, :, None, None]  # (C, V, B, B)
-    n_c = G.shape[0]
-    r = stats.r / s[None, :, None]  # (C, V, B)
-    yy = float(np.sum(stats.yy / s))
-    # the templates are the last axis throughout: each (candidate, column) block is then one small matrix product
-    mT = np.moveaxis(law.means, 0, -1)  # (V, B, K)
-    # the data's misfit at the prior mean: (y~ - Phi~ m)^T S^-1 (y~ - Phi~ m), and e = Phi~^T S^-1 (y~ - Phi~ m)
-    Gm = G @ mT[None]  # (C, V, B, K)
-    e = (r[..., None] - Gm).reshape(n_c, V * B, K)
-    misfit = yy - 2.0 * r.reshape(n_c, V * B) @ mT.reshape(V * B, K) + np.sum(mT[None] * Gm, axis=(1, 2))  # (C, K)
-    # P = Sigma^-1 + G = A - C C^T with A = Psi^-1 + G block diagonal per column
     A = G.copy()
-    diag = np.arange(B)
+    diag = np.arange(law.n_basis)
     A[:, :, diag, diag] += 1.0 / law.psi[None]
     LA = np.linalg.cholesky(A)  # (C, V, B, B); raises on a non-positive-definite block
     logdet_A = 2.0 * np.sum(np.log(np.diagonal(LA, axis1=-2, axis2=-1)), axis=(1, 2))  # (C,)
     Ainv = np.linalg.inv(A)  # small blocks (B x B), batched
     q = law.C.shape[2]
-    AinvC = (Ainv @ law.C[None]).reshape(n_c, V * B, q)  # (C, V B, q)
+    CtAinvC = np.einsum("vbd,cvbe->cde", law.C, (Ainv @ law.C[None]).reshape(-1, law.obs_dim, law.n_basis, q))
+    return PriorFactors(Ainv=Ainv, logdet_A=logdet_A, CtAinvC=CtAinvC,
+                        Gm=G @ np.moveaxis(law.means, 0, -1)[None], r=stats.r / s[None, :, None],
+                        yy=float(np.sum(stats.yy / s)))
+
+
+def candidate_loglik(law: ShapeLaw, stats: PrefixStats, with_weights: bool = False, candidates=None):
+    """(K, C) log p(y_0..t-1 | T_c, k), the weights integrated out (docs/math.md §18.3); with ``with_weights``
+    also (K, C, V, B) E[w | y, T_c, k]. ``candidates`` (indices) restricts the columns to those candidates."""
+    return evidence(law, stats.t, prior_factors(law, stats, candidates), with_weights)
+
+
+def evidence(law: ShapeLaw, t: int, f: PriorFactors, with_weights: bool = False):
+    """:func:`candidate_loglik` from the :class:`PriorFactors` ``f`` of a prefix of t frames (its candidates)."""
+    K, V, B = law.means.shape
+    s = _innovation_variance(law)
+    const = -0.5 * t * np.sum(np.log(2.0 * np.pi * s)) + (0.5 * np.sum(np.log(1.0 - law.rho ** 2)) if t else 0.0)
+    n_c = f.r.shape[0]
+    q = law.C.shape[2]
+    # the templates are the last axis throughout: each (candidate, column) block is then one small matrix product
+    mT = np.moveaxis(law.means, 0, -1)  # (V, B, K)
+    # the data's misfit at the prior mean: (y~ - Phi~ m)^T S^-1 (y~ - Phi~ m), and e = Phi~^T S^-1 (y~ - Phi~ m)
+    e = (f.r[..., None] - f.Gm).reshape(n_c, V * B, K)
+    misfit = (f.yy - 2.0 * f.r.reshape(n_c, V * B) @ mT.reshape(V * B, K)
+              + np.sum(mT[None] * f.Gm, axis=(1, 2)))  # (C, K)
+    # P = Sigma^-1 + G = A - C C^T with A = Psi^-1 + G block diagonal per column
     Cf = law.C.reshape(V * B, q)
-    S = np.eye(q)[None] - Cf.T[None] @ AinvC  # (C, q, q) I - C^T A^-1 C
+    S = np.eye(q)[None] - f.CtAinvC  # (C, q, q) I - C^T A^-1 C
     LS = np.linalg.cholesky(S)
-    logdet_P = logdet_A + 2.0 * np.sum(np.log(np.diagonal(LS, axis1=-2, axis2=-1)), axis=1)
-    # P^-1 e = A^-1 e + A^-1 C S^-1 C^T A^-1 e
-    Ainv_e = (Ainv @ e.reshape(n_c, V, B, K)).reshape(n_c, V * B, K)
-    corr = np.linalg.inv(S) @ (Cf.T[None] @ Ainv_e)  # (C, q, K)
-    Pinv_e = Ainv_e + AinvC @ corr  # (C, V B, K)
+    logdet_P = f.logdet_A + 2.0 * np.sum(np.log(np.diagonal(LS, axis1=-2, axis2=-1)), axis=1)
+    # P^-1 e = A^-1 (e + C S^-1 C^T A^-1 e)
+    Ainv_e = (f.Ainv @ e.reshape(n_c, V, B, K)).reshape(n_c, V * B, K)
+    corr = np.linalg.solve(S, Cf.T[None] @ Ainv_e)  # (C, q, K)
+    Pinv_e = Ainv_e + (f.Ainv @ (Cf[None] @ corr).reshape(n_c, V, B, K)).reshape(n_c, V * B, K)  # (C, V B, K)
     quad = misfit - np.sum(e * Pinv_e, axis=1)
     ll = (const - 0.5 * (law.logdet_sigma + logdet_P[:, None] + quad)).T  # (K, C)
     if with_weights:
         return ll, law.means[:, None] + np.moveaxis(Pinv_e, -1, 0).reshape(K, n_c, V, B)
     return ll
+
+
+# -- the evidence kept up to date frame by frame (the streaming recogniser) -------------------------------------
+
+
+class RunningEvidence(NamedTuple):
+    """A prefix's statistics and its :class:`PriorFactors` for every candidate, both kept up to date frame by
+    frame: a frame adds one whitened basis vector per candidate and column to G, a rank-one change of A that the
+    Sherman-Morrison formula and the matrix determinant lemma carry into A^-1 and log |A| (docs/math.md §18.5), so
+    that reading the posterior needs no B x B factorisation.
+
+    Attributes:
+        stats: the :class:`PrefixStats` (what the predicted rest and the batch functions take).
+        factors: the :class:`PriorFactors` of every candidate.
+    """
+
+    stats: PrefixStats
+    factors: PriorFactors
+
+    @property
+    def t(self) -> int:
+        return self.stats.t
+
+
+def initial_evidence(law: ShapeLaw) -> RunningEvidence:
+    """The :class:`RunningEvidence` before any frame: A = Psi^-1."""
+    stats = initial_stats(law)
+    C = law.durations.size
+    K, V, B = law.means.shape
+    Ainv = np.zeros((C, V, B, B))
+    diag = np.arange(B)
+    Ainv[:, :, diag, diag] = law.psi[None]
+    CtPsiC = np.einsum("vbd,vb,vbe->de", law.C, law.psi, law.C)
+    factors = PriorFactors(Ainv=Ainv, logdet_A=np.full(C, -float(np.sum(np.log(law.psi)))),
+                           CtAinvC=np.broadcast_to(CtPsiC, (C,) + CtPsiC.shape).copy(),
+                           Gm=np.zeros((C, V, B, K)), r=np.zeros((C, V, B)), yy=0.0)
+    return RunningEvidence(stats=stats, factors=factors)
+
+
+def add_frame_evidence(law: ShapeLaw, running: RunningEvidence, z: np.ndarray) -> RunningEvidence:
+    """The :class:`RunningEvidence` after one more standardised frame z (V,); ``running`` is not modified."""
+    stats = running.stats
+    new = add_frame(law, stats, z)
+    s = _innovation_variance(law)
+    phi = new.last_phi  # (C, B)
+    if stats.t == 0:  # the Prais-Winsten first frame
+        u = np.sqrt(1.0 - law.rho ** 2)[None, :, None] * phi[:, None, :]
+    else:
+        u = phi[:, None, :] - law.rho[None, :, None] * stats.last_phi[:, None, :]  # (C, V, B)
+    u = u / np.sqrt(s)[None, :, None]
+    f = running.factors
+    # Sherman-Morrison per candidate and column: (A + u u^T)^-1 = A^-1 - A^-1 u u^T A^-1 / (1 + u^T A^-1 u)
+    Au = (f.Ainv @ u[..., None])[..., 0]  # (C, V, B); A is symmetric
+    denom = 1.0 + np.sum(u * Au, axis=-1)  # (C, V)
+    k = Au / denom[..., None]
+    # each update one new array (two temporaries of this size cost several times more here)
+    Ainv = np.multiply(k[..., :, None], Au[..., None, :])
+    np.subtract(f.Ainv, Ainv, out=Ainv)
+    uC = np.swapaxes(np.swapaxes(Au, 0, 1) @ law.C, 0, 1)  # (C, V, q) u^T A^-1 C
+    CtAinvC = f.CtAinvC - np.swapaxes(uC / denom[..., None], 1, 2) @ uC
+    um = np.swapaxes(np.swapaxes(u, 0, 1) @ np.moveaxis(law.means, 0, -1), 0, 1)  # (C, V, K) u^T m_k
+    Gm = np.multiply(u[..., None], um[:, :, None, :])
+    np.add(f.Gm, Gm, out=Gm)
+    factors = PriorFactors(Ainv=Ainv, logdet_A=f.logdet_A + np.sum(np.log(denom), axis=1), CtAinvC=CtAinvC,
+                           Gm=Gm, r=new.r / s[None, :, None], yy=float(np.sum(new.yy / s)))
+    return RunningEvidence(stats=new, factors=factors)
+
+
+def _take_factors(f: PriorFactors, idx) -> PriorFactors:
+    return f._replace(Ainv=f.Ainv[idx], logdet_A=f.logdet_A[idx], CtAinvC=f.CtAinvC[idx], Gm=f.Gm[idx],
+                      r=f.r[idx])
 
 
 def alive(law: ShapeLaw, t: int, durations=None) -> np.ndarray:
@@ -390,9 +498,13 @@ def live_candidates(law: ShapeLaw, t: int) -> np.ndarray:
 
 def _joint(law: ShapeLaw, stats: PrefixStats, with_weights: bool = False):
     """(K, C) log p(y, T_c | k) with -inf for candidates not scored, and optionally the weights' posterior means
-    of the scored ones (K, c, V, B) with their indices."""
+    of the scored ones (K, c, V, B) with their indices. ``stats``: a :class:`PrefixStats` or a
+    :class:`RunningEvidence` (of this law)."""
     idx = live_candidates(law, stats.t)
-    out = candidate_loglik(law, stats, with_weights, candidates=idx)
+    if isinstance(stats, RunningEvidence):
+        out = evidence(law, stats.t, _take_factors(stats.factors, idx), with_weights)
+    else:
+        out = candidate_loglik(law, stats, with_weights, candidates=idx)
     ll, w = out if with_weights else (out, None)
     joint = np.full(law.log_duration_prior.shape, -np.inf)
     joint[:, idx] = ll + law.log_duration_prior[:, idx]
@@ -401,7 +513,8 @@ def _joint(law: ShapeLaw, stats: PrefixStats, with_weights: bool = False):
 
 def template_loglik(law: ShapeLaw, stats: PrefixStats) -> tuple[np.ndarray, np.ndarray]:
     """((K,) log p(y_0..t-1, T >= t | k), (K, C) log q(T_c | y, k)) for a movement in progress (docs/math.md
-    §18.3); before any frame (0, the duration prior)."""
+    §18.3); before any frame (0, the duration prior). ``stats``: a :class:`PrefixStats` or a
+    :class:`RunningEvidence`."""
     if stats.t == 0:
         return np.zeros(law.n_templates), law.log_duration_prior.copy()
     joint, _, _ = _joint(law, stats)
@@ -448,6 +561,8 @@ def predict_rest(law: ShapeLaw, stats: PrefixStats, n_frames: int, templates=Non
     candidate duration the posterior mean movement plus the last residual decaying by the AR(1), mixed by
     q(T_c | y, k). The weights' and the duration's posterior are the coarsened ones (:func:`coarsened`, alpha
     :data:`COARSENING`); ``coarsening=None`` gives the model's exact conditional mean."""
+    if isinstance(stats, RunningEvidence):  # its factors are the exact law's; the coarsened one reassembles them
+        stats = stats.stats
     law = coarsened(law, stats.t, coarsening)
     idx = np.arange(law.n_templates) if templates is None else np.asarray(templates, dtype=np.int64)
     V = law.obs_dim

@@ -5,9 +5,10 @@ calls, and the stream of the object), so :class:`~balero.sim.recognizer_system.T
 ``balero recognize`` use either. Under the shape law a template is its own "component": ``template_of`` is the
 identity.
 
-One frame adds its whitened basis products to the statistics of every candidate duration
-(:func:`~balero.learn.shape_law.add_frame`, O(C V B^2)); the posterior and the predicted rest integrate the
-weights out when asked (O(C V B^3 + K C V B q)).
+One frame adds its whitened basis vector to the statistics of every candidate duration and carries the rank-one
+change into A^-1 and log |A| (:func:`~balero.learn.shape_law.add_frame_evidence`, O(C V B (B + q + K))); the
+posterior integrates the weights out when asked without a B x B factorisation (O(C V B (B K + q K) + C V B q^2 +
+C q^3)); the predicted rest, under the coarsened posterior, reassembles its factors from the statistics.
 """
 
 from __future__ import annotations
@@ -56,10 +57,10 @@ class ShapeRecognizer(TemplateRecognizer):
         """(C,) the candidate durations (frames)."""
         return self.law.durations.copy()
 
-    def initial_state(self) -> sl.PrefixStats:
-        return sl.initial_stats(self.law)
+    def initial_state(self) -> sl.RunningEvidence:
+        return sl.initial_evidence(self.law)
 
-    def advance(self, state: sl.PrefixStats, frame) -> sl.PrefixStats:
+    def advance(self, state: sl.RunningEvidence, frame) -> sl.RunningEvidence:
         """The state after one more recorded frame (V,), in recorded units; ``state`` is not modified."""
         y = self.check_frame(frame)
         with np.errstate(over="ignore"):
@@ -67,7 +68,7 @@ class ShapeRecognizer(TemplateRecognizer):
         if not np.all(np.isfinite(z)):
             raise ValueError(f"frame overflows once standardised with the fitted mean and scale (column "
                              f"{int(np.nonzero(~np.isfinite(z))[0][0])})")
-        return sl.add_frame(self.law, state, z)
+        return sl.add_frame_evidence(self.law, state, z)
 
     def component_loglik_of(self, state) -> np.ndarray:
         """(n_templates,) log p(frames seen, T >= t | template), the weights and the duration integrated out."""

@@ -114,6 +114,24 @@ def test_adding_frames_one_by_one_gives_the_batch_statistics():
         np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12)
 
 
+def test_the_streamed_factors_and_evidence_equal_the_batch_after_hundreds_of_frames():
+    law, rng = small_law(n_durations=[60.0, 250.0, 400.0])
+    Y = np.cumsum(0.3 * rng.standard_normal((300, 2)), axis=0)  # a smooth, wandering movement
+    running = sl.initial_evidence(law)
+    for y in Y:
+        running = sl.add_frame_evidence(law, running, y)
+    batch = sl.prior_factors(law, running.stats)
+    for name, a, b in zip(batch._fields, running.factors, batch):
+        np.testing.assert_allclose(a, b, rtol=1e-9, atol=1e-9 * np.max(np.abs(b)), err_msg=name)
+    ll, log_q = sl.template_loglik(law, running)
+    ll_batch, log_q_batch = sl.template_loglik(law, sl.prefix_stats(law, Y))
+    np.testing.assert_allclose(ll, ll_batch, rtol=1e-9)  # ~1e3 nats: the rounding of 300 updates, alike for all k
+    np.testing.assert_allclose(sl.posterior(law, ll), sl.posterior(law, ll_batch), atol=1e-10)
+    np.testing.assert_allclose(np.exp(log_q), np.exp(log_q_batch), atol=1e-10)
+    for a, b in zip(running.stats, sl.prefix_stats(law, Y)):
+        np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-10)
+
+
 def test_a_movement_in_progress_keeps_only_the_durations_it_can_still_have():
     law, rng = small_law(n_durations=[5.0, 9.0, 12.0])
     stats = sl.prefix_stats(law, rng.standard_normal((8, 2)))
