@@ -11,7 +11,9 @@ number of components that survive is printed; it starts from more components unt
 - the same update for a phase-indexed model (its own short fit, 48 candidate durations);
 - one ``predict_rest(100)`` under every template;
 - for the time-indexed model's templates under their shape laws (``law="shape"``, docs/math.md §18): a frame's
-  statistics alone (``update(frame, posterior=False)``), the posterior when it is read, and ``predict_rest(100)``.
+  statistics and factors alone (``update(frame, posterior=False)``), the posterior when it is read, the same
+  posterior assembled from the prefix's statistics (the batch path; the ratio of the two, measured side by side),
+  and ``predict_rest(100)``.
 
 Usage: ``python benchmarks/bench_recognizer.py [--fit-iterations 3] [--recordings 4]``.
 """
@@ -90,7 +92,9 @@ def main(argv=None):
     # the templates' shape laws (docs/math.md §18): a frame's statistics, then the posterior when it is read
     rec = model.recognizer(law="shape")
     law = rec.law
-    frame_t, post_t = [], []
+    from balero.learn import shape_law as sl
+
+    frame_t, post_t, batch_t = [], [], []
     for x in seqs[: args.recordings]:
         rec.reset()
         for n, y in enumerate(x):
@@ -101,6 +105,9 @@ def main(argv=None):
                 t0 = time.perf_counter()
                 rec.template_posterior()
                 post_t.append(time.perf_counter() - t0)
+                t0 = time.perf_counter()  # the same posterior assembled from the prefix's statistics alone
+                sl.posterior(law, sl.template_loglik(law, rec.state.stats)[0])
+                batch_t.append(time.perf_counter() - t0)
     med_f, med_p = float(np.median(frame_t)), float(np.median(post_t))
     print(f"shape laws of the {law.n_templates} templates: B = {law.n_basis} bases, q = {law.U.shape[2]} factors, "
           f"{law.durations.size} candidate durations")
@@ -109,6 +116,9 @@ def main(argv=None):
     print(f"  template_posterior(): median {1e3 * med_p:.1f} ms, 95th percentile {1e3 * np.percentile(post_t, 95):.1f}"
           f" ms over {len(post_t)} reads (every tenth frame); read at every frame the two cost "
           f"{1e3 * (med_f + med_p):.1f} ms ({1.0 / (med_f + med_p):.0f} frames/s)")
+    med_b = float(np.median(batch_t))
+    print(f"  the same posterior assembled from the prefix's statistics (the batch path, O(C V B^3) a read): median "
+          f"{1e3 * med_b:.1f} ms, {med_b / med_p:.1f}x the streamed read")
     t0 = time.perf_counter()
     rec.predict_rest(100)
     print(f"  predict_rest(100) under all {rec.n_templates} templates: {1e3 * (time.perf_counter() - t0):.1f} ms")

@@ -391,13 +391,14 @@ def evidence(law: ShapeLaw, t: int, f: PriorFactors, with_weights: bool = False)
     S = np.eye(q)[None] - f.CtAinvC  # (C, q, q) I - C^T A^-1 C
     LS = np.linalg.cholesky(S)
     logdet_P = f.logdet_A + 2.0 * np.sum(np.log(np.diagonal(LS, axis1=-2, axis2=-1)), axis=1)
-    # P^-1 e = A^-1 (e + C S^-1 C^T A^-1 e)
+    # P^-1 e = A^-1 (e + C S^-1 x) with x = C^T A^-1 e, so e^T P^-1 e = e^T A^-1 e + x^T S^-1 x
     Ainv_e = (f.Ainv @ e.reshape(n_c, V, B, K)).reshape(n_c, V * B, K)
-    corr = np.linalg.solve(S, Cf.T[None] @ Ainv_e)  # (C, q, K)
-    Pinv_e = Ainv_e + (f.Ainv @ (Cf[None] @ corr).reshape(n_c, V, B, K)).reshape(n_c, V * B, K)  # (C, V B, K)
-    quad = misfit - np.sum(e * Pinv_e, axis=1)
+    x = Cf.T[None] @ Ainv_e  # (C, q, K)
+    corr = np.linalg.solve(S, x)
+    quad = misfit - np.sum(e * Ainv_e, axis=1) - np.sum(x * corr, axis=1)
     ll = (const - 0.5 * (law.logdet_sigma + logdet_P[:, None] + quad)).T  # (K, C)
     if with_weights:
+        Pinv_e = Ainv_e + (f.Ainv @ (Cf[None] @ corr).reshape(n_c, V, B, K)).reshape(n_c, V * B, K)  # (C, V B, K)
         return ll, law.means[:, None] + np.moveaxis(Pinv_e, -1, 0).reshape(K, n_c, V, B)
     return ll
 

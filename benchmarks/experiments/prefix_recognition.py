@@ -11,7 +11,8 @@ majority style is the recording's style. Run::
     python benchmarks/experiments/prefix_recognition.py --max-iter 40 --mu-refine-iter 20   # the quick study's
     python benchmarks/experiments/prefix_recognition.py --hidden-dim 8                      # a smaller H
     python benchmarks/experiments/prefix_recognition.py --from-labels                       # one LGSSM per style
-    python benchmarks/experiments/prefix_recognition.py --model saved.npz     # a model fitted on the split's two thirds
+    python benchmarks/experiments/prefix_recognition.py --save MODEL         # the defaults' fit, saved
+    python benchmarks/experiments/prefix_recognition.py --model MODEL        # a model fitted on the split's two thirds
 
 Besides the LGSSMs' ``predict``, it prints recognition under the templates' shape laws (``recognize_proba``,
 docs/math.md §18), from the whole recording and, the duration unknown, from each prefix.
@@ -44,6 +45,8 @@ def main(argv=None):
                         "recordings' labels and held there throughout (templates = components)")
     parser.add_argument("--model", help="a model saved by BayesianLGSSMMixture.save, fitted on this split's training "
                         "part (skips the fit)")
+    parser.add_argument("--save", help="save the fitted model here (BayesianLGSSMMixture.save), for --model and "
+                        "streaming_recognition.py --model")
     parser.add_argument("--templates", type=int, default=None,
                         help="re-cut the model's merge tree into this many templates before scoring (default: its cut)")
     parser.add_argument("--learner", default="time", help="one of balero.learn.LEARNERS; a phase-indexed one scores "
@@ -74,6 +77,8 @@ def main(argv=None):
             warnings.simplefilter("ignore")
             model = BayesianLGSSMMixture(random_state=args.seed, **{**LEARNERS[args.learner], **start, **rounds}).fit(
                 [seqs[i] for i in train])
+        if args.save:
+            model.save(args.save)
     if args.templates is not None:
         model.recut(args.templates)
 
