@@ -8,10 +8,15 @@ and seconds. The data sets:
   frames, 4 activities: standing, walking, running, badminton). Real human movement recorded by others.
 - ``gunpoint``: sktime's GunPoint (200 recordings of an actor's hand x-position, 1-D, 150 frames, 2 movements:
   drawing a replica gun from a holster and pointing, or pointing without it). Real human movement.
+- ``watch``: seglearn's smartwatch recordings of shoulder physiotherapy (Burns et al. 2018: 140 recordings of a
+  wrist-worn accelerometer and gyroscope, 6-D, 7 exercises: pendulum, abduction, forward elevation, internal and
+  external rotation, trapezius extension, upright row; 10 subjects), averaged from 50 Hz to 10 Hz
+  (``WATCH_DECIMATION``). Real human movement recorded by others, none of balero's constants chosen on it: a
+  movement set the benchmark did not have (the file ships in the seglearn wheel, the ``bench`` extra).
 - ``japanese_vowels``: sktime's JapaneseVowels (640 utterances, 12-D LPC cepstra, 7-29 frames, 9 speakers). Not a
   movement: it is here as a numerical stress test (hundreds of sequences of a few frames).
 
-All four ship inside the sktime wheel (no download). The peers:
+Every set ships inside a wheel (no download). ``--datasets`` defaults to the first four; ``watch`` is run by name. The peers:
 
 - ``kmeans(K)``: k-means told the true K on each sequence resampled to 100 frames, standardised per column,
   flattened (3 seeds, the median ARI reported).
@@ -72,6 +77,26 @@ def _sktime(name):
     return seqs, labels
 
 
+WATCH_DECIMATION = 5
+"""The smartwatch recordings' 50 Hz averaged over blocks of 5 frames (10 Hz, 189-523 frames): the same input for
+every method, within the 10-500 frames balero's defaults are for."""
+
+
+def _watch():
+    """seglearn's smartwatch physiotherapy recordings: 140, 6-D, 7 exercises (the file ships in the seglearn wheel,
+    which is not imported: its loader is this file's ``np.load``)."""
+    import importlib.util
+    from pathlib import Path
+
+    spec = importlib.util.find_spec("seglearn")
+    if spec is None:
+        raise ModuleNotFoundError("the watch data set ships in seglearn: pip install -e '.[bench]'")
+    data = np.load(Path(spec.submodule_search_locations[0]) / "data" / "watch_dataset.npy", allow_pickle=True).item()
+    n = WATCH_DECIMATION
+    seqs = [np.asarray(x, dtype=float)[: len(x) // n * n].reshape(len(x) // n, n, -1).mean(axis=1) for x in data["X"]]
+    return seqs, np.asarray(data["y"], dtype=np.int64)
+
+
 def load(name):
     """(list of (T_i, D) arrays, (N,) integer labels) of a data set."""
     if name == "demos":
@@ -79,6 +104,8 @@ def load(name):
 
         data = demos.load_default()
         return list(data.sequences), np.asarray(data.labels)
+    if name == "watch":
+        return _watch()
     return _sktime(name)
 
 
