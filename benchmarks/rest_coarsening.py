@@ -7,7 +7,8 @@ predicts the rest under the coarsened posterior instead, the prefix's likelihood
 beta_t = alpha / (alpha + t) (``balero.learn.shape_law.COARSENING`` is alpha: the prefix counts as about alpha
 independent frames, however long it is).
 
-What it is judged by: on every data set, a seeded two thirds of the recordings (the split of
+What it is judged by: on every data set (the demonstrations, BasicMotions, JapaneseVowels, GunPoint and the
+smartwatch exercises of ``bench_clustering.py``), a seeded two thirds of the recordings (the split of
 ``benchmarks/experiments/prefix_recognition.py``) with their true labels as the templates; each recording of the
 other third is cut at 30 %, 50 % and 70 % of its frames, and the rest predicted under its own label's law is
 compared with the truth by RMS (recorded units), as a ratio to the RMS of the template's unconditioned mean. The
@@ -35,7 +36,7 @@ MEASUREMENTS = Path(__file__).with_name("rest_coarsening_measurements.npz")
 ALPHAS = (0.01, 0.03, 0.1, 0.3, 1.0, 3.0, 10.0, 30.0, 100.0, np.inf)
 """Candidate alphas; inf is the exact conditional mean (no coarsening)."""
 CUTS = (0.3, 0.5, 0.7)
-DATASETS = ("demos", "basic_motions", "japanese_vowels", "gunpoint")
+DATASETS = ("demos", "basic_motions", "japanese_vowels", "gunpoint", "watch")
 
 
 def ratios(seqs, labels, train, test) -> np.ndarray:
@@ -107,7 +108,7 @@ def main(argv=None):
         cells = [f"{np.mean(r[half, :, a] < 1):6.0%} {np.median(r[half, :, a]):6.3f}" for r in table.values()]
         print(f"{alpha:8g} " + " ".join(f"{c:>22s}" for c in cells))
     print("left out -> alpha chosen on the others: its share closer / median ratio from 30, 50, 70 %")
-    for name, r in table.items():
+    for name, r in table.items() if len(table) > 1 else ():  # one data set leaves nothing to choose on
         alpha = choose(alphas, table, [n for n in table if n != name])
         a = int(np.flatnonzero(alphas == alpha)[0])
         figures = ", ".join(f"{np.mean(r[c, :, a] < 1):.0%} / {np.median(r[c, :, a]):.3f}" for c in range(len(CUTS)))

@@ -540,7 +540,7 @@ def ended_loglik(law: ShapeLaw, Z: np.ndarray) -> np.ndarray:
 COARSENING = 3.0
 """alpha of the predicted rest's coarsened posterior: a prefix of t frames weighs as its likelihood raised to
 alpha / (alpha + t), about alpha independent frames however long it is (docs/math.md §18.4); chosen by
-leave-one-data-set-out on four data sets (``benchmarks/rest_coarsening.py``, recomputed by
+leave-one-data-set-out on five data sets (``benchmarks/rest_coarsening.py``, recomputed by
 ``tests/learn/test_shape_law.py``)."""
 
 
