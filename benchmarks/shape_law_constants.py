@@ -81,7 +81,7 @@ def main(argv=None):
         return tied[len(tied) // 2]  # ties towards the middle of the tied shares
 
     print("left out -> share chosen on the others: its whole / 30 % there")
-    for name in args.datasets:
+    for name in args.datasets if len(args.datasets) > 1 else ():  # one data set leaves nothing to choose on
         share = best([n for n in args.datasets if n != name])
         print(f"{name:>16s} -> {share:.2f}: {scores[name, share][0]:.1%} / {scores[name, share][1]:.1%}")
     print(f"chosen on all: VARIANCE_KEPT = {best(args.datasets):.2f}")
