@@ -738,11 +738,12 @@ class BayesianLGSSMMixture(BaseEstimator):
                 (:class:`~balero.learn.streaming.TemplateRecognizer`, docs/math.md §17), whose posterior is
                 ``predict_proba`` of the prefix. None (the default): ``"shape"`` where the model has shape data
                 (every model this balero fits), ``"lgssm"`` for one saved by an earlier balero.
-            **kwargs: for ``law="lgssm"``, passed to the recogniser (``n_durations``, ``durations``,
-                ``max_frames``).
+            **kwargs: passed to the recogniser: for ``law="lgssm"`` ``n_durations``, ``durations``,
+                ``max_frames``; for ``law="shape"`` ``coarsening`` (the predicted rest's alpha, docs/math.md §18.4;
+                None for the model's exact conditional mean).
 
         Raises:
-            ValueError: on another ``law``, keyword arguments with ``law="shape"``, or a model without shape data.
+            ValueError: on another ``law``, an option the recogniser does not take, or a model without shape data.
         """
         if law is None:
             law = "shape" if getattr(self, "shape_data_", None) is not None else "lgssm"
@@ -752,11 +753,12 @@ class BayesianLGSSMMixture(BaseEstimator):
             return TemplateRecognizer(self, **kwargs)
         if law != "shape":
             raise ValueError(f"law must be 'shape' or 'lgssm', got {law!r}")
-        if kwargs:
-            raise ValueError(f"law='shape' takes no options, got {sorted(kwargs)}")
+        unknown = sorted(set(kwargs) - {"coarsening"})
+        if unknown:
+            raise ValueError(f"law='shape' takes only the option 'coarsening', got {unknown}")
         from balero.learn.shape_recognizer import ShapeRecognizer
 
-        return ShapeRecognizer(self)
+        return ShapeRecognizer(self, **kwargs)
 
     def shape_law(self):
         """The templates' shape laws (:class:`~balero.learn.shape_law.ShapeLaw`, docs/math.md §18), built from the

@@ -16,7 +16,10 @@ residual makes consecutive frames' evidence what it is (correlated), instead of 
 
 Everything is in standardised units (the training frames' mean and scale per column); the statistics of a prefix
 are sums over its frames per candidate duration, so a stream adds one frame at a time
-(:func:`initial_stats`, :func:`add_frame`) and :func:`prefix_stats` computes the same sums at once.
+(:func:`initial_stats`, :func:`add_frame`) and :func:`prefix_stats` computes the same sums at once. The streaming
+recogniser also carries each frame into the inverse blocks the evidence needs (:func:`initial_evidence`,
+:func:`add_frame_evidence`, docs/math.md §18.5), so that reading its posterior costs no factorisation. The
+predicted rest is the conditional mean under a coarsened posterior (:func:`coarsened`, docs/math.md §18.4).
 
 Notation: N training recordings, K templates, V observed dimensions, B basis functions, C candidate durations,
 q factors. Weight vectors are laid out (V, B), dimension-major, so that the frame term is block diagonal.
@@ -547,13 +550,33 @@ leave-one-data-set-out on five data sets (``benchmarks/rest_coarsening.py``, rec
 def coarsened(law: ShapeLaw, t: int, coarsening: float | None = COARSENING) -> ShapeLaw:
     """The law whose likelihood of a prefix of t frames is ``law``'s raised to beta = alpha / (alpha + t): the
     residual's innovations widened by 1 / beta (the statistics of a prefix do not depend on them). ``coarsening``
-    None (or t = 0) returns ``law``."""
-    if coarsening is None or t == 0:
+    None or inf (or t = 0) returns ``law``.
+
+    Raises:
+        ValueError: ``coarsening`` is not a positive number or None.
+    """
+    alpha = check_coarsening(coarsening)
+    if alpha is None or t == 0:
         return law
-    alpha = float(coarsening)
-    if not alpha > 0:
-        raise ValueError(f"coarsening must be positive (or None for the exact posterior), got {coarsening!r}")
     return law._replace(var=law.var * (alpha + t) / alpha)
+
+
+def check_coarsening(coarsening) -> float | None:
+    """``coarsening`` as a float alpha, or None for the exact posterior (None or inf).
+
+    Raises:
+        ValueError: not a positive number or None.
+    """
+    if coarsening is None:
+        return None
+    try:
+        alpha = float(coarsening)
+    except (TypeError, ValueError):
+        alpha = np.nan
+    if not alpha > 0:  # also NaN
+        raise ValueError(f"coarsening must be a positive number (or None for the exact posterior), got "
+                         f"{coarsening!r}")
+    return None if np.isinf(alpha) else alpha
 
 
 def predict_rest(law: ShapeLaw, stats: PrefixStats, n_frames: int, templates=None,

@@ -29,14 +29,18 @@ class ShapeRecognizer(TemplateRecognizer):
     Args:
         model: a fitted :class:`~balero.learn.BayesianLGSSMMixture` that kept its shape data (fitted by this
             version of balero).
+        coarsening: alpha of the predicted rest's coarsened posterior (docs/math.md §18.4; default
+            :data:`~balero.learn.shape_law.COARSENING`); None (or inf) for the model's exact conditional mean.
+            The posterior over templates is never coarsened.
 
     Raises:
         sklearn.exceptions.NotFittedError: before ``model.fit``.
-        ValueError: for a model without shape data.
+        ValueError: for a model without shape data, or a coarsening that is not positive.
     """
 
-    def __init__(self, model):
+    def __init__(self, model, coarsening: float | None = sl.COARSENING):
         model._check_fitted()
+        self.coarsening = sl.check_coarsening(coarsening)  # refused now, not at the first predicted rest
         self.model = model
         self.law = model.shape_law()
         self.n_templates = self.law.n_templates
@@ -86,7 +90,8 @@ class ShapeRecognizer(TemplateRecognizer):
         units (docs/math.md §18.4); ``components`` (templates here) selects rows."""
         from balero.learn.settings import as_int
 
-        return sl.predict_rest(self.law, state, as_int("n_frames", n_frames, 0), components)
+        return sl.predict_rest(self.law, state, as_int("n_frames", n_frames, 0), components,
+                               coarsening=self.coarsening)
 
     def finish(self) -> np.ndarray:
         """(n_templates,) the posterior once the movement is known to have ended after the frames seen: its

@@ -44,11 +44,12 @@ class TemplateRecognizerSystem(LeafSystem):
     ``observed_state`` is one frame in the units the model was fitted in (obs_dim; on balero's arm the 14 of
     [q (rad); v (rad/s)], the recorded joint state); ``template_posterior`` is q(template | frames seen)
     (n_templates; the mixture weights before the first update); ``predicted_rest`` is the conditional mean of the
-    next ``horizon`` frames under the most probable template, frames concatenated (horizon * obs_dim, the input's
+    next ``horizon`` frames under the most probable template (under the shape laws, that of the coarsened posterior,
+    docs/math.md §18.4), frames concatenated (horizon * obs_dim, the input's
     units; the first frame is the one after the last seen).
 
-    Abstract state: the recogniser's state (frames seen and the prefix's statistics per candidate duration; or the
-    filtered means and running log-likelihoods).
+    Abstract state: the recogniser's state (frames seen, the prefix's statistics per candidate duration and the
+    inverse blocks of its evidence; or the filtered means and running log-likelihoods).
 
     Args:
         model: a fitted :class:`~balero.learn.BayesianLGSSMMixture` (or a :class:`~balero.library.TemplateLibrary`,
@@ -56,8 +57,9 @@ class TemplateRecognizerSystem(LeafSystem):
         sample_rate: the rate (Hz) the model's recordings were taken at, the update rate. Default 200.
         horizon: frames of ``predicted_rest`` (>= 0). Default 100.
         **recognizer_kwargs: passed to ``model.recognizer()``: ``law`` (``"shape"``, the templates' shape laws,
-            docs/math.md §18, the default for a model that has them; or ``"lgssm"``), and for ``"lgssm"``
-            ``n_durations``, ``durations``, ``max_frames``.
+            docs/math.md §18, the default for a model that has them; or ``"lgssm"``), for ``"shape"``
+            ``coarsening`` (the predicted rest's, docs/math.md §18.4), and for ``"lgssm"`` ``n_durations``,
+            ``durations``, ``max_frames``.
 
     Raises:
         ValueError: on a non-positive ``sample_rate`` or a negative ``horizon``; NotFittedError on an unfitted model.

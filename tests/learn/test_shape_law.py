@@ -88,8 +88,28 @@ def test_coarsening_moves_the_rest_from_the_exact_conditional_mean_towards_the_t
     gaps = [np.abs(sl.predict_rest(law, stats, 8, coarsening=a) - prior).max() for a in (1e-6, 1.0, 1e6)]
     assert gaps[0] < gaps[1] < gaps[2]  # alpha -> 0: the prior mean but for the last residual's decay
     np.testing.assert_allclose(sl.predict_rest(law, stats, 8, coarsening=1e9), exact, atol=1e-6)
-    with pytest.raises(ValueError, match="coarsening must be positive"):
-        sl.predict_rest(law, stats, 8, coarsening=0.0)
+    np.testing.assert_array_equal(sl.predict_rest(law, stats, 8, coarsening=np.inf), exact)
+    for bad in (0.0, -1.0, np.nan, "three"):
+        with pytest.raises(ValueError, match="coarsening must be a positive number"):
+            sl.predict_rest(law, stats, 8, coarsening=bad)
+
+
+def test_the_recognizer_predicts_the_rest_under_its_coarsening(model):
+    model, _ = model
+    x = two_shapes(np.random.default_rng(5))[0][:20]
+    rests = {}
+    for coarsening in (None, sl.COARSENING):
+        rec = model.recognizer(coarsening=coarsening)
+        for y in x:
+            rec.update(y, posterior=False)
+        stats = sl.prefix_stats(rec.law, (x - rec.law.mean) / rec.law.scale)
+        np.testing.assert_allclose(rec.predict_rest_of(rec.state, 7),
+                                   sl.predict_rest(rec.law, stats, 7, coarsening=coarsening), atol=1e-10)
+        rests[coarsening] = rec.predict_rest_of(rec.state, 7)
+    assert np.abs(rests[None] - rests[sl.COARSENING]).max() > 1e-6  # the option reaches the prediction
+    assert model.recognizer().coarsening == sl.COARSENING
+    with pytest.raises(ValueError, match="coarsening must be a positive number"):
+        model.recognizer(coarsening=-2)
 
 
 def test_the_shipped_coarsening_is_the_one_the_stated_procedure_chooses():
@@ -189,7 +209,7 @@ def test_bad_laws_and_models_are_named(model):
     m, _ = model
     with pytest.raises(ValueError, match="law must be"):
         m.recognizer(law="hmm")
-    with pytest.raises(ValueError, match="takes no options"):
+    with pytest.raises(ValueError, match="takes only the option 'coarsening'"):
         m.recognizer(durations=[3, 4])
     old = BayesianLGSSMMixture.__new__(BayesianLGSSMMixture)
     old.__dict__.update({k: v for k, v in m.__dict__.items() if k != "shape_data_"})
