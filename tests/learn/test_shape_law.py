@@ -259,6 +259,13 @@ def test_any_finite_prefix_gives_a_posterior(model, frames):
     m, _ = model
     p = m.recognize_proba([frames], ended=False)[0]
     assert np.all(np.isfinite(p)) and np.isclose(p.sum(), 1.0) and np.all(p >= 0)
+    rec = m.recognizer()
+    for y in frames:
+        rec.update(y, posterior=False)
+    streamed = rec.template_posterior()
+    assert np.all(np.isfinite(streamed)) and np.isclose(streamed.sum(), 1.0) and np.all(streamed >= 0)
+    if np.max(np.abs(frames)) < 100:  # the streamed inverse blocks round differently: nats, not bits, at 1e6
+        np.testing.assert_allclose(streamed, p, atol=1e-8)
     if len(frames) >= 2:
         q = m.recognize_proba([frames])[0]
         assert np.all(np.isfinite(q)) and np.isclose(q.sum(), 1.0)
