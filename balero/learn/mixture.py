@@ -750,6 +750,10 @@ class BayesianLGSSMMixture(BaseEstimator):
         if law == "lgssm":
             from balero.learn.streaming import TemplateRecognizer
 
+            unknown = sorted(set(kwargs) - {"n_durations", "durations", "max_frames"})
+            if unknown:
+                raise ValueError(f"law='lgssm' takes only the options 'n_durations', 'durations' and 'max_frames', "
+                                 f"got {unknown}")
             return TemplateRecognizer(self, **kwargs)
         if law != "shape":
             raise ValueError(f"law must be 'shape' or 'lgssm', got {law!r}")

@@ -569,6 +569,8 @@ def check_coarsening(coarsening) -> float | None:
     """
     if coarsening is None:
         return None
+    if isinstance(coarsening, (bool, np.bool_, str, bytes)):  # float() would take True as 1 and "3" as 3
+        coarsening = np.nan
     try:
         alpha = float(coarsening)
     except (TypeError, ValueError):

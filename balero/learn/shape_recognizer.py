@@ -6,8 +6,8 @@ calls, and the stream of the object), so :class:`~balero.sim.recognizer_system.T
 identity.
 
 One frame adds its whitened basis vector to the statistics of every candidate duration and carries the rank-one
-change into A^-1 and log |A| (:func:`~balero.learn.shape_law.add_frame_evidence`, O(C V B (B + q + K))); the
-posterior integrates the weights out when asked without a B x B factorisation (O(C V B (B K + q K) + C V B q^2 +
+change into A^-1 and log |A| (:func:`~balero.learn.shape_law.add_frame_evidence`, O(C V B (B + q + K) + C V q^2));
+the posterior integrates the weights out when asked without a B x B factorisation (O(C V B^2 K + C V B q K +
 C q^3)); the predicted rest, under the coarsened posterior, reassembles its factors from the statistics.
 """
 

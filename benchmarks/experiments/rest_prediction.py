@@ -32,7 +32,7 @@ def main():
     for i in test:
         x, k = seqs[i], labels[i]
         T = len(x)
-        t = T // 2
+        t = min(max(1, int(round(0.5 * T))), T - 1)  # the cut of rest_coarsening.py and streaming_recognition.py
         stats = sl.prefix_stats(law, (x[:t] - law.mean) / law.scale)
         mean = sl.predict_rest(law, sl.initial_stats(law), T, [k])[0][t:]
         true = x[t:]

@@ -15,6 +15,7 @@ held), by RMS error against the true rest in recorded units. Run::
     python benchmarks/experiments/streaming_recognition.py --learner phase --no-velocity-columns
     python benchmarks/experiments/streaming_recognition.py --mu-refine-iter 0
     python benchmarks/experiments/streaming_recognition.py --model saved.npz        # a model fitted on the split
+    python benchmarks/experiments/streaming_recognition.py --model saved.npz --exact-rest   # the exact mean
 """
 
 from __future__ import annotations
@@ -47,10 +48,11 @@ def fit(seqs, learner, max_iter, mu_refine_iter, seed, velocities_per_movement=T
                                     random_state=seed, **LEARNERS[learner], **extra).fit(seqs)
 
 
-def stream(model, seq, fractions, law="shape", every=0):
+def stream(model, seq, fractions, law="shape", every=0, exact_rest=False):
     """(posteriors (len(fractions), n_templates) after each fraction, the full (T, n_templates) path,
-    the recogniser at 50 % of the frames... returned as the predicted rest there (T - t50, V) and t50)."""
-    rec = model.recognizer(law=law)
+    the recogniser at 50 % of the frames... returned as the predicted rest there (T - t50, V) and t50).
+    ``exact_rest``: the shape laws' exact conditional mean instead of the coarsened one (docs/math.md §18.4)."""
+    rec = model.recognizer(law=law, **({"coarsening": None} if exact_rest and law == "shape" else {}))
     T = len(seq)
     stops = {max(1, int(round(f * T))): i for i, f in enumerate(fractions)}
     out = np.zeros((len(fractions), rec.n_templates))
@@ -85,6 +87,8 @@ def main(argv=None):
                         "part (skips the fit)")
     parser.add_argument("--law", default="shape", choices=("shape", "lgssm"),
                         help="recognise under the templates' shape laws (the default, docs/math.md §18) or their LGSSMs")
+    parser.add_argument("--exact-rest", action="store_true",
+                        help="predict the rest by the shape laws' exact conditional mean (coarsening=None)")
     parser.add_argument("--figure", help="write the posterior over templates against time for six held-out "
                         "recordings to this PNG")
     args = parser.parse_args(argv)
@@ -112,7 +116,8 @@ def main(argv=None):
           f"recordings; {len(test)} held out")
     print(f"recognised under the templates' {'shape laws' if args.law == 'shape' else 'LGSSMs'}")
     # with a figure the first six recordings' posterior is read every fifth frame (the shape law's is not free)
-    results = [stream(model, seqs[i], args.fractions, args.law, every=5 if args.figure and n < 6 else 0)
+    results = [stream(model, seqs[i], args.fractions, args.law, every=5 if args.figure and n < 6 else 0,
+                      exact_rest=args.exact_rest)
                for n, i in enumerate(test)]
     P = np.stack([r[0] for r in results])  # (n_test, n_fractions, n_templates)
     whole = P[:, -1].argmax(axis=1)

@@ -89,7 +89,7 @@ def test_coarsening_moves_the_rest_from_the_exact_conditional_mean_towards_the_t
     assert gaps[0] < gaps[1] < gaps[2]  # alpha -> 0: the prior mean but for the last residual's decay
     np.testing.assert_allclose(sl.predict_rest(law, stats, 8, coarsening=1e9), exact, atol=1e-6)
     np.testing.assert_array_equal(sl.predict_rest(law, stats, 8, coarsening=np.inf), exact)
-    for bad in (0.0, -1.0, np.nan, "three"):
+    for bad in (0.0, -1.0, np.nan, "three", "3", True):
         with pytest.raises(ValueError, match="coarsening must be a positive number"):
             sl.predict_rest(law, stats, 8, coarsening=bad)
 
@@ -110,6 +110,8 @@ def test_the_recognizer_predicts_the_rest_under_its_coarsening(model):
     assert model.recognizer().coarsening == sl.COARSENING
     with pytest.raises(ValueError, match="coarsening must be a positive number"):
         model.recognizer(coarsening=-2)
+    with pytest.raises(ValueError, match="law='lgssm' takes only the options"):
+        model.recognizer(law="lgssm", coarsening=3.0)
 
 
 def test_the_shipped_coarsening_is_the_one_the_stated_procedure_chooses():
@@ -150,6 +152,20 @@ def test_the_streamed_factors_and_evidence_equal_the_batch_after_hundreds_of_fra
     np.testing.assert_allclose(np.exp(log_q), np.exp(log_q_batch), atol=1e-10)
     for a, b in zip(running.stats, sl.prefix_stats(law, Y)):
         np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-10)
+
+
+def test_a_streamed_frame_leaves_the_state_it_came_from_as_it_was():
+    # a Drake context's clones share the recogniser's state object: advancing one must not change the others
+    import copy
+
+    law, rng = small_law(n_durations=[9.0, 12.0])
+    running = sl.initial_evidence(law)
+    for y in rng.standard_normal((5, 2)):
+        before = copy.deepcopy(running)
+        after = sl.add_frame_evidence(law, running, y)
+        for old, kept in zip(list(before.stats) + list(before.factors), list(running.stats) + list(running.factors)):
+            np.testing.assert_array_equal(old, kept)
+        running = after
 
 
 def test_a_movement_in_progress_keeps_only_the_durations_it_can_still_have():
