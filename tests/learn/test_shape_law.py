@@ -80,6 +80,31 @@ def test_the_predicted_rest_is_the_dense_conditional_mean(coarsening):
         np.testing.assert_allclose(rest[k], cond.reshape(2, n).T, rtol=1e-7, atol=1e-9)
 
 
+@pytest.mark.parametrize("coarsening", [None, sl.COARSENING])
+def test_the_predicted_rest_mixes_the_candidates_by_their_dense_posterior(coarsening):
+    law, rng = small_law(n_durations=[9.0, 11.0, 14.0])
+    law = law._replace(log_duration_prior=np.log(np.array([[0.2, 0.5, 0.3], [0.6, 0.3, 0.1], [0.1, 0.1, 0.8]])))
+    t, n = 5, 6
+    Y = rng.standard_normal((t, 2))
+    rest = sl.predict_rest(law, sl.prefix_stats(law, Y), n, coarsening=coarsening)
+    beta = 1.0 if coarsening is None else coarsening / (coarsening + t)
+    wide = law._replace(var=law.var / beta)
+    past = np.concatenate([np.arange(t) + v * (t + n) for v in range(2)])
+    future = np.concatenate([np.arange(t, t + n) + v * (t + n) for v in range(2)])
+    for k in range(3):
+        logq, conds = [], []
+        for c, T in enumerate(law.durations):
+            mean, cov, _, _ = dense(wide, T, t + n)
+            y = Y.T.ravel()
+            evidence = multivariate_normal(mean[k][past], cov[np.ix_(past, past)]).logpdf(y)
+            logq.append(law.log_duration_prior[k, c] + evidence)
+            conds.append(mean[k][future] + cov[np.ix_(future, past)] @ np.linalg.solve(cov[np.ix_(past, past)],
+                                                                                    y - mean[k][past]))
+        q = np.exp(np.array(logq) - np.max(logq))
+        expected = (q / q.sum()) @ np.array(conds)
+        np.testing.assert_allclose(rest[k], expected.reshape(2, n).T, rtol=1e-7, atol=1e-9)
+
+
 def test_coarsening_moves_the_rest_from_the_exact_conditional_mean_towards_the_template_mean():
     law, rng = small_law(n_durations=[10.0])
     stats = sl.prefix_stats(law, 3.0 + rng.standard_normal((4, 2)))  # a prefix far from every template's mean
