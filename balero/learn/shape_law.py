@@ -274,20 +274,28 @@ def initial_stats(law: ShapeLaw, durations=None) -> PrefixStats:
 
 def add_frame(law: ShapeLaw, stats: PrefixStats, z: np.ndarray, durations=None) -> PrefixStats:
     """The statistics after one more standardised frame z (V,)."""
+    return _advance(law, stats, z, durations)[0]
+
+
+def _advance(law: ShapeLaw, stats: PrefixStats, z: np.ndarray, durations=None) -> tuple[PrefixStats, np.ndarray]:
+    """(the statistics after one more standardised frame z (V,), (C, V, B) the frame's whitened bases phi~)."""
     T = _durations(law, durations)
     z = np.array(z, dtype=float)
     phi = basis(law.n_basis, T, float(stats.t))  # (C, B)
     if stats.t == 0:  # the Prais-Winsten first frame: both scaled by sqrt(1 - rho^2)
-        c2 = 1.0 - law.rho ** 2
-        return stats._replace(t=1, g0=phi[:, :, None] * phi[:, None, :], r=phi[:, None, :] * (c2 * z)[None, :, None],
-                              yy=c2 * z ** 2, last=z, last_phi=phi)
+        c = np.sqrt(1.0 - law.rho ** 2)
+        phi_w = c[None, :, None] * phi[:, None, :]
+        new = stats._replace(t=1, g0=phi[:, :, None] * phi[:, None, :], r=phi_w * (c * z)[None, :, None],
+                             yy=(c * z) ** 2, last=z, last_phi=phi)
+        return new, phi_w
     prev = stats.last_phi
     y = z - law.rho * stats.last  # (V,)
     phi_w = phi[:, None, :] - law.rho[None, :, None] * prev[:, None, :]  # (C, V, B)
-    return stats._replace(t=stats.t + 1, s00=stats.s00 + phi[:, :, None] * phi[:, None, :],
-                          s01=stats.s01 + phi[:, :, None] * prev[:, None, :],
-                          s11=stats.s11 + prev[:, :, None] * prev[:, None, :],
-                          r=stats.r + phi_w * y[None, :, None], yy=stats.yy + y ** 2, last=z, last_phi=phi)
+    new = stats._replace(t=stats.t + 1, s00=stats.s00 + phi[:, :, None] * phi[:, None, :],
+                         s01=stats.s01 + phi[:, :, None] * prev[:, None, :],
+                         s11=stats.s11 + prev[:, :, None] * prev[:, None, :],
+                         r=stats.r + phi_w * y[None, :, None], yy=stats.yy + y ** 2, last=z, last_phi=phi)
+    return new, phi_w
 
 
 def prefix_stats(law: ShapeLaw, Z: np.ndarray, durations=None) -> PrefixStats:
@@ -333,16 +341,15 @@ class PriorFactors(NamedTuple):
         logdet_A: (c,) log |A| summed over the columns.
         CtAinvC: (c, q, q) C^T A^-1 C, summed over the columns.
         Gm: (c, V, B, K) G m_k, every template's mean.
-        r: (c, V, B) Phi~^T S^-1 y~.
-        yy: y~^T S^-1 y~ (a float).
+
+    The data's own terms, Phi~^T S^-1 y~ and y~^T S^-1 y~, are the prefix's statistics ``r`` and ``yy`` over the
+    innovations' variance (:func:`evidence` reads them there).
     """
 
     Ainv: np.ndarray
     logdet_A: np.ndarray
     CtAinvC: np.ndarray
     Gm: np.ndarray
-    r: np.ndarray
-    yy: float
 
 
 def _innovation_variance(law: ShapeLaw) -> np.ndarray:
@@ -365,29 +372,31 @@ def prior_factors(law: ShapeLaw, stats: PrefixStats, candidates=None) -> PriorFa
     Ainv = np.linalg.inv(A)  # small blocks (B x B), batched
     q = law.C.shape[2]
     CtAinvC = np.einsum("vbd,cvbe->cde", law.C, (Ainv @ law.C[None]).reshape(-1, law.obs_dim, law.n_basis, q))
-    return PriorFactors(Ainv=Ainv, logdet_A=logdet_A, CtAinvC=CtAinvC,
-                        Gm=G @ np.moveaxis(law.means, 0, -1)[None], r=stats.r / s[None, :, None],
-                        yy=float(np.sum(stats.yy / s)))
+    return PriorFactors(Ainv=Ainv, logdet_A=logdet_A, CtAinvC=CtAinvC, Gm=G @ np.moveaxis(law.means, 0, -1)[None])
 
 
 def candidate_loglik(law: ShapeLaw, stats: PrefixStats, with_weights: bool = False, candidates=None):
     """(K, C) log p(y_0..t-1 | T_c, k), the weights integrated out (docs/math.md §18.3); with ``with_weights``
     also (K, C, V, B) E[w | y, T_c, k]. ``candidates`` (indices) restricts the columns to those candidates."""
-    return evidence(law, stats.t, prior_factors(law, stats, candidates), with_weights)
+    return evidence(law, stats, prior_factors(law, stats, candidates), with_weights, candidates)
 
 
-def evidence(law: ShapeLaw, t: int, f: PriorFactors, with_weights: bool = False):
-    """:func:`candidate_loglik` from the :class:`PriorFactors` ``f`` of a prefix of t frames (its candidates)."""
+def evidence(law: ShapeLaw, stats: PrefixStats, f: PriorFactors, with_weights: bool = False, candidates=None):
+    """:func:`candidate_loglik` from the :class:`PriorFactors` ``f`` of the ``candidates`` (indices; default
+    all) of a prefix with statistics ``stats``."""
     K, V, B = law.means.shape
     s = _innovation_variance(law)
+    t = stats.t
     const = -0.5 * t * np.sum(np.log(2.0 * np.pi * s)) + (0.5 * np.sum(np.log(1.0 - law.rho ** 2)) if t else 0.0)
-    n_c = f.r.shape[0]
+    r = (stats.r if candidates is None else stats.r[np.asarray(candidates)]) / s[None, :, None]  # (c, V, B)
+    yy = float(np.sum(stats.yy / s))
+    n_c = r.shape[0]
     q = law.C.shape[2]
     # the templates are the last axis throughout: each (candidate, column) block is then one small matrix product
     mT = np.moveaxis(law.means, 0, -1)  # (V, B, K)
     # the data's misfit at the prior mean: (y~ - Phi~ m)^T S^-1 (y~ - Phi~ m), and e = Phi~^T S^-1 (y~ - Phi~ m)
-    e = (f.r[..., None] - f.Gm).reshape(n_c, V * B, K)
-    misfit = (f.yy - 2.0 * f.r.reshape(n_c, V * B) @ mT.reshape(V * B, K)
+    e = (r[..., None] - f.Gm).reshape(n_c, V * B, K)
+    misfit = (yy - 2.0 * r.reshape(n_c, V * B) @ mT.reshape(V * B, K)
               + np.sum(mT[None] * f.Gm, axis=(1, 2)))  # (C, K)
     # P = Sigma^-1 + G = A - C C^T with A = Psi^-1 + G block diagonal per column
     Cf = law.C.reshape(V * B, q)
@@ -439,21 +448,14 @@ def initial_evidence(law: ShapeLaw) -> RunningEvidence:
     CtPsiC = np.einsum("vbd,vb,vbe->de", law.C, law.psi, law.C)
     factors = PriorFactors(Ainv=Ainv, logdet_A=np.full(C, -float(np.sum(np.log(law.psi)))),
                            CtAinvC=np.broadcast_to(CtPsiC, (C,) + CtPsiC.shape).copy(),
-                           Gm=np.zeros((C, V, B, K)), r=np.zeros((C, V, B)), yy=0.0)
+                           Gm=np.zeros((C, V, B, K)))
     return RunningEvidence(stats=stats, factors=factors)
 
 
 def add_frame_evidence(law: ShapeLaw, running: RunningEvidence, z: np.ndarray) -> RunningEvidence:
     """The :class:`RunningEvidence` after one more standardised frame z (V,); ``running`` is not modified."""
-    stats = running.stats
-    new = add_frame(law, stats, z)
-    s = _innovation_variance(law)
-    phi = new.last_phi  # (C, B)
-    if stats.t == 0:  # the Prais-Winsten first frame
-        u = np.sqrt(1.0 - law.rho ** 2)[None, :, None] * phi[:, None, :]
-    else:
-        u = phi[:, None, :] - law.rho[None, :, None] * stats.last_phi[:, None, :]  # (C, V, B)
-    u = u / np.sqrt(s)[None, :, None]
+    new, phi_w = _advance(law, running.stats, z)
+    u = phi_w / np.sqrt(_innovation_variance(law))[None, :, None]  # the rank-one term of every block is u u^T
     f = running.factors
     # Sherman-Morrison per candidate and column: (A + u u^T)^-1 = A^-1 - A^-1 u u^T A^-1 / (1 + u^T A^-1 u)
     Au = (f.Ainv @ u[..., None])[..., 0]  # (C, V, B); A is symmetric
@@ -468,13 +470,12 @@ def add_frame_evidence(law: ShapeLaw, running: RunningEvidence, z: np.ndarray) -
     Gm = np.multiply(u[..., None], um[:, :, None, :])
     np.add(f.Gm, Gm, out=Gm)
     factors = PriorFactors(Ainv=Ainv, logdet_A=f.logdet_A + np.sum(np.log(denom), axis=1), CtAinvC=CtAinvC,
-                           Gm=Gm, r=new.r / s[None, :, None], yy=float(np.sum(new.yy / s)))
+                           Gm=Gm)
     return RunningEvidence(stats=new, factors=factors)
 
 
 def _take_factors(f: PriorFactors, idx) -> PriorFactors:
-    return f._replace(Ainv=f.Ainv[idx], logdet_A=f.logdet_A[idx], CtAinvC=f.CtAinvC[idx], Gm=f.Gm[idx],
-                      r=f.r[idx])
+    return PriorFactors(*(a[idx] for a in f))
 
 
 def alive(law: ShapeLaw, t: int, durations=None) -> np.ndarray:
@@ -506,7 +507,7 @@ def _joint(law: ShapeLaw, stats: PrefixStats, with_weights: bool = False):
     :class:`RunningEvidence` (of this law)."""
     idx = live_candidates(law, stats.t)
     if isinstance(stats, RunningEvidence):
-        out = evidence(law, stats.t, _take_factors(stats.factors, idx), with_weights)
+        out = evidence(law, stats.stats, _take_factors(stats.factors, idx), with_weights, idx)
     else:
         out = candidate_loglik(law, stats, with_weights, candidates=idx)
     ll, w = out if with_weights else (out, None)
@@ -587,8 +588,11 @@ def predict_rest(law: ShapeLaw, stats: PrefixStats, n_frames: int, templates=Non
     candidate duration the posterior mean movement plus the last residual decaying by the AR(1), mixed by
     q(T_c | y, k). The weights' and the duration's posterior are the coarsened ones (:func:`coarsened`, alpha
     :data:`COARSENING`); ``coarsening=None`` gives the model's exact conditional mean."""
-    if isinstance(stats, RunningEvidence):  # its factors are the exact law's; the coarsened one reassembles them
+    scored = stats  # a RunningEvidence's factors are the exact law's: a coarsened law reassembles its own
+    if isinstance(stats, RunningEvidence):
         stats = stats.stats
+        if check_coarsening(coarsening) is not None:
+            scored = stats
     law = coarsened(law, stats.t, coarsening)
     idx = np.arange(law.n_templates) if templates is None else np.asarray(templates, dtype=np.int64)
     V = law.obs_dim
@@ -601,7 +605,7 @@ def predict_rest(law: ShapeLaw, stats: PrefixStats, n_frames: int, templates=Non
         log_q = law.log_duration_prior
         residual = np.zeros((law.n_templates, T.size, V))
     else:
-        joint, w, idx_c = _joint(law, stats, with_weights=True)
+        joint, w, idx_c = _joint(law, scored, with_weights=True)
         log_q = (joint - logsumexp(joint, axis=1, keepdims=True))[:, idx_c]
         residual = stats.last[None, None] - np.einsum("cb,kcvb->kcv", stats.last_phi[idx_c], w)
     P = basis(law.n_basis, T[idx_c, None], s[None, :])  # (c, n, B)

@@ -144,9 +144,9 @@ def recognize_movement(model, movement, every: int = 1) -> np.ndarray:
     model's recorded units (``model.recognizer()``).
 
     Args:
-        every: read the posterior after every this many frames (and after the last), holding it in between: the
-            shape laws' posterior costs milliseconds where a frame's step costs a fraction of one (docs/math.md
-            §18.5). Default 1, every frame.
+        every: read the posterior after every this many frames (and after the last), holding it in between: a
+            read of the shape laws' posterior costs about twice a frame's step (docs/math.md §18.5). Default 1,
+            every frame.
     """
     every = int(every)
     if every < 1:
