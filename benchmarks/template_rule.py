@@ -25,6 +25,9 @@ Run::
     python benchmarks/template_rule.py --measure            # fits every data set (about 30-60 min on 2 cores)
     python benchmarks/template_rule.py --measure --datasets demos basic_motions
     python benchmarks/template_rule.py                      # the leave-one-data-set-out choice (seconds)
+    python benchmarks/template_rule.py --movement-scale pair    # the same under the earlier movement scale
+    python benchmarks/template_rule.py --configurations pooled=benchmarks/template_rule_measurements.npz \
+        pair=benchmarks/template_rule_measurements.npz:pair  # the two scales judged by the same procedure
 """
 
 from __future__ import annotations
@@ -114,7 +117,7 @@ def stored_tree(m: dict, **thresholds):
     from balero.learn.templates import merge_tree_from_summaries
 
     return merge_tree_from_summaries(m["L"], m["frames"], int(m["obs_dim"]), m["weights"], m["labels"], m["means"],
-                                     m["sums_of_squares"], movement_scale=m.get("movement_scale", "standard_error"),
+                                     m["sums_of_squares"], movement_scale=m.get("movement_scale", "pooled"),
                                      **thresholds)
 
 
@@ -179,10 +182,10 @@ def print_configurations(specs):
     tables = {}
     for spec in specs:
         name, _, path = spec.partition("=")
-        path, _, scale = path.partition(":")  # FILE:spread judges movements by effect size
+        path, _, scale = path.partition(":")  # FILE:pair scales movements by the pair's own spread (MOVEMENT_SCALES)
         measurements = load_measurements(Path(path))
         for m in measurements.values():
-            m["movement_scale"] = scale or "standard_error"
+            m["movement_scale"] = scale or "pooled"
         tables[name] = ari_table(measurements)
     common = sorted(set.intersection(*(set(t) for t in tables.values())))
     tables = {c: {n: t[n] for n in common} for c, t in tables.items()}
@@ -265,6 +268,9 @@ def main(argv=None):
                         help="the measurements file (default: the committed one beside this script)")
     parser.add_argument("--merge", type=Path, nargs="+", default=[],
                         help="measurement files (from --measure --measurements FILE) to merge into --measurements")
+    parser.add_argument("--movement-scale", default="pooled",
+                        help="the movement view's scale, one of balero.learn.templates.MOVEMENT_SCALES (default: "
+                        "%(default)s; 'pair' is the earlier rule)")
     parser.add_argument("--configurations", nargs="+", default=[], metavar="NAME=FILE",
                         help="compare fitting configurations (measurement files, e.g. one per --hidden-dim) by a joint "
                         "leave-one-data-set-out over the configuration and both constants, and stop")
@@ -284,6 +290,8 @@ def main(argv=None):
     from balero.learn.templates import DYNAMICS_THRESHOLD, MOVEMENT_THRESHOLD
 
     measurements = load_measurements(args.measurements)
+    for m in measurements.values():
+        m["movement_scale"] = args.movement_scale
     if args.trees:
         print_trees(measurements)
         print()

@@ -13,7 +13,8 @@ Two groups G and G' are compared in two views, each scale-free:
   fitted to one recording explains it better than anything else does, whatever it is.
 - **movement**, :func:`movement_separation`: the RMS distance between the groups' mean movements on a common phase
   grid (members standardised per dimension and resampled to :data:`MOVEMENT_FRAMES` frames), in standard errors of
-  that difference (the members' pooled spread times sqrt(1/n + 1/n')).
+  that difference: the spread of every member around its own component's mean, pooled over all the components,
+  times sqrt(1/n + 1/n') (:data:`MOVEMENT_SCALES`).
 
 The bound's likelihood alone does not tell a movement split along a continuous variation from two movements
 (docs/bound-analysis.md §2-§11): on the shipped demonstrations two halves of one style differ as much per frame as
@@ -42,12 +43,23 @@ DYNAMICS_THRESHOLD = 0.2239
 """Dynamics separation (nats per frame per observed dimension) at which two groups are two templates; chosen by
 leave-one-data-set-out (``benchmarks/template_rule.py``, recomputed by ``tests/learn/test_templates.py``)."""
 
-MOVEMENT_THRESHOLD = 2.5198
+MOVEMENT_THRESHOLD = 3.1748
 """Movement separation (standard errors of the difference of the mean movements) at which two groups are two
 templates; chosen with :data:`DYNAMICS_THRESHOLD`."""
 
 MOVEMENT_FRAMES = 100
 """Frames of the phase grid on which mean movements are compared."""
+
+MOVEMENT_SCALES = ("pooled", "pair", "spread")
+"""How the movement view scales the distance of two mean movements (docs/math.md §16.1):
+
+- ``"pooled"`` (the default): in standard errors, with the spread of the members around their own component's
+  mean pooled over *all* the components. A group of two or three recordings estimates its own spread badly;
+  the pooled spread has as many degrees of freedom as there are recordings, less the components.
+- ``"pair"``: in standard errors, with the spread pooled over the two groups' members only (the earlier rule;
+  docs/bound-analysis.md §14 compares the two by the procedure that fixes the constants).
+- ``"spread"``: the pair's effect size, its sampling part removed (about 0 for two halves of one group).
+"""
 
 
 class MergeTree(NamedTuple):
@@ -149,7 +161,7 @@ def movement_separation(mean1, mean2, spread: float) -> float:
 
 
 def merge_tree(L, frames, obs_dim, weights, labels, shapes, *, dynamics_threshold=DYNAMICS_THRESHOLD,
-               movement_threshold=MOVEMENT_THRESHOLD) -> MergeTree:
+               movement_threshold=MOVEMENT_THRESHOLD, movement_scale="pooled") -> MergeTree:
     """Merge the components pairwise, least separated first, into one group.
 
     Args:
@@ -160,6 +172,7 @@ def merge_tree(L, frames, obs_dim, weights, labels, shapes, *, dynamics_threshol
         labels: (N,) each sequence's component (its most responsible one).
         shapes: (N, F) each sequence's movement on the common phase grid, flattened (:func:`movement_features`).
         dynamics_threshold, movement_threshold: the two views' thresholds (the separation's units).
+        movement_scale: how the movement view is scaled, one of :data:`MOVEMENT_SCALES`.
 
     Returns:
         the :class:`MergeTree`. Ties are broken by the smaller node ids, so the tree is deterministic.
@@ -167,15 +180,18 @@ def merge_tree(L, frames, obs_dim, weights, labels, shapes, *, dynamics_threshol
     labels = np.asarray(labels)
     means, ss = movement_summaries(np.asarray(shapes, float), labels, np.asarray(L).shape[1])
     return merge_tree_from_summaries(L, frames, obs_dim, weights, labels, means, ss,
-                                     dynamics_threshold=dynamics_threshold, movement_threshold=movement_threshold)
+                                     dynamics_threshold=dynamics_threshold, movement_threshold=movement_threshold,
+                                     movement_scale=movement_scale)
 
 
 def merge_tree_from_summaries(L, frames, obs_dim, weights, labels, means, sums_of_squares, *,
                               dynamics_threshold=DYNAMICS_THRESHOLD,
-                              movement_threshold=MOVEMENT_THRESHOLD, movement_scale="standard_error") -> MergeTree:
+                              movement_threshold=MOVEMENT_THRESHOLD, movement_scale="pooled") -> MergeTree:
     """:func:`merge_tree` from the components' mean movements (K, F) and their members' sums of squared deviations
     (K,) (:func:`movement_summaries`) instead of every sequence's movement: what ``benchmarks/template_rule.py``
-    stores per data set."""
+    stores per data set. ``movement_scale``: one of :data:`MOVEMENT_SCALES`."""
+    if movement_scale not in MOVEMENT_SCALES:
+        raise ValueError(f"movement_scale must be one of {MOVEMENT_SCALES}, got {movement_scale!r}")
     L = np.asarray(L, float)
     N, K = L.shape
     log_w = np.log(np.asarray(weights, float))
@@ -185,8 +201,8 @@ def merge_tree_from_summaries(L, frames, obs_dim, weights, labels, means, sums_o
     F = means.shape[1]
     counts = np.bincount(labels, minlength=K).astype(float)
     ss0 = np.asarray(sums_of_squares, float)
-    # the spread of all the members around their own component's mean: the scale of two groups of few members
-    # (with no component of two or more members, their spread around the mean of all of them)
+    # the spread of all the members around their own component's mean, pooled over the components: the movement
+    # view's scale (with no component of two or more members, their spread around the mean of all of them)
     dof = float(np.sum(np.maximum(counts - 1, 0)))
     if dof > 0:
         overall = float(np.sqrt(ss0.sum() / (dof * F)))
@@ -208,8 +224,11 @@ def merge_tree_from_summaries(L, frames, obs_dim, weights, labels, means, sums_o
         dyn = dynamics_separation(score[a], score[b], member[a], member[b]) if fitted[a] and fitted[b] else 0.0
         if size[a] == 0 or size[b] == 0:
             return dyn / dynamics_threshold, dyn, 0.0
-        dof_ab = size[a] + size[b] - 2
-        spread = float(np.sqrt((ss[a] + ss[b]) / (dof_ab * F))) if dof_ab > 0 and ss[a] + ss[b] > 0 else overall
+        if movement_scale == "pooled":
+            spread = overall
+        else:  # the two groups' own spread: few degrees of freedom where the groups are small
+            dof_ab = size[a] + size[b] - 2
+            spread = float(np.sqrt((ss[a] + ss[b]) / (dof_ab * F))) if dof_ab > 0 and ss[a] + ss[b] > 0 else overall
         # in units of the standard error of the difference of the two means: an unusual recording alone is far
         # from its movement's mean by about the spread, two movements' means by many standard errors
         se2 = 1.0 / size[a] + 1.0 / size[b]

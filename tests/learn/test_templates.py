@@ -83,9 +83,16 @@ def test_the_tree_joins_the_twins_first_and_is_a_valid_scipy_linkage():
     first = tree.linkage[0, :2].astype(int)
     means, ss = movement_summaries(shapes, labels, 4)
     a, b = first
-    spread = np.sqrt((ss[a] + ss[b]) / ((2 * 6 - 2) * shapes.shape[1]))
+    # the spread of every member around its own component's mean, pooled over the four components (6 members each)
+    spread = np.sqrt(ss.sum() / ((labels.size - 4) * shapes.shape[1]))
     mov = np.sqrt(np.mean((means[a] - means[b]) ** 2)) / (spread * np.sqrt(2 / 6))
     assert tree.movement[0] == pytest.approx(mov, rel=1e-12)
+    # the earlier scale: the spread of the two groups' own members
+    pair = merge_tree(L, frames, V, w, labels, shapes, movement_scale="pair")
+    c, d = pair.linkage[0, :2].astype(int)
+    spread_cd = np.sqrt((ss[c] + ss[d]) / ((2 * 6 - 2) * shapes.shape[1]))
+    assert pair.movement[0] == pytest.approx(np.sqrt(np.mean((means[c] - means[d]) ** 2)) / (spread_cd * np.sqrt(2 / 6)),
+                                             rel=1e-12)
     assert tree.dynamics[0] == pytest.approx(0.02, abs=0.002)
     assert tree.separations[0] == pytest.approx(max(tree.dynamics[0] / DYNAMICS_THRESHOLD,
                                                     mov / MOVEMENT_THRESHOLD))
@@ -282,3 +289,26 @@ def test_on_the_demonstrations_split_styles_are_joined_and_styles_kept_apart():
         assert len(set(of_component[fitted & (majority == style)])) == 1
     assert len(set(of_component[fitted])) == len(set(majority[fitted]))  # and no two styles share one
     assert len(set(template)) == 9 and adjusted_rand_score(truth, template) >= 0.95
+
+
+def test_the_pooled_movement_scale_cuts_the_split_demonstrations_into_their_styles_when_told_nine():
+    """On the seeded two thirds of the demonstrations (about nine recordings per style over two or three components)
+    a pair of small groups estimates its own spread from a few degrees of freedom; the spread pooled over every
+    component (the default) orders the merges so that the tree cut at the nine styles finds them (docs/bound-analysis.md
+    §14), where the pair's own spread joined three pairs of different styles first."""
+    from sklearn.metrics import adjusted_rand_score
+
+    from balero.learn.templates import merge_tree_from_summaries
+
+    m = _template_rule().load_measurements()["demos-two-thirds"]
+    args = (m["L"], m["frames"], int(m["obs_dim"]), m["weights"], m["labels"], m["means"], m["sums_of_squares"])
+    told = {scale: adjusted_rand_score(m["truth"], cut_at(merge_tree_from_summaries(*args, movement_scale=scale),
+                                                          9)[m["labels"]])
+            for scale in ("pooled", "pair")}
+    assert told["pooled"] >= 0.94 and told["pair"] < 0.8
+
+
+def test_an_unknown_movement_scale_is_named():
+    L, frames, V, w, labels, shapes = _toy()
+    with pytest.raises(ValueError, match="movement_scale"):
+        merge_tree(L, frames, V, w, labels, shapes, movement_scale="sd")
