@@ -207,22 +207,25 @@ def print_configurations(specs):
           f"dynamics {d:.4g}, movement {v:.4g} (mean ARI {mean:.3f})")
 
 
-def shipped_table(measurements: dict):
-    """Per data set, under the shipped constants: [(name, true K, components, templates found, ARI, NMI,
-    homogeneity, completeness, ARI of the tree cut at the true K or None)]."""
+def shipped_table(measurements: dict, dynamics_threshold=None, movement_threshold=None):
+    """Per data set, under the shipped constants (or the two given): [(name, true K, components, templates found,
+    ARI, NMI, homogeneity, completeness, ARI of the tree cut at the true K or None)]."""
     from sklearn.metrics import completeness_score, homogeneity_score, normalized_mutual_info_score
 
     from balero.learn.templates import DYNAMICS_THRESHOLD, MOVEMENT_THRESHOLD, cut_at
+
+    d = DYNAMICS_THRESHOLD if dynamics_threshold is None else dynamics_threshold
+    v = MOVEMENT_THRESHOLD if movement_threshold is None else movement_threshold
 
     rows = []
     for name in sorted(measurements):
         m = measurements[name]
         truth = m["truth"]
         K_true, n_comp = len(np.unique(truth)), int(m["n_components"])
-        pred = automatic_labels(m, DYNAMICS_THRESHOLD, MOVEMENT_THRESHOLD)
+        pred = automatic_labels(m, d, v)
         told = None
         if 1 < n_comp and K_true <= n_comp:
-            tree = stored_tree(m)
+            tree = stored_tree(m, dynamics_threshold=d, movement_threshold=v)
             told = adjusted_rand_score(truth, cut_at(tree, K_true)[m["labels"]])
         elif K_true == n_comp:
             told = adjusted_rand_score(truth, np.zeros_like(truth))
@@ -232,9 +235,9 @@ def shipped_table(measurements: dict):
     return rows
 
 
-def print_trees(measurements: dict):
-    """Each data set's merge tree under the shipped constants: per merge, the two views, and whether the members of
-    the two groups it joins are mostly of one class ("same") or not."""
+def print_trees(measurements: dict, **thresholds):
+    """Each data set's merge tree under the shipped constants (or ``thresholds``): per merge, the two views, and
+    whether the members of the two groups it joins are mostly of one class ("same") or not."""
     for name in sorted(measurements):
         m = measurements[name]
         K = int(m["n_components"])
@@ -242,7 +245,7 @@ def print_trees(measurements: dict):
             print(f"{name}: one component")
             continue
         truth, members = m["truth"], m["labels"]
-        tree = stored_tree(m)
+        tree = stored_tree(m, **thresholds)
         print(f"{name}: {K} components with {', '.join(map(str, np.bincount(members, minlength=K)))} members")
         nodes = {k: [k] for k in range(K)}
         for i, (a, b) in enumerate(tree.linkage[:, :2].astype(int)):
@@ -292,22 +295,25 @@ def main(argv=None):
     measurements = load_measurements(args.measurements)
     for m in measurements.values():
         m["movement_scale"] = args.movement_scale
-    if args.trees:
-        print_trees(measurements)
-        print()
     table = ari_table(measurements)
     rows, (d, v, mean) = leave_one_out(table)
-    print(f"{'held-out data set':22s} {'dynamics':>9s} {'movement':>9s} {'held-out ARI':>12s} {'ARI at the shipped':>18s}")
-    i0 = int(np.argmin(np.abs(DYNAMICS_GRID - DYNAMICS_THRESHOLD)))
-    j0 = int(np.argmin(np.abs(MOVEMENT_GRID - MOVEMENT_THRESHOLD)))
+    shipped = args.movement_scale == "pooled"  # the shipped constants are the default scale's
+    if args.trees:
+        print_trees(measurements, **({} if shipped else dict(dynamics_threshold=d, movement_threshold=v)))
+        print()
+    at = "the shipped" if shipped else "the chosen"
+    print(f"{'held-out data set':22s} {'dynamics':>9s} {'movement':>9s} {'held-out ARI':>12s} {'ARI at ' + at:>18s}")
+    i0 = int(np.argmin(np.abs(DYNAMICS_GRID - (DYNAMICS_THRESHOLD if shipped else d))))
+    j0 = int(np.argmin(np.abs(MOVEMENT_GRID - (MOVEMENT_THRESHOLD if shipped else v))))
     for held, dh, vh, ari in rows:
         print(f"{held:22s} {dh:9.4g} {vh:9.4g} {ari:12.3f} {table[held][i0, j0]:18.3f}")
     if rows:
         print(f"leave-one-data-set-out mean ARI: {np.mean([r[3] for r in rows]):.3f}")
     print()
-    print(f"{'under the shipped constants':22s} {'K true':>6s} {'comps':>5s} {'K found':>7s} {'ARI':>6s} {'NMI':>6s} "
-          f"{'hom':>6s} {'compl':>6s} {'ARI told K':>10s}")
-    for name, k_true, n_comp, k_found, ari, nmi, hom, comp, told in shipped_table(measurements):
+    print(f"{'under ' + at + ' constants':22s} {'K true':>6s} {'comps':>5s} {'K found':>7s} {'ARI':>6s} "
+          f"{'NMI':>6s} {'hom':>6s} {'compl':>6s} {'ARI told K':>10s}")
+    for name, k_true, n_comp, k_found, ari, nmi, hom, comp, told in shipped_table(
+            measurements, *((None, None) if shipped else (d, v))):
         told_text = "n/a" if told is None else f"{told:.3f}"
         print(f"{name:22s} {k_true:6d} {n_comp:5d} {k_found:7d} {ari:6.3f} {nmi:6.3f} {hom:6.3f} {comp:6.3f} "
               f"{told_text:>10s}")
