@@ -274,6 +274,9 @@ def main(argv=None):
     parser.add_argument("--movement-scale", default="pooled",
                         help="the movement view's scale, one of balero.learn.templates.MOVEMENT_SCALES (default: "
                         "%(default)s; 'pair' is the earlier rule)")
+    parser.add_argument("--constants", type=float, nargs=2, default=None, metavar=("DYNAMICS", "MOVEMENT"),
+                        help="the per-data-set table under these two constants instead of the shipped (or chosen) "
+                        "ones: a held-out data set judged by constants chosen on the others")
     parser.add_argument("--configurations", nargs="+", default=[], metavar="NAME=FILE",
                         help="compare fitting configurations (measurement files, e.g. one per --hidden-dim) by a joint "
                         "leave-one-data-set-out over the configuration and both constants, and stop")
@@ -298,6 +301,8 @@ def main(argv=None):
     table = ari_table(measurements)
     rows, (d, v, mean) = leave_one_out(table)
     shipped = args.movement_scale == "pooled"  # the shipped constants are the default scale's
+    if args.constants is not None:
+        shipped, (d, v) = False, args.constants
     if args.trees:
         print_trees(measurements, **({} if shipped else dict(dynamics_threshold=d, movement_threshold=v)))
         print()
