@@ -335,10 +335,13 @@ def test_probabilities_scores_and_relabelling(fitted, small_data):
     s = fitted.score_samples(seqs)
     assert s.shape == (len(seqs),) and np.all(np.isfinite(s))
     assert fitted.score(seqs) == pytest.approx(s.mean())
-    assert fitted.A_.shape == (fitted.n_templates_, 3, 3) and fitted.B_.shape == (fitted.n_templates_, 3, 3)
-    assert fitted.n_timesteps_.shape == (fitted.n_templates_,)
-    assert len(fitted.pruned_hidden_dims_) == fitted.n_templates_
-    assert fitted.spectral_radius_.shape == (fitted.n_templates_,)
+    # the LGSSMs' parameters are per component; the two clusters are two templates
+    K = fitted.n_components_
+    assert fitted.A_.shape == (K, 3, 3) and fitted.B_.shape == (K, 3, 3)
+    assert fitted.n_timesteps_.shape == (K,)
+    assert len(fitted.pruned_hidden_dims_) == K
+    assert fitted.spectral_radius_.shape == (K,)
+    assert fitted.n_templates_ == 2 and fitted.template_of_.shape == (K,)
     # a single test sequence, shorter than the training ones, is fine
     assert fitted.predict([seqs[0][:5]]).shape == (1,)
 
@@ -362,7 +365,7 @@ def test_sample_shapes_units_and_noise_free_mean(fitted, small_data):
     X, y = fitted.sample(6, n_timesteps=7, random_state=1)
     assert X.shape == (6, 7, 3) and set(y) <= set(range(fitted.n_templates_))
     with pytest.raises(ValueError, match="component"):
-        fitted.sample(1, component=fitted.n_templates_)
+        fitted.sample(1, component=fitted.n_components_)
     with pytest.warns(UserWarning, match="training length"):
         fitted.sample(1, component=0, n_timesteps=40)
 
