@@ -13,7 +13,13 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from sklearn.metrics import adjusted_rand_score, confusion_matrix, normalized_mutual_info_score
+from sklearn.metrics import (
+    adjusted_rand_score,
+    completeness_score,
+    confusion_matrix,
+    homogeneity_score,
+    normalized_mutual_info_score,
+)
 
 
 @dataclass
@@ -23,7 +29,10 @@ class ClusteringAgreement:
     Attributes:
         ari: adjusted Rand index (1 = identical partitions, ~0 = chance).
         nmi: normalised mutual information (arithmetic normalisation, in [0, 1]).
-        purity: fraction of sequences whose template's majority style is their own style.
+        purity: fraction of sequences whose template's majority style is their own style (splitting a style keeps
+            it at 1: read it with ``completeness``).
+        homogeneity: 1 when every template holds one style (in [0, 1]).
+        completeness: 1 when every style is one template (in [0, 1]).
         n_templates: number of distinct predicted templates.
         n_styles: number of distinct true styles.
         confusion: (n_styles, n_templates) counts; row = true style, column = template.
@@ -37,6 +46,8 @@ class ClusteringAgreement:
     n_styles: int
     confusion: np.ndarray
     style_of_template: np.ndarray
+    homogeneity: float = float("nan")
+    completeness: float = float("nan")
 
     def table(self, style_names=None) -> str:
         """The confusion table as Markdown (rows: styles, columns: templates)."""
@@ -81,6 +92,8 @@ def clustering_agreement(true_labels, predicted) -> ClusteringAgreement:
         n_styles=int(np.unique(true_labels).size),
         confusion=confusion,
         style_of_template=style_of_template,
+        homogeneity=float(homogeneity_score(true_labels, predicted)),
+        completeness=float(completeness_score(true_labels, predicted)),
     )
 
 

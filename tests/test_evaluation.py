@@ -32,6 +32,11 @@ def test_confusion_counts_and_purity_of_a_split_cluster():
     np.testing.assert_array_equal(a.confusion, [[2, 2, 0], [0, 0, 2]])
     assert a.purity == 1.0  # a split keeps purity; ARI sees it
     assert a.ari < 1.0
+    # every template holds one style (homogeneity 1); style 0 is two templates: completeness, by hand, is
+    # 1 - H(template | style) / H(template) with H(template | style) = (4/6) log 2
+    assert a.homogeneity == pytest.approx(1.0)
+    H_template = -sum(p * np.log(p) for p in (2 / 6, 2 / 6, 2 / 6))
+    assert a.completeness == pytest.approx(1.0 - (4 / 6) * np.log(2) / H_template)
     # The unadjusted Rand index by enumeration of pairs bounds ARI from above here.
     assert _rand_index_brute_force(truth, pred) > a.ari
 

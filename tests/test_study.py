@@ -52,6 +52,9 @@ def test_report_has_every_promised_field(tiny_report):
     for key in ("n_templates", "ari", "nmi", "templates", "timings", "catch_rate_with_correction_mean",
                 "catch_rate_without_correction_mean", "bars", "restarts"):
         assert key in report
+    for key in ("homogeneity", "completeness"):
+        assert 0.0 <= report[key] <= 1.0
+    assert f"completeness {report['completeness']:.3f}" in (out / "summary.md").read_text()
     assert len(report["restarts"]) == 2 and {r["n_components"] for r in report["restarts"]} == {3, 4}
     assert len(report["templates"]) == report["n_templates"] >= 1
     assert sum(t["members"] for t in report["templates"]) == 8

@@ -389,6 +389,8 @@ def report_stage(config: StudyConfig, dataset, learned: Learned, generated: Gene
         "ari": agreement.ari if agreement else None,
         "nmi": agreement.nmi if agreement else None,
         "purity": agreement.purity if agreement else None,
+        "homogeneity": agreement.homogeneity if agreement else None,
+        "completeness": agreement.completeness if agreement else None,
         "confusion": agreement.confusion.tolist() if agreement else None,
         "lower_bound": float(library.model.lower_bound_),
         "restarts": library.info.get("restarts", []),

@@ -155,6 +155,10 @@ def _recognition_paths(dataset, library, n_shown=6):
 def summary_markdown(report, confusion_table) -> str:
     """The human-readable summary (``summary.md``); ``confusion_table`` None when the data have no labels."""
     labelled = report["ari"] is not None
+    # purity alone rewards splitting a style: homogeneity and completeness say which way a partition is off
+    # (reports written before them have neither)
+    split_figures = (f", homogeneity {report['homogeneity']:.3f}, completeness {report['completeness']:.3f}"
+                     if report.get("homogeneity") is not None else "")
     lines = [
         "# balero study",
         "",
@@ -165,7 +169,7 @@ def summary_markdown(report, confusion_table) -> str:
         f"**{report['n_templates']} templates** found, groups of the bound's {report.get('n_components', '?')} "
         f"components (the lower bound of the kept restart {report['lower_bound']:.1f})"
         + (f"; agreement with the styles: ARI **{report['ari']:.3f}**, NMI **{report['nmi']:.3f}**, "
-           f"purity {report['purity']:.3f}." if labelled else "."),
+           f"purity {report['purity']:.3f}{split_figures}." if labelled else "."),
         "",
         "![cup paths](figures/template_cup_paths.png)",
         "",
