@@ -205,10 +205,11 @@ def merge_tree_from_summaries(L, frames, obs_dim, weights, labels, means, sums_o
     # view's scale (with no component of two or more members, their spread around the mean of all of them)
     dof = float(np.sum(np.maximum(counts - 1, 0)))
     if dof > 0:
-        overall = float(np.sqrt(ss0.sum() / (dof * F)))
+        pooled_spread = float(np.sqrt(ss0.sum() / (dof * F)))
     else:
         grand = counts @ means / max(counts.sum(), 1.0)
-        overall = float(np.sqrt(counts @ np.sum((means - grand) ** 2, axis=1) / (max(counts.sum() - 1, 1.0) * F)))
+        pooled_spread = float(np.sqrt(counts @ np.sum((means - grand) ** 2, axis=1)
+                                      / (max(counts.sum() - 1, 1.0) * F)))
     components = {k: np.array([k]) for k in range(K)}  # node id -> its components
     score = {k: L[:, k] * per_frame for k in range(K)}  # node id -> (N,) per-frame log-likelihood of the group
     member = {k: labels == k for k in range(K)}
@@ -225,10 +226,11 @@ def merge_tree_from_summaries(L, frames, obs_dim, weights, labels, means, sums_o
         if size[a] == 0 or size[b] == 0:
             return dyn / dynamics_threshold, dyn, 0.0
         if movement_scale == "pooled":
-            spread = overall
+            spread = pooled_spread
         else:  # the two groups' own spread: few degrees of freedom where the groups are small
             dof_ab = size[a] + size[b] - 2
-            spread = float(np.sqrt((ss[a] + ss[b]) / (dof_ab * F))) if dof_ab > 0 and ss[a] + ss[b] > 0 else overall
+            spread = (float(np.sqrt((ss[a] + ss[b]) / (dof_ab * F))) if dof_ab > 0 and ss[a] + ss[b] > 0
+                      else pooled_spread)
         # in units of the standard error of the difference of the two means: an unusual recording alone is far
         # from its movement's mean by about the spread, two movements' means by many standard errors
         se2 = 1.0 / size[a] + 1.0 / size[b]
