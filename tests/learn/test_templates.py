@@ -91,8 +91,8 @@ def test_the_tree_joins_the_twins_first_and_is_a_valid_scipy_linkage():
     pair = merge_tree(L, frames, V, w, labels, shapes, movement_scale="pair")
     c, d = pair.linkage[0, :2].astype(int)
     spread_cd = np.sqrt((ss[c] + ss[d]) / ((2 * 6 - 2) * shapes.shape[1]))
-    assert pair.movement[0] == pytest.approx(np.sqrt(np.mean((means[c] - means[d]) ** 2)) / (spread_cd * np.sqrt(2 / 6)),
-                                             rel=1e-12)
+    mov_cd = np.sqrt(np.mean((means[c] - means[d]) ** 2)) / (spread_cd * np.sqrt(2 / 6))
+    assert pair.movement[0] == pytest.approx(mov_cd, rel=1e-12)
     assert tree.dynamics[0] == pytest.approx(0.02, abs=0.002)
     assert tree.separations[0] == pytest.approx(max(tree.dynamics[0] / DYNAMICS_THRESHOLD,
                                                     mov / MOVEMENT_THRESHOLD))
