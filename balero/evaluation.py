@@ -46,8 +46,8 @@ class ClusteringAgreement:
     n_styles: int
     confusion: np.ndarray
     style_of_template: np.ndarray
-    homogeneity: float = float("nan")
-    completeness: float = float("nan")
+    homogeneity: float
+    completeness: float
 
     def table(self, style_names=None) -> str:
         """The confusion table as Markdown (rows: styles, columns: templates)."""

@@ -148,7 +148,8 @@ def fitted():
 
 @pytest.mark.xfail(strict=True, reason="a known limit of the movement view (docs/bound-analysis.md §13): held "
                    "assignments keep a shape's low and high amplitudes (0.7-1.4, noise 0.02) in two components, "
-                   "whose mean movements are 5 standard errors apart, and the rule keeps them apart")
+                   "whose mean movements are over 4 standard errors apart (the threshold: 3.17), and the rule keeps them "
+                   "apart")
 def test_two_shapes_with_a_wide_amplitude_range_give_two_templates_from_held_assignments():
     seqs, labels = _two_shapes()
     with warnings.catch_warnings():
