@@ -17,8 +17,9 @@ residual makes consecutive frames' evidence what it is (correlated), instead of 
 Everything is in standardised units (the training frames' mean and scale per column); the statistics of a prefix
 are sums over its frames per candidate duration, so a stream adds one frame at a time
 (:func:`initial_stats`, :func:`add_frame`) and :func:`prefix_stats` computes the same sums at once. The streaming
-recogniser also carries each frame into the inverse blocks the evidence needs (:func:`initial_evidence`,
-:func:`add_frame_evidence`, docs/math.md §18.5), so that reading its posterior costs no factorisation. The
+recogniser also carries each frame into the inverse blocks and the few products with them that the evidence
+needs (:func:`initial_evidence`, :func:`add_frame_evidence`, docs/math.md §18.5), so that reading its posterior
+costs no product with the inverse blocks and one small factorisation per candidate. The
 predicted rest is the conditional mean under a coarsened posterior (:func:`coarsened`, docs/math.md §18.4).
 
 Notation: N training recordings, K templates, V observed dimensions, B basis functions, C candidate durations,
@@ -30,7 +31,8 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import numpy as np
-from scipy.special import logsumexp
+
+from balero.learn.streaming import logsumexp  # scipy's without its per-call overhead (read every frame)
 
 MAX_BASIS = 15
 """Basis functions per dimension, at most [choice, not tuned]: a bump per 1/14 of the movement; fewer for short
@@ -133,6 +135,8 @@ class ShapeLaw(NamedTuple):
         U: (V, B, q) factor loadings; psi: (V, B) unique variances.
         C: (V, B, q) Psi^-1 U chol(I + U^T Psi^-1 U)^-T, so that Sigma^-1 = Psi^-1 - C C^T.
         logdet_sigma: log |Sigma|.
+        s_floor: 1 / the largest eigenvalue of I + U^T Psi^-1 U, a lower bound on every eigenvalue of
+            I - C^T A^-1 C whatever the frames (:func:`evidence`).
         log_weights: (K,) log of each template's share of the training recordings.
         duration_mean: (K,) mean log duration; duration_sd: the pooled standard deviation of log duration.
         rho, var: (V,) the residual's AR(1) coefficient and variance.
@@ -146,6 +150,7 @@ class ShapeLaw(NamedTuple):
     psi: np.ndarray
     C: np.ndarray
     logdet_sigma: float
+    s_floor: float
     log_weights: np.ndarray
     duration_mean: np.ndarray
     duration_sd: float
@@ -225,7 +230,8 @@ def shape_law(data: ShapeData, groups, n_groups: int, random_state=0, variance_k
     lp -= logsumexp(lp, axis=1, keepdims=True)
     prior = counts / N if weights is None else np.asarray(weights, dtype=float) / np.sum(weights)
     return ShapeLaw(means=means.reshape(n_groups, V, B), U=U.reshape(V, B, q), psi=psi.reshape(V, B),
-                    C=C.reshape(V, B, q), logdet_sigma=logdet_sigma, log_weights=np.log(prior),
+                    C=C.reshape(V, B, q), logdet_sigma=logdet_sigma,
+                    s_floor=float(1.0 / np.linalg.eigvalsh(inner)[-1]), log_weights=np.log(prior),
                     duration_mean=mu_d, duration_sd=sd_d, rho=data.rho.copy(), var=data.var.copy(),
                     durations=durations, log_duration_prior=lp, mean=data.mean.copy(), scale=data.scale.copy())
 
@@ -277,8 +283,9 @@ def add_frame(law: ShapeLaw, stats: PrefixStats, z: np.ndarray, durations=None) 
     return _advance(law, stats, z, durations)[0]
 
 
-def _advance(law: ShapeLaw, stats: PrefixStats, z: np.ndarray, durations=None) -> tuple[PrefixStats, np.ndarray]:
-    """(the statistics after one more standardised frame z (V,), (C, V, B) the frame's whitened bases phi~)."""
+def _advance(law: ShapeLaw, stats: PrefixStats, z: np.ndarray, durations=None):
+    """(the statistics after one more standardised frame z (V,), (C, V, B) the frame's whitened bases phi~, (V,)
+    the whitened frame y~)."""
     T = _durations(law, durations)
     z = np.array(z, dtype=float)
     phi = basis(law.n_basis, T, float(stats.t))  # (C, B)
@@ -287,7 +294,7 @@ def _advance(law: ShapeLaw, stats: PrefixStats, z: np.ndarray, durations=None) -
         phi_w = c[None, :, None] * phi[:, None, :]
         new = stats._replace(t=1, g0=phi[:, :, None] * phi[:, None, :], r=phi_w * (c * z)[None, :, None],
                              yy=(c * z) ** 2, last=z, last_phi=phi)
-        return new, phi_w
+        return new, phi_w, c * z
     prev = stats.last_phi
     y = z - law.rho * stats.last  # (V,)
     phi_w = phi[:, None, :] - law.rho[None, :, None] * prev[:, None, :]  # (C, V, B)
@@ -295,7 +302,7 @@ def _advance(law: ShapeLaw, stats: PrefixStats, z: np.ndarray, durations=None) -
                          s01=stats.s01 + phi[:, :, None] * prev[:, None, :],
                          s11=stats.s11 + prev[:, :, None] * prev[:, None, :],
                          r=stats.r + phi_w * y[None, :, None], yy=stats.yy + y ** 2, last=z, last_phi=phi)
-    return new, phi_w
+    return new, phi_w, y
 
 
 def prefix_stats(law: ShapeLaw, Z: np.ndarray, durations=None) -> PrefixStats:
@@ -332,28 +339,41 @@ def column_grams(law: ShapeLaw, stats: PrefixStats) -> np.ndarray:
 
 
 class PriorFactors(NamedTuple):
-    """What the evidence of a prefix needs of A = Psi^-1 + G (per candidate and column, B x B) and of the data at
-    the prior mean (docs/math.md §18.3, §18.5), for c candidates: either assembled from a prefix's statistics
-    (:func:`prior_factors`) or kept up to date frame by frame (:class:`RunningEvidence`).
+    """What the evidence of a prefix needs of A = Psi^-1 + G (per candidate and column, B x B), for c candidates
+    (docs/math.md §18.3, §18.5): either assembled from a prefix's statistics (:func:`prior_factors`) or kept up to
+    date frame by frame (:class:`RunningEvidence`). With r = Phi~^T S^-1 y~ (the prefix's statistic ``r`` over the
+    innovations' variance) and M_k = Sigma^-1 m_k (:func:`precision_means`):
 
     Attributes:
         Ainv: (c, V, B, B) A^-1.
         logdet_A: (c,) log |A| summed over the columns.
         CtAinvC: (c, q, q) C^T A^-1 C, summed over the columns.
-        Gm: (c, V, B, K) G m_k, every template's mean.
+        h: (c, V, B) A^-1 r.
+        CtAinvM: (c, q, K) C^T A^-1 M_k, summed over the columns.
+        MtAinvM: (c, K) M_k^T A^-1 M_k, summed over the columns.
 
-    The data's own terms, Phi~^T S^-1 y~ and y~^T S^-1 y~, are the prefix's statistics ``r`` and ``yy`` over the
-    innovations' variance (:func:`evidence` reads them there).
+    The posterior reads only the last five, so that it costs no product with A^-1 (:func:`evidence`).
     """
 
     Ainv: np.ndarray
     logdet_A: np.ndarray
     CtAinvC: np.ndarray
-    Gm: np.ndarray
+    h: np.ndarray
+    CtAinvM: np.ndarray
+    MtAinvM: np.ndarray
 
 
 def _innovation_variance(law: ShapeLaw) -> np.ndarray:
     return law.var * (1.0 - law.rho ** 2)  # (V,)
+
+
+def precision_means(law: ShapeLaw) -> np.ndarray:
+    """(V, B, K) M_k = Sigma^-1 m_k = Psi^-1 m_k - C C^T m_k: the templates' means through the prior precision
+    (they do not depend on the residual's variance, so a coarsened law has the same)."""
+    K, V, B = law.means.shape
+    m = law.means.reshape(K, V * B)
+    Cf = law.C.reshape(V * B, -1)
+    return (m / law.psi.reshape(-1) - (m @ Cf) @ Cf.T).T.reshape(V, B, K)
 
 
 def prior_factors(law: ShapeLaw, stats: PrefixStats, candidates=None) -> PriorFactors:
@@ -370,9 +390,13 @@ def prior_factors(law: ShapeLaw, stats: PrefixStats, candidates=None) -> PriorFa
     LA = np.linalg.cholesky(A)  # (C, V, B, B); raises on a non-positive-definite block
     logdet_A = 2.0 * np.sum(np.log(np.diagonal(LA, axis1=-2, axis2=-1)), axis=(1, 2))  # (C,)
     Ainv = np.linalg.inv(A)  # small blocks (B x B), batched
-    q = law.C.shape[2]
-    CtAinvC = np.einsum("vbd,cvbe->cde", law.C, (Ainv @ law.C[None]).reshape(-1, law.obs_dim, law.n_basis, q))
-    return PriorFactors(Ainv=Ainv, logdet_A=logdet_A, CtAinvC=CtAinvC, Gm=G @ np.moveaxis(law.means, 0, -1)[None])
+    M = precision_means(law)
+    AinvM = Ainv @ M[None]  # (C, V, B, K)
+    CtAinvC = np.einsum("vbd,cvbe->cde", law.C, Ainv @ law.C[None])
+    h = (Ainv @ (stats.r / s[None, :, None])[..., None])[..., 0]
+    return PriorFactors(Ainv=Ainv, logdet_A=logdet_A, CtAinvC=CtAinvC, h=h,
+                        CtAinvM=np.einsum("vbd,cvbk->cdk", law.C, AinvM),
+                        MtAinvM=np.einsum("vbk,cvbk->ck", M, AinvM))
 
 
 def candidate_loglik(law: ShapeLaw, stats: PrefixStats, with_weights: bool = False, candidates=None):
@@ -383,7 +407,12 @@ def candidate_loglik(law: ShapeLaw, stats: PrefixStats, with_weights: bool = Fal
 
 def evidence(law: ShapeLaw, stats: PrefixStats, f: PriorFactors, with_weights: bool = False, candidates=None):
     """:func:`candidate_loglik` from the :class:`PriorFactors` ``f`` of the ``candidates`` (indices; default
-    all) of a prefix with statistics ``stats``."""
+    all) of a prefix with statistics ``stats``.
+
+    With b_k = r + M_k and P = Sigma^-1 + G = A - C C^T (docs/math.md §18.3),
+    -2 log p(y | T_c, k) = const + log |Sigma| + log |P| + y~^T S^-1 y~ + m_k^T M_k - b_k^T P^-1 b_k, and by the
+    Woodbury identity b^T P^-1 b = b^T A^-1 b + x^T (I - C^T A^-1 C)^-1 x with x = C^T A^-1 b: every term is one
+    of ``f``'s, so a read costs one q x q Cholesky per candidate and products of size c x V B x (K + q)."""
     K, V, B = law.means.shape
     s = _innovation_variance(law)
     t = stats.t
@@ -392,27 +421,45 @@ def evidence(law: ShapeLaw, stats: PrefixStats, f: PriorFactors, with_weights: b
     yy = float(np.sum(stats.yy / s))
     n_c = r.shape[0]
     q = law.C.shape[2]
-    # the templates are the last axis throughout: each (candidate, column) block is then one small matrix product
-    mT = np.moveaxis(law.means, 0, -1)  # (V, B, K)
-    # the data's misfit at the prior mean: (y~ - Phi~ m)^T S^-1 (y~ - Phi~ m), and e = Phi~^T S^-1 (y~ - Phi~ m)
-    e = (r[..., None] - f.Gm).reshape(n_c, V * B, K)
-    misfit = (yy - 2.0 * r.reshape(n_c, V * B) @ mT.reshape(V * B, K)
-              + np.sum(mT[None] * f.Gm, axis=(1, 2)))  # (C, K)
-    # P = Sigma^-1 + G = A - C C^T with A = Psi^-1 + G block diagonal per column
+    M = precision_means(law).reshape(V * B, K)
     Cf = law.C.reshape(V * B, q)
-    S = np.eye(q)[None] - f.CtAinvC  # (C, q, q) I - C^T A^-1 C
-    LS = np.linalg.cholesky(S)
-    logdet_P = f.logdet_A + 2.0 * np.sum(np.log(np.diagonal(LS, axis1=-2, axis2=-1)), axis=1)
-    # P^-1 e = A^-1 (e + C S^-1 x) with x = C^T A^-1 e, so e^T P^-1 e = e^T A^-1 e + x^T S^-1 x
-    Ainv_e = (f.Ainv @ e.reshape(n_c, V, B, K)).reshape(n_c, V * B, K)
-    x = Cf.T[None] @ Ainv_e  # (C, q, K)
-    corr = np.linalg.solve(S, x)
-    quad = misfit - np.sum(e * Ainv_e, axis=1) - np.sum(x * corr, axis=1)
+    h = f.h.reshape(n_c, V * B)
+    # b^T A^-1 b = r^T A^-1 r + 2 M^T A^-1 r + M^T A^-1 M, and C^T A^-1 b = C^T A^-1 r + C^T A^-1 M
+    bAb = np.sum(r.reshape(n_c, V * B) * h, axis=1)[:, None] + 2.0 * (h @ M) + f.MtAinvM  # (c, K)
+    x = (h @ Cf)[:, :, None] + f.CtAinvM  # (c, q, K)
+    S = np.eye(q)[None] - f.CtAinvC  # (c, q, q) I - C^T A^-1 C
+    logdet_S, xSx = _logdet_and_quadratic(S, x, law.s_floor)
+    logdet_P = f.logdet_A + logdet_S
+    mSm = np.sum(law.means.reshape(K, V * B) * M.T, axis=1)  # (K,) m_k^T Sigma^-1 m_k
+    quad = yy + mSm[None] - bAb - xSx
     ll = (const - 0.5 * (law.logdet_sigma + logdet_P[:, None] + quad)).T  # (K, C)
     if with_weights:
-        Pinv_e = Ainv_e + (f.Ainv @ (Cf[None] @ corr).reshape(n_c, V, B, K)).reshape(n_c, V * B, K)  # (C, V B, K)
-        return ll, law.means[:, None] + np.moveaxis(Pinv_e, -1, 0).reshape(K, n_c, V, B)
+        # E[w | y, T_c, k] = P^-1 b_k = A^-1 (b_k + C S^-1 x_k): the only products with A^-1, on demand
+        corr = np.linalg.solve(S, x)  # (c, q, K) S^-1 x
+        rhs = r[..., None] + M.reshape(V, B, K)[None] + (Cf @ corr).reshape(n_c, V, B, K)
+        w = f.Ainv @ rhs  # (c, V, B, K)
+        return ll, np.moveaxis(w, -1, 0)
     return ll
+
+
+def _logdet_and_quadratic(S: np.ndarray, x: np.ndarray, s_floor: float) -> tuple[np.ndarray, np.ndarray]:
+    """((c,) log |S|, (c, K) x_k^T S^-1 x_k) of c positive-definite S (q x q) whose eigenvalues are at least
+    ``s_floor``, by one Cholesky factorisation of [[S, x], [x^T, D]] per candidate: its lower-left block is
+    x^T L_S^-T whatever D, so its rows' squares sum to x_k^T S^-1 x_k. D = d I with d = 1 + 2 sum_k |x_k|^2 /
+    s_floor keeps the matrix positive definite (D - x^T S^-1 x >= (d - sum_k |x_k|^2 / s_floor) I > 0). One batched
+    factorisation of (q + K)-square blocks costs a fraction of a factorisation and a batched solve."""
+    c, q, K = x.shape
+    aug = np.empty((c, q + K, q + K))
+    aug[:, :q, :q] = S
+    aug[:, q:, :q] = np.swapaxes(x, 1, 2)
+    aug[:, :q, q:] = x
+    aug[:, q:, q:] = 0.0
+    d = 1.0 + 2.0 * np.sum(x ** 2, axis=(1, 2)) / s_floor
+    diag = q + np.arange(K)
+    aug[:, diag, diag] = d[:, None]
+    L = np.linalg.cholesky(aug)  # raises on an S that is not positive definite
+    logdet = 2.0 * np.sum(np.log(np.diagonal(L[:, :q, :q], axis1=-2, axis2=-1)), axis=1)
+    return logdet, np.sum(L[:, q:, :q] ** 2, axis=2)
 
 
 # -- the evidence kept up to date frame by frame (the streaming recogniser) -------------------------------------
@@ -424,13 +471,18 @@ class RunningEvidence(NamedTuple):
     Sherman-Morrison formula and the matrix determinant lemma carry into A^-1 and log |A| (docs/math.md §18.5), so
     that reading the posterior needs no B x B factorisation.
 
+    Only the candidates the movement can still have are kept: the durations increase, so they are those from
+    ``first`` on (:func:`first_alive`), and a movement that has outlived a duration never returns to it.
+
     Attributes:
-        stats: the :class:`PrefixStats` (what the predicted rest and the batch functions take).
-        factors: the :class:`PriorFactors` of every candidate.
+        stats: the :class:`PrefixStats` of every candidate (what the predicted rest and the batch functions take).
+        factors: the :class:`PriorFactors` of the candidates ``first``, ``first + 1``, ...
+        first: the first candidate whose factors are kept.
     """
 
     stats: PrefixStats
     factors: PriorFactors
+    first: int = 0
 
     @property
     def t(self) -> int:
@@ -438,44 +490,65 @@ class RunningEvidence(NamedTuple):
 
 
 def initial_evidence(law: ShapeLaw) -> RunningEvidence:
-    """The :class:`RunningEvidence` before any frame: A = Psi^-1."""
+    """The :class:`RunningEvidence` before any frame: A = Psi^-1, r = 0."""
     stats = initial_stats(law)
     C = law.durations.size
     K, V, B = law.means.shape
     Ainv = np.zeros((C, V, B, B))
     diag = np.arange(B)
     Ainv[:, :, diag, diag] = law.psi[None]
-    CtPsiC = np.einsum("vbd,vb,vbe->de", law.C, law.psi, law.C)
+    M = precision_means(law)
+    PsiM = law.psi[..., None] * M  # (V, B, K) A^-1 M
+    tile = lambda a: np.broadcast_to(a, (C,) + a.shape).copy()  # noqa: E731
     factors = PriorFactors(Ainv=Ainv, logdet_A=np.full(C, -float(np.sum(np.log(law.psi)))),
-                           CtAinvC=np.broadcast_to(CtPsiC, (C,) + CtPsiC.shape).copy(),
-                           Gm=np.zeros((C, V, B, K)))
+                           CtAinvC=tile(np.einsum("vbd,vb,vbe->de", law.C, law.psi, law.C)),
+                           h=np.zeros((C, V, B)), CtAinvM=tile(np.einsum("vbd,vbk->dk", law.C, PsiM)),
+                           MtAinvM=tile(np.einsum("vbk,vbk->k", M, PsiM)))
     return RunningEvidence(stats=stats, factors=factors)
 
 
 def add_frame_evidence(law: ShapeLaw, running: RunningEvidence, z: np.ndarray) -> RunningEvidence:
-    """The :class:`RunningEvidence` after one more standardised frame z (V,); ``running`` is not modified."""
-    new, phi_w = _advance(law, running.stats, z)
-    u = phi_w / np.sqrt(_innovation_variance(law))[None, :, None]  # the rank-one term of every block is u u^T
-    f = running.factors
-    # Sherman-Morrison per candidate and column: (A + u u^T)^-1 = A^-1 - A^-1 u u^T A^-1 / (1 + u^T A^-1 u)
-    Au = (f.Ainv @ u[..., None])[..., 0]  # (C, V, B); A is symmetric
-    denom = 1.0 + np.sum(u * Au, axis=-1)  # (C, V)
+    """The :class:`RunningEvidence` after one more standardised frame z (V,); ``running`` is not modified.
+
+    Per candidate and column the frame adds u u^T to A and u a to r, with u = phi~ / sqrt(varsigma) and
+    a = y~ / sqrt(varsigma) (docs/math.md §18.5); with A^-1 u = Au and d = 1 + u^T A^-1 u, Sherman-Morrison gives
+    A'^-1 = A^-1 - Au Au^T / d, and so h' = h + Au (a - u^T h) / d, and every product of A^-1 with a fixed matrix
+    X changes by - (X^T Au)(Au^T X) / d."""
+    new, phi_w, y_w = _advance(law, running.stats, z)
+    first = first_alive(law, new.t)  # the candidates the movement has now outlived are dropped
+    f = PriorFactors(*(a[first - running.first:] for a in running.factors))  # views
+    sd = np.sqrt(_innovation_variance(law))
+    u = phi_w[first:] / sd[None, :, None]  # the rank-one term of every block is u u^T
+    Au = np.einsum("cvbd,cvd->cvb", f.Ainv, u)  # (C, V, B); A is symmetric
+    denom = 1.0 + np.einsum("cvb,cvb->cv", u, Au)  # (C, V)
     k = Au / denom[..., None]
     # each update one new array (two temporaries of this size cost several times more here)
-    Ainv = np.multiply(k[..., :, None], Au[..., None, :])
+    Ainv = np.einsum("cvb,cvd->cvbd", k, Au)
     np.subtract(f.Ainv, Ainv, out=Ainv)
-    uC = np.swapaxes(np.swapaxes(Au, 0, 1) @ law.C, 0, 1)  # (C, V, q) u^T A^-1 C
-    CtAinvC = f.CtAinvC - np.swapaxes(uC / denom[..., None], 1, 2) @ uC
-    um = np.swapaxes(np.swapaxes(u, 0, 1) @ np.moveaxis(law.means, 0, -1), 0, 1)  # (C, V, K) u^T m_k
-    Gm = np.multiply(u[..., None], um[:, :, None, :])
-    np.add(f.Gm, Gm, out=Gm)
-    factors = PriorFactors(Ainv=Ainv, logdet_A=f.logdet_A + np.sum(np.log(denom), axis=1), CtAinvC=CtAinvC,
-                           Gm=Gm)
-    return RunningEvidence(stats=new, factors=factors)
+    a = y_w / sd  # (V,)
+    h = f.h + k * (a[None] - np.einsum("cvb,cvb->cv", u, f.h))[..., None]
+    q = law.C.shape[2]
+    CM = np.concatenate([law.C, precision_means(law)], axis=2)  # (V, B, q + K) [C, M]
+    uCM = np.swapaxes(np.swapaxes(Au, 0, 1) @ CM, 0, 1)  # (C, V, q + K) Au^T [C, M]
+    change = np.swapaxes(uCM[..., :q] / denom[..., None], 1, 2) @ uCM  # (C, q, q + K), one batched product
+    uM = uCM[..., q:]
+    factors = PriorFactors(Ainv=Ainv, logdet_A=f.logdet_A + np.sum(np.log(denom), axis=1),
+                           CtAinvC=f.CtAinvC - change[..., :q], h=h, CtAinvM=f.CtAinvM - change[..., q:],
+                           MtAinvM=f.MtAinvM - np.einsum("cvk,cvk,cv->ck", uM, uM, 1.0 / denom))
+    return RunningEvidence(stats=new, factors=factors, first=first)
 
 
-def _take_factors(f: PriorFactors, idx) -> PriorFactors:
-    return PriorFactors(*(a[idx] for a in f))
+def _take_factors(f: PriorFactors, idx, with_inverse: bool) -> PriorFactors:
+    """``f`` of the candidates ``idx``; A^-1, the largest, which only the weights' posterior reads, only
+    ``with_inverse`` (None otherwise)."""
+    taken = PriorFactors(*(None if name == "Ainv" and not with_inverse else a[idx] for name, a in zip(f._fields, f)))
+    return taken
+
+
+def first_alive(law: ShapeLaw, t: int) -> int:
+    """The first candidate a movement that has lasted t frames can still have: the durations increase, so those of
+    :func:`alive` are the candidates from it on."""
+    return int(min(np.searchsorted(law.durations, t, side="left"), law.durations.size - 1))
 
 
 def alive(law: ShapeLaw, t: int, durations=None) -> np.ndarray:
@@ -507,7 +580,10 @@ def _joint(law: ShapeLaw, stats: PrefixStats, with_weights: bool = False):
     :class:`RunningEvidence` (of this law)."""
     idx = live_candidates(law, stats.t)
     if isinstance(stats, RunningEvidence):
-        out = evidence(law, stats.stats, _take_factors(stats.factors, idx), with_weights, idx)
+        local = idx - stats.first  # its factors start at its first candidate
+        if local[-1] - local[0] + 1 == local.size:  # a run of candidates: views, no copies
+            local = slice(int(local[0]), int(local[-1]) + 1)
+        out = evidence(law, stats.stats, _take_factors(stats.factors, local, with_weights), with_weights, idx)
     else:
         out = candidate_loglik(law, stats, with_weights, candidates=idx)
     ll, w = out if with_weights else (out, None)

@@ -16,6 +16,7 @@ held), by RMS error against the true rest in recorded units. Run::
     python benchmarks/experiments/streaming_recognition.py --mu-refine-iter 0
     python benchmarks/experiments/streaming_recognition.py --model saved.npz        # a model fitted on the split
     python benchmarks/experiments/streaming_recognition.py --model saved.npz --exact-rest   # the exact mean
+    python benchmarks/experiments/streaming_recognition.py --model saved.npz --templates 9  # its tree cut at 9
 """
 
 from __future__ import annotations
@@ -87,6 +88,8 @@ def main(argv=None):
                         "part (skips the fit)")
     parser.add_argument("--law", default="shape", choices=("shape", "lgssm"),
                         help="recognise under the templates' shape laws (the default, docs/math.md §18) or their LGSSMs")
+    parser.add_argument("--templates", type=int, default=None,
+                        help="re-cut the model's merge tree into this many templates before streaming (default: its cut)")
     parser.add_argument("--exact-rest", action="store_true",
                         help="predict the rest by the shape laws' exact conditional mean (coarsening=None)")
     parser.add_argument("--figure", help="write the posterior over templates against time for six held-out "
@@ -101,6 +104,8 @@ def main(argv=None):
     else:
         model = fit([seqs[i] for i in train], args.learner, args.max_iter, args.mu_refine_iter, args.seed,
                     not args.no_velocity_columns)
+    if args.templates is not None:
+        model.recut(args.templates)
     if args.law == "shape" and getattr(model, "shape_data_", None) is None:
         # a model saved before balero kept its shape data: the same data, from the split's training recordings
         from balero.learn.shape_law import fit_shape_data

@@ -165,11 +165,13 @@ def test_the_streamed_factors_and_evidence_equal_the_batch_after_hundreds_of_fra
     law, rng = small_law(n_durations=[60.0, 250.0, 400.0])
     Y = np.cumsum(0.3 * rng.standard_normal((300, 2)), axis=0)  # a smooth, wandering movement
     running = sl.initial_evidence(law)
-    for y in Y:
+    for t, y in enumerate(Y, start=1):
         running = sl.add_frame_evidence(law, running, y)
-    batch = sl.prior_factors(law, running.stats)
-    for name, a, b in zip(batch._fields, running.factors, batch):
-        np.testing.assert_allclose(a, b, rtol=1e-9, atol=1e-9 * np.max(np.abs(b)), err_msg=name)
+        if t in (50, 61, 300):  # all three candidates kept; the first outlived; only the last left
+            assert running.first == {50: 0, 61: 1, 300: 2}[t]
+            batch = sl.prior_factors(law, running.stats, candidates=np.arange(running.first, 3))
+            for name, a, b in zip(batch._fields, running.factors, batch):
+                np.testing.assert_allclose(a, b, rtol=1e-9, atol=1e-9 * np.max(np.abs(b)), err_msg=f"{name} at {t}")
     ll, log_q = sl.template_loglik(law, running)
     ll_batch, log_q_batch = sl.template_loglik(law, sl.prefix_stats(law, Y))
     np.testing.assert_allclose(ll, ll_batch, rtol=1e-9)  # ~1e3 nats: the rounding of 300 updates, alike for all k
