@@ -341,8 +341,8 @@ def column_grams(law: ShapeLaw, stats: PrefixStats) -> np.ndarray:
 class PriorFactors(NamedTuple):
     """What the evidence of a prefix needs of A = Psi^-1 + G (per candidate and column, B x B), for c candidates
     (docs/math.md §18.3, §18.5): either assembled from a prefix's statistics (:func:`prior_factors`) or kept up to
-    date frame by frame (:class:`RunningEvidence`). With r = Phi~^T S^-1 y~ (the prefix's statistic ``r`` over the
-    innovations' variance) and M_k = Sigma^-1 m_k (:func:`precision_means`):
+    date frame by frame (:class:`RunningEvidence`). With r the prefix's statistic ``r`` over the innovations'
+    variance (Phi~^T y~ / varsigma per column) and M_k = Sigma^-1 m_k (:func:`precision_means`):
 
     Attributes:
         Ainv: (c, V, B, B) A^-1.
@@ -412,7 +412,8 @@ def evidence(law: ShapeLaw, stats: PrefixStats, f: PriorFactors, with_weights: b
     With b_k = r + M_k and P = Sigma^-1 + G = A - C C^T (docs/math.md §18.3),
     -2 log p(y | T_c, k) = const + log |Sigma| + log |P| + y~^T S^-1 y~ + m_k^T M_k - b_k^T P^-1 b_k, and by the
     Woodbury identity b^T P^-1 b = b^T A^-1 b + x^T (I - C^T A^-1 C)^-1 x with x = C^T A^-1 b: every term is one
-    of ``f``'s, so a read costs one q x q Cholesky per candidate and products of size c x V B x (K + q)."""
+    of ``f``'s, so a read costs one (q + K)-square Cholesky per candidate (:func:`_logdet_and_quadratic`) and
+    products of size c x V B x (K + q)."""
     K, V, B = law.means.shape
     s = _innovation_variance(law)
     t = stats.t
@@ -541,8 +542,7 @@ def add_frame_evidence(law: ShapeLaw, running: RunningEvidence, z: np.ndarray) -
 def _take_factors(f: PriorFactors, idx, with_inverse: bool) -> PriorFactors:
     """``f`` of the candidates ``idx``; A^-1, the largest, which only the weights' posterior reads, only
     ``with_inverse`` (None otherwise)."""
-    taken = PriorFactors(*(None if name == "Ainv" and not with_inverse else a[idx] for name, a in zip(f._fields, f)))
-    return taken
+    return PriorFactors(*(None if name == "Ainv" and not with_inverse else a[idx] for name, a in zip(f._fields, f)))
 
 
 def first_alive(law: ShapeLaw, t: int) -> int:
