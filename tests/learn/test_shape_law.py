@@ -150,6 +150,36 @@ def test_the_shipped_coarsening_is_the_one_the_stated_procedure_chooses():
     assert choose(alphas, table, list(table)) == sl.COARSENING
 
 
+@pytest.mark.parametrize("seed", range(4))
+def test_one_factorisation_gives_the_log_determinant_and_every_quadratic(seed):
+    # _logdet_and_quadratic against slogdet and solve, with the eigenvalue floor it is given set to the true one
+    rng = np.random.default_rng(seed)
+    c, q, K = 5, 6, 3
+    X = rng.standard_normal((c, q, q))
+    S = X @ np.swapaxes(X, 1, 2) + 1e-3 * np.eye(q)  # ill-conditioned on purpose
+    x = 10.0 * rng.standard_normal((c, q, K))
+    floor = float(np.min(np.linalg.eigvalsh(S)))
+    logdet, quad = sl._logdet_and_quadratic(S, x, floor)
+    np.testing.assert_allclose(logdet, np.linalg.slogdet(S)[1], rtol=1e-10, atol=1e-10)
+    np.testing.assert_allclose(quad, np.sum(x * np.linalg.solve(S, x), axis=1), rtol=1e-8)
+
+
+def test_the_law_floors_every_eigenvalue_of_the_woodbury_matrix():
+    # S = I - C^T A^-1 C >= (I + U^T Psi^-1 U)^-1 whatever the frames (A = Psi^-1 + G, G >= 0)
+    law, rng = small_law()
+    V, B, q = law.C.shape
+    Cf = law.C.reshape(V * B, q)
+    for scale in (0.0, 1e-3, 1.0, 1e3):
+        G = np.zeros((V * B, V * B))
+        for v in range(V):
+            R = rng.standard_normal((B, B))
+            G[v * B:(v + 1) * B, v * B:(v + 1) * B] = scale * R @ R.T
+        A = np.diag(1.0 / law.psi.ravel()) + G
+        S = np.eye(q) - Cf.T @ np.linalg.solve(A, Cf)
+        assert np.min(np.linalg.eigvalsh(S)) >= law.s_floor * (1 - 1e-9)
+    assert np.isclose(np.min(np.linalg.eigvalsh(np.eye(q) - Cf.T @ (law.psi.ravel()[:, None] * Cf))), law.s_floor)
+
+
 def test_adding_frames_one_by_one_gives_the_batch_statistics():
     law, rng = small_law()
     Y = rng.standard_normal((13, 2))
