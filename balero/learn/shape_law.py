@@ -137,6 +137,8 @@ class ShapeLaw(NamedTuple):
         logdet_sigma: log |Sigma|.
         s_floor: 1 / the largest eigenvalue of I + U^T Psi^-1 U, a lower bound on every eigenvalue of
             I - C^T A^-1 C whatever the frames (:func:`evidence`).
+        C_and_M: (V, B, q + K) C beside M_k = Sigma^-1 m_k (:func:`precision_means`): what a streamed frame
+            multiplies by A^-1 u (:func:`add_frame_evidence`).
         log_weights: (K,) log of each template's share of the training recordings.
         duration_mean: (K,) mean log duration; duration_sd: the pooled standard deviation of log duration.
         rho, var: (V,) the residual's AR(1) coefficient and variance.
@@ -151,6 +153,7 @@ class ShapeLaw(NamedTuple):
     C: np.ndarray
     logdet_sigma: float
     s_floor: float
+    C_and_M: np.ndarray
     log_weights: np.ndarray
     duration_mean: np.ndarray
     duration_sd: float
@@ -216,6 +219,9 @@ def shape_law(data: ShapeData, groups, n_groups: int, random_state=0, variance_k
     L = np.linalg.cholesky(inner)
     C = np.linalg.solve(L, (U / psi[:, None]).T).T  # Psi^-1 U L^-T
     logdet_sigma = float(np.sum(np.log(psi)) + 2.0 * np.sum(np.log(np.diag(L))))
+    m = means.reshape(n_groups, V * B)
+    M = m / psi - (m @ C) @ C.T  # (K, V B) Sigma^-1 m_k = Psi^-1 m_k - C C^T m_k
+    C_and_M = np.concatenate([C, M.T], axis=1).reshape(V, B, q + n_groups)
     mu_d = np.array([data.log_durations[groups == k].mean() for k in range(n_groups)])
     resid = data.log_durations - mu_d[groups]
     sd_d = float(np.sqrt(np.sum(resid ** 2) / dof)) if N - n_groups >= 2 else float(np.std(data.log_durations))
@@ -231,7 +237,7 @@ def shape_law(data: ShapeData, groups, n_groups: int, random_state=0, variance_k
     prior = counts / N if weights is None else np.asarray(weights, dtype=float) / np.sum(weights)
     return ShapeLaw(means=means.reshape(n_groups, V, B), U=U.reshape(V, B, q), psi=psi.reshape(V, B),
                     C=C.reshape(V, B, q), logdet_sigma=logdet_sigma,
-                    s_floor=float(1.0 / np.linalg.eigvalsh(inner)[-1]), log_weights=np.log(prior),
+                    s_floor=float(1.0 / np.linalg.eigvalsh(inner)[-1]), C_and_M=C_and_M, log_weights=np.log(prior),
                     duration_mean=mu_d, duration_sd=sd_d, rho=data.rho.copy(), var=data.var.copy(),
                     durations=durations, log_duration_prior=lp, mean=data.mean.copy(), scale=data.scale.copy())
 
@@ -370,10 +376,7 @@ def _innovation_variance(law: ShapeLaw) -> np.ndarray:
 def precision_means(law: ShapeLaw) -> np.ndarray:
     """(V, B, K) M_k = Sigma^-1 m_k = Psi^-1 m_k - C C^T m_k: the templates' means through the prior precision
     (they do not depend on the residual's variance, so a coarsened law has the same)."""
-    K, V, B = law.means.shape
-    m = law.means.reshape(K, V * B)
-    Cf = law.C.reshape(V * B, -1)
-    return (m / law.psi.reshape(-1) - (m @ Cf) @ Cf.T).T.reshape(V, B, K)
+    return law.C_and_M[..., law.C.shape[2]:]
 
 
 def prior_factors(law: ShapeLaw, stats: PrefixStats, candidates=None) -> PriorFactors:
@@ -520,7 +523,7 @@ def add_frame_evidence(law: ShapeLaw, running: RunningEvidence, z: np.ndarray) -
     f = PriorFactors(*(a[first - running.first:] for a in running.factors))  # views
     sd = np.sqrt(_innovation_variance(law))
     u = phi_w[first:] / sd[None, :, None]  # the rank-one term of every block is u u^T
-    Au = np.einsum("cvbd,cvd->cvb", f.Ainv, u)  # (C, V, B); A is symmetric
+    Au = (f.Ainv @ u[..., None])[..., 0]  # (c, V, B); A is symmetric
     denom = 1.0 + np.einsum("cvb,cvb->cv", u, Au)  # (C, V)
     k = Au / denom[..., None]
     # each update one new array (two temporaries of this size cost several times more here)
@@ -529,8 +532,7 @@ def add_frame_evidence(law: ShapeLaw, running: RunningEvidence, z: np.ndarray) -
     a = y_w / sd  # (V,)
     h = f.h + k * (a[None] - np.einsum("cvb,cvb->cv", u, f.h))[..., None]
     q = law.C.shape[2]
-    CM = np.concatenate([law.C, precision_means(law)], axis=2)  # (V, B, q + K) [C, M]
-    uCM = np.swapaxes(np.swapaxes(Au, 0, 1) @ CM, 0, 1)  # (C, V, q + K) Au^T [C, M]
+    uCM = np.swapaxes(np.swapaxes(Au, 0, 1) @ law.C_and_M, 0, 1)  # (c, V, q + K) Au^T [C, M]
     change = np.swapaxes(uCM[..., :q] / denom[..., None], 1, 2) @ uCM  # (C, q, q + K), one batched product
     uM = uCM[..., q:]
     factors = PriorFactors(Ainv=Ainv, logdet_A=f.logdet_A + np.sum(np.log(denom), axis=1),
