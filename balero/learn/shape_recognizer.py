@@ -5,8 +5,9 @@ calls, and the stream of the object), so :class:`~balero.sim.recognizer_system.T
 ``balero recognize`` use either. Under the shape law a template is its own "component": ``template_of`` is the
 identity.
 
-One frame adds its whitened basis vector to the statistics of every candidate duration the movement can still
-have and carries the rank-one change into A^-1, log |A| and the products with A^-1 that the evidence reads
+One frame adds its whitened basis vector to the statistics of every candidate duration and, for those the
+movement can still have, carries the rank-one change into A^-1, log |A| and the products with A^-1 that the
+evidence reads
 (:func:`~balero.learn.shape_law.add_frame_evidence`, O(C V B (B + q + K) + C V q (q + K))); the posterior
 integrates the weights out when asked with one (q + K)-square Cholesky factorisation per candidate and no product
 with A^-1 (O(C V B (q + K) + C (q + K)^3)); the predicted rest, under the coarsened posterior, reassembles its

@@ -165,7 +165,8 @@ def test_one_factorisation_gives_the_log_determinant_and_every_quadratic(seed):
 
 
 def test_the_law_floors_every_eigenvalue_of_the_woodbury_matrix():
-    # S = I - C^T A^-1 C >= (I + U^T Psi^-1 U)^-1 whatever the frames (A = Psi^-1 + G, G >= 0)
+    # S = I - C^T A^-1 C >= I - C^T Psi C whatever the frames (A = Psi^-1 + G, G >= 0), whose eigenvalues are
+    # those of (I + U^T Psi^-1 U)^-1
     law, rng = small_law()
     V, B, q = law.C.shape
     Cf = law.C.reshape(V * B, q)
@@ -223,6 +224,29 @@ def test_a_streamed_frame_leaves_the_state_it_came_from_as_it_was():
         for old, kept in zip(list(before.stats) + list(before.factors), list(running.stats) + list(running.factors)):
             np.testing.assert_array_equal(old, kept)
         running = after
+
+
+def test_the_stream_equals_the_batch_at_every_frame_as_candidates_are_outlived_and_skipped():
+    # reads at t = T_c exactly, past the longest candidate, and with a candidate no template's prior scores (the
+    # live candidates then not one run): the streamed evidence, duration posterior and exact predicted rest are the
+    # batch ones of the same prefix. This law's unique variances sit at their floor (m^T Sigma^-1 m ~ 1e5-1e6), the
+    # case where the evidence's rounding is largest (docs/math.md §18.5): 1e-8, the streaming bar
+    law, rng = small_law(n_durations=[5.0, 8.0, 9.0, 12.0, 15.0])
+    prior = np.log(np.full((3, 5), 0.25))
+    prior[:, 2] = 2 * sl.PRIOR_FLOOR  # T = 9 is never scored
+    law = law._replace(log_duration_prior=prior)
+    Y = np.cumsum(0.3 * rng.standard_normal((17, 2)), axis=0)
+    running = sl.initial_evidence(law)
+    for t in range(1, len(Y) + 1):
+        running = sl.add_frame_evidence(law, running, Y[t - 1])
+        batch = sl.prefix_stats(law, Y[:t])
+        assert running.first == min(int(np.searchsorted(law.durations, t)), 4)
+        for a, b in zip(sl.template_loglik(law, running), sl.template_loglik(law, batch)):
+            np.testing.assert_allclose(a, b, rtol=1e-8, atol=1e-8, err_msg=f"after {t} frames")
+        np.testing.assert_allclose(sl.predict_rest(law, running, 3, coarsening=None),
+                                   sl.predict_rest(law, batch, 3, coarsening=None), rtol=1e-9, atol=1e-9,
+                                   err_msg=f"after {t} frames")
+    assert 2 not in sl.live_candidates(law, 3) and list(sl.live_candidates(law, 3)) == [0, 1, 3, 4]
 
 
 def test_a_movement_in_progress_keeps_only_the_durations_it_can_still_have():
