@@ -10,10 +10,10 @@ number of components that survive is printed; it starts from more components unt
   median-length recording, and its ratio to the streaming update;
 - the same update for a phase-indexed model (its own short fit, 48 candidate durations);
 - one ``predict_rest(100)`` under every template;
-- for the time-indexed model's templates under their shape laws (``law="shape"``, docs/math.md §18): a frame's
-  statistics and factors alone (``update(frame, posterior=False)``), the posterior when it is read, the same
-  posterior assembled from the prefix's statistics (the batch path; the ratio of the two, measured side by side),
-  and ``predict_rest(100)``.
+- for the time-indexed model's templates under their shape laws (``law="shape"``, docs/math.md §18; its merge tree
+  cut at ``--K`` templates, so that there are K shape laws): a frame's statistics and factors alone
+  (``update(frame, posterior=False)``), the posterior when it is read, the same posterior assembled from the
+  prefix's statistics (the batch path; the ratio of the two, measured side by side), and ``predict_rest(100)``.
 
 Usage: ``python benchmarks/bench_recognizer.py [--fit-iterations 3] [--recordings 4]``.
 """
@@ -89,7 +89,9 @@ def main(argv=None):
     rec.predict_rest(100)
     print(f"  predict_rest(100) under all {rec.n_templates} templates: {1e3 * (time.perf_counter() - t0):.1f} ms")
 
-    # the templates' shape laws (docs/math.md §18): a frame's statistics, then the posterior when it is read
+    # the templates' shape laws (docs/math.md §18): a frame's statistics, then the posterior when it is read. The
+    # bar's K is the number of templates here (a shape law per template): the tree is cut at K, without refitting
+    model.recut(min(args.K, model.n_components_))
     rec = model.recognizer(law="shape")
     law = rec.law
     from balero.learn import shape_law as sl
