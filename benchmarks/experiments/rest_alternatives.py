@@ -32,6 +32,11 @@ from bench_clustering import load  # noqa: E402
 from template_rule import two_thirds_split  # noqa: E402
 
 
+def single_duration(law, c):
+    """``law`` with its candidate c as the only duration."""
+    return law._replace(durations=law.durations[c:c + 1], log_duration_prior=np.zeros((law.n_templates, 1)))
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--model", required=True, help="a model saved by BayesianLGSSMMixture.save, fitted on the "
@@ -70,10 +75,8 @@ def main(argv=None):
                  for a in (1.0, 3.0, 10.0, 30.0)}
         # one candidate duration at a time, mixed by the truncated prior, or the one nearest the true duration
         alive = np.nonzero(law.durations >= t)[0]
-        per = np.array([sl.predict_rest(one, sl.prefix_stats(one, Z[:t]), T - t, [k])[0] for one in
-                        (law._replace(durations=law.durations[c:c + 1], log_duration_prior=np.zeros((law.n_templates,
-                                                                                                      1)))
-                         for c in alive)])
+        per = np.array([sl.predict_rest(one, sl.prefix_stats(one, Z[:t]), T - t, [k])[0]
+                        for one in (single_duration(law, c) for c in alive)])
         prior = np.exp(law.log_duration_prior[k, alive])
         preds["coarsened, the duration by its prior"] = np.einsum("c,cnv->nv", prior / prior.sum(), per)
         preds["coarsened, the true duration"] = per[np.argmin(np.abs(law.durations[alive] - T))]
