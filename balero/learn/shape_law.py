@@ -28,6 +28,7 @@ q factors. Weight vectors are laid out (V, B), dimension-major, so that the fram
 
 from __future__ import annotations
 
+import functools
 from typing import NamedTuple
 
 import numpy as np
@@ -95,10 +96,19 @@ def basis(n_basis: int, duration, frames) -> np.ndarray:
     clamped to [0, 1] (the last posture held after the end)."""
     frames = np.asarray(frames, dtype=float)
     z = np.clip(frames / np.maximum(np.asarray(duration, dtype=float) - 1.0, 1.0), 0.0, 1.0)
+    centres, inv_width = _centres(int(n_basis))
+    d = (z[..., None] - centres) * inv_width
+    g = np.exp(-0.5 * d * d)
+    g /= g.sum(axis=-1, keepdims=True)
+    return g
+
+
+@functools.lru_cache(maxsize=64)
+def _centres(n_basis: int) -> tuple[np.ndarray, float]:
+    """(the bumps' centres, read-only, 1 / their spacing): a stream asks for them every frame."""
     centres = np.linspace(0.0, 1.0, n_basis)
-    width = centres[1] - centres[0]
-    g = np.exp(-0.5 * ((z[..., None] - centres) / width) ** 2)
-    return g / g.sum(axis=-1, keepdims=True)
+    centres.setflags(write=False)
+    return centres, 1.0 / (centres[1] - centres[0])
 
 
 def fit_shape_data(sequences, n_basis: int | None = None) -> ShapeData:
@@ -139,6 +149,7 @@ class ShapeLaw(NamedTuple):
             I - C^T A^-1 C whatever the frames (:func:`evidence`).
         C_and_M: (V, B, q + K) C beside M_k = Sigma^-1 m_k (:func:`precision_means`): what a streamed frame
             multiplies by A^-1 u (:func:`add_frame_evidence`).
+        mSm: (K,) m_k^T Sigma^-1 m_k.
         log_weights: (K,) log of each template's share of the training recordings.
         duration_mean: (K,) mean log duration; duration_sd: the pooled standard deviation of log duration.
         rho, var: (V,) the residual's AR(1) coefficient and variance.
@@ -154,6 +165,7 @@ class ShapeLaw(NamedTuple):
     logdet_sigma: float
     s_floor: float
     C_and_M: np.ndarray
+    mSm: np.ndarray
     log_weights: np.ndarray
     duration_mean: np.ndarray
     duration_sd: float
@@ -237,7 +249,8 @@ def shape_law(data: ShapeData, groups, n_groups: int, random_state=0, variance_k
     prior = counts / N if weights is None else np.asarray(weights, dtype=float) / np.sum(weights)
     return ShapeLaw(means=means.reshape(n_groups, V, B), U=U.reshape(V, B, q), psi=psi.reshape(V, B),
                     C=C.reshape(V, B, q), logdet_sigma=logdet_sigma,
-                    s_floor=float(1.0 / np.linalg.eigvalsh(inner)[-1]), C_and_M=C_and_M, log_weights=np.log(prior),
+                    s_floor=float(1.0 / np.linalg.eigvalsh(inner)[-1]), C_and_M=C_and_M,
+                    mSm=np.sum(m * M, axis=1), log_weights=np.log(prior),
                     duration_mean=mu_d, duration_sd=sd_d, rho=data.rho.copy(), var=data.var.copy(),
                     durations=durations, log_duration_prior=lp, mean=data.mean.copy(), scale=data.scale.copy())
 
@@ -251,10 +264,15 @@ class PrefixStats(NamedTuple):
     The whitened basis of column v at frame s >= 1 is phi_s - rho_v phi_{s-1}, so its outer products are kept as
     three sums that do not depend on the column, and assembled per column when asked (:func:`column_grams`).
 
+    The three sums and ``g0`` depend on t and the candidates alone, not on the frames: a stream leaves them None
+    (:func:`add_frame_evidence` never reads them) and :func:`with_grams` fills them in when a batch function needs
+    them.
+
     Attributes:
         t: frames seen.
-        g0: (C, B, B) phi_0 phi_0^T (the first frame's, before its factor 1 - rho_v^2).
-        s00, s01, s11: (C, B, B) sums over s >= 1 of phi_s phi_s^T, phi_s phi_{s-1}^T and phi_{s-1} phi_{s-1}^T.
+        g0: (C, B, B) phi_0 phi_0^T (the first frame's, before its factor 1 - rho_v^2); None in a stream's.
+        s00, s01, s11: (C, B, B) sums over s >= 1 of phi_s phi_s^T, phi_s phi_{s-1}^T and phi_{s-1} phi_{s-1}^T;
+            None in a stream's.
         r: (C, V, B) sum of phi~ y~ per column.
         yy: (V,) sum of y~^2 per column.
         last: (V,) the last frame seen, standardised (zeros before any).
@@ -289,25 +307,28 @@ def add_frame(law: ShapeLaw, stats: PrefixStats, z: np.ndarray, durations=None) 
     return _advance(law, stats, z, durations)[0]
 
 
-def _advance(law: ShapeLaw, stats: PrefixStats, z: np.ndarray, durations=None):
+def _advance(law: ShapeLaw, stats: PrefixStats, z: np.ndarray, durations=None, grams: bool = True):
     """(the statistics after one more standardised frame z (V,), (C, V, B) the frame's whitened bases phi~, (V,)
-    the whitened frame y~)."""
+    the whitened frame y~); without ``grams`` the sums of outer products are not kept (None)."""
     T = _durations(law, durations)
     z = np.array(z, dtype=float)
     phi = basis(law.n_basis, T, float(stats.t))  # (C, B)
     if stats.t == 0:  # the Prais-Winsten first frame: both scaled by sqrt(1 - rho^2)
         c = np.sqrt(1.0 - law.rho ** 2)
         phi_w = c[None, :, None] * phi[:, None, :]
-        new = stats._replace(t=1, g0=phi[:, :, None] * phi[:, None, :], r=phi_w * (c * z)[None, :, None],
-                             yy=(c * z) ** 2, last=z, last_phi=phi)
+        new = stats._replace(t=1, r=phi_w * (c * z)[None, :, None], yy=(c * z) ** 2, last=z, last_phi=phi)
+        if grams:
+            new = new._replace(g0=phi[:, :, None] * phi[:, None, :])
         return new, phi_w, c * z
     prev = stats.last_phi
     y = z - law.rho * stats.last  # (V,)
     phi_w = phi[:, None, :] - law.rho[None, :, None] * prev[:, None, :]  # (C, V, B)
-    new = stats._replace(t=stats.t + 1, s00=stats.s00 + phi[:, :, None] * phi[:, None, :],
-                         s01=stats.s01 + phi[:, :, None] * prev[:, None, :],
-                         s11=stats.s11 + prev[:, :, None] * prev[:, None, :],
-                         r=stats.r + phi_w * y[None, :, None], yy=stats.yy + y ** 2, last=z, last_phi=phi)
+    new = stats._replace(t=stats.t + 1, r=stats.r + phi_w * y[None, :, None], yy=stats.yy + y ** 2, last=z,
+                         last_phi=phi)
+    if grams:
+        new = new._replace(s00=stats.s00 + phi[:, :, None] * phi[:, None, :],
+                           s01=stats.s01 + phi[:, :, None] * prev[:, None, :],
+                           s11=stats.s11 + prev[:, :, None] * prev[:, None, :])
     return new, phi_w, y
 
 
@@ -326,15 +347,36 @@ def prefix_stats(law: ShapeLaw, Z: np.ndarray, durations=None) -> PrefixStats:
     Yw = Z.T.copy()  # (V, t)
     Yw[:, 0] = c * Z[0]
     Yw[:, 1:] = Z.T[:, 1:] - law.rho[:, None] * Z.T[:, :-1]
+    return PrefixStats(t, *_gram_sums(P), r=np.einsum("cvtb,vt->cvb", Pw, Yw), yy=np.sum(Yw ** 2, axis=1),
+                       last=Z[-1].copy(), last_phi=P[:, -1].copy())
+
+
+def _gram_sums(P: np.ndarray) -> tuple:
+    """(g0, s00, s01, s11) of the bases P (C, t, B) of a prefix's frames."""
     cur, prev = P[:, 1:], P[:, :-1]
-    return PrefixStats(t=t, g0=P[:, 0, :, None] * P[:, 0, None, :], s00=np.swapaxes(cur, 1, 2) @ cur,
-                       s01=np.swapaxes(cur, 1, 2) @ prev, s11=np.swapaxes(prev, 1, 2) @ prev,
-                       r=np.einsum("cvtb,vt->cvb", Pw, Yw), yy=np.sum(Yw ** 2, axis=1), last=Z[-1].copy(),
-                       last_phi=P[:, -1].copy())
+    return (P[:, 0, :, None] * P[:, 0, None, :], np.swapaxes(cur, 1, 2) @ cur, np.swapaxes(cur, 1, 2) @ prev,
+            np.swapaxes(prev, 1, 2) @ prev)
+
+
+def with_grams(law: ShapeLaw, stats: PrefixStats) -> PrefixStats:
+    """``stats`` with its sums of outer products, computed from t where a stream left them out (a stream's
+    statistics are on the law's own candidates)."""
+    if stats.g0 is not None:
+        return stats
+    T = law.durations
+    if stats.r.shape[0] != T.size:
+        raise ValueError(f"statistics of {stats.r.shape[0]} candidates without their sums cannot be completed on "
+                         f"the law's {T.size}")
+    if stats.t == 0:
+        zero = np.zeros((T.size, law.n_basis, law.n_basis))
+        return stats._replace(g0=zero, s00=zero, s01=zero, s11=zero)
+    P = basis(law.n_basis, T[:, None], np.arange(stats.t)[None, :])
+    return stats._replace(**dict(zip(("g0", "s00", "s01", "s11"), _gram_sums(P))))
 
 
 def column_grams(law: ShapeLaw, stats: PrefixStats) -> np.ndarray:
     """(C, V, B, B) sum over frames of phi~ phi~^T for every column (docs/math.md §18.3)."""
+    stats = with_grams(law, stats)
     rho = law.rho[None, :, None, None]
     cross = stats.s01 + np.swapaxes(stats.s01, 1, 2)
     return ((1.0 - rho ** 2) * stats.g0[:, None] + stats.s00[:, None] - rho * cross[:, None]
@@ -353,24 +395,46 @@ class PriorFactors(NamedTuple):
     Attributes:
         Ainv: (c, V, B, B) A^-1.
         logdet_A: (c,) log |A| summed over the columns.
-        CtAinvC: (c, q, q) C^T A^-1 C, summed over the columns.
         h: (c, V, B) A^-1 r.
-        CtAinvM: (c, q, K) C^T A^-1 M_k, summed over the columns.
+        CtAinvCM: (c, q, q + K) C^T A^-1 [C, M], summed over the columns: C^T A^-1 C beside every C^T A^-1 M_k.
         MtAinvM: (c, K) M_k^T A^-1 M_k, summed over the columns.
 
-    The posterior reads only the last five, so that it costs no product with A^-1 (:func:`evidence`).
+    The posterior reads only the last four, so that it costs no product with A^-1 (:func:`evidence`).
     """
 
     Ainv: np.ndarray
     logdet_A: np.ndarray
-    CtAinvC: np.ndarray
     h: np.ndarray
-    CtAinvM: np.ndarray
+    CtAinvCM: np.ndarray
     MtAinvM: np.ndarray
 
 
 def _innovation_variance(law: ShapeLaw) -> np.ndarray:
     return law.var * (1.0 - law.rho ** 2)  # (V,)
+
+
+class _ResidualConstants(NamedTuple):
+    s: np.ndarray  # (V,) the innovations' variance varsigma
+    sd: np.ndarray  # (V,) its square root
+    log_2pi_s: float  # sum_v log(2 pi varsigma_v)
+    half_log_stationary: float  # sum_v log(1 - rho_v^2) / 2 (the first frame's Prais-Winsten factor)
+
+
+def _residual_constants(law: ShapeLaw) -> _ResidualConstants:
+    """What every streamed frame and read computes of the residual's law, once per law (keyed by its values: a
+    coarsened law has its own)."""
+    return _residual_constants_of(law.var.tobytes(), law.rho.tobytes())
+
+
+@functools.lru_cache(maxsize=256)
+def _residual_constants_of(var: bytes, rho: bytes) -> _ResidualConstants:
+    var, rho = np.frombuffer(var), np.frombuffer(rho)
+    s = var * (1.0 - rho ** 2)
+    sd = np.sqrt(s)
+    s.setflags(write=False)  # shared by every caller of the cache
+    sd.setflags(write=False)
+    return _ResidualConstants(s=s, sd=sd, log_2pi_s=float(np.sum(np.log(2.0 * np.pi * s))),
+                              half_log_stationary=0.5 * float(np.sum(np.log(1.0 - rho ** 2))))
 
 
 def precision_means(law: ShapeLaw) -> np.ndarray:
@@ -383,6 +447,7 @@ def prior_factors(law: ShapeLaw, stats: PrefixStats, candidates=None) -> PriorFa
     """The :class:`PriorFactors` of a prefix's statistics, for ``candidates`` (indices; default all)."""
     if candidates is not None:
         idx = np.asarray(candidates)
+        stats = with_grams(law, stats)
         stats = stats._replace(g0=stats.g0[idx], s00=stats.s00[idx], s01=stats.s01[idx], s11=stats.s11[idx],
                                r=stats.r[idx])
     s = _innovation_variance(law)
@@ -393,13 +458,11 @@ def prior_factors(law: ShapeLaw, stats: PrefixStats, candidates=None) -> PriorFa
     LA = np.linalg.cholesky(A)  # (C, V, B, B); raises on a non-positive-definite block
     logdet_A = 2.0 * np.sum(np.log(np.diagonal(LA, axis1=-2, axis2=-1)), axis=(1, 2))  # (C,)
     Ainv = np.linalg.inv(A)  # small blocks (B x B), batched
-    M = precision_means(law)
-    AinvM = Ainv @ M[None]  # (C, V, B, K)
-    CtAinvC = np.einsum("vbd,cvbe->cde", law.C, Ainv @ law.C[None])
+    q = law.C.shape[2]
+    AinvCM = Ainv @ law.C_and_M[None]  # (C, V, B, q + K)
     h = (Ainv @ (stats.r / s[None, :, None])[..., None])[..., 0]
-    return PriorFactors(Ainv=Ainv, logdet_A=logdet_A, CtAinvC=CtAinvC, h=h,
-                        CtAinvM=np.einsum("vbd,cvbk->cdk", law.C, AinvM),
-                        MtAinvM=np.einsum("vbk,cvbk->ck", M, AinvM))
+    return PriorFactors(Ainv=Ainv, logdet_A=logdet_A, h=h, CtAinvCM=np.einsum("vbd,cvbj->cdj", law.C, AinvCM),
+                        MtAinvM=np.einsum("vbk,cvbk->ck", precision_means(law), AinvCM[..., q:]))
 
 
 def candidate_loglik(law: ShapeLaw, stats: PrefixStats, with_weights: bool = False, candidates=None):
@@ -418,52 +481,58 @@ def evidence(law: ShapeLaw, stats: PrefixStats, f: PriorFactors, with_weights: b
     term is one of ``f``'s, so a read costs one (q + K)-square Cholesky per candidate (:func:`_logdet_and_quadratic`) and
     products of size c x V B x (K + q)."""
     K, V, B = law.means.shape
-    s = _innovation_variance(law)
+    rc = _residual_constants(law)
+    s = rc.s
     t = stats.t
-    const = -0.5 * t * np.sum(np.log(2.0 * np.pi * s)) + (0.5 * np.sum(np.log(1.0 - law.rho ** 2)) if t else 0.0)
-    r = (stats.r if candidates is None else stats.r[np.asarray(candidates)]) / s[None, :, None]  # (c, V, B)
+    const = -0.5 * t * rc.log_2pi_s + (rc.half_log_stationary if t else 0.0)
+    if candidates is not None and not isinstance(candidates, slice):
+        candidates = np.asarray(candidates)
+    r = (stats.r if candidates is None else stats.r[candidates]) / s[None, :, None]  # (c, V, B)
     yy = float(np.sum(stats.yy / s))
     n_c = r.shape[0]
     q = law.C.shape[2]
-    M = precision_means(law).reshape(V * B, K)
-    Cf = law.C.reshape(V * B, q)
     h = f.h.reshape(n_c, V * B)
+    hCM = h @ law.C_and_M.reshape(V * B, q + K)  # (c, q + K) r^T A^-1 [C, M]
     # b^T A^-1 b = r^T A^-1 r + 2 M^T A^-1 r + M^T A^-1 M, and C^T A^-1 b = C^T A^-1 r + C^T A^-1 M
-    bAb = np.sum(r.reshape(n_c, V * B) * h, axis=1)[:, None] + 2.0 * (h @ M) + f.MtAinvM  # (c, K)
-    x = (h @ Cf)[:, :, None] + f.CtAinvM  # (c, q, K)
-    S = np.eye(q)[None] - f.CtAinvC  # (c, q, q) I - C^T A^-1 C
-    logdet_S, xSx = _logdet_and_quadratic(S, x, law.s_floor)
+    bAb = np.einsum("cj,cj->c", r.reshape(n_c, V * B), h)[:, None] + 2.0 * hCM[:, q:] + f.MtAinvM  # (c, K)
+    x = hCM[:, :q, None] + f.CtAinvCM[..., q:]  # (c, q, K)
+    W = f.CtAinvCM[..., :q]  # (c, q, q) C^T A^-1 C; S = I - W
+    logdet_S, xSx = _logdet_and_quadratic(W, x, law.s_floor, identity_minus=True)
     logdet_P = f.logdet_A + logdet_S
-    mSm = np.sum(law.means.reshape(K, V * B) * M.T, axis=1)  # (K,) m_k^T Sigma^-1 m_k
-    quad = yy + mSm[None] - bAb - xSx
+    quad = yy + law.mSm[None] - bAb - xSx
     ll = (const - 0.5 * (law.logdet_sigma + logdet_P[:, None] + quad)).T  # (K, C)
     if with_weights:
         # E[w | y, T_c, k] = P^-1 b_k = A^-1 (b_k + C S^-1 x_k): the only products with A^-1, on demand
-        corr = np.linalg.solve(S, x)  # (c, q, K) S^-1 x
-        rhs = r[..., None] + M.reshape(V, B, K)[None] + (Cf @ corr).reshape(n_c, V, B, K)
+        corr = np.linalg.solve(np.eye(q) - W, x)  # (c, q, K) S^-1 x
+        rhs = (r[..., None] + precision_means(law)[None]
+               + (law.C.reshape(V * B, q) @ corr).reshape(n_c, V, B, K))
         w = f.Ainv @ rhs  # (c, V, B, K)
         return ll, np.moveaxis(w, -1, 0)
     return ll
 
 
-def _logdet_and_quadratic(S: np.ndarray, x: np.ndarray, s_floor: float) -> tuple[np.ndarray, np.ndarray]:
+def _logdet_and_quadratic(S: np.ndarray, x: np.ndarray, s_floor: float,
+                          identity_minus: bool = False) -> tuple[np.ndarray, np.ndarray]:
     """((c,) log |S|, (c, K) x_k^T S^-1 x_k) of c positive-definite S (q x q) whose eigenvalues are at least
     ``s_floor``, by one Cholesky factorisation of [[S, x], [x^T, D]] per candidate: its lower-left block is
     x^T L_S^-T whatever D, so its rows' squares sum to x_k^T S^-1 x_k. D = d I with d = 1 + 2 sum_k |x_k|^2 /
     s_floor keeps the matrix positive definite (D - x^T S^-1 x >= (d - sum_k |x_k|^2 / s_floor) I > 0). One batched
-    factorisation of (q + K)-square blocks costs a fraction of a factorisation and a batched solve."""
+    factorisation of (q + K)-square blocks costs a fraction of a factorisation and a batched solve. With
+    ``identity_minus`` the first argument is W and S = I - W (formed in place, without a temporary)."""
     c, q, K = x.shape
-    aug = np.empty((c, q + K, q + K))
-    aug[:, :q, :q] = S
+    aug = np.zeros((c, q + K, q + K))  # the factorisation reads the lower triangle only: x^T, not x, is written
+    n = q + K
+    if identity_minus:
+        np.negative(S, out=aug[:, :q, :q])
+        aug.reshape(c, n * n)[:, :q * (n + 1):n + 1] += 1.0
+    else:
+        aug[:, :q, :q] = S
     aug[:, q:, :q] = np.swapaxes(x, 1, 2)
-    aug[:, :q, q:] = x
-    aug[:, q:, q:] = 0.0
-    d = 1.0 + 2.0 * np.sum(x ** 2, axis=(1, 2)) / s_floor
-    diag = q + np.arange(K)
-    aug[:, diag, diag] = d[:, None]
+    aug.reshape(c, n * n)[:, q * (n + 1)::n + 1] = (1.0 + (2.0 / s_floor) * np.einsum("cqk,cqk->c", x, x))[:, None]
     L = np.linalg.cholesky(aug)  # raises on an S that is not positive definite
-    logdet = 2.0 * np.sum(np.log(np.diagonal(L[:, :q, :q], axis1=-2, axis2=-1)), axis=1)
-    return logdet, np.sum(L[:, q:, :q] ** 2, axis=2)
+    tail = L[:, q:, :q]
+    logdet = 2.0 * np.sum(np.log(L.reshape(c, n * n)[:, :q * (n + 1):n + 1]), axis=1)  # the first q diagonal entries
+    return logdet, np.einsum("ckq,ckq->ck", tail, tail)
 
 
 # -- the evidence kept up to date frame by frame (the streaming recogniser) -------------------------------------
@@ -479,7 +548,8 @@ class RunningEvidence(NamedTuple):
     ``first`` on (:func:`first_alive`), and a movement that has outlived a duration never returns to it.
 
     Attributes:
-        stats: the :class:`PrefixStats` of every candidate (what the predicted rest and the batch functions take).
+        stats: the :class:`PrefixStats` of every candidate (what the predicted rest and the batch functions take),
+            without the sums of outer products (:func:`with_grams` computes them when asked).
         factors: the :class:`PriorFactors` of the candidates ``first``, ``first + 1``, ...
         first: the first candidate whose factors are kept.
     """
@@ -495,19 +565,20 @@ class RunningEvidence(NamedTuple):
 
 def initial_evidence(law: ShapeLaw) -> RunningEvidence:
     """The :class:`RunningEvidence` before any frame: A = Psi^-1, r = 0."""
-    stats = initial_stats(law)
+    stats = initial_stats(law)._replace(g0=None, s00=None, s01=None, s11=None)  # never read by the stream
     C = law.durations.size
     K, V, B = law.means.shape
-    Ainv = np.zeros((C, V, B, B))
+    # A^-1 is kept candidate- and column-last in memory, (B, B, C, V), and handed out as its (C, V, B, B) view: a
+    # frame's rank-one updates then run over contiguous rows of C V numbers, not over C V tiny B x B blocks
+    Ainv = np.zeros((B, B, C, V))
     diag = np.arange(B)
-    Ainv[:, :, diag, diag] = law.psi[None]
+    Ainv[diag, diag] = law.psi.T[:, None, :]
     M = precision_means(law)
-    PsiM = law.psi[..., None] * M  # (V, B, K) A^-1 M
+    PsiCM = law.psi[..., None] * law.C_and_M  # (V, B, q + K) A^-1 [C, M]
     tile = lambda a: np.broadcast_to(a, (C,) + a.shape).copy()  # noqa: E731
-    factors = PriorFactors(Ainv=Ainv, logdet_A=np.full(C, -float(np.sum(np.log(law.psi)))),
-                           CtAinvC=tile(np.einsum("vbd,vb,vbe->de", law.C, law.psi, law.C)),
-                           h=np.zeros((C, V, B)), CtAinvM=tile(np.einsum("vbd,vbk->dk", law.C, PsiM)),
-                           MtAinvM=tile(np.einsum("vbk,vbk->k", M, PsiM)))
+    factors = PriorFactors(Ainv=Ainv.transpose(2, 3, 0, 1), logdet_A=np.full(C, -float(np.sum(np.log(law.psi)))),
+                           h=np.zeros((C, V, B)), CtAinvCM=tile(np.einsum("vbd,vbj->dj", law.C, PsiCM)),
+                           MtAinvM=tile(np.einsum("vbk,vb,vbk->k", M, law.psi, M)))
     return RunningEvidence(stats=stats, factors=factors)
 
 
@@ -518,25 +589,27 @@ def add_frame_evidence(law: ShapeLaw, running: RunningEvidence, z: np.ndarray) -
     a = y~ / sqrt(varsigma) (docs/math.md §18.5); with A^-1 u = Au and d = 1 + u^T A^-1 u, Sherman-Morrison gives
     A'^-1 = A^-1 - Au Au^T / d, and so h' = h + Au (a - u^T h) / d, and every product of A^-1 with a fixed matrix
     X changes by - (X^T Au)(Au^T X) / d."""
-    new, phi_w, y_w = _advance(law, running.stats, z)
+    new, phi_w, y_w = _advance(law, running.stats, z, grams=False)
     first = first_alive(law, new.t)  # the candidates the movement has now outlived are dropped
     f = PriorFactors(*(a[first - running.first:] for a in running.factors))  # views
-    sd = np.sqrt(_innovation_variance(law))
-    u = phi_w[first:] / sd[None, :, None]  # the rank-one term of every block is u u^T
-    Au = (f.Ainv @ u[..., None])[..., 0]  # (c, V, B); A is symmetric
-    denom = 1.0 + np.einsum("cvb,cvb->cv", u, Au)  # (C, V)
-    k = Au / denom[..., None]
-    # each update one new array (two temporaries of this size cost several times more here)
-    Ainv = np.einsum("cvb,cvd->cvbd", k, Au)
-    np.subtract(f.Ainv, Ainv, out=Ainv)
+    sd = _residual_constants(law).sd
+    # in A^-1's memory order (B, B, c, V) (initial_evidence): the rank-one term of every block is u u^T
+    Ainv = f.Ainv.transpose(2, 3, 0, 1)
+    u = np.ascontiguousarray((phi_w[first:] / sd[None, :, None]).transpose(2, 0, 1))  # (B, c, V)
+    Au = np.einsum("bdcv,dcv->bcv", Ainv, u)  # A is symmetric
+    denom = 1.0 + np.einsum("bcv,bcv->cv", u, Au)  # (c, V)
+    k = Au / denom
+    new_Ainv = np.multiply(k[:, None], Au[None])  # one new array: a second temporary of this size costs more
+    np.subtract(Ainv, new_Ainv, out=new_Ainv)
     a = y_w / sd  # (V,)
-    h = f.h + k * (a[None] - np.einsum("cvb,cvb->cv", u, f.h))[..., None]
+    h = f.h.transpose(2, 0, 1)  # (B, c, V) view
+    h = (h + k * (a - np.einsum("bcv,bcv->cv", u, h))).transpose(1, 2, 0)
     q = law.C.shape[2]
-    uCM = np.swapaxes(np.swapaxes(Au, 0, 1) @ law.C_and_M, 0, 1)  # (c, V, q + K) Au^T [C, M]
-    change = np.swapaxes(uCM[..., :q] / denom[..., None], 1, 2) @ uCM  # (C, q, q + K), one batched product
+    uCM = np.ascontiguousarray(np.swapaxes(Au.transpose(2, 1, 0) @ law.C_and_M, 0, 1))  # (c, V, q + K) Au^T [C, M]
+    change = np.swapaxes(uCM[..., :q] / denom[..., None], 1, 2) @ uCM  # (c, q, q + K), one batched product
     uM = uCM[..., q:]
-    factors = PriorFactors(Ainv=Ainv, logdet_A=f.logdet_A + np.sum(np.log(denom), axis=1),
-                           CtAinvC=f.CtAinvC - change[..., :q], h=h, CtAinvM=f.CtAinvM - change[..., q:],
+    factors = PriorFactors(Ainv=new_Ainv.transpose(2, 3, 0, 1), logdet_A=f.logdet_A + np.sum(np.log(denom), axis=1),
+                           h=h, CtAinvCM=f.CtAinvCM - change,
                            MtAinvM=f.MtAinvM - np.einsum("cvk,cvk,cv->ck", uM, uM, 1.0 / denom))
     return RunningEvidence(stats=new, factors=factors, first=first)
 
@@ -570,10 +643,9 @@ below 1e-17)."""
 def live_candidates(law: ShapeLaw, t: int) -> np.ndarray:
     """Indices of the candidates scored after t frames: those the movement can still have (:func:`alive`) that
     some template's duration law gives more than exp(:data:`PRIOR_FLOOR`)."""
-    ok = alive(law, t) & (np.max(law.log_duration_prior, axis=0) > PRIOR_FLOOR)
-    if not ok.any():
-        ok = alive(law, t)
-    return np.nonzero(ok)[0]
+    first = first_alive(law, t)  # alive(law, t) is the candidates from it on
+    ok = np.max(law.log_duration_prior[:, first:], axis=0) > PRIOR_FLOOR
+    return first + (np.nonzero(ok)[0] if ok.any() else np.arange(ok.size))
 
 
 def _joint(law: ShapeLaw, stats: PrefixStats, with_weights: bool = False):
@@ -582,10 +654,10 @@ def _joint(law: ShapeLaw, stats: PrefixStats, with_weights: bool = False):
     :class:`RunningEvidence` (of this law)."""
     idx = live_candidates(law, stats.t)
     if isinstance(stats, RunningEvidence):
-        local = idx - stats.first  # its factors start at its first candidate
-        if local[-1] - local[0] + 1 == local.size:  # a run of candidates: views, no copies
-            local = slice(int(local[0]), int(local[-1]) + 1)
-        out = evidence(law, stats.stats, _take_factors(stats.factors, local, with_weights), with_weights, idx)
+        local, cols = idx - stats.first, idx  # its factors start at its first candidate
+        if idx[-1] - idx[0] + 1 == idx.size:  # a run of candidates: views, no copies
+            local, cols = slice(int(local[0]), int(local[-1]) + 1), slice(int(idx[0]), int(idx[-1]) + 1)
+        out = evidence(law, stats.stats, _take_factors(stats.factors, local, with_weights), with_weights, cols)
     else:
         out = candidate_loglik(law, stats, with_weights, candidates=idx)
     ll, w = out if with_weights else (out, None)
@@ -600,8 +672,10 @@ def template_loglik(law: ShapeLaw, stats: PrefixStats) -> tuple[np.ndarray, np.n
     :class:`RunningEvidence`."""
     if stats.t == 0:
         return np.zeros(law.n_templates), law.log_duration_prior.copy()
-    joint, _, _ = _joint(law, stats)
-    total = logsumexp(joint, axis=1)
+    joint, _, idx = _joint(law, stats)
+    scored = joint[:, idx]  # finite: the sum needs none of logsumexp's care for -inf
+    top = np.max(scored, axis=1)
+    total = np.log(np.sum(np.exp(scored - top[:, None]), axis=1)) + top
     return total, joint - total[:, None]
 
 

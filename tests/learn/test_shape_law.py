@@ -208,7 +208,8 @@ def test_the_streamed_factors_and_evidence_equal_the_batch_after_hundreds_of_fra
     np.testing.assert_allclose(ll, ll_batch, rtol=1e-9)  # ~1e3 nats: the rounding of 300 updates, alike for all k
     np.testing.assert_allclose(sl.posterior(law, ll), sl.posterior(law, ll_batch), atol=1e-10)
     np.testing.assert_allclose(np.exp(log_q), np.exp(log_q_batch), atol=1e-10)
-    for a, b in zip(running.stats, sl.prefix_stats(law, Y)):
+    assert running.stats.s00 is None  # the stream does not keep the sums of outer products: they depend on t alone
+    for a, b in zip(sl.with_grams(law, running.stats), sl.prefix_stats(law, Y)):
         np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-10)
 
 
