@@ -12,8 +12,10 @@ number of components that survive is printed; it starts from more components unt
 - one ``predict_rest(100)`` under every template;
 - for the time-indexed model's templates under their shape laws (``law="shape"``, docs/math.md §18; its merge tree
   cut at ``--K`` templates, so that there are K shape laws): a frame's statistics and factors alone
-  (``update(frame, posterior=False)``), the posterior when it is read, the same posterior assembled from the
-  prefix's statistics (the batch path; the ratio of the two, measured side by side), and ``predict_rest(100)``.
+  (``update(frame, posterior=False)``), the posterior when it is read (every tenth frame), the two together at
+  every frame (``update(frame)``, what a consumer of the posterior at the recordings' rate pays), the same
+  posterior assembled from the prefix's statistics (the batch path; the ratio of the two, measured side by side),
+  and ``predict_rest(100)``.
 
 Usage: ``python benchmarks/bench_recognizer.py [--fit-iterations 3] [--recordings 4]``.
 """
@@ -113,11 +115,22 @@ def main(argv=None):
     med_f, med_p = float(np.median(frame_t)), float(np.median(post_t))
     print(f"shape laws of the {law.n_templates} templates: B = {law.n_basis} bases, q = {law.U.shape[2]} factors, "
           f"{law.durations.size} candidate durations")
-    print(f"  update(frame, posterior=False): median {1e6 * med_f:.0f} us "
+    print(f"  update(frame, posterior=False): median {1e6 * med_f:.0f} us, 95th percentile "
+          f"{1e6 * np.percentile(frame_t, 95):.0f} us "
           f"({1.0 / med_f / 200.0:.1f}x the recordings' 200 Hz)")
-    print(f"  template_posterior(): median {1e3 * med_p:.1f} ms, 95th percentile {1e3 * np.percentile(post_t, 95):.1f}"
-          f" ms over {len(post_t)} reads (every tenth frame); read at every frame the two cost "
-          f"{1e3 * (med_f + med_p):.1f} ms ({1.0 / (med_f + med_p):.0f} frames/s)")
+    print(f"  template_posterior(): median {1e6 * med_p:.0f} us, 95th percentile {1e6 * np.percentile(post_t, 95):.0f}"
+          f" us over {len(post_t)} reads (every tenth frame)")
+    every_t = []  # the update a 200 Hz consumer of the posterior pays: a frame and its posterior, every frame
+    for x in seqs[: args.recordings]:
+        rec.reset()
+        for y in x:
+            t0 = time.perf_counter()
+            rec.update(y)
+            every_t.append(time.perf_counter() - t0)
+    med_e = float(np.median(every_t))
+    print(f"  update(frame) with its posterior, at every frame: median {1e6 * med_e:.0f} us, 95th percentile "
+          f"{1e6 * np.percentile(every_t, 95):.0f} us over {len(every_t)} frames ({1.0 / med_e:.0f} frames/s, "
+          f"{1.0 / med_e / 200.0:.1f}x the recordings' 200 Hz)")
     med_b = float(np.median(batch_t))
     print(f"  the same posterior assembled from the prefix's statistics (the batch path, O(C V B^3) a read): median "
           f"{1e3 * med_b:.1f} ms, {med_b / med_p:.1f}x the streamed read")

@@ -396,15 +396,19 @@ class PriorFactors(NamedTuple):
         Ainv: (c, V, B, B) A^-1.
         logdet_A: (c,) log |A| summed over the columns.
         h: (c, V, B) A^-1 r.
+        rAr: (c,) r^T A^-1 r, summed over the columns.
+        hCM: (c, q + K) [C, M]^T A^-1 r, summed over the columns.
         CtAinvCM: (c, q, q + K) C^T A^-1 [C, M], summed over the columns: C^T A^-1 C beside every C^T A^-1 M_k.
         MtAinvM: (c, K) M_k^T A^-1 M_k, summed over the columns.
 
-    The posterior reads only the last four, so that it costs no product with A^-1 (:func:`evidence`).
+    The posterior reads only the last five and log |A|, so that it costs no product with A^-1 (:func:`evidence`).
     """
 
     Ainv: np.ndarray
     logdet_A: np.ndarray
     h: np.ndarray
+    rAr: np.ndarray
+    hCM: np.ndarray
     CtAinvCM: np.ndarray
     MtAinvM: np.ndarray
 
@@ -460,8 +464,11 @@ def prior_factors(law: ShapeLaw, stats: PrefixStats, candidates=None) -> PriorFa
     Ainv = np.linalg.inv(A)  # small blocks (B x B), batched
     q = law.C.shape[2]
     AinvCM = Ainv @ law.C_and_M[None]  # (C, V, B, q + K)
-    h = (Ainv @ (stats.r / s[None, :, None])[..., None])[..., 0]
-    return PriorFactors(Ainv=Ainv, logdet_A=logdet_A, h=h, CtAinvCM=np.einsum("vbd,cvbj->cdj", law.C, AinvCM),
+    r = stats.r / s[None, :, None]
+    h = (Ainv @ r[..., None])[..., 0]
+    return PriorFactors(Ainv=Ainv, logdet_A=logdet_A, h=h, rAr=np.einsum("cvb,cvb->c", r, h),
+                        hCM=np.einsum("cvb,vbj->cj", h, law.C_and_M),
+                        CtAinvCM=np.einsum("vbd,cvbj->cdj", law.C, AinvCM),
                         MtAinvM=np.einsum("vbk,cvbk->ck", precision_means(law), AinvCM[..., q:]))
 
 
@@ -485,17 +492,12 @@ def evidence(law: ShapeLaw, stats: PrefixStats, f: PriorFactors, with_weights: b
     s = rc.s
     t = stats.t
     const = -0.5 * t * rc.log_2pi_s + (rc.half_log_stationary if t else 0.0)
-    if candidates is not None and not isinstance(candidates, slice):
-        candidates = np.asarray(candidates)
-    r = (stats.r if candidates is None else stats.r[candidates]) / s[None, :, None]  # (c, V, B)
     yy = float(np.sum(stats.yy / s))
-    n_c = r.shape[0]
+    n_c = f.rAr.shape[0]
     q = law.C.shape[2]
-    h = f.h.reshape(n_c, V * B)
-    hCM = h @ law.C_and_M.reshape(V * B, q + K)  # (c, q + K) r^T A^-1 [C, M]
     # b^T A^-1 b = r^T A^-1 r + 2 M^T A^-1 r + M^T A^-1 M, and C^T A^-1 b = C^T A^-1 r + C^T A^-1 M
-    bAb = np.einsum("cj,cj->c", r.reshape(n_c, V * B), h)[:, None] + 2.0 * hCM[:, q:] + f.MtAinvM  # (c, K)
-    x = hCM[:, :q, None] + f.CtAinvCM[..., q:]  # (c, q, K)
+    bAb = f.rAr[:, None] + 2.0 * f.hCM[:, q:] + f.MtAinvM  # (c, K)
+    x = f.hCM[:, :q, None] + f.CtAinvCM[..., q:]  # (c, q, K)
     W = f.CtAinvCM[..., :q]  # (c, q, q) C^T A^-1 C; S = I - W
     logdet_S, xSx = _logdet_and_quadratic(W, x, law.s_floor, identity_minus=True)
     logdet_P = f.logdet_A + logdet_S
@@ -503,6 +505,9 @@ def evidence(law: ShapeLaw, stats: PrefixStats, f: PriorFactors, with_weights: b
     ll = (const - 0.5 * (law.logdet_sigma + logdet_P[:, None] + quad)).T  # (K, C)
     if with_weights:
         # E[w | y, T_c, k] = P^-1 b_k = A^-1 (b_k + C S^-1 x_k): the only products with A^-1, on demand
+        if candidates is not None and not isinstance(candidates, slice):
+            candidates = np.asarray(candidates)
+        r = (stats.r if candidates is None else stats.r[candidates]) / s[None, :, None]  # (c, V, B)
         corr = np.linalg.solve(np.eye(q) - W, x)  # (c, q, K) S^-1 x
         rhs = (r[..., None] + precision_means(law)[None]
                + (law.C.reshape(V * B, q) @ corr).reshape(n_c, V, B, K))
@@ -577,7 +582,8 @@ def initial_evidence(law: ShapeLaw) -> RunningEvidence:
     PsiCM = law.psi[..., None] * law.C_and_M  # (V, B, q + K) A^-1 [C, M]
     tile = lambda a: np.broadcast_to(a, (C,) + a.shape).copy()  # noqa: E731
     factors = PriorFactors(Ainv=Ainv.transpose(2, 3, 0, 1), logdet_A=np.full(C, -float(np.sum(np.log(law.psi)))),
-                           h=np.zeros((C, V, B)), CtAinvCM=tile(np.einsum("vbd,vbj->dj", law.C, PsiCM)),
+                           h=np.zeros((C, V, B)), rAr=np.zeros(C), hCM=np.zeros((C, K + law.C.shape[2])),
+                           CtAinvCM=tile(np.einsum("vbd,vbj->dj", law.C, PsiCM)),
                            MtAinvM=tile(np.einsum("vbk,vb,vbk->k", M, law.psi, M)))
     return RunningEvidence(stats=stats, factors=factors)
 
@@ -603,13 +609,18 @@ def add_frame_evidence(law: ShapeLaw, running: RunningEvidence, z: np.ndarray) -
     np.subtract(Ainv, new_Ainv, out=new_Ainv)
     a = y_w / sd  # (V,)
     h = f.h.transpose(2, 0, 1)  # (B, c, V) view
-    h = (h + k * (a - np.einsum("bcv,bcv->cv", u, h))).transpose(1, 2, 0)
+    e = a - np.einsum("bcv,bcv->cv", u, h)  # (c, V) the frame's innovation a - u^T h
+    h = (h + k * e).transpose(1, 2, 0)
     q = law.C.shape[2]
     uCM = np.ascontiguousarray(np.swapaxes(Au.transpose(2, 1, 0) @ law.C_and_M, 0, 1))  # (c, V, q + K) Au^T [C, M]
     change = np.swapaxes(uCM[..., :q] / denom[..., None], 1, 2) @ uCM  # (c, q, q + K), one batched product
     uM = uCM[..., q:]
+    e_d = e / denom
+    # r'^T A'^-1 r' = r^T A^-1 r + a^2 - e^2 / d (the recursive least-squares identity), [C, M]^T h' = [C, M]^T h +
+    # (Au^T [C, M]) e / d
     factors = PriorFactors(Ainv=new_Ainv.transpose(2, 3, 0, 1), logdet_A=f.logdet_A + np.sum(np.log(denom), axis=1),
-                           h=h, CtAinvCM=f.CtAinvCM - change,
+                           h=h, rAr=f.rAr + (float(a @ a) - np.einsum("cv,cv->c", e, e_d)),
+                           hCM=f.hCM + (e_d[:, None, :] @ uCM)[:, 0], CtAinvCM=f.CtAinvCM - change,
                            MtAinvM=f.MtAinvM - np.einsum("cvk,cvk,cv->ck", uM, uM, 1.0 / denom))
     return RunningEvidence(stats=new, factors=factors, first=first)
 
