@@ -49,6 +49,7 @@ Run (needs the ``bench`` extra: ``pip install -e ".[bench]"``)::
 from __future__ import annotations
 
 import argparse
+import os
 import time
 import traceback
 
@@ -183,7 +184,7 @@ def peer_silhouette_kmeans(seqs, K):
     return [best[1]]
 
 
-def balero_fits(seqs, K, args):
+def balero_fits(seqs, K, args, name="data"):
     """One fit per seed with one frozen configuration (the estimator's defaults unless the command line says
     otherwise): the automatic templates, and the same fit's merge tree cut at the true K (balero told K; None
     where the bound kept fewer than K components)."""
@@ -201,6 +202,9 @@ def balero_fits(seqs, K, args):
     auto, told = [], []
     for seed in args.seeds:
         model = BayesianLGSSMMixture(random_state=seed, **kw).fit(seqs)
+        if args.save_models:
+            os.makedirs(args.save_models, exist_ok=True)
+            model.save(os.path.join(args.save_models, f"{name}-seed{seed}.npz"))
         auto.append(model.predict(seqs))
         told.append(copy.deepcopy(model).recut(K).predict(seqs)
                     if K <= model.n_components_ and model.template_rule == "tree" else None)
@@ -236,6 +240,8 @@ def main(argv=None):
     parser.add_argument("--evidence-frames", type=float, default=None, help="coarsening (docs/math.md §15.3)")
     parser.add_argument("--likelihood-power", type=float, default=None, help="tempering (docs/math.md §15.3)")
     parser.add_argument("--seeds", type=int, nargs="+", default=[0], help="balero's seeds (K found: median, range)")
+    parser.add_argument("--save-models", metavar="DIR", default=None,
+                        help="save each balero fit as DIR/<data set>-seed<seed>.npz (BayesianLGSSMMixture.load)")
     args = parser.parse_args(argv)
     print(f"{'data set':16s} {'method':19s} {'K found':>9s} {'K true':>6s} {'ARI':>6s} {'NMI':>6s} {'hom':>6s} "
           f"{'compl':>6s} {'s':>7s}")
@@ -246,7 +252,7 @@ def main(argv=None):
             t0 = time.perf_counter()
             try:
                 if method == "balero":
-                    auto, told = balero_fits(seqs, K, args)
+                    auto, told = balero_fits(seqs, K, args, name)
                     tag = (f"balero:{args.learner}" + (f",c={args.evidence_frames:g}" if args.evidence_frames else "")
                            + (f",b={args.likelihood_power:g}" if args.likelihood_power else ""))
                     runs = [(tag, auto), (tag + "(K)", [p for p in told if p is not None] or None)]
