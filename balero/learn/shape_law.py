@@ -485,8 +485,8 @@ def evidence(law: ShapeLaw, stats: PrefixStats, f: PriorFactors, with_weights: b
     With b_k = r + M_k and P = Sigma^-1 + G = A - C C^T (docs/math.md §18.3),
     -2 log p(y | T_c, k) = const + log |Sigma| + log |P| + sum_v q_v / varsigma_v + m_k^T M_k - b_k^T P^-1 b_k,
     and by the Woodbury identity b^T P^-1 b = b^T A^-1 b + x^T (I - C^T A^-1 C)^-1 x with x = C^T A^-1 b: every
-    term is one of ``f``'s, so a read costs one (q + K)-square Cholesky per candidate (:func:`_logdet_and_quadratic`) and
-    products of size c x V B x (K + q)."""
+    term is one of ``f``'s, so a read costs one (q + K)-square Cholesky per candidate (:func:`_logdet_and_quadratic`)
+    and no product of size V B."""
     K, V, B = law.means.shape
     rc = _residual_constants(law)
     s = rc.s

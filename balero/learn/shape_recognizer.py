@@ -10,7 +10,7 @@ movement can still have, carries the rank-one change into A^-1, log |A| and the 
 evidence reads
 (:func:`~balero.learn.shape_law.add_frame_evidence`, O(C V B (B + q + K) + C V q (q + K))); the posterior
 integrates the weights out when asked with one (q + K)-square Cholesky factorisation per candidate and no product
-with A^-1 (O(C V B (q + K) + C (q + K)^3)); the predicted rest, under the coarsened posterior, reassembles its
+with A^-1 (O(C (q + K)^3)); the predicted rest, under the coarsened posterior, reassembles its
 factors from the statistics (docs/math.md §18.5).
 """
 
