@@ -184,7 +184,7 @@ def peer_silhouette_kmeans(seqs, K):
     return [best[1]]
 
 
-def balero_fits(seqs, K, args, name="data"):
+def balero_fits(seqs, K, args, dataset="data"):
     """One fit per seed with one frozen configuration (the estimator's defaults unless the command line says
     otherwise): the automatic templates, and the same fit's merge tree cut at the true K (balero told K; None
     where the bound kept fewer than K components)."""
@@ -204,7 +204,7 @@ def balero_fits(seqs, K, args, name="data"):
         model = BayesianLGSSMMixture(random_state=seed, **kw).fit(seqs)
         if args.save_models:
             os.makedirs(args.save_models, exist_ok=True)
-            model.save(os.path.join(args.save_models, f"{name}-seed{seed}.npz"))
+            model.save(os.path.join(args.save_models, f"{dataset}-seed{seed}.npz"))
         auto.append(model.predict(seqs))
         told.append(copy.deepcopy(model).recut(K).predict(seqs)
                     if K <= model.n_components_ and model.template_rule == "tree" else None)
