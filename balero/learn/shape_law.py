@@ -492,7 +492,7 @@ def evidence(law: ShapeLaw, stats: PrefixStats, f: PriorFactors, with_weights: b
     s = rc.s
     t = stats.t
     const = -0.5 * t * rc.log_2pi_s + (rc.half_log_stationary if t else 0.0)
-    yy = float(np.sum(stats.yy / s))
+    yy = float((stats.yy / s).sum())
     n_c = f.rAr.shape[0]
     q = law.C.shape[2]
     # b^T A^-1 b = r^T A^-1 r + 2 M^T A^-1 r + M^T A^-1 M, and C^T A^-1 b = C^T A^-1 r + C^T A^-1 M
@@ -536,7 +536,7 @@ def _logdet_and_quadratic(S: np.ndarray, x: np.ndarray, s_floor: float,
     aug.reshape(c, n * n)[:, q * (n + 1)::n + 1] = (1.0 + (2.0 / s_floor) * np.einsum("cqk,cqk->c", x, x))[:, None]
     L = np.linalg.cholesky(aug)  # raises on an S that is not positive definite
     tail = L[:, q:, :q]
-    logdet = 2.0 * np.sum(np.log(L.reshape(c, n * n)[:, :q * (n + 1):n + 1]), axis=1)  # the first q diagonal entries
+    logdet = 2.0 * np.log(L.reshape(c, n * n)[:, :q * (n + 1):n + 1]).sum(axis=1)  # the first q diagonal entries
     return logdet, np.einsum("ckq,ckq->ck", tail, tail)
 
 
@@ -618,7 +618,7 @@ def add_frame_evidence(law: ShapeLaw, running: RunningEvidence, z: np.ndarray) -
     e_d = e / denom
     # r'^T A'^-1 r' = r^T A^-1 r + a^2 - e^2 / d (the recursive least-squares identity), [C, M]^T h' = [C, M]^T h +
     # (Au^T [C, M]) e / d
-    factors = PriorFactors(Ainv=new_Ainv.transpose(2, 3, 0, 1), logdet_A=f.logdet_A + np.sum(np.log(denom), axis=1),
+    factors = PriorFactors(Ainv=new_Ainv.transpose(2, 3, 0, 1), logdet_A=f.logdet_A + np.log(denom).sum(axis=1),
                            h=h, rAr=f.rAr + (float(a @ a) - np.einsum("cv,cv->c", e, e_d)),
                            hCM=f.hCM + (e_d[:, None, :] @ uCM)[:, 0], CtAinvCM=f.CtAinvCM - change,
                            MtAinvM=f.MtAinvM - np.einsum("cvk,cvk,cv->ck", uM, uM, 1.0 / denom))
@@ -655,7 +655,7 @@ def live_candidates(law: ShapeLaw, t: int) -> np.ndarray:
     """Indices of the candidates scored after t frames: those the movement can still have (:func:`alive`) that
     some template's duration law gives more than exp(:data:`PRIOR_FLOOR`)."""
     first = first_alive(law, t)  # alive(law, t) is the candidates from it on
-    ok = np.max(law.log_duration_prior[:, first:], axis=0) > PRIOR_FLOOR
+    ok = law.log_duration_prior[:, first:].max(axis=0) > PRIOR_FLOOR
     return first + (np.nonzero(ok)[0] if ok.any() else np.arange(ok.size))
 
 
@@ -684,16 +684,30 @@ def template_loglik(law: ShapeLaw, stats: PrefixStats) -> tuple[np.ndarray, np.n
     if stats.t == 0:
         return np.zeros(law.n_templates), law.log_duration_prior.copy()
     joint, _, idx = _joint(law, stats)
-    scored = joint[:, idx]  # finite: the sum needs none of logsumexp's care for -inf
-    top = np.max(scored, axis=1)
-    total = np.log(np.sum(np.exp(scored - top[:, None]), axis=1)) + top
+    total = _finite_logsumexp(joint[:, idx])
     return total, joint - total[:, None]
+
+
+def prefix_loglik(law: ShapeLaw, stats: PrefixStats) -> np.ndarray:
+    """(K,) log p(y_0..t-1, T >= t | k): :func:`template_loglik`'s first half alone (what the posterior over
+    templates reads at every frame)."""
+    if stats.t == 0:
+        return np.zeros(law.n_templates)
+    joint, _, idx = _joint(law, stats)
+    return _finite_logsumexp(joint[:, idx])
+
+
+def _finite_logsumexp(a: np.ndarray) -> np.ndarray:
+    """log sum exp over the last axis of finite values (the scored candidates): none of the care for -inf."""
+    top = a.max(axis=-1)
+    return np.log(np.exp(a - top[..., None]).sum(axis=-1)) + top
 
 
 def posterior(law: ShapeLaw, loglik: np.ndarray) -> np.ndarray:
     """(K,) q(k | y) from the templates' evidence and their weights."""
     lw = loglik + law.log_weights
-    return np.exp(lw - logsumexp(lw))
+    p = np.exp(lw - lw.max())
+    return p / p.sum()
 
 
 def ended_loglik(law: ShapeLaw, Z: np.ndarray) -> np.ndarray:

@@ -79,7 +79,11 @@ class ShapeRecognizer(TemplateRecognizer):
 
     def component_loglik_of(self, state) -> np.ndarray:
         """(n_templates,) log p(frames seen, T >= t | template), the weights and the duration integrated out."""
-        return sl.template_loglik(self.law, state)[0]
+        return sl.prefix_loglik(self.law, state)
+
+    def template_posterior_of(self, state) -> np.ndarray:
+        """(n_templates,) q(template | frames seen) (a template is its own component here)."""
+        return sl.posterior(self.law, sl.prefix_loglik(self.law, state))
 
     def duration_posterior_of(self, state) -> np.ndarray:
         """(n_templates, C) q(T_c | frames seen, template)."""
