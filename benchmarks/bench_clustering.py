@@ -203,12 +203,15 @@ def balero_fits(seqs, K, args, dataset="data"):
     for seed in args.seeds:
         model = BayesianLGSSMMixture(random_state=seed, **kw).fit(seqs)
         if args.save_models:
-            os.makedirs(args.save_models, exist_ok=True)
-            model.save(os.path.join(args.save_models, f"{dataset}-seed{seed}.npz"))
+            model.save(model_path(args.save_models, dataset, seed))
         auto.append(model.predict(seqs))
         told.append(copy.deepcopy(model).recut(K).predict(seqs)
                     if K <= model.n_components_ and model.template_rule == "tree" else None)
     return auto, told
+
+
+def model_path(folder: str, dataset: str, seed: int) -> str:
+    return os.path.join(folder, f"{dataset}-seed{seed}.npz")
 
 
 def peer_var1(seqs, K):
@@ -243,6 +246,12 @@ def main(argv=None):
     parser.add_argument("--save-models", metavar="DIR", default=None,
                         help="save each balero fit as DIR/<data set>-seed<seed>.npz (BayesianLGSSMMixture.load)")
     args = parser.parse_args(argv)
+    if args.save_models:  # refused before any fit, not after an hour of them
+        os.makedirs(args.save_models, exist_ok=True)
+        taken = [p for name in args.datasets for seed in args.seeds
+                 if os.path.exists(p := model_path(args.save_models, name, seed))]
+        if taken:
+            parser.error(f"--save-models would write over {taken[0]} (choose another folder)")
     print(f"{'data set':16s} {'method':19s} {'K found':>9s} {'K true':>6s} {'ARI':>6s} {'NMI':>6s} {'hom':>6s} "
           f"{'compl':>6s} {'s':>7s}")
     for name in args.datasets:

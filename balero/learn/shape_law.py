@@ -280,10 +280,10 @@ class PrefixStats(NamedTuple):
     """
 
     t: int
-    g0: np.ndarray
-    s00: np.ndarray
-    s01: np.ndarray
-    s11: np.ndarray
+    g0: np.ndarray | None
+    s00: np.ndarray | None
+    s01: np.ndarray | None
+    s11: np.ndarray | None
     r: np.ndarray
     yy: np.ndarray
     last: np.ndarray
@@ -317,15 +317,17 @@ def _advance(law: ShapeLaw, stats: PrefixStats, z: np.ndarray, durations=None, g
         c = np.sqrt(1.0 - law.rho ** 2)
         phi_w = c[None, :, None] * phi[:, None, :]
         new = stats._replace(t=1, r=phi_w * (c * z)[None, :, None], yy=(c * z) ** 2, last=z, last_phi=phi)
-        if grams:
-            new = new._replace(g0=phi[:, :, None] * phi[:, None, :])
+        new = new._replace(g0=phi[:, :, None] * phi[:, None, :]) if grams else new._replace(g0=None, s00=None,
+                                                                                             s01=None, s11=None)
         return new, phi_w, c * z
     prev = stats.last_phi
     y = z - law.rho * stats.last  # (V,)
     phi_w = phi[:, None, :] - law.rho[None, :, None] * prev[:, None, :]  # (C, V, B)
     new = stats._replace(t=stats.t + 1, r=stats.r + phi_w * y[None, :, None], yy=stats.yy + y ** 2, last=z,
                          last_phi=phi)
-    if grams:
+    if not grams:  # not carried forward either: stale sums would pass for current ones (with_grams)
+        new = new._replace(g0=None, s00=None, s01=None, s11=None)
+    else:
         new = new._replace(s00=stats.s00 + phi[:, :, None] * phi[:, None, :],
                            s01=stats.s01 + phi[:, :, None] * prev[:, None, :],
                            s11=stats.s11 + prev[:, :, None] * prev[:, None, :])
@@ -401,7 +403,8 @@ class PriorFactors(NamedTuple):
         CtAinvCM: (c, q, q + K) C^T A^-1 [C, M], summed over the columns: C^T A^-1 C beside every C^T A^-1 M_k.
         MtAinvM: (c, K) M_k^T A^-1 M_k, summed over the columns.
 
-    The posterior reads only the last five and log |A|, so that it costs no product with A^-1 (:func:`evidence`).
+    The posterior reads only log |A| and the last four, so that it costs no product with A^-1 (:func:`evidence`); h
+    is kept for the stream's recursions (:func:`add_frame_evidence`).
     """
 
     Ainv: np.ndarray
@@ -427,7 +430,8 @@ class _ResidualConstants(NamedTuple):
 def _residual_constants(law: ShapeLaw) -> _ResidualConstants:
     """What every streamed frame and read computes of the residual's law, once per law (keyed by its values: a
     coarsened law has its own)."""
-    return _residual_constants_of(law.var.tobytes(), law.rho.tobytes())
+    return _residual_constants_of(np.asarray(law.var, dtype=np.float64).tobytes(),
+                                  np.asarray(law.rho, dtype=np.float64).tobytes())
 
 
 @functools.lru_cache(maxsize=256)
@@ -479,8 +483,8 @@ def candidate_loglik(law: ShapeLaw, stats: PrefixStats, with_weights: bool = Fal
 
 
 def evidence(law: ShapeLaw, stats: PrefixStats, f: PriorFactors, with_weights: bool = False, candidates=None):
-    """:func:`candidate_loglik` from the :class:`PriorFactors` ``f`` of the ``candidates`` (indices; default
-    all) of a prefix with statistics ``stats``.
+    """:func:`candidate_loglik` from the :class:`PriorFactors` ``f`` of the ``candidates`` (indices or a slice;
+    default all) of a prefix with statistics ``stats``.
 
     With b_k = r + M_k and P = Sigma^-1 + G = A - C C^T (docs/math.md §18.3),
     -2 log p(y | T_c, k) = const + log |Sigma| + log |P| + sum_v q_v / varsigma_v + m_k^T M_k - b_k^T P^-1 b_k,
@@ -526,7 +530,7 @@ def _logdet_and_quadratic(S: np.ndarray, x: np.ndarray, s_floor: float,
     ``identity_minus`` the first argument is W and S = I - W (formed in place, without a temporary)."""
     c, q, K = x.shape
     aug = np.zeros((c, q + K, q + K))  # the factorisation reads the lower triangle only: x^T, not x, is written
-    n = q + K
+    n = q + K  # aug is fresh and C-contiguous, so its reshapes below are views that write through
     if identity_minus:
         np.negative(S, out=aug[:, :q, :q])
         aug.reshape(c, n * n)[:, :q * (n + 1):n + 1] += 1.0
@@ -700,6 +704,8 @@ def prefix_loglik(law: ShapeLaw, stats: PrefixStats) -> np.ndarray:
 def _finite_logsumexp(a: np.ndarray) -> np.ndarray:
     """log sum exp over the last axis of finite values (the scored candidates): none of the care for -inf."""
     top = a.max(axis=-1)
+    if not np.isfinite(top).all():  # a template no live candidate's prior reaches: the careful sum
+        return logsumexp(a, axis=-1)
     return np.log(np.exp(a - top[..., None]).sum(axis=-1)) + top
 
 

@@ -213,6 +213,19 @@ def test_the_streamed_factors_and_evidence_equal_the_batch_after_hundreds_of_fra
         np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-10)
 
 
+def test_a_stream_started_from_batch_statistics_carries_no_stale_sums():
+    # the stream does not keep the sums of outer products; started from statistics that have them, it must drop
+    # them rather than carry them forward unchanged, or with_grams would take stale sums for current ones
+    law, rng = small_law(n_durations=[9.0, 12.0])
+    Y = rng.standard_normal((7, 2))
+    start = sl.prefix_stats(law, Y[:3])
+    running = sl.RunningEvidence(stats=start, factors=sl.prior_factors(law, start))
+    for y in Y[3:]:
+        running = sl.add_frame_evidence(law, running, y)
+    for a, b in zip(sl.with_grams(law, running.stats), sl.prefix_stats(law, Y)):
+        np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12)
+
+
 def test_a_streamed_frame_leaves_the_state_it_came_from_as_it_was():
     # a Drake context's clones share the recogniser's state object: advancing one must not change the others
     import copy
