@@ -4,7 +4,9 @@ template (how many recordings of each style), so that a fit's errors can be told
 
 Run: ``python benchmarks/experiments/demos_composition.py MODEL [MODEL ...]`` for models saved by
 ``BayesianLGSSMMixture.save`` after a fit on the shipped demonstrations (for instance by ``python
-benchmarks/bench_clustering.py --datasets demos --methods balero --seeds 1 --save-models DIR``).
+benchmarks/bench_clustering.py --datasets demos --methods balero --seeds 1 --save-models DIR``), and
+``--starts SEED [SEED ...]`` for the k-means start of the estimator's defaults with those ``random_state`` (one
+restart of 20 components, its generator spawned as ``fit`` spawns it): the start's clusters that mix styles.
 """
 
 from __future__ import annotations
@@ -21,7 +23,8 @@ def counts(styles: np.ndarray, n_styles: int) -> str:
 
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("models", nargs="+")
+    parser.add_argument("models", nargs="*")
+    parser.add_argument("--starts", type=int, nargs="*", default=[], metavar="SEED")
     args = parser.parse_args(argv)
     from sklearn.metrics import adjusted_rand_score
 
@@ -39,6 +42,30 @@ def main(argv=None):
             print(f"  component {k:2d} (template {model.template_of_[k]}): {counts(styles[comp == k], data.n_styles)}")
         for k in range(model.n_templates_):
             print(f"  template {k}: {counts(styles[templ == k], data.n_styles)}")
+    for seed in args.starts:
+        print_start(seqs, styles, seed, data.n_styles)
+
+
+def print_start(seqs, styles, seed: int, n_styles: int) -> None:
+    """The k-means start of ``BayesianLGSSMMixture(random_state=seed)`` (the defaults: one restart of 20
+    components), reproduced as ``fit`` makes it, and its clusters that hold more than one style."""
+    from sklearn.metrics import homogeneity_score
+
+    from balero.learn import BayesianLGSSMMixture
+    from balero.learn.data import fit_standardisation, pack_sequences
+    from balero.learn.initialization import initial_responsibilities
+    from balero.learn.settings import seed_sequence
+
+    defaults = BayesianLGSSMMixture()
+    assert defaults.n_init == 1 and defaults.n_components == 20, "the reproduction assumes one restart of 20"
+    data, order = pack_sequences(seqs, fit_standardisation(seqs))  # as fit packs them
+    truth = styles[order]
+    child = seed_sequence(seed).spawn(1)[0]
+    rng = np.random.default_rng(int(child.generate_state(1, np.uint64)[0]))
+    labels = initial_responsibilities(data, 20, "kmeans", rng).argmax(axis=1)
+    mixed = [counts(truth[labels == k], n_styles) for k in np.unique(labels) if np.unique(truth[labels == k]).size > 1]
+    print(f"k-means start of random_state={seed}: homogeneity {homogeneity_score(truth, labels):.3f}; clusters of "
+          f"several styles: {'; '.join(mixed) or 'none'}")
 
 
 if __name__ == "__main__":
