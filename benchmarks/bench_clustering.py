@@ -194,7 +194,8 @@ def balero_fits(seqs, K, args, dataset="data"):
 
     kw = {"n_jobs": args.jobs, **LEARNERS[args.learner]}
     for name, value in (("evidence_frames", args.evidence_frames), ("likelihood_power", args.likelihood_power),
-                        ("hidden_dim", args.hidden_dim), ("max_iter", args.max_iter), ("n_init", args.n_init)):
+                        ("hidden_dim", args.hidden_dim), ("max_iter", args.max_iter), ("n_init", args.n_init),
+                        ("init_params", args.init_params)):
         if value:
             kw[name] = value
     if args.components:
@@ -243,6 +244,8 @@ def main(argv=None):
     parser.add_argument("--evidence-frames", type=float, default=None, help="coarsening (docs/math.md §15.3)")
     parser.add_argument("--likelihood-power", type=float, default=None, help="tempering (docs/math.md §15.3)")
     parser.add_argument("--seeds", type=int, nargs="+", default=[0], help="balero's seeds (K found: median, range)")
+    parser.add_argument("--init-params", default=None, help="balero's start (BayesianLGSSMMixture's init_params; "
+                        "default: the estimator's)")
     parser.add_argument("--save-models", metavar="DIR", default=None,
                         help="save each balero fit as DIR/<data set>-seed<seed>.npz (BayesianLGSSMMixture.load)")
     args = parser.parse_args(argv)

@@ -53,7 +53,7 @@ class Settings(NamedTuple):
     hidden_dim: int
     max_iter: int
     tol: float
-    init_params: object  # "kmeans", "random", "mixed" or (N,) int64 labels in the packed order
+    init_params: object  # one of settings.INIT_METHODS or (N,) int64 labels in the packed order
     assignment_update: str
     priors: Priors
     mu_precision: float

@@ -118,6 +118,7 @@ def initial_responsibilities(
         data: the training data.
         n_components: K.
         method: ``"kmeans"`` (k-means++ on :func:`sequence_features`, softened to 0.9 one-hot + 0.1/K),
+            ``"kmeans10"`` (the same from :func:`best_kmeans_labels`),
             ``"random"`` (a Dirichlet(1) draw per sequence) or an (N,) integer array of labels < K in the order
             of ``data`` (``LABEL_INIT_WEIGHT`` on the label, the rest spread evenly).
         rng: random generator.
@@ -130,7 +131,18 @@ def initial_responsibilities(
         return _softened_one_hot(method, n_components, LABEL_INIT_WEIGHT, 1.0 - LABEL_INIT_WEIGHT)
     if method == "random":
         return rng.dirichlet(np.ones(n_components), size=N)
-    return _softened_one_hot(kmeans_labels(sequence_features(data), n_components, rng), n_components, 0.9, 0.1)
+    X = sequence_features(data)
+    labels = best_kmeans_labels(X, n_components, rng) if method == "kmeans10" else kmeans_labels(X, n_components, rng)
+    return _softened_one_hot(labels, n_components, 0.9, 0.1)
+
+
+def best_kmeans_labels(X: np.ndarray, n_clusters: int, rng: np.random.Generator, n_starts: int = 10) -> np.ndarray:
+    """scikit-learn's k-means: ``n_starts`` k-means++ seedings, each run to convergence, the lowest inertia kept
+    (``init_params="kmeans10"``); seeded from ``rng``."""
+    from sklearn.cluster import KMeans
+
+    km = KMeans(n_clusters, n_init=n_starts, random_state=int(rng.integers(2**31 - 1))).fit(X)
+    return km.labels_.astype(np.int64)
 
 
 def _softened_one_hot(labels: np.ndarray, n_components: int, weight: float, spread: float) -> np.ndarray:

@@ -77,7 +77,11 @@ class BayesianLGSSMMixture(BaseEstimator):
         tol: stop when |Delta F| <= tol |F|. Default 1e-6.
         n_init: restarts per value of ``n_components``; the restart with the highest ``selection_bound`` (the bound
             at the end of the ``mu_mode`` phase, before any free-mu_t refinement; docs/math.md §9.6) is kept.
-        init_params: ``"kmeans"`` (k-means++ on trajectory and lag-covariance features), ``"random"``
+        init_params: ``"kmeans"`` (k-means++ on trajectory and lag-covariance features, one seeding and 25 Lloyd
+            steps), ``"kmeans10"`` (scikit-learn's k-means on the same features: ten k-means++ seedings run to
+            convergence, the lowest inertia kept; a start that mixes styles less often on the shipped
+            demonstrations, docs/benchmarks.md §9, not yet measured by the procedure that fixes the template
+            rule's constants), ``"random"``
             (Dirichlet(1) responsibilities) or ``"mixed"`` (the ``n_init`` restarts of each ``n_components``
             alternate the two, k-means first). Default ``"mixed"``: k-means starts can leave a cluster split in
             a local optimum that random starts avoid (and the bound then picks the right one). Or an (N,) array of

@@ -31,11 +31,16 @@ def as_float(name: str, value, minimum: float, strict: bool = True) -> float:
     return x
 
 
+INIT_METHODS = ("mixed", "kmeans", "kmeans10", "random")
+"""The named starts of ``init_params`` (``BayesianLGSSMMixture``'s docstring)."""
+
+
 def _init_setting(value):
     """``init_params`` validated: one of the method names, or (N,) integer labels as an int64 array."""
     if isinstance(value, str):
-        if value not in ("mixed", "kmeans", "random"):
-            raise ValueError(f"init_params must be 'mixed', 'kmeans', 'random' or an array of labels, got {value!r}")
+        if value not in INIT_METHODS:
+            raise ValueError(f"init_params must be one of {', '.join(map(repr, INIT_METHODS))} or an array of labels, "
+                             f"got {value!r}")
         return value
     try:
         labels = np.asarray(value)
@@ -43,8 +48,8 @@ def _init_setting(value):
         labels = None
     if labels is None or labels.ndim != 1 or labels.size == 0 or labels.dtype.kind not in "iu":
         got = f"an array of shape {labels.shape} and dtype {labels.dtype}" if labels is not None else repr(value)
-        raise ValueError("init_params must be 'mixed', 'kmeans', 'random' or a 1-D array of integer labels (one "
-                         f"per sequence), got {got}")
+        raise ValueError(f"init_params must be one of {', '.join(map(repr, INIT_METHODS))} or a 1-D array of "
+                         f"integer labels (one per sequence), got {got}")
     if labels.min() < 0:
         raise ValueError("init_params labels must be integers >= 0")
     return labels.astype(np.int64)
