@@ -6,7 +6,8 @@ Run: ``python benchmarks/experiments/demos_composition.py MODEL [MODEL ...]`` fo
 ``BayesianLGSSMMixture.save`` after a fit on the shipped demonstrations (for instance by ``python
 benchmarks/bench_clustering.py --datasets demos --methods balero --seeds 1 --save-models DIR``), and
 ``--starts SEED [SEED ...]`` for the k-means start of the estimator's defaults with those ``random_state`` (one
-restart of 20 components, its generator spawned as ``fit`` spawns it): the start's clusters that mix styles.
+restart of 20 components, its generator spawned as ``fit`` spawns it; ``--init kmeans10`` for that start instead):
+the start's clusters that mix styles.
 """
 
 from __future__ import annotations
@@ -25,6 +26,8 @@ def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("models", nargs="*")
     parser.add_argument("--starts", type=int, nargs="*", default=[], metavar="SEED")
+    parser.add_argument("--init", default="kmeans", help="the start --starts reproduces: 'kmeans' (the defaults') or "
+                        "'kmeans10'")
     args = parser.parse_args(argv)
     from sklearn.metrics import adjusted_rand_score
 
@@ -43,10 +46,10 @@ def main(argv=None):
         for k in range(model.n_templates_):
             print(f"  template {k}: {counts(styles[templ == k], data.n_styles)}")
     for seed in args.starts:
-        print_start(seqs, styles, seed, data.n_styles)
+        print_start(seqs, styles, seed, data.n_styles, args.init)
 
 
-def print_start(seqs, styles, seed: int, n_styles: int) -> None:
+def print_start(seqs, styles, seed: int, n_styles: int, init: str = "kmeans") -> None:
     """The k-means start of ``BayesianLGSSMMixture(random_state=seed)`` (the defaults: one restart of 20
     components), reproduced as ``fit`` makes it, and its clusters that hold more than one style."""
     from sklearn.metrics import homogeneity_score
@@ -62,9 +65,9 @@ def print_start(seqs, styles, seed: int, n_styles: int) -> None:
     truth = styles[order]
     child = seed_sequence(seed).spawn(1)[0]
     rng = np.random.default_rng(int(child.generate_state(1, np.uint64)[0]))
-    labels = initial_responsibilities(data, 20, "kmeans", rng).argmax(axis=1)
+    labels = initial_responsibilities(data, 20, init, rng).argmax(axis=1)
     mixed = [counts(truth[labels == k], n_styles) for k in np.unique(labels) if np.unique(truth[labels == k]).size > 1]
-    print(f"k-means start of random_state={seed}: homogeneity {homogeneity_score(truth, labels):.3f}; clusters of "
+    print(f"{init} start of random_state={seed}: homogeneity {homogeneity_score(truth, labels):.3f}; clusters of "
           f"several styles: {'; '.join(mixed) or 'none'}")
 
 
