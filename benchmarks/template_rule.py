@@ -266,6 +266,8 @@ def main(argv=None):
                         help="--measure with this hidden_dim instead of the estimator's default")
     parser.add_argument("--hold-assignments", type=int, default=None,
                         help="--measure with this hold_assignments instead of the estimator's default")
+    parser.add_argument("--init-params", default=None,
+                        help="--measure from this start (init_params, e.g. kmeans10) instead of the estimator's default")
     parser.add_argument("--trees", action="store_true", help="also print each data set's merges and their views")
     parser.add_argument("--measurements", type=Path, default=MEASUREMENTS,
                         help="the measurements file (default: the committed one beside this script)")
@@ -286,7 +288,8 @@ def main(argv=None):
         return
     if args.measure:
         options = {name: value for name, value in (("hidden_dim", args.hidden_dim),
-                                                   ("hold_assignments", args.hold_assignments)) if value is not None}
+                                                   ("hold_assignments", args.hold_assignments),
+                                                   ("init_params", args.init_params)) if value is not None}
         measure(args.datasets, path=args.measurements, jobs=args.jobs, **options)
     if args.merge:
         merged = dict(np.load(args.measurements, allow_pickle=False)) if args.measurements.exists() else {}
