@@ -46,7 +46,7 @@ from balero.learn.settings import (
     n_components_list,
     phase_grid,
     velocity_index,
-    seed_sequence,
+    restart_seeds,
     template_request,
 )
 
@@ -379,8 +379,7 @@ class BayesianLGSSMMixture(BaseEstimator):
                        and settings.refine_restarts == "kept")
         if refine_kept:
             job_settings = [st._replace(mu_refine_iter=0) for st in job_settings]
-        children = seed_sequence(self.random_state).spawn(len(jobs))
-        seeds = [int(c.generate_state(1, np.uint64)[0]) for c in children]
+        seeds = restart_seeds(self.random_state, len(jobs))
         data_arrays = (data.v, data.lengths)
         workers = min((os.cpu_count() or 1) if n_jobs == -1 else n_jobs, len(jobs))
         from balero.parallel import active_backend

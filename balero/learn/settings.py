@@ -175,6 +175,12 @@ def component_index(value, n: int, name: str = "component") -> int:
     return int(value)
 
 
+def restart_seeds(random_state, n_restarts: int) -> list[int]:
+    """The seed of each of ``n_restarts`` restarts (each seeds its own ``np.random.Generator``): spawned from
+    :func:`seed_sequence`, so they do not depend on ``n_jobs``."""
+    return [int(c.generate_state(1, np.uint64)[0]) for c in seed_sequence(random_state).spawn(n_restarts)]
+
+
 def seed_sequence(random_state) -> np.random.SeedSequence:
     """The ``np.random.SeedSequence`` that every restart's seed is spawned from."""
     if random_state is None:

@@ -302,6 +302,10 @@ def initial_stats(law: ShapeLaw, durations=None) -> PrefixStats:
                        last=np.zeros(V), last_phi=np.zeros((C, B)))
 
 
+_NO_GRAMS = dict(g0=None, s00=None, s01=None, s11=None)
+"""A stream's statistics keep no sums of outer products (:class:`PrefixStats`)."""
+
+
 def add_frame(law: ShapeLaw, stats: PrefixStats, z: np.ndarray, durations=None) -> PrefixStats:
     """The statistics after one more standardised frame z (V,)."""
     return _advance(law, stats, z, durations)[0]
@@ -316,9 +320,8 @@ def _advance(law: ShapeLaw, stats: PrefixStats, z: np.ndarray, durations=None, g
     if stats.t == 0:  # the Prais-Winsten first frame: both scaled by sqrt(1 - rho^2)
         c = np.sqrt(1.0 - law.rho ** 2)
         phi_w = c[None, :, None] * phi[:, None, :]
-        new = stats._replace(t=1, r=phi_w * (c * z)[None, :, None], yy=(c * z) ** 2, last=z, last_phi=phi)
-        new = new._replace(g0=phi[:, :, None] * phi[:, None, :]) if grams else new._replace(g0=None, s00=None,
-                                                                                             s01=None, s11=None)
+        new = stats._replace(t=1, r=phi_w * (c * z)[None, :, None], yy=(c * z) ** 2, last=z, last_phi=phi,
+                             **(dict(g0=phi[:, :, None] * phi[:, None, :]) if grams else _NO_GRAMS))
         return new, phi_w, c * z
     prev = stats.last_phi
     y = z - law.rho * stats.last  # (V,)
@@ -326,7 +329,7 @@ def _advance(law: ShapeLaw, stats: PrefixStats, z: np.ndarray, durations=None, g
     new = stats._replace(t=stats.t + 1, r=stats.r + phi_w * y[None, :, None], yy=stats.yy + y ** 2, last=z,
                          last_phi=phi)
     if not grams:  # not carried forward either: stale sums would pass for current ones (with_grams)
-        new = new._replace(g0=None, s00=None, s01=None, s11=None)
+        new = new._replace(**_NO_GRAMS)
     else:
         new = new._replace(s00=stats.s00 + phi[:, :, None] * phi[:, None, :],
                            s01=stats.s01 + phi[:, :, None] * prev[:, None, :],
@@ -416,10 +419,6 @@ class PriorFactors(NamedTuple):
     MtAinvM: np.ndarray
 
 
-def _innovation_variance(law: ShapeLaw) -> np.ndarray:
-    return law.var * (1.0 - law.rho ** 2)  # (V,)
-
-
 class _ResidualConstants(NamedTuple):
     s: np.ndarray  # (V,) the innovations' variance varsigma
     sd: np.ndarray  # (V,) its square root
@@ -458,7 +457,7 @@ def prior_factors(law: ShapeLaw, stats: PrefixStats, candidates=None) -> PriorFa
         stats = with_grams(law, stats)
         stats = stats._replace(g0=stats.g0[idx], s00=stats.s00[idx], s01=stats.s01[idx], s11=stats.s11[idx],
                                r=stats.r[idx])
-    s = _innovation_variance(law)
+    s = _residual_constants(law).s
     G = column_grams(law, stats) / s[None, :, None, None]  # (C, V, B, B)
     A = G.copy()
     diag = np.arange(law.n_basis)
@@ -574,7 +573,7 @@ class RunningEvidence(NamedTuple):
 
 def initial_evidence(law: ShapeLaw) -> RunningEvidence:
     """The :class:`RunningEvidence` before any frame: A = Psi^-1, r = 0."""
-    stats = initial_stats(law)._replace(g0=None, s00=None, s01=None, s11=None)  # never read by the stream
+    stats = initial_stats(law)._replace(**_NO_GRAMS)  # never read by the stream
     C = law.durations.size
     K, V, B = law.means.shape
     # A^-1 is kept candidate- and column-last in memory, (B, B, C, V), and handed out as its (C, V, B, B) view: a
@@ -687,18 +686,20 @@ def template_loglik(law: ShapeLaw, stats: PrefixStats) -> tuple[np.ndarray, np.n
     :class:`RunningEvidence`."""
     if stats.t == 0:
         return np.zeros(law.n_templates), law.log_duration_prior.copy()
-    joint, _, idx = _joint(law, stats)
-    total = _finite_logsumexp(joint[:, idx])
+    joint, total = _joint_and_total(law, stats)
     return total, joint - total[:, None]
 
 
 def prefix_loglik(law: ShapeLaw, stats: PrefixStats) -> np.ndarray:
     """(K,) log p(y_0..t-1, T >= t | k): :func:`template_loglik`'s first half alone (what the posterior over
     templates reads at every frame)."""
-    if stats.t == 0:
-        return np.zeros(law.n_templates)
+    return np.zeros(law.n_templates) if stats.t == 0 else _joint_and_total(law, stats)[1]
+
+
+def _joint_and_total(law: ShapeLaw, stats: PrefixStats) -> tuple[np.ndarray, np.ndarray]:
+    """(:func:`_joint`'s (K, C), its sum over the scored candidates (K,)) of a prefix of at least one frame."""
     joint, _, idx = _joint(law, stats)
-    return _finite_logsumexp(joint[:, idx])
+    return joint, _finite_logsumexp(joint[:, idx])
 
 
 def _finite_logsumexp(a: np.ndarray) -> np.ndarray:

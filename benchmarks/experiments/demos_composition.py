@@ -57,14 +57,13 @@ def print_start(seqs, styles, seed: int, n_styles: int, init: str = "kmeans") ->
     from balero.learn import BayesianLGSSMMixture
     from balero.learn.data import fit_standardisation, pack_sequences
     from balero.learn.initialization import initial_responsibilities
-    from balero.learn.settings import seed_sequence
+    from balero.learn.settings import restart_seeds
 
     defaults = BayesianLGSSMMixture()
     assert defaults.n_init == 1 and defaults.n_components == 20, "the reproduction assumes one restart of 20"
     data, order = pack_sequences(seqs, fit_standardisation(seqs))  # as fit packs them
     truth = styles[order]
-    child = seed_sequence(seed).spawn(1)[0]
-    rng = np.random.default_rng(int(child.generate_state(1, np.uint64)[0]))
+    rng = np.random.default_rng(restart_seeds(seed, 1)[0])
     labels = initial_responsibilities(data, 20, init, rng).argmax(axis=1)
     mixed = [counts(truth[labels == k], n_styles) for k in np.unique(labels) if np.unique(truth[labels == k]).size > 1]
     print(f"{init} start of random_state={seed}: homogeneity {homogeneity_score(truth, labels):.3f}; clusters of "
