@@ -28,6 +28,7 @@ q factors. Weight vectors are laid out (V, B), dimension-major, so that the fram
 
 from __future__ import annotations
 
+import bisect
 import functools
 from typing import NamedTuple
 
@@ -101,6 +102,27 @@ def basis(n_basis: int, duration, frames) -> np.ndarray:
     g = np.exp(-0.5 * d * d)
     g /= g.sum(axis=-1, keepdims=True)
     return g
+
+
+BASIS_BLOCK = 256
+"""Frames per block of a stream's cached bases (:func:`_basis_at`)."""
+
+
+def _basis_at(n_basis: int, durations: np.ndarray, frame: int) -> np.ndarray:
+    """(C, B) :func:`basis` at one frame for every candidate duration, read-only and (B, C) in memory (the order
+    a stream's products want): a stream asks for it at every frame, so the rows are computed a block of
+    :data:`BASIS_BLOCK` frames at a time and cached."""
+    return _basis_block(int(n_basis), np.asarray(durations, dtype=np.float64).tobytes(),
+                        frame // BASIS_BLOCK)[frame % BASIS_BLOCK].T
+
+
+@functools.lru_cache(maxsize=16)
+def _basis_block(n_basis: int, durations: bytes, block: int) -> np.ndarray:
+    frames = block * BASIS_BLOCK + np.arange(BASIS_BLOCK, dtype=float)
+    rows = basis(n_basis, np.frombuffer(durations)[None, :], frames[:, None])  # (BASIS_BLOCK, C, B)
+    rows = np.ascontiguousarray(np.swapaxes(rows, 1, 2))  # (BASIS_BLOCK, B, C)
+    rows.setflags(write=False)  # shared by every caller of the cache
+    return rows
 
 
 @functools.lru_cache(maxsize=64)
@@ -308,33 +330,37 @@ _NO_GRAMS = dict(g0=None, s00=None, s01=None, s11=None)
 
 def add_frame(law: ShapeLaw, stats: PrefixStats, z: np.ndarray, durations=None) -> PrefixStats:
     """The statistics after one more standardised frame z (V,)."""
-    return _advance(law, stats, z, durations)[0]
-
-
-def _advance(law: ShapeLaw, stats: PrefixStats, z: np.ndarray, durations=None, grams: bool = True):
-    """(the statistics after one more standardised frame z (V,), (C, V, B) the frame's whitened bases phi~, (V,)
-    the whitened frame y~); without ``grams`` the sums of outer products are not kept (None)."""
     T = _durations(law, durations)
     z = np.array(z, dtype=float)
     phi = basis(law.n_basis, T, float(stats.t))  # (C, B)
     if stats.t == 0:  # the Prais-Winsten first frame: both scaled by sqrt(1 - rho^2)
         c = np.sqrt(1.0 - law.rho ** 2)
         phi_w = c[None, :, None] * phi[:, None, :]
-        new = stats._replace(t=1, r=phi_w * (c * z)[None, :, None], yy=(c * z) ** 2, last=z, last_phi=phi,
-                             **(dict(g0=phi[:, :, None] * phi[:, None, :]) if grams else _NO_GRAMS))
-        return new, phi_w, c * z
+        return stats._replace(t=1, r=phi_w * (c * z)[None, :, None], yy=(c * z) ** 2, last=z, last_phi=phi,
+                              g0=phi[:, :, None] * phi[:, None, :])
     prev = stats.last_phi
     y = z - law.rho * stats.last  # (V,)
     phi_w = phi[:, None, :] - law.rho[None, :, None] * prev[:, None, :]  # (C, V, B)
-    new = stats._replace(t=stats.t + 1, r=stats.r + phi_w * y[None, :, None], yy=stats.yy + y ** 2, last=z,
-                         last_phi=phi)
-    if not grams:  # not carried forward either: stale sums would pass for current ones (with_grams)
-        new = new._replace(**_NO_GRAMS)
+    return stats._replace(t=stats.t + 1, r=stats.r + phi_w * y[None, :, None], yy=stats.yy + y ** 2, last=z,
+                          last_phi=phi, s00=stats.s00 + phi[:, :, None] * phi[:, None, :],
+                          s01=stats.s01 + phi[:, :, None] * prev[:, None, :],
+                          s11=stats.s11 + prev[:, :, None] * prev[:, None, :])
+
+
+def _stream_frame(law: ShapeLaw, stats: PrefixStats, z: np.ndarray):
+    """:func:`add_frame` for a stream's statistics (no sums of outer products, r in (B, C, V) memory order:
+    :func:`initial_evidence`), with what :func:`add_frame_evidence` reads of the frame: ((B, C, V) its whitened
+    bases phi~, in that order, (V,) the whitened frame y~)."""
+    z = np.array(z, dtype=float)
+    phi = _basis_at(law.n_basis, law.durations, stats.t)  # (C, B), cached: read-only, and phi.T is C-contiguous
+    if stats.t == 0:  # the Prais-Winsten first frame: both scaled by sqrt(1 - rho^2)
+        c = np.sqrt(1.0 - law.rho ** 2)
+        phi_w, y = phi.T[:, :, None] * c, c * z
     else:
-        new = new._replace(s00=stats.s00 + phi[:, :, None] * phi[:, None, :],
-                           s01=stats.s01 + phi[:, :, None] * prev[:, None, :],
-                           s11=stats.s11 + prev[:, :, None] * prev[:, None, :])
-    return new, phi_w, y
+        phi_w, y = phi.T[:, :, None] - stats.last_phi.T[:, :, None] * law.rho, z - law.rho * stats.last
+    r = (stats.r.transpose(2, 0, 1) + phi_w * y).transpose(1, 2, 0)  # (C, V, B), still (B, C, V) in memory
+    new = stats._replace(t=stats.t + 1, r=r, yy=stats.yy + y ** 2, last=z, last_phi=phi, **_NO_GRAMS)
+    return new, phi_w, y  # no sums carried forward: stale ones would pass for current ones (with_grams)
 
 
 def prefix_stats(law: ShapeLaw, Z: np.ndarray, durations=None) -> PrefixStats:
@@ -500,9 +526,10 @@ def evidence(law: ShapeLaw, stats: PrefixStats, f: PriorFactors, with_weights: b
     q = law.C.shape[2]
     # b^T A^-1 b = r^T A^-1 r + 2 M^T A^-1 r + M^T A^-1 M, and C^T A^-1 b = C^T A^-1 r + C^T A^-1 M
     bAb = f.rAr[:, None] + 2.0 * f.hCM[:, q:] + f.MtAinvM  # (c, K)
-    x = f.hCM[:, :q, None] + f.CtAinvCM[..., q:]  # (c, q, K)
     W = f.CtAinvCM[..., :q]  # (c, q, q) C^T A^-1 C; S = I - W
-    logdet_S, xSx = _logdet_and_quadratic(W, x, law.s_floor, identity_minus=True)
+    # x = C^T A^-1 r + C^T A^-1 M_k (c, q, K), formed inside the factorised matrix
+    logdet_S, xSx = _logdet_and_quadratic(W, f.CtAinvCM[..., q:], law.s_floor, identity_minus=True,
+                                          shift=f.hCM[:, :q])
     logdet_P = f.logdet_A + logdet_S
     quad = yy + law.mSm[None] - bAb - xSx
     ll = (const - 0.5 * (law.logdet_sigma + logdet_P[:, None] + quad)).T  # (K, C)
@@ -511,6 +538,7 @@ def evidence(law: ShapeLaw, stats: PrefixStats, f: PriorFactors, with_weights: b
         if candidates is not None and not isinstance(candidates, slice):
             candidates = np.asarray(candidates)
         r = (stats.r if candidates is None else stats.r[candidates]) / s[None, :, None]  # (c, V, B)
+        x = f.hCM[:, :q, None] + f.CtAinvCM[..., q:]  # (c, q, K)
         corr = np.linalg.solve(np.eye(q) - W, x)  # (c, q, K) S^-1 x
         rhs = (r[..., None] + precision_means(law)[None]
                + (law.C.reshape(V * B, q) @ corr).reshape(n_c, V, B, K))
@@ -519,24 +547,33 @@ def evidence(law: ShapeLaw, stats: PrefixStats, f: PriorFactors, with_weights: b
     return ll
 
 
-def _logdet_and_quadratic(S: np.ndarray, x: np.ndarray, s_floor: float,
-                          identity_minus: bool = False) -> tuple[np.ndarray, np.ndarray]:
+def _logdet_and_quadratic(S: np.ndarray, x: np.ndarray, s_floor: float, identity_minus: bool = False,
+                          shift: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """((c,) log |S|, (c, K) x_k^T S^-1 x_k) of c positive-definite S (q x q) whose eigenvalues are at least
     ``s_floor``, by one Cholesky factorisation of [[S, x], [x^T, D]] per candidate: its lower-left block is
     x^T L_S^-T whatever D, so its rows' squares sum to x_k^T S^-1 x_k. D = d I with d = 1 + 2 sum_k |x_k|^2 /
-    s_floor keeps the matrix positive definite (D - x^T S^-1 x >= (d - sum_k |x_k|^2 / s_floor) I > 0). One batched
+    s_floor keeps the matrix positive definite (D - x^T S^-1 x >= (d - sum_k |x_k|^2 / s_floor) I > 0); one d, with
+    the sum over every candidate's x_k, serves them all (the rows read do not depend on D). One batched
     factorisation of (q + K)-square blocks costs a fraction of a factorisation and a batched solve. With
-    ``identity_minus`` the first argument is W and S = I - W (formed in place, without a temporary)."""
+    ``identity_minus`` the first argument is W and S = I - W; with ``shift`` (c, q) every x_k is x_k + shift. Both
+    are formed in the factorised matrix itself, without temporaries (a read does this at every frame)."""
     c, q, K = x.shape
-    aug = np.zeros((c, q + K, q + K))  # the factorisation reads the lower triangle only: x^T, not x, is written
-    n = q + K  # aug is fresh and C-contiguous, so its reshapes below are views that write through
+    n = q + K
+    # the factorisation reads the lower triangle only (numpy's documented contract): the upper one stays unset
+    aug = np.empty((c, n, n))  # C-contiguous, so its reshapes below are views that write through
     if identity_minus:
         np.negative(S, out=aug[:, :q, :q])
         aug.reshape(c, n * n)[:, :q * (n + 1):n + 1] += 1.0
     else:
         aug[:, :q, :q] = S
-    aug[:, q:, :q] = np.swapaxes(x, 1, 2)
-    aug.reshape(c, n * n)[:, q * (n + 1)::n + 1] = (1.0 + (2.0 / s_floor) * np.einsum("cqk,cqk->c", x, x))[:, None]
+    tail = aug[:, q:, :q]  # x^T
+    if shift is None:
+        tail[...] = np.swapaxes(x, 1, 2)
+    else:
+        np.add(np.swapaxes(x, 1, 2), shift[:, None, :], out=tail)
+    aug[:, q:, q:] = 0.0
+    # one d for every candidate, from the sum over all of them: at least each one's bound, and one number to write
+    aug.reshape(c, n * n)[:, q * (n + 1)::n + 1] = 1.0 + (2.0 / s_floor) * np.einsum("ckq,ckq->", tail, tail)
     L = np.linalg.cholesky(aug)  # raises on an S that is not positive definite
     tail = L[:, q:, :q]
     logdet = 2.0 * np.log(L.reshape(c, n * n)[:, :q * (n + 1):n + 1]).sum(axis=1)  # the first q diagonal entries
@@ -573,9 +610,10 @@ class RunningEvidence(NamedTuple):
 
 def initial_evidence(law: ShapeLaw) -> RunningEvidence:
     """The :class:`RunningEvidence` before any frame: A = Psi^-1, r = 0."""
-    stats = initial_stats(law)._replace(**_NO_GRAMS)  # never read by the stream
     C = law.durations.size
     K, V, B = law.means.shape
+    # never read by the stream: the sums of outer products; r is kept (B, C, V) in memory, as the frame's bases
+    stats = initial_stats(law)._replace(r=np.zeros((B, C, V)).transpose(1, 2, 0), **_NO_GRAMS)
     # A^-1 is kept candidate- and column-last in memory, (B, B, C, V), and handed out as its (C, V, B, B) view: a
     # frame's rank-one updates then run over contiguous rows of C V numbers, not over C V tiny B x B blocks
     Ainv = np.zeros((B, B, C, V))
@@ -598,13 +636,13 @@ def add_frame_evidence(law: ShapeLaw, running: RunningEvidence, z: np.ndarray) -
     a = y~ / sqrt(varsigma) (docs/math.md §18.5); with A^-1 u = Au and d = 1 + u^T A^-1 u, Sherman-Morrison gives
     A'^-1 = A^-1 - Au Au^T / d, and so h' = h + Au (a - u^T h) / d, and every product of A^-1 with a fixed matrix
     X changes by - (X^T Au)(Au^T X) / d."""
-    new, phi_w, y_w = _advance(law, running.stats, z, grams=False)
+    new, phi_w, y_w = _stream_frame(law, running.stats, z)
     first = first_alive(law, new.t)  # the candidates the movement has now outlived are dropped
     f = PriorFactors(*(a[first - running.first:] for a in running.factors))  # views
     sd = _residual_constants(law).sd
     # in A^-1's memory order (B, B, c, V) (initial_evidence): the rank-one term of every block is u u^T
     Ainv = f.Ainv.transpose(2, 3, 0, 1)
-    u = np.ascontiguousarray((phi_w[first:] / sd[None, :, None]).transpose(2, 0, 1))  # (B, c, V)
+    u = phi_w[:, first:] / sd  # (B, c, V), a new C-contiguous array
     Au = np.einsum("bdcv,dcv->bcv", Ainv, u)  # A is symmetric
     denom = 1.0 + np.einsum("bcv,bcv->cv", u, Au)  # (c, V)
     k = Au / denom
@@ -637,7 +675,8 @@ def _take_factors(f: PriorFactors, idx, with_inverse: bool) -> PriorFactors:
 def first_alive(law: ShapeLaw, t: int) -> int:
     """The first candidate a movement that has lasted t frames can still have: the durations increase, so those of
     :func:`alive` are the candidates from it on."""
-    return int(min(np.searchsorted(law.durations, t, side="left"), law.durations.size - 1))
+    # bisect, not np.searchsorted: a stream asks at every frame, and for one number the pure-Python search is faster
+    return min(bisect.bisect_left(law.durations, t), law.durations.size - 1)
 
 
 def alive(law: ShapeLaw, t: int, durations=None) -> np.ndarray:
@@ -657,27 +696,42 @@ below 1e-17)."""
 def live_candidates(law: ShapeLaw, t: int) -> np.ndarray:
     """Indices of the candidates scored after t frames: those the movement can still have (:func:`alive`) that
     some template's duration law gives more than exp(:data:`PRIOR_FLOOR`)."""
-    first = first_alive(law, t)  # alive(law, t) is the candidates from it on
-    ok = law.log_duration_prior[:, first:].max(axis=0) > PRIOR_FLOOR
-    return first + (np.nonzero(ok)[0] if ok.any() else np.arange(ok.size))
+    return _live(law, t)[0]
+
+
+def _live(law: ShapeLaw, t: int) -> tuple[np.ndarray, slice | None]:
+    """(:func:`live_candidates`, read-only; the same as a slice where they are a run, else None), cached per law
+    and first live candidate (a stream asks at every frame)."""
+    prior = np.asarray(law.log_duration_prior, dtype=np.float64)
+    return _live_from(prior.tobytes(), prior.shape, first_alive(law, t))
+
+
+@functools.lru_cache(maxsize=1024)
+def _live_from(log_prior: bytes, shape: tuple, first: int) -> tuple[np.ndarray, slice | None]:
+    ok = np.frombuffer(log_prior).reshape(shape)[:, first:].max(axis=0) > PRIOR_FLOOR
+    idx = first + (np.flatnonzero(ok) if ok.any() else np.arange(ok.size))
+    idx.setflags(write=False)  # shared by every caller of the cache
+    run = slice(int(idx[0]), int(idx[-1]) + 1) if idx[-1] - idx[0] + 1 == idx.size else None
+    return idx, run
 
 
 def _joint(law: ShapeLaw, stats: PrefixStats, with_weights: bool = False):
     """(K, C) log p(y, T_c | k) with -inf for candidates not scored, and optionally the weights' posterior means
-    of the scored ones (K, c, V, B) with their indices. ``stats``: a :class:`PrefixStats` or a
-    :class:`RunningEvidence` (of this law)."""
-    idx = live_candidates(law, stats.t)
+    of the scored ones (K, c, V, B) with their indices (an index array, or a slice for a stream's run of
+    candidates). ``stats``: a :class:`PrefixStats` or a :class:`RunningEvidence` (of this law)."""
+    idx, run = _live(law, stats.t)
     if isinstance(stats, RunningEvidence):
         local, cols = idx - stats.first, idx  # its factors start at its first candidate
-        if idx[-1] - idx[0] + 1 == idx.size:  # a run of candidates: views, no copies
-            local, cols = slice(int(local[0]), int(local[-1]) + 1), slice(int(idx[0]), int(idx[-1]) + 1)
+        if run is not None:  # a run of candidates: views, no copies
+            local, cols = slice(run.start - stats.first, run.stop - stats.first), run
         out = evidence(law, stats.stats, _take_factors(stats.factors, local, with_weights), with_weights, cols)
     else:
+        cols = idx
         out = candidate_loglik(law, stats, with_weights, candidates=idx)
     ll, w = out if with_weights else (out, None)
     joint = np.full(law.log_duration_prior.shape, -np.inf)
-    joint[:, idx] = ll + law.log_duration_prior[:, idx]
-    return joint, w, idx
+    joint[:, cols] = ll + law.log_duration_prior[:, cols]
+    return joint, w, cols
 
 
 def template_loglik(law: ShapeLaw, stats: PrefixStats) -> tuple[np.ndarray, np.ndarray]:

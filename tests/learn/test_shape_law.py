@@ -213,6 +213,16 @@ def test_the_streamed_factors_and_evidence_equal_the_batch_after_hundreds_of_fra
         np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-10)
 
 
+def test_a_streams_cached_bases_are_the_basis_functions_across_blocks():
+    # a stream reads its bases from blocks of BASIS_BLOCK frames, cached and shared: equal to basis() on either side
+    # of a block's edge and past every duration (the phase clamped), and read-only
+    T = np.array([3.0, 40.0, 700.0])
+    for t in (0, 1, sl.BASIS_BLOCK - 1, sl.BASIS_BLOCK, 2 * sl.BASIS_BLOCK + 5, 5000):
+        np.testing.assert_array_equal(sl._basis_at(6, T, t), sl.basis(6, T, float(t)), err_msg=f"frame {t}")
+    with pytest.raises(ValueError):
+        sl._basis_at(6, T, 3)[0, 0] = 1.0
+
+
 def test_a_stream_started_from_batch_statistics_carries_no_stale_sums():
     # the stream does not keep the sums of outer products; started from statistics that have them, it must drop
     # them rather than carry them forward unchanged, or with_grams would take stale sums for current ones
