@@ -17,7 +17,12 @@ number of components that survive is printed; it starts from more components unt
   posterior assembled from the prefix's statistics (the batch path; the ratio of the two, measured side by side),
   and ``predict_rest(100)``.
 
-Usage: ``python benchmarks/bench_recognizer.py [--fit-iterations 3] [--recordings 4]``.
+With ``--baseline FILE`` (another version's ``balero/learn/shape_law.py``, e.g. ``git show
+REV:balero/learn/shape_law.py > FILE``) it also times a frame with its posterior under that version and under this
+one, interleaved frame by frame on the same law and frames, and prints the ratio (the machine's load then weighs on
+both alike) and the largest difference between their posteriors.
+
+Usage: ``python benchmarks/bench_recognizer.py [--fit-iterations 3] [--recordings 4] [--baseline FILE]``.
 """
 
 from __future__ import annotations
@@ -64,11 +69,39 @@ def batch_time(model, x, repeats=3):
     return best
 
 
+def side_by_side(path, law, seqs):
+    """A frame with its posterior under the shape_law module at ``path`` and under this one, interleaved."""
+    import importlib.util
+
+    from balero.learn import shape_law as this
+
+    spec = importlib.util.spec_from_file_location("baseline_shape_law", path)
+    baseline = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(baseline)
+    times, gap = {"baseline": [], "this": []}, 0.0
+    for n, x in enumerate(seqs):
+        Z = (x - law.mean) / law.scale
+        state = {"baseline": baseline.initial_evidence(law), "this": this.initial_evidence(law)}
+        order = [("baseline", baseline), ("this", this)]
+        for z in Z:
+            post = {}
+            for name, module in order if n % 2 == 0 else order[::-1]:  # each goes first on every other recording
+                t0 = time.perf_counter()
+                state[name] = module.add_frame_evidence(law, state[name], z)
+                post[name] = module.posterior(law, module.prefix_loglik(law, state[name]))
+                times[name].append(time.perf_counter() - t0)
+            gap = max(gap, float(np.max(np.abs(post["baseline"] - post["this"]))))
+    b, t = np.median(times["baseline"]), np.median(times["this"])
+    print(f"  side by side with {path}, a frame with its posterior, interleaved: baseline {1e6 * b:.0f} us, this "
+          f"{1e6 * t:.0f} us, ratio {t / b:.3f}; largest difference of the posteriors {gap:.1e}")
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--fit-iterations", type=int, default=3)
     parser.add_argument("--recordings", type=int, default=4)
     parser.add_argument("--K", type=int, default=10)
+    parser.add_argument("--baseline", help="another version's shape_law.py, timed against this one side by side")
     args = parser.parse_args(argv)
     from balero import demos
 
@@ -137,6 +170,8 @@ def main(argv=None):
     t0 = time.perf_counter()
     rec.predict_rest(100)
     print(f"  predict_rest(100) under all {rec.n_templates} templates: {1e3 * (time.perf_counter() - t0):.1f} ms")
+    if args.baseline:
+        side_by_side(args.baseline, law, seqs[: args.recordings])
 
     from balero.learn import LEARNERS
 

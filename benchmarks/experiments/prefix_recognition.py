@@ -13,6 +13,7 @@ majority style is the recording's style. Run::
     python benchmarks/experiments/prefix_recognition.py --from-labels                       # one LGSSM per style
     python benchmarks/experiments/prefix_recognition.py --save MODEL         # the defaults' fit, saved
     python benchmarks/experiments/prefix_recognition.py --model MODEL        # a model fitted on the split's two thirds
+    python benchmarks/experiments/prefix_recognition.py --init-params kmeans10 --save MODEL   # the k-means start
 
 Besides the LGSSMs' ``predict``, it prints recognition under the templates' shape laws (``recognize_proba``,
 docs/math.md §18), from the whole recording and, the duration unknown, from each prefix.
@@ -40,6 +41,8 @@ def main(argv=None):
     parser.add_argument("--hold-assignments", type=int, default=None, help="default: the estimator's")
     parser.add_argument("--hidden-dim", type=int, default=None, help="default: the estimator's")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--init-params", default=None, help="the estimator's start (init_params; default: the "
+                        "estimator's), e.g. kmeans10")
     parser.add_argument("--from-labels", action="store_true",
                         help="the ceiling of one LGSSM per style: one component per style, started from the training "
                         "recordings' labels and held there throughout (templates = components)")
@@ -62,6 +65,8 @@ def main(argv=None):
                                               ("hold_assignments", args.hold_assignments),
                                               ("hidden_dim", args.hidden_dim)) if value is not None}
     start = dict(n_components=20)
+    if args.init_params is not None:
+        start["init_params"] = args.init_params
     if args.from_labels:  # held for every round (the refinement's too), each style's own LGSSM
         start = dict(n_components=int(labels.max()) + 1, init_params=labels[train], template_rule="components",
                      hold_assignments=10**9)
