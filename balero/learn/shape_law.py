@@ -695,7 +695,7 @@ below 1e-17)."""
 
 def live_candidates(law: ShapeLaw, t: int) -> np.ndarray:
     """Indices of the candidates scored after t frames: those the movement can still have (:func:`alive`) that
-    some template's duration law gives more than exp(:data:`PRIOR_FLOOR`)."""
+    some template's duration law gives more than exp(:data:`PRIOR_FLOOR`); read-only (cached per law)."""
     return _live(law, t)[0]
 
 

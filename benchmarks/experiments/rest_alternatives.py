@@ -11,6 +11,8 @@ the baseline of ``streaming_recognition.py``), and the median RMS ratio. The pre
   duration (an oracle): does the duration limit the prediction?
 - the template's mean plus the last frame's offset from it, decaying geometrically (the shape law's own AR(1)
   coefficient per column, and fixed rates);
+- balero's prediction faded into the template's mean, w_j = exp(-j / (lambda t)) j frames after the t seen
+  (``rest_fade.py`` judges lambda as ``rest_coarsening.py`` judged alpha);
 - the shape laws with more bases per dimension (``--bases``), refitted on the model's templates.
 
 Then the share closer per tenth of the rest. docs/results.md §8 reads it. Run::
@@ -85,6 +87,9 @@ def main(argv=None):
         preds["mean + last offset, the law's AR(1)"] = base + offset * law.rho[None] ** steps
         for rate in (0.9, 0.97, 0.99):
             preds[f"mean + last offset, {rate:g} a frame"] = base + offset * rate ** steps
+        for lam in (0.1, 0.2, 0.5, 1.0):
+            w = np.exp(-steps / (lam * t))
+            preds[f"coarsened, faded into the mean, lambda {lam:g}"] = w * preds["coarsened, alpha 3"] + (1 - w) * base
         for B, other in laws.items():
             Zb = (x - other.mean) / other.scale
             sb = sl.prefix_stats(other, Zb[:t])
@@ -103,7 +108,7 @@ def main(argv=None):
           "mean:")
     for name, r in ratios.items():
         r = np.array(r)
-        print(f"  {name:42s} closer for {np.mean(r < 1):6.1%}, median RMS ratio {np.median(r):.3f}")
+        print(f"  {name:46s} closer for {np.mean(r < 1):6.1%}, median RMS ratio {np.median(r):.3f}")
     print("balero's (alpha 3) closer per tenth of the rest: "
           + " ".join(f"{v:.0%}" for v in np.mean(tenths, axis=0)))
 
