@@ -80,8 +80,8 @@ class BayesianLGSSMMixture(BaseEstimator):
         init_params: ``"kmeans"`` (k-means++ on trajectory and lag-covariance features, one seeding and 25 Lloyd
             steps), ``"kmeans10"`` (scikit-learn's k-means on the same features: ten k-means++ seedings run to
             convergence, the lowest inertia kept; a start that mixes styles less often on the shipped
-            demonstrations, docs/benchmarks.md §9, not yet measured by the procedure that fixes the template
-            rule's constants), ``"random"``
+            demonstrations, but that generalises worse than ``"mixed"`` by the procedure that fixes the template
+            rule's constants, docs/benchmarks.md §9), ``"random"``
             (Dirichlet(1) responsibilities) or ``"mixed"`` (the ``n_init`` restarts of each ``n_components``
             alternate the two, k-means first). Default ``"mixed"``: k-means starts can leave a cluster split in
             a local optimum that random starts avoid (and the bound then picks the right one). Or an (N,) array of
