@@ -22,7 +22,7 @@ styles); sktime's BasicMotions (4 activities, 6-D), GunPoint (2 movements, 1-D) 
 
 Run::
 
-    python benchmarks/template_rule.py --measure            # fits every data set (about 30-60 min on 2 cores)
+    python benchmarks/template_rule.py --measure            # fits every data set (136-2,357 s a fit, two at a time)
     python benchmarks/template_rule.py --measure --datasets demos basic_motions
     python benchmarks/template_rule.py                      # the leave-one-data-set-out choice (seconds)
     python benchmarks/template_rule.py --movement-scale pair    # the same under the earlier movement scale
