@@ -104,23 +104,36 @@ def basis(n_basis: int, duration, frames) -> np.ndarray:
     return g
 
 
-BASIS_BLOCK = 256
-"""Frames per block of a stream's cached bases (:func:`_basis_at`)."""
+BASIS_TABLE_MAX = 2 ** 22
+"""Numbers a law's table of a stream's bases may hold (32 MiB); a longer grid computes each frame's bases anew."""
 
 
 def _basis_at(n_basis: int, durations: np.ndarray, frame: int) -> np.ndarray:
-    """(C, B) :func:`basis` at one frame for every candidate duration, read-only and (B, C) in memory (the order
-    a stream's products want): a stream asks for it at every frame, so the rows are computed a block of
-    :data:`BASIS_BLOCK` frames at a time and cached."""
-    return _basis_block(int(n_basis), np.asarray(durations, dtype=np.float64).tobytes(),
-                        frame // BASIS_BLOCK)[frame % BASIS_BLOCK].T
+    """(C, B) :func:`basis` at one frame for every candidate duration, read-only. A stream asks for it at every
+    frame, so it is read from a table of every frame up to the longest duration (past it every phase is clamped to
+    1 and the rows are the last one), computed once per grid (:func:`_basis_table`) and (B, C) in memory, the order
+    a stream's products want."""
+    table = _basis_table(n_basis, durations)
+    if table is None:
+        return basis(n_basis, durations, float(frame))
+    return table[min(frame, table.shape[0] - 1)].T
 
 
-@functools.lru_cache(maxsize=16)
-def _basis_block(n_basis: int, durations: bytes, block: int) -> np.ndarray:
-    frames = block * BASIS_BLOCK + np.arange(BASIS_BLOCK, dtype=float)
-    rows = basis(n_basis, np.frombuffer(durations)[None, :], frames[:, None])  # (BASIS_BLOCK, C, B)
-    rows = np.ascontiguousarray(np.swapaxes(rows, 1, 2))  # (BASIS_BLOCK, B, C)
+def _basis_table(n_basis: int, durations: np.ndarray) -> np.ndarray | None:
+    """(longest duration, B, C) the bases of every frame a stream can tell apart, read-only, or None where that
+    would hold more than :data:`BASIS_TABLE_MAX` numbers. :func:`initial_evidence` builds it, so that no frame of
+    a stream pays for it."""
+    T = np.asarray(durations, dtype=np.float64)
+    if int(np.max(T)) * int(n_basis) * T.size > BASIS_TABLE_MAX:
+        return None
+    return _basis_table_of(int(n_basis), T.tobytes())
+
+
+@functools.lru_cache(maxsize=8)
+def _basis_table_of(n_basis: int, durations: bytes) -> np.ndarray:
+    T = np.frombuffer(durations)
+    frames = np.arange(int(np.max(T)), dtype=float)  # from frame max(T) - 1 on, every phase is 1
+    rows = np.ascontiguousarray(np.swapaxes(basis(n_basis, T[None, :], frames[:, None]), 1, 2))  # (frames, B, C)
     rows.setflags(write=False)  # shared by every caller of the cache
     return rows
 
@@ -298,7 +311,7 @@ class PrefixStats(NamedTuple):
         r: (C, V, B) sum of phi~ y~ per column.
         yy: (V,) sum of y~^2 per column.
         last: (V,) the last frame seen, standardised (zeros before any).
-        last_phi: (C, B) the bases at the last frame seen.
+        last_phi: (C, B) the bases at the last frame seen (in a stream's, a read-only view of the cached bases).
     """
 
     t: int
@@ -612,6 +625,7 @@ def initial_evidence(law: ShapeLaw) -> RunningEvidence:
     """The :class:`RunningEvidence` before any frame: A = Psi^-1, r = 0."""
     C = law.durations.size
     K, V, B = law.means.shape
+    _basis_table(law.n_basis, law.durations)  # built here (once per grid), not in a frame
     # never read by the stream: the sums of outer products; r is kept (B, C, V) in memory, as the frame's bases
     stats = initial_stats(law)._replace(r=np.zeros((B, C, V)).transpose(1, 2, 0), **_NO_GRAMS)
     # A^-1 is kept candidate- and column-last in memory, (B, B, C, V), and handed out as its (C, V, B, B) view: a
@@ -695,8 +709,8 @@ below 1e-17)."""
 
 def live_candidates(law: ShapeLaw, t: int) -> np.ndarray:
     """Indices of the candidates scored after t frames: those the movement can still have (:func:`alive`) that
-    some template's duration law gives more than exp(:data:`PRIOR_FLOOR`); read-only (cached per law)."""
-    return _live(law, t)[0]
+    some template's duration law gives more than exp(:data:`PRIOR_FLOOR`)."""
+    return _live(law, t)[0].copy()  # the cached array is shared
 
 
 def _live(law: ShapeLaw, t: int) -> tuple[np.ndarray, slice | None]:

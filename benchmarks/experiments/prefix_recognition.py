@@ -55,6 +55,8 @@ def main(argv=None):
     parser.add_argument("--learner", default="time", help="one of balero.learn.LEARNERS; a phase-indexed one scores "
                         "whole movements only (docs/math.md §15.2), so it prints the whole recording's row")
     args = parser.parse_args(argv)
+    if args.init_params is not None and (args.from_labels or args.model):
+        parser.error("--init-params is a fit's start: it does not go with --from-labels or --model")
     from sklearn.metrics import homogeneity_score
 
     from balero.learn import LEARNERS, BayesianLGSSMMixture

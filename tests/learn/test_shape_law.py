@@ -162,6 +162,12 @@ def test_one_factorisation_gives_the_log_determinant_and_every_quadratic(seed):
     logdet, quad = sl._logdet_and_quadratic(S, x, floor)
     np.testing.assert_allclose(logdet, np.linalg.slogdet(S)[1], rtol=1e-10, atol=1e-10)
     np.testing.assert_allclose(quad, np.sum(x * np.linalg.solve(S, x), axis=1), rtol=1e-8)
+    # the forms a read uses: S given as W = I - S, and every x_k given as x_k - shift with the shift apart
+    shift = rng.standard_normal((c, q))
+    logdet2, quad2 = sl._logdet_and_quadratic(np.eye(q) - S, x - shift[..., None], floor, identity_minus=True,
+                                              shift=shift)
+    np.testing.assert_allclose(logdet2, logdet, rtol=1e-10, atol=1e-10)
+    np.testing.assert_allclose(quad2, quad, rtol=1e-8)
 
 
 def test_the_law_floors_every_eigenvalue_of_the_woodbury_matrix():
@@ -213,14 +219,18 @@ def test_the_streamed_factors_and_evidence_equal_the_batch_after_hundreds_of_fra
         np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-10)
 
 
-def test_a_streams_cached_bases_are_the_basis_functions_across_blocks():
-    # a stream reads its bases from blocks of BASIS_BLOCK frames, cached and shared: equal to basis() on either side
-    # of a block's edge and past every duration (the phase clamped), and read-only
+def test_a_streams_tabled_bases_are_the_basis_functions_at_every_frame():
+    # a stream reads its bases from a table up to the longest duration, cached and shared: equal to basis() at its
+    # first and last rows and past every duration (the phase clamped), read-only, and a grid too long for a table
+    # computes them anew
     T = np.array([3.0, 40.0, 700.0])
-    for t in (0, 1, sl.BASIS_BLOCK - 1, sl.BASIS_BLOCK, 2 * sl.BASIS_BLOCK + 5, 5000):
+    for t in (0, 1, 2, 39, 40, 699, 700, 5000):
         np.testing.assert_array_equal(sl._basis_at(6, T, t), sl.basis(6, T, float(t)), err_msg=f"frame {t}")
     with pytest.raises(ValueError):
         sl._basis_at(6, T, 3)[0, 0] = 1.0
+    long = np.array([10.0, 1e7])
+    assert sl._basis_table(6, long) is None
+    np.testing.assert_array_equal(sl._basis_at(6, long, 123456), sl.basis(6, long, 123456.0))
 
 
 def test_a_stream_started_from_batch_statistics_carries_no_stale_sums():
