@@ -41,6 +41,12 @@ Run (needs the ``bench`` extra: ``pip install -e ".[bench]"``)::
 
     python benchmarks/bench_clustering.py                       # every data set
     python benchmarks/bench_clustering.py --methods balero --seeds 0 1 2 3 4
+    python benchmarks/bench_clustering.py --datasets japanese_vowels --methods balero --seeds 0 1 2 --jobs 1 \
+        --save-models DIR &                      # seeds in two processes side by side, then scored together:
+    python benchmarks/bench_clustering.py --datasets japanese_vowels --methods balero --seeds 3 4 --jobs 1 \
+        --save-models DIR; wait
+    python benchmarks/bench_clustering.py --datasets japanese_vowels --methods balero --seeds 0 1 2 3 4 \
+        --from-models DIR
     python benchmarks/bench_clustering.py --datasets gunpoint basic_motions --hidden-dim 6
     python benchmarks/bench_clustering.py --datasets basic_motions --methods balero --hidden-dim 6 \
         --learner time --evidence-frames 20
@@ -202,7 +208,10 @@ def balero_fits(seqs, K, args, dataset="data"):
         kw["n_components"] = args.components if len(args.components) > 1 else args.components[0]
     auto, told = [], []
     for seed in args.seeds:
-        model = BayesianLGSSMMixture(random_state=seed, **kw).fit(seqs)
+        if args.from_models:  # fits saved by --save-models, e.g. seeds run as separate processes side by side
+            model = BayesianLGSSMMixture.load(model_path(args.from_models, dataset, seed))
+        else:
+            model = BayesianLGSSMMixture(random_state=seed, **kw).fit(seqs)
         if args.save_models:
             model.save(model_path(args.save_models, dataset, seed))
         auto.append(model.predict(seqs))
@@ -248,7 +257,16 @@ def main(argv=None):
                         "default: the estimator's)")
     parser.add_argument("--save-models", metavar="DIR", default=None,
                         help="save each balero fit as DIR/<data set>-seed<seed>.npz (BayesianLGSSMMixture.load)")
+    parser.add_argument("--from-models", metavar="DIR", default=None,
+                        help="score the fits saved in DIR by --save-models instead of fitting (the same --seeds)")
     args = parser.parse_args(argv)
+    if args.from_models:
+        missing = [p for name in args.datasets for seed in args.seeds
+                   if not os.path.exists(p := model_path(args.from_models, name, seed))]
+        if missing:
+            parser.error(f"--from-models: no saved fit {missing[0]}")
+        if args.save_models:
+            parser.error("--from-models and --save-models together would only copy the fits")
     if args.save_models:  # refused before any fit, not after an hour of them
         os.makedirs(args.save_models, exist_ok=True)
         taken = [p for name in args.datasets for seed in args.seeds
@@ -275,6 +293,8 @@ def main(argv=None):
                 traceback.print_exc(limit=3)
                 continue
             seconds = (time.perf_counter() - t0) / max(len(runs[0][1]), 1)
+            if method == "balero" and args.from_models:
+                seconds = float("nan")  # loaded, not fitted: the fits' own runs printed their seconds
             for label, preds in runs:
                 if not preds:
                     print(f"{name:16s} {label:19s} {'n/a: fewer components than K':>30s}")
