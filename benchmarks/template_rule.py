@@ -61,6 +61,16 @@ def two_thirds_split(n: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
     return order[: 2 * n // 3], order[2 * n // 3:]
 
 
+def style_templates(assigned: np.ndarray, labels: np.ndarray) -> np.ndarray:
+    """(n_styles,) each style's template: the one holding most of its recordings (``assigned``: their templates).
+
+    A held-out recording given its style's template is recognised as the library holds its movement, whether or
+    not that template also holds another style; the template's majority style, the other reading, also counts
+    against the recogniser every recording of a style the cut joined to a larger one (which ARI already counts)."""
+    return np.array([np.bincount(assigned[labels == s]).argmax() if np.any(labels == s) else -1
+                     for s in range(int(labels.max()) + 1)])
+
+
 def load(name):
     """(sequences, labels) of a data set (the subsets are styles of the shipped demonstrations)."""
     sys.path.insert(0, str(Path(__file__).parent))

@@ -5,7 +5,9 @@ the bound L_nk needs no future frames), so ``predict_proba`` on a prefix is alre
 given what has been seen. This fits the default learner (``LEARNERS["time"]``) on two thirds of the shipped
 demonstrations (a seeded split), then, for every held-out recording and each prefix fraction, prints how often
 the template chosen from the prefix is the one chosen from the whole recording, and how often its members'
-majority style is the recording's style. Run::
+majority style is the recording's style ("style"); under the shape laws also how often it is the recording's style's
+template, the one holding most of that style's training recordings ("its template": a template that joins two
+styles is then right for both, and the join is left to ARI to count; ``template_rule.style_templates``). Run::
 
     python benchmarks/experiments/prefix_recognition.py                    # the estimator's defaults
     python benchmarks/experiments/prefix_recognition.py --max-iter 40 --mu-refine-iter 20   # the quick study's
@@ -30,7 +32,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from bench_clustering import load  # noqa: E402
-from template_rule import two_thirds_split  # noqa: E402
+from template_rule import style_templates, two_thirds_split  # noqa: E402
 
 
 def main(argv=None):
@@ -132,13 +134,14 @@ def main(argv=None):
           f"{np.mean(km_major[km.predict(F[test])] == labels[test]):.0%} of the held-out recordings recognised")
     # the templates' shape laws (docs/math.md §18): the whole recording, its duration known
     shape_whole = np.argmax(model.recognize_proba([seqs[i] for i in test]), axis=1)
+    own = style_templates(fitted, labels[train])  # each style's template
     print(f"under the templates' shape laws: {np.mean(majority[shape_whole] == labels[test]):.0%} of the held-out "
           f"recordings recognised as their style from the whole recording "
           f"(the templates' ceiling: {np.mean(np.isin(labels[test], majority)):.0%} of them have a style some "
-          f"template is named by)")
+          f"template is named by); {np.mean(own[labels[test]] == shape_whole):.0%} given their style's template")
     fractions = [1.0] if model.time_base == "phase" else args.fractions
     print(f"{'prefix':>7s} {'frames (median)':>16s} {'same template as whole':>23s} {'style recognised':>17s} "
-          f"{'shape law: same':>16s} {'style':>6s}")
+          f"{'shape law: same':>16s} {'style':>6s} {'its template':>13s}")
     for f in args.fractions:
         prefixes = [seqs[i][: max(2, int(round(f * len(seqs[i]))))] for i in test]
         if f in fractions:
@@ -148,7 +151,8 @@ def main(argv=None):
             lgssm = f"{'':23s} {'':17s}"
         shape = np.argmax(model.recognize_proba(prefixes, ended=False), axis=1)  # the duration unknown
         print(f"{f:7.0%} {np.median([len(p) for p in prefixes]):16.0f} {lgssm} {np.mean(shape == shape_whole):16.0%} "
-              f"{np.mean(majority[shape] == labels[test]):6.0%}", flush=True)
+              f"{np.mean(majority[shape] == labels[test]):6.0%} {np.mean(own[labels[test]] == shape):13.0%}",
+              flush=True)
 
 
 if __name__ == "__main__":

@@ -3,8 +3,10 @@
 The split is that of ``prefix_recognition.py``: a seeded permutation of the shipped demonstrations, fitted on its
 first two thirds. Every held-out recording is streamed frame by frame through the recogniser; after 10 %, 20 %,
 ... of its frames the script prints how often the most probable template's training members' majority style is
-the recording's style (the "style recognised" rate), and how often the template equals the one chosen from the
-whole recording. For a phase-indexed model the last rows also give the posterior once the end is known
+the recording's style (the "style recognised" rate), how often it is the recording's style's template, the one
+holding most of that style's training recordings ("its template": a template that joins two styles is right for
+both; ``template_rule.style_templates``), and how often the template equals the one chosen from the whole
+recording. For a phase-indexed model the last rows also give the posterior once the end is known
 (``finish()``, which is ``predict_proba`` of the whole recording). Then, from 50 % of each recording, it compares
 the predicted rest of the movement under the most probable template (the conditional mean of the remaining
 frames) with that template's unconditioned mean (``sample(noise=False)``, at its own duration, the last posture
@@ -30,6 +32,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from bench_clustering import load  # noqa: E402
+from template_rule import style_templates  # noqa: E402
 
 
 def split(n, seed):
@@ -126,13 +129,15 @@ def main(argv=None):
                for n, i in enumerate(test)]
     P = np.stack([r[0] for r in results])  # (n_test, n_fractions, n_templates)
     whole = P[:, -1].argmax(axis=1)
-    print(f"{'prefix':>7s} {'same template as at 100 %':>26s} {'style recognised':>17s}")
+    own = style_templates(fitted, labels[train])[labels[test]]  # each held-out recording's style's template
+    print(f"{'prefix':>7s} {'same template as at 100 %':>26s} {'style recognised':>17s} {'its template':>13s}")
     for j, f in enumerate(args.fractions):
         pred = P[:, j].argmax(axis=1)
-        print(f"{f:7.0%} {np.mean(pred == whole):26.1%} {np.mean(t_major[pred] == labels[test]):17.1%}")
+        print(f"{f:7.0%} {np.mean(pred == whole):26.1%} {np.mean(t_major[pred] == labels[test]):17.1%} "
+              f"{np.mean(pred == own):13.1%}")
     fin = np.stack([r[2] for r in results]).argmax(axis=1)
-    print(f"{'ended':>7s} {np.mean(fin == whole):26.1%} {np.mean(t_major[fin] == labels[test]):17.1%}"
-          "   (finish(): the end known, = predict_proba of the whole recording)")
+    print(f"{'ended':>7s} {np.mean(fin == whole):26.1%} {np.mean(t_major[fin] == labels[test]):17.1%} "
+          f"{np.mean(fin == own):13.1%}   (finish(): the end known, = predict_proba of the whole recording)")
     better, ratios, better_shape = [], [], []
     law = model.shape_law() if args.law == "shape" else None
     for i, (_, _, _, t_half, (k, rest)) in zip(test, results):

@@ -313,3 +313,13 @@ def test_an_unknown_movement_scale_is_named():
     L, frames, V, w, labels, shapes = _toy()
     with pytest.raises(ValueError, match="movement_scale"):
         merge_tree(L, frames, V, w, labels, shapes, movement_scale="sd")
+
+
+def test_each_styles_template_is_the_one_holding_most_of_its_recordings():
+    """The held-out recognition benchmarks' second reading: a template that joins two styles is both styles'."""
+    rule = _template_rule()
+    labels = np.array([0, 0, 0, 1, 1, 2, 2, 2])
+    assigned = np.array([4, 4, 1, 4, 4, 0, 3, 3])  # styles 0 and 1 joined in template 4
+    np.testing.assert_array_equal(rule.style_templates(assigned, labels), [4, 4, 3])
+    no_style_1 = np.array([0, 0, 0, 2, 2, 2, 2, 2])  # a style without recordings has none (-1)
+    np.testing.assert_array_equal(rule.style_templates(np.array([4, 4, 1, 4, 4, 4, 3, 3]), no_style_1), [4, -1, 4])
