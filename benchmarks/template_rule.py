@@ -71,6 +71,13 @@ def style_templates(assigned: np.ndarray, labels: np.ndarray) -> np.ndarray:
                      for s in range(int(labels.max()) + 1)])
 
 
+def template_styles(assigned: np.ndarray, labels: np.ndarray, n_templates: int) -> np.ndarray:
+    """(n_templates,) each template's majority style among the recordings ``assigned`` to it (-1 for an empty one):
+    :func:`style_templates` the other way round."""
+    return np.array([np.bincount(labels[assigned == k], minlength=int(labels.max()) + 1).argmax()
+                     if np.any(assigned == k) else -1 for k in range(n_templates)])
+
+
 def load(name):
     """(sequences, labels) of a data set (the subsets are styles of the shipped demonstrations)."""
     sys.path.insert(0, str(Path(__file__).parent))

@@ -32,7 +32,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from bench_clustering import load  # noqa: E402
-from template_rule import style_templates, two_thirds_split  # noqa: E402
+from template_rule import style_templates, template_styles, two_thirds_split  # noqa: E402
 
 
 def main(argv=None):
@@ -93,8 +93,7 @@ def main(argv=None):
 
     def majority_style(assigned, n_groups):
         """Each group's majority style among the training recordings assigned to it (-1 for an empty group)."""
-        return np.array([np.bincount(labels[train][assigned == k], minlength=labels.max() + 1).argmax()
-                         if np.any(assigned == k) else -1 for k in range(n_groups)])
+        return template_styles(assigned, labels[train], n_groups)
 
     fitted = model.predict([seqs[i] for i in train])
     majority = majority_style(fitted, model.n_templates_)

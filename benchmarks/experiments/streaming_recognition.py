@@ -32,13 +32,8 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from bench_clustering import load  # noqa: E402
-from template_rule import style_templates  # noqa: E402
+from template_rule import style_templates, template_styles, two_thirds_split  # noqa: E402
 
-
-def split(n, seed):
-    """(train, test) indices of ``prefix_recognition.py``'s split."""
-    order = np.random.default_rng(seed).permutation(n)
-    return order[: 2 * n // 3], order[2 * n // 3:]
 
 
 def fit(seqs, learner, max_iter, mu_refine_iter, seed, velocities_per_movement=True):
@@ -101,7 +96,7 @@ def main(argv=None):
     from balero.learn import BayesianLGSSMMixture
 
     seqs, labels = load("demos")
-    train, test = split(len(seqs), args.seed)
+    train, test = two_thirds_split(len(seqs), args.seed)  # prefix_recognition.py's split
     if args.model:
         model = BayesianLGSSMMixture.load(args.model)
     else:
@@ -118,8 +113,7 @@ def main(argv=None):
     template_of = getattr(model, "template_of_", np.arange(K))
     # a template's style: the majority style of its training members (the recordings predict() gives it)
     fitted = model.predict([seqs[i] for i in train])
-    t_major = np.array([np.bincount(labels[train][fitted == j], minlength=labels.max() + 1).argmax()
-                        if np.any(fitted == j) else -1 for j in range(template_of.max() + 1)])
+    t_major = template_styles(fitted, labels[train], template_of.max() + 1)
     print(f"{model.time_base}-indexed model: {K} components, {template_of.max() + 1} templates, from {len(train)} "
           f"recordings; {len(test)} held out")
     print(f"recognised under the templates' {'shape laws' if args.law == 'shape' else 'LGSSMs'}")
